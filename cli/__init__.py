@@ -1,0 +1,1 @@
+"""The ``fsbench`` command line: thin click commands over the fsbench package."""

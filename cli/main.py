@@ -1,0 +1,113 @@
+"""``fsbench`` click group. Commands parse options, build configs and call into ``fsbench``."""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+import fsbench
+from fsbench.errors import FsbenchError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def reports_errors(func: F) -> F:
+    """Turn fsbench's input errors into a one-line message and exit status 1 (no traceback)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except (FsbenchError, FileExistsError) as exc:
+            raise click.ClickException(str(exc)) from exc
+
+    return wrapper  # type: ignore[return-value]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(fsbench.__version__, prog_name="fsbench")
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
+def main(verbose: int) -> None:
+    """fsbench: dataset and benchmark toolkit for joint 3-D detection and trajectory forecasting."""
+    level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+@main.command(epilog="""\b
+Example:
+  fsbench synth --out data/synth --scenes 150 --seed 0
+  fsbench synth --out data/mini --version v1.0-mini --scenes 10
+  fsbench synth --out data/big --scenes 850 --dense-sensors
+""")
+@click.option("--out", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="DATAROOT to write (the version folder, maps/, detections/).")
+@click.option("--scenes", type=click.IntRange(min=1), default=20, show_default=True,
+              help="Number of scenes; they take official val scene names first, then train.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--version", type=click.Choice(["v1.0-trainval", "v1.0-mini", "v1.0-test"]),
+              default="v1.0-trainval", show_default=True)
+@click.option("--samples-per-scene", type=click.IntRange(min=2), default=40, show_default=True)
+@click.option("--dense-sensors/--no-dense-sensors", default=False, show_default=True,
+              help="Write sample_data and ego_pose at the real density (6 cameras, 5 radars and the "
+                   "lidar, key frames and sweeps) instead of LIDAR_TOP key frames only.")
+@click.option("--detector", "detectors", multiple=True, default=("weak", "strong"), show_default=True,
+              help="Simulated detector preset(s) whose submissions are written under detections/.")
+@click.option("--overwrite/--no-overwrite", default=False, show_default=True,
+              help="Replace an existing version folder.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes that simulate scenes [default: one per CPU, at most 4]. The output "
+                   "does not depend on it.")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@reports_errors
+def synth(out: Path, scenes: int, seed: int, version: str, samples_per_scene: int,
+          dense_sensors: bool, detectors: tuple[str, ...], overwrite: bool, workers: int | None,
+          progress: bool) -> None:
+    """Write a synthetic world in the nuScenes table format, with a simulated camera detector."""
+    from fsbench.synth.config import SynthConfig
+    from fsbench.synth.writer import default_workers, write_world
+
+    config = SynthConfig(scenes=scenes, seed=seed, version=version, samples_per_scene=samples_per_scene,
+                         dense_sensors=dense_sensors, detector_presets=tuple(detectors))
+    meta = write_world(config, out, overwrite=overwrite, progress=progress,
+                       workers=workers or default_workers())
+    counts = meta["table_counts"]
+    click.echo(
+        f"wrote {config.scenes} scenes ({counts['sample']} samples, {counts['sample_annotation']} "
+        f"annotations) to {out}/{version}; detections: "
+        + ", ".join(f for f in meta["files"] if f.startswith("detections/"))
+    )
+
+
+@main.command(epilog="""\b
+Example:
+  fsbench check --dataroot data/nuscenes --version v1.0-mini --split mini_val
+""")
+@click.option("--dataroot", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--version", default="v1.0-trainval", show_default=True)
+@click.option("--split", default=None, help="Also report what this split selects.")
+@reports_errors
+def check(dataroot: Path, version: str, split: str | None) -> None:
+    """Read every nuScenes table of DATAROOT/VERSION and check every token reference."""
+    from fsbench.nuscenes.schema import TABLE_NAMES
+    from fsbench.nuscenes.splits import select_split
+    from fsbench.nuscenes.tables import NuScenesTables
+
+    tables = NuScenesTables(dataroot, version)
+    for name in TABLE_NAMES:
+        tables.check_references(name)
+        click.echo(f"{name:18s} {len(tables.table(name)):>9d} records")
+    if split is not None:
+        scenes = select_split(tables.scenes(), version, tables.table_root, split)
+        samples = tables.table("sample")
+        n_samples = int(samples["scene_token"].isin(scenes["token"]).sum())
+        click.echo(f"split {split}: {len(scenes)} scenes, {n_samples} samples")
+    click.echo(f"{tables.table_root}: all tables read and all references resolved")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,90 @@
+"""Planar and quaternion geometry, vectorised over boxes.
+
+Quaternions are (w, x, y, z) as in nuScenes. Yaw is the heading of the box's x axis (its length
+direction) in the x-y plane, in radians, counter-clockwise from +x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fsbench.typing import FloatArray
+
+
+def wrap_angle(angle: FloatArray) -> FloatArray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def yaw_to_quaternion(yaw: FloatArray) -> FloatArray:
+    """Quaternions (N, 4) of pure rotations about +z by ``yaw`` (N,)."""
+    half = 0.5 * np.asarray(yaw, dtype=np.float64)
+    zeros = np.zeros_like(half)
+    return np.stack([np.cos(half), zeros, zeros, np.sin(half)], axis=-1)
+
+
+def quaternion_to_yaw(q: FloatArray) -> FloatArray:
+    """Yaw (N,) of quaternions (N, 4): the heading of the rotated x axis, as the devkit's
+    ``quaternion_yaw`` computes it."""
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_to_matrix(q: FloatArray) -> FloatArray:
+    """Rotation matrices (N, 3, 3) of unit quaternions (N, 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton products a*b of quaternions (N, 4)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def rotate_2d(xy: FloatArray, yaw: FloatArray) -> FloatArray:
+    """Rotate points (..., 2) by ``yaw`` (broadcast to ...) counter-clockwise."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
+def box_corners_2d(center: FloatArray, length: FloatArray, width: FloatArray,
+                   yaw: FloatArray) -> FloatArray:
+    """Bird's-eye-view corners (N, 4, 2) of boxes with centres (N, 2), sizes (N,), yaw (N,)."""
+    half = np.stack([length, width], axis=-1)[:, None, :] * 0.5
+    signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+    local = half * signs[None]
+    return center[:, None, :] + rotate_2d(local, np.asarray(yaw)[:, None])
+
+
+__all__ = [
+    "box_corners_2d",
+    "quaternion_multiply",
+    "quaternion_to_matrix",
+    "quaternion_to_yaw",
+    "rotate_2d",
+    "wrap_angle",
+    "yaw_to_quaternion",
+]

@@ -1,0 +1,453 @@
+"""Write a synthetic world as the real nuScenes tables, plus lane files, map rasters and the
+simulated detector's submissions.
+
+Layout under DATAROOT (docs/formats.md):
+
+- ``<version>/*.json``: the 13 nuScenes tables;
+- ``maps/<token>.png``: a coarse drivable-area raster per map (the devkit's ``map.filename``);
+- ``maps/fsbench/<location>.json``: the lane file (centrelines and connectivity);
+- ``detections/<preset>_<split>.json``: nuScenes detection submissions per official split;
+- ``synth_meta.json``: fsbench version, configuration, counts and checksums.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import hashlib
+import multiprocessing as mp
+import os
+import logging
+import struct
+import zlib
+from collections.abc import Iterable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import orjson
+from tqdm import tqdm
+
+import fsbench
+from fsbench.geometry import yaw_to_quaternion
+from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.nuscenes.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
+from fsbench.nuscenes.splits import official_splits
+from fsbench.synth.config import LOCATIONS, SynthConfig, load_preset, scene_name_pool
+from fsbench.synth.detector import Detections, detect_scene
+from fsbench.synth.roads import LANE_WIDTH_M, RoadNetwork, build_network
+from fsbench.synth.tokens import make_tokens, stream_seed
+from fsbench.synth.world import LIDAR_OFFSET_M, SceneData, generate_scene
+
+log = logging.getLogger(__name__)
+
+JSON_OPTIONS: Final[int] = orjson.OPT_INDENT_2
+SCENES_PER_LOG: Final[int] = 12
+LOCATION_WEIGHTS: Final[tuple[float, ...]] = (0.45, 0.25, 0.15, 0.15)
+EPOCH_US: Final[int] = 1_533_000_000_000_000  # early August 2018, as in nuScenes
+
+# channel, modality, rate (Hz), translation in the ego frame, yaw of the sensor in the ego frame
+SENSORS: Final[tuple[tuple[str, str, float, tuple[float, float, float], float], ...]] = (
+    ("CAM_FRONT", "camera", 12.0, (1.70, 0.02, 1.51), 0.0),
+    ("CAM_FRONT_RIGHT", "camera", 12.0, (1.55, -0.49, 1.49), -0.96),
+    ("CAM_BACK_RIGHT", "camera", 12.0, (1.04, -0.48, 1.56), -1.96),
+    ("CAM_BACK", "camera", 12.0, (0.03, 0.00, 1.57), np.pi),
+    ("CAM_BACK_LEFT", "camera", 12.0, (1.05, 0.48, 1.56), 1.96),
+    ("CAM_FRONT_LEFT", "camera", 12.0, (1.52, 0.49, 1.51), 0.96),
+    ("LIDAR_TOP", "lidar", 20.0, LIDAR_OFFSET_M, -np.pi / 2),
+    ("RADAR_FRONT", "radar", 13.0, (3.41, 0.0, 0.5), 0.0),
+    ("RADAR_FRONT_LEFT", "radar", 13.0, (2.42, 0.80, 0.78), 1.54),
+    ("RADAR_FRONT_RIGHT", "radar", 13.0, (2.42, -0.80, 0.78), -1.54),
+    ("RADAR_BACK_LEFT", "radar", 13.0, (-0.56, 0.61, 0.53), 3.08),
+    ("RADAR_BACK_RIGHT", "radar", 13.0, (-0.56, -0.61, 0.53), -3.08),
+)
+CAMERA_INTRINSIC: Final[list[list[float]]] = [[1266.42, 0.0, 816.27], [0.0, 1266.42, 491.51], [0.0, 0.0, 1.0]]
+MAP_RESOLUTION_M: Final[float] = 1.0
+
+
+def _png(mask: np.ndarray) -> bytes:
+    """A grey-scale 8-bit PNG of ``mask`` (H, W) uint8, encoded without extra dependencies."""
+    h, w = mask.shape
+    raw = b"".join(b"\x00" + mask[r].tobytes() for r in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
+
+
+def drivable_raster(network: RoadNetwork) -> np.ndarray:
+    """Drivable area (road lanes and intersections) at :data:`MAP_RESOLUTION_M`, origin (0, 0),
+    row 0 at y = 0 (the nuScenes semantic-prior convention, flipped by the devkit's MapMask)."""
+    res = MAP_RESOLUTION_M
+    extent = network.nodes.max(axis=0) + 200.0
+    w, h = (extent / res).astype(int)
+    mask = np.zeros((h, w), dtype=bool)
+
+    def window(lo: np.ndarray, hi: np.ndarray) -> tuple[slice, slice, np.ndarray, np.ndarray]:
+        c0, r0 = np.clip(np.floor(lo / res).astype(int), 0, [w, h])
+        c1, r1 = np.clip(np.ceil(hi / res).astype(int) + 1, 0, [w, h])
+        yy, xx = np.mgrid[r0:r1, c0:c1] * res + res / 2
+        return slice(r0, r1), slice(c0, c1), xx, yy
+
+    for road in network.roads:
+        far = road.right * road.n_lanes * LANE_WIDTH_M
+        corners = np.stack([road.start, road.end, road.start + far, road.end + far])
+        rows, cols, xx, yy = window(corners.min(axis=0), corners.max(axis=0))
+        rel_x, rel_y = xx - road.start[0], yy - road.start[1]
+        along = rel_x * road.direction[0] + rel_y * road.direction[1]
+        across = rel_x * road.right[0] + rel_y * road.right[1]
+        length = float(np.linalg.norm(road.end - road.start))
+        mask[rows, cols] |= (along >= 0) & (along <= length) & (across >= 0) & (
+            across <= road.n_lanes * LANE_WIDTH_M)
+    for c, r in zip(network.nodes, network.node_radius):
+        rows, cols, xx, yy = window(c - r, c + r)
+        mask[rows, cols] |= (xx - c[0]) ** 2 + (yy - c[1]) ** 2 <= r**2
+    return (mask * 255).astype(np.uint8)
+
+
+@dataclasses.dataclass
+class _Columns:
+    """Column store for one table: lists of column arrays, turned into records at the end."""
+
+    chunks: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
+
+    def add(self, **cols: Any) -> None:
+        for k, v in cols.items():
+            self.chunks.setdefault(k, []).append(v)
+
+    def records(self) -> list[dict[str, Any]]:
+        cols = {}
+        for k, parts in self.chunks.items():
+            if isinstance(parts[0], np.ndarray):
+                cols[k] = np.concatenate(parts).tolist()
+            else:
+                cols[k] = [x for p in parts for x in p]
+        keys = list(cols)
+        return [dict(zip(keys, row)) for row in zip(*(cols[k] for k in keys))]
+
+
+def _chain(tokens: list[str], group: np.ndarray) -> tuple[list[str], list[str]]:
+    """prev/next tokens of records sorted by ``group`` (consecutive records of a group link)."""
+    n = len(tokens)
+    arr = np.array(tokens + [""], dtype=object)
+    same_prev = np.zeros(n, dtype=bool)
+    same_prev[1:] = group[1:] == group[:-1]
+    prev_idx = np.where(same_prev, np.arange(n) - 1, n)
+    same_next = np.zeros(n, dtype=bool)
+    same_next[:-1] = group[:-1] == group[1:]
+    next_idx = np.where(same_next, np.arange(n) + 1, n)
+    return arr[prev_idx].tolist(), arr[next_idx].tolist()
+
+
+def _rounded(a: np.ndarray, decimals: int = 6) -> list:
+    return np.round(a, decimals).tolist()
+
+
+class WorldWriter:
+    """Accumulates the tables of a world scene by scene."""
+
+    def __init__(self, config: SynthConfig) -> None:
+        self.config = config
+        seed = config.seed
+        self.category_tokens = dict(zip(CATEGORIES, make_tokens(len(CATEGORIES), seed, "category")))
+        self.attribute_tokens = dict(zip(ATTRIBUTES, make_tokens(len(ATTRIBUTES), seed, "attribute")))
+        self.sensor_tokens = make_tokens(len(SENSORS), seed, "sensor")
+        n_logs = (config.scenes + SCENES_PER_LOG - 1) // SCENES_PER_LOG
+        self.log_tokens = make_tokens(n_logs, seed, "log")
+        rng = np.random.default_rng(stream_seed(seed, "logs"))
+        p = np.array(LOCATION_WEIGHTS)
+        self.log_location = rng.choice(len(LOCATIONS), n_logs, p=p / p.sum())
+        self.map_tokens = make_tokens(len(LOCATIONS), seed, "map")
+        self.scene_names = scene_name_pool(config.version)[: config.scenes]
+        self.tables = {name: _Columns() for name in (
+            "scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "instance",
+            "sample_annotation")}
+
+    def location_of_scene(self, index: int) -> int:
+        return int(self.log_location[index // SCENES_PER_LOG])
+
+    def add_scene(self, scene: SceneData) -> list[str]:
+        """Add one scene's records; returns its sample tokens."""
+        cfg = self.config
+        k = scene.index
+        seed = cfg.seed
+        n_s = len(scene.sample_time_s)
+        scene_token = make_tokens(1, seed, "scene", k)[0]
+        sample_tokens = make_tokens(n_s, seed, "sample", k)
+        start_us = EPOCH_US + k * 3_600_000_000 + int(
+            np.random.default_rng(stream_seed(seed, "start", k)).integers(0, 1_000_000_000))
+        ts = start_us + np.round(scene.sample_time_s * 1e6).astype(np.int64)
+        prev, nxt = _chain(sample_tokens, np.zeros(n_s))
+        self.tables["sample"].add(token=sample_tokens, timestamp=ts, prev=prev, next=nxt,
+                                  scene_token=[scene_token] * n_s)
+        self.tables["scene"].add(
+            token=[scene_token], log_token=[self.log_tokens[k // SCENES_PER_LOG]],
+            nbr_samples=[n_s], first_sample_token=[sample_tokens[0]],
+            last_sample_token=[sample_tokens[-1]], name=[self.scene_names[k]],
+            description=[scene.description])
+        # calibrated sensors of this scene
+        cs_tokens = make_tokens(len(SENSORS), seed, "calibrated_sensor", k)
+        self.tables["calibrated_sensor"].add(
+            token=cs_tokens, sensor_token=self.sensor_tokens,
+            translation=[list(s[3]) for s in SENSORS],
+            rotation=[_rounded(yaw_to_quaternion(np.array(s[4])), 8) for s in SENSORS],
+            camera_intrinsic=[CAMERA_INTRINSIC if s[1] == "camera" else [] for s in SENSORS])
+        self._add_sample_data(scene, k, ts, sample_tokens, cs_tokens)
+        self._add_annotations(scene, k, sample_tokens)
+        return sample_tokens
+
+    def _add_sample_data(self, scene: SceneData, k: int, ts: np.ndarray, sample_tokens: list[str],
+                         cs_tokens: list[str]) -> None:
+        seed = self.config.seed
+        rng = np.random.default_rng(stream_seed(seed, "sensors", k))
+        logfile = self._logfile(k)
+        t0 = scene.sample_time_s
+        for c, (channel, modality, rate, _, _) in enumerate(SENSORS):
+            if not self.config.dense_sensors and channel != "LIDAR_TOP":
+                continue
+            key_offset = 0.0 if channel == "LIDAR_TOP" else float(rng.uniform(-0.04, 0.04))
+            key_t = t0 + key_offset
+            if self.config.dense_sensors:
+                # sweeps between consecutive key frames at the sensor's rate
+                times, is_key, owner = [key_t[:1]], [np.array([True])], [np.array([0])]
+                for i in range(1, len(t0)):
+                    n_between = max(int(round((key_t[i] - key_t[i - 1]) * rate)) - 1, 0)
+                    between = key_t[i - 1] + (key_t[i] - key_t[i - 1]) * np.arange(1, n_between + 1) / (n_between + 1)
+                    times += [between, key_t[i : i + 1]]
+                    is_key += [np.zeros(n_between, bool), np.array([True])]
+                    owner += [np.full(n_between, i), np.array([i])]
+                t = np.concatenate(times)
+                key = np.concatenate(is_key)
+                own = np.concatenate(owner)
+            else:
+                t, key, own = key_t, np.ones(len(t0), bool), np.arange(len(t0))
+            n = len(t)
+            sd_ts = ts[0] + np.round((t - t0[0]) * 1e6).astype(np.int64)
+            sd_ts[key] = ts[own[key]] + int(round(key_offset * 1e6))
+            tokens = make_tokens(n, seed, "sample_data", k, channel)
+            ego_tokens = make_tokens(n, seed, "ego_pose", k, channel)
+            xy, yaw = scene.ego_pose_at(t)
+            self.tables["ego_pose"].add(
+                token=ego_tokens, timestamp=sd_ts,
+                translation=np.round(np.column_stack([xy, np.zeros(n)]), 6).tolist(),
+                rotation=_rounded(yaw_to_quaternion(yaw), 9))
+            prev, nxt = _chain(tokens, np.zeros(n))
+            folder = np.where(key, "samples", "sweeps")
+            ext = {"camera": "jpg", "lidar": "pcd.bin", "radar": "pcd"}[modality]
+            filenames = [f"{f}/{channel}/{logfile}__{channel}__{stamp}.{ext}" for f, stamp in zip(folder, sd_ts)]
+            self.tables["sample_data"].add(
+                token=tokens, sample_token=[sample_tokens[i] for i in own], ego_pose_token=ego_tokens,
+                calibrated_sensor_token=[cs_tokens[c]] * n, timestamp=sd_ts,
+                fileformat=["jpg" if modality == "camera" else "pcd"] * n, is_key_frame=key.tolist(),
+                height=[900 if modality == "camera" else 0] * n,
+                width=[1600 if modality == "camera" else 0] * n, filename=filenames, prev=prev, next=nxt)
+
+    def _add_annotations(self, scene: SceneData, k: int, sample_tokens: list[str]) -> None:
+        seed = self.config.seed
+        agents, first = np.unique(scene.agent, return_index=True)
+        counts = np.diff(np.append(first, len(scene.agent)))
+        inst_tokens = make_tokens(len(agents), seed, "instance", k)
+        ann_tokens = make_tokens(len(scene.agent), seed, "sample_annotation", k)
+        inst_of_row = np.searchsorted(agents, scene.agent)
+        prev, nxt = _chain(ann_tokens, scene.agent)
+        last = first + counts - 1
+        self.tables["instance"].add(
+            token=inst_tokens,
+            category_token=[self.category_tokens[c] for c in scene.category[first]],
+            nbr_annotations=counts, first_annotation_token=[ann_tokens[i] for i in first],
+            last_annotation_token=[ann_tokens[i] for i in last])
+        attr = [[self.attribute_tokens[a]] if a else [] for a in scene.attribute]
+        self.tables["sample_annotation"].add(
+            token=ann_tokens, sample_token=[sample_tokens[i] for i in scene.sample],
+            instance_token=[inst_tokens[i] for i in inst_of_row],
+            visibility_token=scene.visibility_token.tolist(), attribute_tokens=attr,
+            translation=np.round(scene.translation, 6).tolist(), size=np.round(scene.size, 4).tolist(),
+            rotation=_rounded(yaw_to_quaternion(scene.yaw), 9), prev=prev, next=nxt,
+            num_lidar_pts=scene.num_lidar_pts, num_radar_pts=scene.num_radar_pts)
+
+    def _logfile(self, k: int) -> str:
+        loc = LOCATIONS[self.location_of_scene(k)][0]
+        vehicle = "n008" if loc.startswith("boston") else "n015"
+        return f"{vehicle}-2018-08-{1 + (k // SCENES_PER_LOG) % 28:02d}-12-00-00"
+
+    def static_tables(self) -> dict[str, list[dict[str, Any]]]:
+        logs = []
+        for i, tok in enumerate(self.log_tokens):
+            loc = LOCATIONS[int(self.log_location[i])][0]
+            logs.append({"token": tok, "logfile": self._logfile(i * SCENES_PER_LOG),
+                         "vehicle": self._logfile(i * SCENES_PER_LOG)[:4],
+                         "date_captured": f"2018-08-{1 + i % 28:02d}", "location": loc})
+        maps = []
+        for m, (loc, _) in enumerate(LOCATIONS):
+            owned = [self.log_tokens[i] for i in range(len(self.log_tokens)) if self.log_location[i] == m]
+            if owned:
+                maps.append({"token": self.map_tokens[m], "log_tokens": owned, "category": "semantic_prior",
+                             "filename": f"maps/{self.map_tokens[m]}.png"})
+        return {
+            "category": [{"token": self.category_tokens[c], "name": c,
+                          "description": f"nuScenes category {c} (synthetic)"} for c in CATEGORIES],
+            "attribute": [{"token": self.attribute_tokens[a], "name": a,
+                           "description": f"nuScenes attribute {a} (synthetic)"} for a in ATTRIBUTES],
+            "visibility": [{"token": t, "level": lv, "description": f"visibility of whole object is between {lv[1:].replace('-', ' and ')}%"}
+                           for t, lv in VISIBILITY_LEVELS.items()],
+            "sensor": [{"token": tok, "channel": s[0], "modality": s[1]} for tok, s in zip(self.sensor_tokens, SENSORS)],
+            "log": logs,
+            "map": maps,
+        }
+
+
+def _results(sample_tokens: list[str], det: Detections) -> dict[str, list[dict[str, Any]]]:
+    """The ``results`` entries (sample token -> boxes) of one scene's detections."""
+    rot = _rounded(yaw_to_quaternion(det.yaw), 9)
+    trans = _rounded(det.translation)
+    size = _rounded(np.maximum(det.size, 0.05), 4)
+    vel = _rounded(det.velocity, 4)
+    names = det.detection_name.tolist()
+    scores = np.round(det.score.astype(np.float64), 6).tolist()
+    attrs = det.attribute_name.tolist()
+    bounds = np.searchsorted(det.sample, np.arange(len(sample_tokens) + 1))
+    return {
+        tok: [
+            {"sample_token": tok, "translation": trans[b], "size": size[b], "rotation": rot[b],
+             "velocity": vel[b], "detection_name": names[b], "detection_score": scores[b],
+             "attribute_name": attrs[b]}
+            for b in range(bounds[i], bounds[i + 1])
+        ]
+        for i, tok in enumerate(sample_tokens)
+    }
+
+
+def _body(data: bytes) -> bytes:
+    """The inside of a serialised JSON array or object (without its brackets)."""
+    return data.strip()[1:-1].strip(b"\n")
+
+
+def _join_array(parts: Iterable[bytes]) -> bytes:
+    """Serialised JSON array from the bodies of several indented arrays."""
+    return b"[\n" + b",\n".join(p for p in parts if p) + b"\n]"
+
+
+@dataclasses.dataclass
+class _SceneOutput:
+    """What a worker returns for one scene: serialised table bodies and submission bodies."""
+
+    tables: dict[str, bytes]
+    results: dict[str, bytes]
+    counts: dict[str, int]
+
+
+@functools.lru_cache(maxsize=8)
+def network(seed: int, location_index: int) -> RoadNetwork:
+    """The road network of map ``location_index`` for ``seed`` (cached per process)."""
+    loc, left_hand = LOCATIONS[location_index]
+    return build_network(np.random.default_rng(stream_seed(seed, "map", location_index)), loc, left_hand)
+
+
+def _simulate(job: tuple[SynthConfig, int]) -> _SceneOutput:
+    """Simulate scene ``k``, run every detector preset on it and serialise its records (runs in a
+    worker process; the result depends only on the config and ``k``)."""
+    config, k = job
+    writer = WorldWriter(config)
+    scene = generate_scene(config, k, network(config.seed, writer.location_of_scene(k)))
+    tokens = writer.add_scene(scene)
+    tables, counts = {}, {}
+    for name, cols in writer.tables.items():
+        records = cols.records()
+        counts[name] = len(records)
+        tables[name] = _body(orjson.dumps(records, option=JSON_OPTIONS))
+    results = {
+        name: _body(orjson.dumps(_results(tokens, detect_scene(scene, load_preset(name), config.seed))))
+        for name in config.detector_presets
+    }
+    return _SceneOutput(tables=tables, results=results, counts=counts)
+
+
+def default_workers() -> int:
+    """Worker processes for scene simulation: one per CPU, at most 4."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, progress: bool = True,
+                workers: int = 1) -> dict[str, Any]:
+    """Generate and write the world of ``config`` under ``out``; returns the synth meta.
+
+    Scenes are simulated in ``workers`` processes; the output does not depend on their number.
+    """
+    out = Path(out)
+    version_dir = out / config.version
+    if version_dir.exists() and not overwrite:
+        raise FileExistsError(
+            f"{version_dir} already exists; pass --overwrite to replace it, or choose another --out")
+    writer = WorldWriter(config)
+    presets = {name: load_preset(name) for name in config.detector_presets}
+    split_of_scene = _split_of_scene(config)
+    jobs = [(config, k) for k in range(config.scenes)]
+    workers = max(1, min(workers, config.scenes))
+    fragments: dict[str, list[bytes]] = {name: [] for name in writer.tables}
+    results: dict[tuple[str, str], list[bytes]] = {}
+    counts: dict[str, int] = {}
+    with contextlib.ExitStack() as stack:
+        if workers > 1:
+            pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
+            outputs = pool.map(_simulate, jobs, chunksize=1)
+        else:
+            outputs = map(_simulate, jobs)
+        for k, output in enumerate(tqdm(outputs, total=len(jobs), desc="synth scenes", unit="scene",
+                                        disable=not progress)):
+            for name, body in output.tables.items():
+                fragments[name].append(body)
+                counts[name] = counts.get(name, 0) + output.counts[name]
+            for name, body in output.results.items():
+                results.setdefault((name, split_of_scene[k]), []).append(body)
+    files: dict[str, str] = {}
+
+    def put(rel: str, data: bytes) -> None:
+        atomic_write_bytes(out / rel, data)
+        files[rel] = hashlib.sha256(data).hexdigest()
+
+    for m in sorted({writer.location_of_scene(k) for k in range(config.scenes)}):
+        net = network(config.seed, m)
+        put(f"maps/{writer.map_tokens[m]}.png", _png(drivable_raster(net)))
+        put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
+    splits_present = sorted(set(split_of_scene))
+    for (name, split), bodies in sorted(results.items()):
+        meta_json = orjson.dumps({"use_camera": True, "use_lidar": False, "use_radar": False,
+                                  "use_map": False, "use_external": False,
+                                  "fsbench_detector_preset": name})
+        put(f"detections/{name}_{split}.json",
+            b'{"meta":' + meta_json + b',"results":{' + b",".join(b for b in bodies if b) + b"}}")
+    static = writer.static_tables()
+    counts.update({name: len(recs) for name, recs in static.items()})
+    with atomic_directory(version_dir, overwrite=overwrite) as tmp:
+        for name in sorted(set(static) | set(fragments)):
+            if name in static:
+                data = orjson.dumps(static[name], option=JSON_OPTIONS)
+            else:
+                data = _join_array(fragments[name]) if counts[name] else b"[]"
+            (tmp / f"{name}.json").write_bytes(data)
+            files[f"{config.version}/{name}.json"] = hashlib.sha256(data).hexdigest()
+    meta = {
+        "fsbench_version": fsbench.__version__,
+        "config": config.to_json(),
+        "presets": {n: p.to_json() for n, p in presets.items()},
+        "scenes_per_split": {s: split_of_scene.count(s) for s in splits_present},
+        "table_counts": dict(sorted(counts.items())),
+        "files": dict(sorted(files.items())),
+        "frames": {"tables": "global (nuScenes conventions)", "lanes": "global", "detections": "global"},
+    }
+    atomic_write_bytes(out / "synth_meta.json", orjson.dumps(meta, option=JSON_OPTIONS | orjson.OPT_SORT_KEYS))
+    log.info("wrote %d scenes to %s: %s", config.scenes, out, counts)
+    return meta
+
+
+def _split_of_scene(config: SynthConfig) -> list[str]:
+    """The official split each scene name of the world belongs to."""
+    names = scene_name_pool(config.version)[: config.scenes]
+    candidates = {"v1.0-trainval": ("val", "train"), "v1.0-mini": ("mini_val", "mini_train"),
+                  "v1.0-test": ("test",)}[config.version]
+    splits = official_splits()
+    return [next(s for s in candidates if n in splits[s]) for n in names]
