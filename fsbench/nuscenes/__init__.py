@@ -8,7 +8,12 @@ from fsbench.nuscenes.categories import (
     DetectionClass,
     detection_class,
 )
-from fsbench.nuscenes.splits import known_splits, official_splits, select_split, split_scene_names
+from fsbench.nuscenes.splits import (
+    known_splits,
+    official_splits,
+    select_split,
+    split_scene_names,
+)
 from fsbench.nuscenes.tables import NuScenesTables
 
 __all__ = [

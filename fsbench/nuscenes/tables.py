@@ -165,39 +165,44 @@ class NuScenesTables:
                values: Sequence[str] | None = None) -> IntArray:
         """Row index in ``target`` of every token in column ``field`` of table ``source``.
 
-        Empty strings map to -1 when ``optional``; any other token that matches no record raises
-        DataError naming the source file, the record and the field.
+        ``values`` (one per record of ``source``) replaces the column, e.g. the first token of a
+        list field. Empty strings map to -1 when ``optional``; any other token that matches no
+        record raises DataError naming the source file, the record and the field.
         """
-        col = self.table(source)[field] if values is None else pd.Series(values)
+        col = self.table(source)[field] if values is None else pd.Series(values, dtype=object)
         pos = self.index(target).get_indexer(col)
         bad = pos < 0
         if optional:
             bad &= (col != "").to_numpy()
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            src_token = self.table(source)["token"].iloc[i] if values is None else "?"
             raise DataError(
-                f"{self.path(source)}: record {i} (token {src_token}) field '{field}' = "
-                f"{col.iloc[i]!r} matches no record of {self.path(target).name}"
+                f"{self.path(source)}: record {i} (token {self.table(source)['token'].iloc[i]}) "
+                f"field '{field}' = {col.iloc[i]!r} matches no record of {self.path(target).name}"
             )
         return pos.astype(np.int64)
 
+    def check_list_references(self, source: str, field: str, target: str,
+                              lists: Sequence[Sequence[str]] | None = None) -> None:
+        """Check every token of the list field ``field`` of ``source`` against ``target``."""
+        lists = self.table(source)[field].tolist() if lists is None else lists
+        flat = [t for tokens in lists for t in tokens]
+        owner = np.repeat(np.arange(len(lists)), [len(t) for t in lists])
+        pos = self.index(target).get_indexer(pd.Series(flat, dtype=object))
+        if (pos < 0).any():
+            j = int(np.flatnonzero(pos < 0)[0])
+            i = int(owner[j])
+            raise DataError(
+                f"{self.path(source)}: record {i} (token {self.table(source)['token'].iloc[i]}) "
+                f"field '{field}' holds {flat[j]!r}, which matches no record of "
+                f"{self.path(target).name}"
+            )
+
     def check_references(self, name: str) -> None:
-        """Check every token reference of table ``name`` (used by tests and ``--check``)."""
+        """Check every token reference of table ``name`` (``fsbench check``)."""
         for ref in SCHEMAS[name].references:
             if ref.many:
-                lists = self.table(name)[ref.field]
-                flat = [t for tokens in lists for t in tokens]
-                owner = np.repeat(np.arange(len(lists)), [len(t) for t in lists])
-                pos = self.index(ref.table).get_indexer(pd.Series(flat, dtype=object))
-                if (pos < 0).any():
-                    j = int(np.flatnonzero(pos < 0)[0])
-                    i = int(owner[j])
-                    raise DataError(
-                        f"{self.path(name)}: record {i} (token {self.table(name)['token'].iloc[i]}) "
-                        f"field '{ref.field}' holds {flat[j]!r}, which matches no record of "
-                        f"{self.path(ref.table).name}"
-                    )
+                self.check_list_references(name, ref.field, ref.table)
             else:
                 self.lookup(name, ref.field, ref.table, optional=ref.optional)
 
@@ -242,12 +247,11 @@ class NuScenesTables:
         attr_lists = ann["attribute_tokens"].tolist()
         first = [t[0] if t else "" for t in attr_lists]
         out["num_attributes"] = np.fromiter((len(t) for t in attr_lists), np.int64, len(attr_lists))
+        self.check_list_references("sample_annotation", "attribute_tokens", "attribute", attr_lists)
         attr_pos = self.lookup("sample_annotation", "attribute_tokens", "attribute", optional=True,
                                values=first)
         attr_names = np.append(self.table("attribute")["name"].to_numpy(dtype=object), "")
         out["attribute_name"] = attr_names[attr_pos]  # -1 picks the trailing ''
-        if len(out):
-            self.check_references_subset("sample_annotation", "attribute_tokens", attr_lists)
         vis_pos = self.lookup("sample_annotation", "visibility_token", "visibility", optional=True)
         levels = np.append(self.table("visibility")["level"].to_numpy(dtype=object), "")
         out["visibility_level"] = levels[vis_pos]
@@ -256,21 +260,6 @@ class NuScenesTables:
         out["timestamp"] = sample["timestamp"].to_numpy()[smp_pos]
         out["scene_token"] = sample["scene_token"].to_numpy()[smp_pos]
         return out
-
-    def check_references_subset(self, name: str, field: str, lists: list[list[str]]) -> None:
-        """Check tokens beyond the first of a list field (rare: most records hold 0 or 1)."""
-        extra = [(i, t) for i, tokens in enumerate(lists) if len(tokens) > 1 for t in tokens[1:]]
-        if not extra:
-            return
-        rows, tokens = zip(*extra)
-        pos = self.index("attribute").get_indexer(pd.Series(tokens, dtype=object))
-        if (pos < 0).any():
-            j = int(np.flatnonzero(pos < 0)[0])
-            i = rows[j]
-            raise DataError(
-                f"{self.path(name)}: record {i} (token {self.table(name)['token'].iloc[i]}) field "
-                f"'{field}' holds {tokens[j]!r}, which matches no record of attribute.json"
-            )
 
     def keyframes(self, channel: str = "LIDAR_TOP") -> pd.DataFrame:
         """One row per sample: the key-frame sample_data of ``channel`` with its ego pose and

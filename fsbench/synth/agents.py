@@ -117,7 +117,7 @@ class Agents:
         return len(self.category)
 
 
-def _pick(rng: np.random.Generator, mix: tuple[tuple[str, float], ...], n: int) -> np.ndarray:
+def pick(rng: np.random.Generator, mix: tuple[tuple[str, float], ...], n: int) -> np.ndarray:
     names = np.array([m[0] for m in mix], dtype=object)
     p = np.array([m[1] for m in mix])
     return names[rng.choice(len(mix), size=n, p=p / p.sum())]
@@ -166,7 +166,7 @@ def spawn_traffic(network: RoadNetwork, rng: np.random.Generator, region: np.nda
             keep &= np.abs(pos - ego_frac * length) > 18.0
         for f in frac[keep]:
             spawn.append((lane.id, float(f)))
-    cats += list(_pick(rng, TRAFFIC_MIX, len(spawn) - 1))
+    cats += list(pick(rng, TRAFFIC_MIX, len(spawn) - 1))
     category = np.array(cats, dtype=object)
     size = sample_sizes(rng, category)
     size[0] = (1.73, 4.08, 1.56)  # the ego: a Renault Zoe, as in nuScenes
@@ -193,7 +193,7 @@ def spawn_traffic(network: RoadNetwork, rng: np.random.Generator, region: np.nda
                        trailer_length=trailer)
 
 
-def _stack_paths(paths: list[Path]) -> tuple[np.ndarray, ...]:
+def stack_paths(paths: list[Path]) -> tuple[np.ndarray, ...]:
     n = max(len(p.xy) for p in paths)
     a = len(paths)
     xy = np.empty((a, n, 2))
@@ -213,7 +213,7 @@ def _stack_paths(paths: list[Path]) -> tuple[np.ndarray, ...]:
     return xy, heading, cap, stop_s, stop_node, stop_axis
 
 
-def _along(xy: np.ndarray, heading: np.ndarray, s: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
+def along_paths(xy: np.ndarray, heading: np.ndarray, s: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
     """Positions (A, ..., 2) and headings at arc lengths ``s`` (A, ...) on stacked paths."""
     n = xy.shape[1]
     f = np.clip(s / ds, 0.0, n - 1.000001)
@@ -262,7 +262,7 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
     """
     grid = times.grid
     dt = times.dt
-    xy, heading, cap, stop_s, stop_node, stop_axis = _stack_paths(traffic.paths)
+    xy, heading, cap, stop_s, stop_node, stop_axis = stack_paths(traffic.paths)
     ds = traffic.paths[0].ds
     # speed cap looked ahead ~25 m so that vehicles slow down before a curve, not in it
     look = int(25.0 / ds)
@@ -287,7 +287,7 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
     rows = np.arange(v_count)[:, None]
     n_ped = obstacles_xy.shape[0]
     for g, t in enumerate(grid):
-        pos, hdg = _along(xy, heading, s, ds)
+        pos, hdg = along_paths(xy, heading, s, ds)
         cos_h, sin_h = np.cos(hdg), np.sin(hdg)
         if g % REFRESH_STEPS == 0:
             # every REFRESH_STEPS steps: the few vehicles and pedestrians that could be in the
@@ -448,7 +448,7 @@ def static_objects(network: RoadNetwork, rng: np.random.Generator, region: np.nd
             a, b = sorted(rng.uniform(0.0, length, 2))
             x = a
             while x < b:
-                cat = str(_pick(rng, PARKED_MIX, 1)[0])
+                cat = str(pick(rng, PARKED_MIX, 1)[0])
                 size = size_of(cat)
                 x += size[1] * 0.5
                 if x > b:
@@ -533,7 +533,7 @@ def static_objects(network: RoadNetwork, rng: np.random.Generator, region: np.nd
         pts, _, _, _ = _sidewalk_point(network, rng, region, radius_m, n_groups)
         for p in pts:
             for _ in range(int(rng.integers(1, 4))):
-                cat = str(_pick(rng, PEDESTRIAN_MIX[:2], 1)[0])
+                cat = str(pick(rng, PEDESTRIAN_MIX[:2], 1)[0])
                 attr = "pedestrian.sitting_lying_down" if rng.random() < 0.08 else "pedestrian.standing"
                 objs.add(cat, p + rng.normal(0, 0.7, 2), rng.uniform(-np.pi, np.pi), size_of(cat), attr)
     if rng.random() < 0.05:

@@ -20,6 +20,13 @@ LOCATIONS: Final[tuple[tuple[str, bool], ...]] = (
 
 DEFAULT_PRESETS: Final[tuple[str, ...]] = ("weak", "strong")
 
+SCENE_NAME_SPLITS: Final[dict[str, tuple[str, ...]]] = {
+    "v1.0-trainval": ("val", "train"),
+    "v1.0-mini": ("mini_val", "mini_train"),
+    "v1.0-test": ("test",),
+}
+"""Official splits whose scene names a synthetic world of each version takes, in that order."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SynthConfig:
@@ -61,9 +68,14 @@ def scene_name_pool(version: str) -> tuple[str, ...]:
     """Official scene names a synthetic world of ``version`` uses, in the order it uses them:
     the evaluation split first (val, mini_val, test), then the training split."""
     splits = official_splits()
-    order = {"v1.0-trainval": ("val", "train"), "v1.0-mini": ("mini_val", "mini_train"),
-             "v1.0-test": ("test",)}[version]
-    return tuple(name for split in order for name in splits[split])
+    return tuple(name for split in SCENE_NAME_SPLITS[version] for name in splits[split])
+
+
+def split_of_scenes(version: str, n_scenes: int) -> list[str]:
+    """The official split of each of the first ``n_scenes`` scene names of ``version``."""
+    splits = official_splits()
+    names = scene_name_pool(version)[:n_scenes]
+    return [next(s for s in SCENE_NAME_SPLITS[version] if n in splits[s]) for n in names]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +135,7 @@ class DetectorPreset:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "DetectorPreset":
+    def from_json(cls, data: dict[str, Any]) -> DetectorPreset:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:

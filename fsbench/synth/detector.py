@@ -18,7 +18,11 @@ from typing import Final, Mapping
 
 import numpy as np
 
-from fsbench.nuscenes.categories import CATEGORY_TO_DETECTION_CLASS, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from fsbench.nuscenes.categories import (
+    CATEGORY_TO_DETECTION_CLASS,
+    CLASS_ATTRIBUTES,
+    DETECTION_CLASSES,
+)
 from fsbench.synth.agents import SIZE_PRIORS
 from fsbench.synth.config import DetectorPreset
 from fsbench.synth.tokens import stream_seed

@@ -16,13 +16,13 @@ from fsbench.synth.agents import (
     PEDESTRIAN_MIX,
     WALKING_SPEED_MPS,
     SceneTimes,
-    _along,
-    _pick,
-    _stack_paths,
+    along_paths,
     pedestrian_paths,
+    pick,
     sample_sizes,
     simulate_traffic,
     spawn_traffic,
+    stack_paths,
     static_objects,
 )
 from fsbench.synth.config import SynthConfig
@@ -127,7 +127,7 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     statics = static_objects(network, rng, region, radius, static_density)
 
     # ---------------------------------------------------------------- states at the samples
-    xy_paths, heading_paths, *_ = _stack_paths(traffic.paths)
+    xy_paths, heading_paths, *_ = stack_paths(traffic.paths)
     ds = traffic.paths[0].ds
     s_q = _interp_grid(grid, s_grid[:, :, None], sample_t)[..., 0]  # (V, S)
     v_q = _interp_grid(grid, v_grid[:, :, None], sample_t)[..., 0]
@@ -135,7 +135,7 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     has_trailer = traffic.trailer_length > 0
     truck_len = np.where(has_trailer, length - traffic.trailer_length - 0.5, length)
     s_front = s_q + (0.5 * (length - truck_len))[:, None]
-    veh_xy, veh_yaw = _along(xy_paths, heading_paths, s_front, ds)
+    veh_xy, veh_yaw = along_paths(xy_paths, heading_paths, s_front, ds)
     veh_size = traffic.size.copy()
     veh_size[:, 1] = truck_len
     cats = [traffic.category]
@@ -150,7 +150,7 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     if has_trailer.any():
         rows = np.flatnonzero(has_trailer)
         s_tr = s_q[rows] - (0.5 * (length[rows] - traffic.trailer_length[rows]))[:, None]
-        tr_xy, tr_yaw = _along(xy_paths[rows], heading_paths[rows], s_tr, ds)
+        tr_xy, tr_yaw = along_paths(xy_paths[rows], heading_paths[rows], s_tr, ds)
         tr_size = sample_sizes(rng, np.array(["vehicle.trailer"] * len(rows), dtype=object))
         tr_size[:, 1] = traffic.trailer_length[rows]
         cats.append(np.array(["vehicle.trailer"] * len(rows), dtype=object))
@@ -160,7 +160,7 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
         speeds.append(v_q[rows])
         attrs.append(moving_attr[rows])
     if n_walkers:
-        ped_cat = _pick(rng, PEDESTRIAN_MIX, n_walkers)
+        ped_cat = pick(rng, PEDESTRIAN_MIX, n_walkers)
         p_xy = _interp_grid(grid, ped_xy, sample_t)
         nearest = np.clip(np.round((sample_t - grid[0]) / SIM_DT_S).astype(np.int64), 0, len(grid) - 1)
         p_v = ped_speed[:, nearest]
@@ -194,7 +194,7 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     attribute = np.concatenate(attrs)
 
     ego_xy, ego_yaw = xy[0], yaw[0]  # (S, 2), (S,)
-    ego_grid_xy, ego_grid_yaw = _along(xy_paths[:1], heading_paths[:1], s_grid[:1], ds)
+    ego_grid_xy, ego_grid_yaw = along_paths(xy_paths[:1], heading_paths[:1], s_grid[:1], ds)
 
     # ---------------------------------------------------------------- annotations per sample
     lidar_xy = ego_xy + np.stack([np.cos(ego_yaw), np.sin(ego_yaw)], 1) * LIDAR_OFFSET_M[0]

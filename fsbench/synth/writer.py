@@ -16,12 +16,13 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
+import logging
 import multiprocessing as mp
 import os
-import logging
+import shutil
 import struct
+import tempfile
 import zlib
-from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Final
@@ -34,8 +35,13 @@ import fsbench
 from fsbench.geometry import yaw_to_quaternion
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.nuscenes.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
-from fsbench.nuscenes.splits import official_splits
-from fsbench.synth.config import LOCATIONS, SynthConfig, load_preset, scene_name_pool
+from fsbench.synth.config import (
+    LOCATIONS,
+    SynthConfig,
+    load_preset,
+    scene_name_pool,
+    split_of_scenes,
+)
 from fsbench.synth.detector import Detections, detect_scene
 from fsbench.synth.roads import LANE_WIDTH_M, RoadNetwork, build_network
 from fsbench.synth.tokens import make_tokens, stream_seed
@@ -282,7 +288,7 @@ class WorldWriter:
                          "vehicle": self._logfile(i * SCENES_PER_LOG)[:4],
                          "date_captured": f"2018-08-{1 + i % 28:02d}", "location": loc})
         maps = []
-        for m, (loc, _) in enumerate(LOCATIONS):
+        for m in range(len(LOCATIONS)):
             owned = [self.log_tokens[i] for i in range(len(self.log_tokens)) if self.log_location[i] == m]
             if owned:
                 maps.append({"token": self.map_tokens[m], "log_tokens": owned, "category": "semantic_prior",
@@ -326,9 +332,39 @@ def _body(data: bytes) -> bytes:
     return data.strip()[1:-1].strip(b"\n")
 
 
-def _join_array(parts: Iterable[bytes]) -> bytes:
-    """Serialised JSON array from the bodies of several indented arrays."""
-    return b"[\n" + b",\n".join(p for p in parts if p) + b"\n]"
+class _JsonStream:
+    """A JSON file written piece by piece: ``head``, the non-empty bodies joined by ``sep``,
+    ``tail``; hashed (sha256) as it is written. A context manager that closes the file."""
+
+    def __init__(self, path: Path, head: bytes, sep: bytes, tail: bytes) -> None:
+        self._fh = open(path, "wb")  # noqa: SIM115 - closed by close() / __exit__
+        self._sha = hashlib.sha256()
+        self._sep, self._tail, self._empty = sep, tail, True
+        self._write(head)
+
+    def _write(self, data: bytes) -> None:
+        self._fh.write(data)
+        self._sha.update(data)
+
+    def add(self, body: bytes) -> None:
+        if body:
+            if not self._empty:
+                self._write(self._sep)
+            self._write(body)
+            self._empty = False
+
+    def close(self) -> str:
+        """Finish the file; returns its sha256."""
+        if not self._fh.closed:
+            self._write(self._tail)
+            self._fh.close()
+        return self._sha.hexdigest()
+
+    def __enter__(self) -> _JsonStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._fh.close()
 
 
 @dataclasses.dataclass
@@ -384,25 +420,11 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
             f"{version_dir} already exists; pass --overwrite to replace it, or choose another --out")
     writer = WorldWriter(config)
     presets = {name: load_preset(name) for name in config.detector_presets}
-    split_of_scene = _split_of_scene(config)
+    split_of_scene = split_of_scenes(config.version, config.scenes)
+    splits_present = sorted(set(split_of_scene))
     jobs = [(config, k) for k in range(config.scenes)]
     workers = max(1, min(workers, config.scenes))
-    fragments: dict[str, list[bytes]] = {name: [] for name in writer.tables}
-    results: dict[tuple[str, str], list[bytes]] = {}
     counts: dict[str, int] = {}
-    with contextlib.ExitStack() as stack:
-        if workers > 1:
-            pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
-            outputs = pool.map(_simulate, jobs, chunksize=1)
-        else:
-            outputs = map(_simulate, jobs)
-        for k, output in enumerate(tqdm(outputs, total=len(jobs), desc="synth scenes", unit="scene",
-                                        disable=not progress)):
-            for name, body in output.tables.items():
-                fragments[name].append(body)
-                counts[name] = counts.get(name, 0) + output.counts[name]
-            for name, body in output.results.items():
-                results.setdefault((name, split_of_scene[k]), []).append(body)
     files: dict[str, str] = {}
 
     def put(rel: str, data: bytes) -> None:
@@ -413,23 +435,45 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
         net = network(config.seed, m)
         put(f"maps/{writer.map_tokens[m]}.png", _png(drivable_raster(net)))
         put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
-    splits_present = sorted(set(split_of_scene))
-    for (name, split), bodies in sorted(results.items()):
-        meta_json = orjson.dumps({"use_camera": True, "use_lidar": False, "use_radar": False,
-                                  "use_map": False, "use_external": False,
-                                  "fsbench_detector_preset": name})
-        put(f"detections/{name}_{split}.json",
-            b'{"meta":' + meta_json + b',"results":{' + b",".join(b for b in bodies if b) + b"}}")
-    static = writer.static_tables()
-    counts.update({name: len(recs) for name, recs in static.items()})
-    with atomic_directory(version_dir, overwrite=overwrite) as tmp:
-        for name in sorted(set(static) | set(fragments)):
-            if name in static:
-                data = orjson.dumps(static[name], option=JSON_OPTIONS)
+    (out / "detections").mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".detections.", suffix=".tmp", dir=out / "detections"))
+    try:
+        with atomic_directory(version_dir, overwrite=overwrite) as tmp, contextlib.ExitStack() as stack:
+            # scene tables and submissions are streamed to disk as the workers deliver scenes
+            tables = {name: stack.enter_context(_JsonStream(tmp / f"{name}.json", b"[\n", b",\n", b"\n]"))
+                      for name in writer.tables}
+            subs = {}
+            for name in config.detector_presets:
+                head = b'{"meta":' + orjson.dumps(
+                    {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
+                     "use_external": False, "fsbench_detector_preset": name}) + b',"results":{'
+                for split in splits_present:
+                    subs[name, split] = stack.enter_context(
+                        _JsonStream(staging / f"{name}_{split}.json", head, b",", b"}}"))
+            if workers > 1:
+                pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
+                outputs = pool.map(_simulate, jobs, chunksize=1)
             else:
-                data = _join_array(fragments[name]) if counts[name] else b"[]"
-            (tmp / f"{name}.json").write_bytes(data)
-            files[f"{config.version}/{name}.json"] = hashlib.sha256(data).hexdigest()
+                outputs = map(_simulate, jobs)
+            for k, output in enumerate(tqdm(outputs, total=len(jobs), desc="synth scenes", unit="scene",
+                                            disable=not progress)):
+                for name, body in output.tables.items():
+                    tables[name].add(body)
+                    counts[name] = counts.get(name, 0) + output.counts[name]
+                for name, body in output.results.items():
+                    subs[name, split_of_scene[k]].add(body)
+            for name, records in writer.static_tables().items():
+                data = orjson.dumps(records, option=JSON_OPTIONS)
+                (tmp / f"{name}.json").write_bytes(data)
+                files[f"{config.version}/{name}.json"] = hashlib.sha256(data).hexdigest()
+                counts[name] = len(records)
+            for name, stream in tables.items():
+                files[f"{config.version}/{name}.json"] = stream.close()
+            for (name, split), stream in subs.items():
+                files[f"detections/{name}_{split}.json"] = stream.close()
+                os.replace(staging / f"{name}_{split}.json", out / "detections" / f"{name}_{split}.json")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     meta = {
         "fsbench_version": fsbench.__version__,
         "config": config.to_json(),
@@ -442,12 +486,3 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
     atomic_write_bytes(out / "synth_meta.json", orjson.dumps(meta, option=JSON_OPTIONS | orjson.OPT_SORT_KEYS))
     log.info("wrote %d scenes to %s: %s", config.scenes, out, counts)
     return meta
-
-
-def _split_of_scene(config: SynthConfig) -> list[str]:
-    """The official split each scene name of the world belongs to."""
-    names = scene_name_pool(config.version)[: config.scenes]
-    candidates = {"v1.0-trainval": ("val", "train"), "v1.0-mini": ("mini_val", "mini_train"),
-                  "v1.0-test": ("test",)}[config.version]
-    splits = official_splits()
-    return [next(s for s in candidates if n in splits[s]) for n in names]

@@ -10,7 +10,12 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.errors import DataError
-from fsbench.nuscenes.splits import known_splits, official_splits, select_split, split_scene_names
+from fsbench.nuscenes.splits import (
+    known_splits,
+    official_splits,
+    select_split,
+    split_scene_names,
+)
 from fsbench.nuscenes.tables import NuScenesTables
 from tests.helpers.tiny_world import write_tiny_dataroot
 

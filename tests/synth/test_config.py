@@ -9,7 +9,13 @@ from importlib import resources
 import pytest
 
 from fsbench.errors import ConfigError
-from fsbench.synth.config import DetectorPreset, SynthConfig, load_preset, preset_names, scene_name_pool
+from fsbench.synth.config import (
+    DetectorPreset,
+    SynthConfig,
+    load_preset,
+    preset_names,
+    scene_name_pool,
+)
 
 
 def test_defaults() -> None:
