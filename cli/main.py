@@ -109,5 +109,61 @@ def check(dataroot: Path, version: str, split: str | None) -> None:
     click.echo(f"{tables.table_root}: all tables read and all references resolved")
 
 
+DEFAULT_WORK = Path("fsbench-work")
+
+
+@main.command("build-gt", epilog="""\b
+Example:
+  fsbench build-gt --dataroot data/synth --split val --work fsbench-work
+  fsbench build-gt --dataroot /data/nuscenes --version v1.0-mini --split mini_val
+""")
+@click.option("--dataroot", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--version", default="v1.0-trainval", show_default=True)
+@click.option("--split", default="val", show_default=True,
+              help="Official or custom split, or 'all' for every scene of the version.")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory; writes WORK/gt/.")
+@click.option("--future-steps", type=int, default=12, show_default=True, help="Future steps at 2 Hz.")
+@click.option("--past-steps", type=int, default=4, show_default=True, help="Past steps at 2 Hz.")
+@reports_errors
+def build_gt_command(dataroot: Path, version: str, split: str, work: Path, future_steps: int,
+                     past_steps: int) -> None:
+    """Build forecasting ground truth (futures, pasts, masks, filters) from track identities."""
+    from fsbench.gt.build import build_gt
+    from fsbench.gt.config import GtConfig
+
+    config = GtConfig(future_steps=future_steps, past_steps=past_steps)
+    gt = build_gt(dataroot, version, split, work, config)
+    counts = gt.meta["counts"]
+    click.echo(f"wrote {work}/gt: {counts['boxes']} boxes of {counts['samples']} samples "
+               f"({gt.meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
+               f"{config.future_horizon_s:g} s future")
+
+
+@main.command(epilog="""\b
+Example:
+  fsbench anchors --work fsbench-work --modes 6 --seed 0
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ from build-gt; writes WORK/anchors/.")
+@click.option("--modes", type=int, default=6, show_default=True, help="Anchors per class group.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--full-future/--any-future", default=True, show_default=True,
+              help="Cluster only trajectories with a full future (default), or every trajectory "
+                   "with at least one future step, padded with its last position.")
+@reports_errors
+def anchors(work: Path, modes: int, seed: int, full_future: bool) -> None:
+    """k-means forecast anchors per class group (agent-centric), seeded and reproducible."""
+    from fsbench.anchors.build import run_anchors
+    from fsbench.anchors.config import AnchorConfig
+
+    result = run_anchors(work, AnchorConfig(modes=modes, seed=seed, full_future_only=full_future))
+    for group, meta in result.meta["groups"].items():
+        note = " (fallback: fewer trajectories than modes)" if meta["fallback"] else ""
+        click.echo(f"{group}: {meta['trajectories']} trajectories, mean squared error "
+                   f"{meta['mean_squared_error_m2']:.3f} m^2{note}")
+    click.echo(f"wrote {work}/anchors")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

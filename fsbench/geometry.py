@@ -81,6 +81,8 @@ def box_corners_2d(center: FloatArray, length: FloatArray, width: FloatArray,
 
 __all__ = [
     "box_corners_2d",
+    "points_in_boxes",
+    "to_frame",
     "quaternion_multiply",
     "quaternion_to_matrix",
     "quaternion_to_yaw",
@@ -88,3 +90,32 @@ __all__ = [
     "wrap_angle",
     "yaw_to_quaternion",
 ]
+
+
+def points_in_boxes(points: FloatArray, center: FloatArray, size: FloatArray,
+                    rotation: FloatArray) -> np.ndarray:
+    """Whether each 3-D point (N, 3) lies in its box (centre (N, 3), size (N, 3) as (w, l, h),
+    quaternion (N, 4)), bounds included: the rule of the devkit's ``points_in_box`` (projections on
+    the three box edges from one corner, compared with the squared edge lengths)."""
+    rot = quaternion_to_matrix(rotation)  # (N, 3, 3)
+    wid, length, hgt = size[:, 0], size[:, 1], size[:, 2]
+    # corners 0 (+l,+w,+h), 4 (-l,+w,+h), 1 (+l,-w,+h) and 3 (+l,+w,-h), halves of the box extent
+    local = np.stack(
+        [np.stack([length, wid, hgt], -1), np.stack([-length, wid, hgt], -1),
+         np.stack([length, -wid, hgt], -1), np.stack([length, wid, -hgt], -1)], axis=1) * 0.5
+    corners = np.einsum("nij,nkj->nki", rot, local) + center[:, None, :]
+    p1 = corners[:, 0]
+    edges = corners[:, 1:] - p1[:, None, :]  # (N, 3, 3): i, j, k
+    v = points - p1
+    proj = np.einsum("nkj,nj->nk", edges, v)
+    length2 = np.einsum("nkj,nkj->nk", edges, edges)
+    return np.all((proj >= 0) & (proj <= length2), axis=1)
+
+
+def to_frame(points: FloatArray, frame_translation: FloatArray, frame_rotation: FloatArray) -> FloatArray:
+    """Points (N, ..., 3) expressed in frames whose poses are translations (N, 3) and quaternions
+    (N, 4) (frame -> parent), i.e. ``R^T (p - t)``; one frame per leading index."""
+    rot = quaternion_to_matrix(frame_rotation)  # (N, 3, 3)
+    shape = (len(points),) + (1,) * (points.ndim - 2) + (3,)
+    rel = points - frame_translation.reshape(shape)
+    return np.einsum("nji,n...j->n...i", rot, rel)

@@ -9,54 +9,52 @@ at nothing.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import orjson
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import CATEGORY_TO_DETECTION_CLASS
-from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, VECTOR_COMPONENTS, TableSchema
+from fsbench.nuscenes.jsonio import (
+    EVERYTHING,
+    Selection,
+    TableReader,
+    records_to_columns,
+)
+from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, TableSchema
 from fsbench.typing import IntArray
 
 log = logging.getLogger(__name__)
 
 
-def _record_label(records: list[Any], i: int) -> str:
-    rec = records[i]
-    token = rec.get("token") if isinstance(rec, dict) else None
-    return f"record {i}" + (f" (token {token})" if isinstance(token, str) else "")
+INTEGER_FIELDS: Final[tuple[str, ...]] = (
+    "timestamp", "nbr_annotations", "nbr_samples", "num_lidar_pts", "num_radar_pts")
 
 
-def _missing_field(path: Path, records: list[Any], field: str) -> DataError:
-    for i, rec in enumerate(records):
-        if not isinstance(rec, dict):
-            return DataError(f"{path}: {_record_label(records, i)} is a {type(rec).__name__}, not an object")
-        if field not in rec:
-            return DataError(f"{path}: {_record_label(records, i)} has no field '{field}'")
-    return DataError(f"{path}: cannot read field '{field}'")  # pragma: no cover - defensive
-
-
-def _bad_vector(path: Path, records: list[Any], field: str, size: int) -> DataError:
-    for i, rec in enumerate(records):
-        value = rec[field]
-        ok = isinstance(value, list) and len(value) == size
-        ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-        if not ok:
-            return DataError(
-                f"{path}: {_record_label(records, i)} field '{field}' must be a list of {size} "
-                f"numbers, found {value!r}"
-            )
-    return DataError(f"{path}: cannot read field '{field}'")  # pragma: no cover - defensive
+def to_frame(path: Path, schema: TableSchema, columns: dict[str, Any],
+             fields: tuple[str, ...] | None = None) -> pd.DataFrame:
+    """DataFrame of parsed columns, in schema order, integer fields as int64."""
+    names = [c for c in schema.columns() if c in columns]
+    df = pd.DataFrame(columns, columns=names)
+    for field in INTEGER_FIELDS:
+        if field in df.columns:
+            try:
+                df[field] = df[field].astype(np.int64)
+            except (TypeError, ValueError):
+                raise DataError(f"{path}: field '{field}' must be an integer in every record") from None
+    return df
 
 
 def parse_table(path: Path, schema: TableSchema, data: bytes) -> pd.DataFrame:
-    """Parse the bytes of one nuScenes JSON table into a columnar DataFrame.
+    """Parse the bytes of one nuScenes JSON table into a columnar DataFrame (all fields).
 
     Raises DataError for invalid or truncated JSON, a record without a field of ``schema``, or a
     vector field of the wrong length.
@@ -65,36 +63,7 @@ def parse_table(path: Path, schema: TableSchema, data: bytes) -> pd.DataFrame:
         records = orjson.loads(data)
     except orjson.JSONDecodeError as exc:
         raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
-    if not isinstance(records, list):
-        raise DataError(f"{path}: expected a JSON array of records, found a {type(records).__name__}")
-    columns: dict[str, Any] = {}
-    for field in schema.scalars + schema.lists:
-        try:
-            columns[field] = [r[field] for r in records]
-        except (KeyError, TypeError):
-            raise _missing_field(path, records, field) from None
-    for field in schema.vectors:
-        comps = VECTOR_COMPONENTS[field]
-        try:
-            arr = np.asarray([r[field] for r in records], dtype=np.float64)
-        except (KeyError, TypeError):
-            raise _missing_field(path, records, field) from None
-        except ValueError:
-            raise _bad_vector(path, records, field, len(comps)) from None
-        if len(records) == 0:
-            arr = arr.reshape(0, len(comps))
-        if arr.ndim != 2 or arr.shape[1] != len(comps):
-            raise _bad_vector(path, records, field, len(comps))
-        for j, comp in enumerate(comps):
-            columns[f"{field}_{comp}"] = arr[:, j]
-    df = pd.DataFrame(columns, columns=list(schema.columns()))
-    for field in ("timestamp", "nbr_annotations", "nbr_samples", "num_lidar_pts", "num_radar_pts"):
-        if field in df.columns:
-            try:
-                df[field] = df[field].astype(np.int64)
-            except (TypeError, ValueError):
-                raise DataError(f"{path}: field '{field}' must be an integer in every record") from None
-    return df
+    return to_frame(path, schema, records_to_columns(path, records, schema, EVERYTHING))
 
 
 def available_versions(dataroot: Path) -> list[str]:
@@ -111,8 +80,9 @@ class NuScenesTables:
     >>> tables.annotations().head()                                     # doctest: +SKIP
     """
 
-    def __init__(self, dataroot: Path, version: str) -> None:
+    def __init__(self, dataroot: Path, version: str, reader: TableReader | None = None) -> None:
         self.dataroot = Path(dataroot)
+        self.reader = reader if reader is not None else TableReader()
         self.version = version
         if not self.dataroot.is_dir():
             raise DataError(f"dataroot {self.dataroot} does not exist or is not a directory")
@@ -124,9 +94,11 @@ class NuScenesTables:
                 f"version folder {self.table_root} does not exist ({hint}); "
                 f"pass --version with one of the folders present"
             )
-        self._tables: dict[str, pd.DataFrame] = {}
-        self._checksums: dict[str, str] = {}
-        self._indexes: dict[str, pd.Index] = {}
+        self._tables: dict[Any, pd.DataFrame] = {}
+        self._checksums: dict[str, Future[str]] = {}
+        self._indexes: dict[str, pa.Array] = {}
+        self._pending: dict[Any, Future[tuple[dict[str, Any], Future[str]]]] = {}
+        self._prefetcher = ThreadPoolExecutor(1, thread_name_prefix="fsbench-prefetch")
 
     # ------------------------------------------------------------------ raw tables
     def path(self, name: str) -> Path:
@@ -134,31 +106,49 @@ class NuScenesTables:
 
     def table(self, name: str) -> pd.DataFrame:
         """The columnar table ``name`` (one of :data:`~fsbench.nuscenes.schema.TABLE_NAMES`)."""
+        return self.subset(name, EVERYTHING)
+
+    def subset(self, name: str, selection: Selection) -> pd.DataFrame:
+        """The records and fields of table ``name`` that ``selection`` keeps (cached)."""
         if name not in SCHEMAS:
             raise KeyError(f"unknown nuScenes table {name!r}; known: {', '.join(TABLE_NAMES)}")
-        if name not in self._tables:
+        key = name if selection.is_everything else (name, selection)
+        if key not in self._tables and key in self._pending:
+            path = self.path(name)
+            columns, digest = self._pending.pop(key).result()
+            self._checksums.setdefault(name, digest)
+            self._tables[key] = to_frame(path, SCHEMAS[name], columns)
+        if key not in self._tables:
+            if name in self._tables:  # the whole table is already there
+                self._tables[key] = _select(self._tables[name], selection)
+                return self._tables[key]
             path = self.path(name)
             if not path.is_file():
                 raise DataError(f"{path}: table '{name}' is missing from {self.table_root}")
-            data = path.read_bytes()
-            self._checksums[name] = hashlib.sha256(data).hexdigest()
-            self._tables[name] = parse_table(path, SCHEMAS[name], data)
-            log.debug("read %s: %d records", path, len(self._tables[name]))
-        return self._tables[name]
+            columns, digest = self.reader.read(path, SCHEMAS[name], selection)
+            self._checksums.setdefault(name, digest)
+            self._tables[key] = to_frame(path, SCHEMAS[name], columns)
+            log.debug("read %s: %d records kept", path, len(self._tables[key]))
+        return self._tables[key]
+
+    def prefetch(self, name: str, selection: Selection = EVERYTHING) -> None:
+        """Start reading table ``name`` in a background thread (pyarrow parses without holding
+        the GIL), so that it overlaps with other reading; :meth:`subset` picks it up."""
+        path = self.path(name)
+        key = name if selection.is_everything else (name, selection)
+        if key in self._tables or key in self._pending or not path.is_file():
+            return
+        self._pending[key] = self._prefetcher.submit(self.reader.read, path, SCHEMAS[name], selection)
 
     @property
     def checksums(self) -> dict[str, str]:
         """sha256 of every table read so far, by table name."""
-        return dict(sorted(self._checksums.items()))
+        return {name: digest.result() for name, digest in sorted(self._checksums.items())}
 
-    def index(self, name: str) -> pd.Index:
-        """Token index of table ``name``; raises DataError on duplicate tokens."""
+    def index(self, name: str) -> pa.Array:
+        """Tokens of table ``name`` as an Arrow array; raises DataError on duplicate tokens."""
         if name not in self._indexes:
-            idx = pd.Index(self.table(name)["token"])
-            if not idx.is_unique:
-                dup = idx[idx.duplicated()][0]
-                raise DataError(f"{self.path(name)}: token {dup} appears in more than one record")
-            self._indexes[name] = idx
+            self._indexes[name] = unique_tokens(self.path(name), self.table(name)["token"])
         return self._indexes[name]
 
     def lookup(self, source: str, field: str, target: str, *, optional: bool = False,
@@ -169,16 +159,29 @@ class NuScenesTables:
         list field. Empty strings map to -1 when ``optional``; any other token that matches no
         record raises DataError naming the source file, the record and the field.
         """
-        col = self.table(source)[field] if values is None else pd.Series(values, dtype=object)
-        pos = self.index(target).get_indexer(col)
+        return self.resolve(source, self.table(source), field, target, optional=optional, values=values)
+
+    def resolve(self, source: str, frame: pd.DataFrame, field: str, target: str, *,
+                target_frame: pd.DataFrame | None = None, optional: bool = False,
+                values: Sequence[str] | None = None) -> IntArray:
+        """:meth:`lookup` for the rows of ``frame`` (a table of ``source`` or a subset of it)
+        against ``target_frame`` (default: the whole ``target`` table)."""
+        col = frame[field] if values is None else pd.Series(values, dtype=object)
+        if target_frame is None:
+            tokens = self.index(target)
+        else:
+            tokens = unique_tokens(self.path(target), target_frame["token"])
+        pos = positions(tokens, col)
         bad = pos < 0
         if optional:
             bad &= (col != "").to_numpy()
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
+            whole = frame is self._tables.get(source)
+            where = f"record {i} (token {frame['token'].iloc[i]})" if whole else f"record with token {frame['token'].iloc[i]}"
             raise DataError(
-                f"{self.path(source)}: record {i} (token {self.table(source)['token'].iloc[i]}) "
-                f"field '{field}' = {col.iloc[i]!r} matches no record of {self.path(target).name}"
+                f"{self.path(source)}: {where} field '{field}' = {col.iloc[i]!r} matches no record "
+                f"of {self.path(target).name}"
             )
         return pos.astype(np.int64)
 
@@ -188,7 +191,7 @@ class NuScenesTables:
         lists = self.table(source)[field].tolist() if lists is None else lists
         flat = [t for tokens in lists for t in tokens]
         owner = np.repeat(np.arange(len(lists)), [len(t) for t in lists])
-        pos = self.index(target).get_indexer(pd.Series(flat, dtype=object))
+        pos = positions(self.index(target), pd.Series(flat, dtype=object))
         if (pos < 0).any():
             j = int(np.flatnonzero(pos < 0)[0])
             i = int(owner[j])
@@ -265,18 +268,24 @@ class NuScenesTables:
         """One row per sample: the key-frame sample_data of ``channel`` with its ego pose and
         calibrated sensor.
 
+        Reads only the key-frame records of sample_data and the ego poses they use, so that it
+        stays fast on tables of the real dataset's size.
+
         Columns: ``sample_token``, ``sample_data_token``, ``timestamp`` (the sample's),
         ``ego_translation_{x,y,z}``, ``ego_rotation_{w,x,y,z}``, ``sensor_translation_{x,y,z}``,
         ``sensor_rotation_{w,x,y,z}`` (sensor relative to ego). Raises DataError when a sample
         has no key frame of ``channel``.
         """
-        sd = self.table("sample_data")
-        cs_pos = self.lookup("sample_data", "calibrated_sensor_token", "calibrated_sensor")
         sensor_pos = self.lookup("calibrated_sensor", "sensor_token", "sensor")
-        channels = self.table("sensor")["channel"].to_numpy()[sensor_pos][cs_pos]
-        keep = np.flatnonzero((channels == channel) & sd["is_key_frame"].to_numpy(dtype=bool))
+        cs = self.table("calibrated_sensor")
+        cs_channel = self.table("sensor")["channel"].to_numpy()[sensor_pos]
+        wanted = frozenset(cs["token"].to_numpy()[cs_channel == channel])
+        sd = self.subset("sample_data", Selection(fields=KEYFRAME_FIELDS, flag="is_key_frame",
+                                                  value_in=("calibrated_sensor_token", wanted)))
+        cs_pos = self.resolve("sample_data", sd, "calibrated_sensor_token", "calibrated_sensor")
+        keep = np.arange(len(sd))
         sample = self.table("sample")
-        smp_pos = self.lookup("sample_data", "sample_token", "sample")[keep]
+        smp_pos = self.resolve("sample_data", sd, "sample_token", "sample")[keep]
         order = np.full(len(sample), -1, dtype=np.int64)
         order[smp_pos] = keep
         if (order < 0).any():
@@ -285,13 +294,13 @@ class NuScenesTables:
                 f"{self.path('sample')}: record {i} (token {sample['token'].iloc[i]}) has no "
                 f"key-frame {channel} record in {self.path('sample_data').name}"
             )
-        ego_pos = self.lookup("sample_data", "ego_pose_token", "ego_pose")[order]
-        ego = self.table("ego_pose")
-        cs = self.table("calibrated_sensor")
+        key_sd = sd.iloc[order].reset_index(drop=True)
+        ego = self.subset("ego_pose", Selection(token_in=frozenset(key_sd["ego_pose_token"])))
+        ego_pos = self.resolve("sample_data", key_sd, "ego_pose_token", "ego_pose", target_frame=ego)
         out = pd.DataFrame(
             {
                 "sample_token": sample["token"].to_numpy(),
-                "sample_data_token": sd["token"].to_numpy()[order],
+                "sample_data_token": key_sd["token"].to_numpy(),
                 "timestamp": sample["timestamp"].to_numpy(),
             }
         )
@@ -304,6 +313,41 @@ class NuScenesTables:
         for comp in ("w", "x", "y", "z"):
             out[f"sensor_rotation_{comp}"] = cs[f"rotation_{comp}"].to_numpy()[cs_pos[order]]
         return out
+
+
+def unique_tokens(path: Path, tokens: pd.Series) -> pa.Array:
+    """``tokens`` as an Arrow string array, checked to be unique (DataError names a duplicate)."""
+    arr = pa.array(tokens, type=pa.string(), from_pandas=True)
+    if pc.count_distinct(arr).as_py() != len(arr):
+        counts = pc.value_counts(arr)
+        dup = next(v for v, c in zip(counts.field("values").to_pylist(), counts.field("counts").to_pylist()) if c > 1)
+        raise DataError(f"{path}: token {dup} appears in more than one record")
+    return arr
+
+
+def positions(tokens: pa.Array, values: pd.Series) -> IntArray:
+    """Position of each value in ``tokens`` (unique), -1 where absent."""
+    found = pc.index_in(pa.array(values, type=pa.string(), from_pandas=True), value_set=tokens)
+    return found.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+
+
+KEYFRAME_FIELDS: Final[tuple[str, ...]] = (
+    "token", "sample_token", "ego_pose_token", "calibrated_sensor_token", "timestamp", "is_key_frame")
+
+
+def _select(frame: pd.DataFrame, selection: Selection) -> pd.DataFrame:
+    keep = np.ones(len(frame), dtype=bool)
+    if selection.flag is not None:
+        keep &= frame[selection.flag].to_numpy(dtype=bool)
+    if selection.token_in is not None:
+        keep &= frame["token"].isin(selection.token_in).to_numpy()
+    if selection.value_in is not None:
+        keep &= frame[selection.value_in[0]].isin(selection.value_in[1]).to_numpy()
+    out = frame[keep].reset_index(drop=True)
+    if selection.fields is not None:
+        schema_cols = [c for c in out.columns if c in selection.fields or c.rsplit("_", 1)[0] in selection.fields]
+        out = out[schema_cols]
+    return out
 
 
 __all__ = ["NuScenesTables", "available_versions", "parse_table"]

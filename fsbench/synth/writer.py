@@ -20,9 +20,7 @@ import logging
 import multiprocessing as mp
 import os
 import shutil
-import struct
 import tempfile
-import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Final
@@ -34,6 +32,7 @@ from tqdm import tqdm
 import fsbench
 from fsbench.geometry import yaw_to_quaternion
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.io.png import encode_png
 from fsbench.nuscenes.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
 from fsbench.synth.config import (
     LOCATIONS,
@@ -71,18 +70,6 @@ SENSORS: Final[tuple[tuple[str, str, float, tuple[float, float, float], float], 
 )
 CAMERA_INTRINSIC: Final[list[list[float]]] = [[1266.42, 0.0, 816.27], [0.0, 1266.42, 491.51], [0.0, 0.0, 1.0]]
 MAP_RESOLUTION_M: Final[float] = 1.0
-
-
-def _png(mask: np.ndarray) -> bytes:
-    """A grey-scale 8-bit PNG of ``mask`` (H, W) uint8, encoded without extra dependencies."""
-    h, w = mask.shape
-    raw = b"".join(b"\x00" + mask[r].tobytes() for r in range(h))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
-
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
 
 
 def drivable_raster(network: RoadNetwork) -> np.ndarray:
@@ -433,7 +420,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
 
     for m in sorted({writer.location_of_scene(k) for k in range(config.scenes)}):
         net = network(config.seed, m)
-        put(f"maps/{writer.map_tokens[m]}.png", _png(drivable_raster(net)))
+        put(f"maps/{writer.map_tokens[m]}.png", encode_png(drivable_raster(net)))
         put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
     (out / "detections").mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".detections.", suffix=".tmp", dir=out / "detections"))

@@ -1,0 +1,1 @@
+"""Forecast anchors: seeded k-means over agent-centric ground-truth futures (``fsbench anchors``)."""

@@ -1,0 +1,1 @@
+"""Forecasting ground truth from nuScenes track identities (``fsbench build-gt``)."""

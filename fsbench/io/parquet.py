@@ -1,0 +1,38 @@
+"""Parquet tables: atomic writes and reads with clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from fsbench.errors import DataError
+from fsbench.io.atomic import atomic_open
+
+
+def write_table(table: pa.Table, path: Path, *, dictionary: list[str] | None = None) -> None:
+    """Write ``table`` to ``path`` atomically as snappy-compressed Parquet.
+
+    Only the columns named in ``dictionary`` (few distinct values: class names, labels) are
+    dictionary-encoded; tokens and numbers are not, which keeps big tables fast to write.
+    """
+    with atomic_open(path, "wb") as fh:
+        pq.write_table(table, fh, compression="snappy", use_dictionary=dictionary or False,
+                       write_statistics=False)
+
+
+def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None) -> pa.Table:
+    """Read a Parquet table; DataError when it is missing or not a readable Parquet file.
+
+    ``hint`` says how to make the file (e.g. "run fsbench build-gt first").
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path} does not exist" + (f"; {hint}" if hint else ""))
+    try:
+        return pq.read_table(path, columns=columns)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
+    except KeyError as exc:
+        raise DataError(f"{path} has no column {exc}") from None
