@@ -27,9 +27,9 @@ class AnchorConfig:
     seed: int = 0
     groups: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=lambda: DEFAULT_GROUPS)
     full_future_only: bool = True
-    n_init: int = 10
+    n_init: int = 4
     max_iter: int = 300
-    tol: float = 1e-9
+    tol: float = 1e-6
 
     def __post_init__(self) -> None:
         if not 1 <= self.modes <= 64:

@@ -39,15 +39,15 @@ def kmeans_plus_plus(x: torch.Tensor, k: int, generator: torch.Generator) -> tor
             continue
         u = torch.rand(trials, generator=generator, dtype=torch.float64) * total
         cand = torch.searchsorted(torch.cumsum(d2, 0), u.to(d2.device, d2.dtype)).clamp(max=n - 1)
-        cand_d2 = torch.minimum(d2[None, :], torch.cdist(x[cand], x).pow(2))  # (trials, N)
+        cand_d2 = torch.minimum(d2[None, :], ((x[None, :, :] - x[cand][:, None, :]) ** 2).sum(dim=2))
         best = int(torch.argmin(cand_d2.sum(dim=1)))
         chosen.append(int(cand[best]))
         d2 = cand_d2[best]
     return torch.tensor(chosen, dtype=torch.long)
 
 
-def kmeans(x: torch.Tensor, k: int, *, seed: int, n_init: int = 10, max_iter: int = 300,
-           tol: float = 1e-9) -> KMeansResult:
+def kmeans(x: torch.Tensor, k: int, *, seed: int, n_init: int = 4, max_iter: int = 300,
+           tol: float = 1e-6) -> KMeansResult:
     """k-means of ``x`` (N, D) into ``k`` clusters (requires N >= k): the best (lowest inertia) of
     ``n_init`` runs of Lloyd's algorithm from greedy k-means++ seeds drawn from one generator
     seeded with ``seed``.
@@ -69,15 +69,21 @@ def kmeans(x: torch.Tensor, k: int, *, seed: int, n_init: int = 10, max_iter: in
     return best
 
 
+def _sq_distances(x: torch.Tensor, x_norm2: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
+    """Squared distances (N, K) by ``|x|^2 + |c|^2 - 2 x.c`` (one matrix product; clamped at 0)."""
+    c_norm2 = (centers * centers).sum(dim=1)
+    return torch.addmm(x_norm2 + c_norm2, x, centers.T, alpha=-2.0).clamp_(min=0.0)
+
+
 def _lloyd(x: torch.Tensor, centers: torch.Tensor, max_iter: int, tol: float) -> KMeansResult:
     k = centers.shape[0]
+    x_norm2 = (x * x).sum(dim=1, keepdim=True)
     labels = torch.full((x.shape[0],), -1, dtype=torch.long, device=x.device)
     inertia = float("inf")
     iterations = 0
     while iterations < max_iter:
         iterations += 1
-        d2 = torch.cdist(x, centers).pow(2)
-        new_d2, new_labels = d2.min(dim=1)
+        new_d2, new_labels = _sq_distances(x, x_norm2, centers).min(dim=1)
         new_inertia = float(new_d2.sum())
         changed = bool((new_labels != labels).any())
         labels = new_labels
@@ -92,5 +98,6 @@ def _lloyd(x: torch.Tensor, centers: torch.Tensor, max_iter: int, tol: float) ->
         inertia = new_inertia
         if converged:
             break
-    final_d2, labels = torch.cdist(x, centers).pow(2).min(dim=1)
-    return KMeansResult(centers=centers, labels=labels, inertia=float(final_d2.sum()), iterations=iterations)
+    labels = _sq_distances(x, x_norm2, centers).argmin(dim=1)
+    exact = float(((x - centers[labels]) ** 2).sum())  # the inertia without the expansion's rounding
+    return KMeansResult(centers=centers, labels=labels, inertia=exact, iterations=iterations)

@@ -73,7 +73,8 @@ def scene_selection(tables: NuScenesTables, split: str) -> pd.DataFrame:
 
 def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Forecasting ground truth of every annotation of the scenes of ``split``."""
-    tables.prefetch("sample_annotation")  # parsed on other cores while the key frames are found
+    # parsed by pyarrow on the other core while the key frames of sample_data are scanned
+    tables.prefetch("sample_annotation")
     scenes = scene_selection(tables, split)
     samples = tables.samples()
     keyframes = tables.keyframes(config.sensor_channel)

@@ -113,11 +113,11 @@ class NuScenesTables:
         if name not in SCHEMAS:
             raise KeyError(f"unknown nuScenes table {name!r}; known: {', '.join(TABLE_NAMES)}")
         key = name if selection.is_everything else (name, selection)
-        if key not in self._tables and key in self._pending:
-            path = self.path(name)
-            columns, digest = self._pending.pop(key).result()
-            self._checksums.setdefault(name, digest)
-            self._tables[key] = to_frame(path, SCHEMAS[name], columns)
+        for pending in (key, name):  # a prefetch of exactly this, or of the whole table
+            if key not in self._tables and pending in self._pending:
+                columns, digest = self._pending.pop(pending).result()
+                self._checksums.setdefault(name, digest)
+                self._tables[pending] = to_frame(self.path(name), SCHEMAS[name], columns)
         if key not in self._tables:
             if name in self._tables:  # the whole table is already there
                 self._tables[key] = _select(self._tables[name], selection)
