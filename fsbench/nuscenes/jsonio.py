@@ -193,56 +193,69 @@ def _arrow_columns(table: pa.Table, schema: TableSchema, fields: tuple[str, ...]
 _FLAG_CACHE: dict[str, re.Pattern[bytes]] = {}
 
 
+def _enclosing_record(buf: Any, start: int, end: int) -> bytes | None:
+    """The bytes of the flat record around ``buf[start:end]``; None when it is not one."""
+    a, b = buf.rfind(b"{", 0, start), buf.find(b"}", end)
+    if a < 0 or b < 0:
+        return None
+    record = buf[a:b + 1]
+    if b"}" in record[:-1] or b"{" in record[1:]:
+        return None
+    return record
+
+
+def _scan_records(buf: Any, pattern: re.Pattern[bytes], keep) -> list[Any] | None:
+    """Parse the records around the matches of ``pattern`` for which ``keep(match, record)``;
+    None when the file does not look like an array of flat records (the exact path then reads
+    it)."""
+    out = []
+    for m in pattern.finditer(buf):
+        record = _enclosing_record(buf, m.start(), m.end())
+        if record is None:
+            return None
+        verdict = keep(m, record)
+        if verdict is None:
+            return None
+        if verdict:
+            try:
+                out.append(orjson.loads(record))
+            except orjson.JSONDecodeError:
+                return None
+    return out
+
+
 def _flagged_records(buf: Any, field: str, value_in: tuple[str, frozenset[str]] | None) -> list[Any] | None:
     """The records of ``buf`` in which ``field`` is ``true`` (and, with ``value_in``, whose other
-    field is in the set), parsed one by one; None when the file does not look like an array of
-    flat records."""
+    string field is in the set)."""
     pat = _FLAG_CACHE.setdefault(field, re.compile(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*true\b'))
-    if value_in is not None:
-        value_pat = re.compile(rb'"' + re.escape(value_in[0].encode()) + rb'"\s*:\s*"([^"]*)"')
-        wanted = {v.encode() for v in value_in[1]}
-    out = []
-    for m in pat.finditer(buf):
-        a, b = buf.rfind(b"{", 0, m.start()), buf.find(b"}", m.end())
-        if a < 0 or b < 0:
-            return None
-        record = buf[a:b + 1]
-        if b"}" in record[:-1] or b"{" in record[1:]:
-            return None
-        if value_in is not None:
-            v = value_pat.search(record)
-            if v is None:
-                return None  # the exact path reports the missing field
-            if v.group(1) not in wanted:
-                continue
-        try:
-            out.append(orjson.loads(record))
-        except orjson.JSONDecodeError:
-            return None
-    return out
+    if value_in is None:
+        return _scan_records(buf, pat, lambda m, record: True)
+    value_pat = re.compile(rb'"' + re.escape(value_in[0].encode()) + rb'"\s*:\s*"([^"]*)"')
+    wanted = {v.encode() for v in value_in[1]}
+
+    def keep(m: re.Match[bytes], record: bytes) -> bool | None:
+        v = value_pat.search(record)
+        return None if v is None else v.group(1) in wanted  # None: the exact path reports it
+
+    return _scan_records(buf, pat, keep)
 
 
 _TOKEN_PAT: Final = re.compile(rb'"token"\s*:\s*"([^"]*)"')
 
 
 def _records_with_tokens(buf: Any, wanted: frozenset[str]) -> list[Any] | None:
-    """The records of ``buf`` whose ``token`` is in ``wanted``, parsed one by one; None when the
-    file does not look like an array of flat records."""
+    """The records of ``buf`` whose ``token`` is in ``wanted``."""
     keys = {t.encode() for t in wanted}
     out = []
     for m in _TOKEN_PAT.finditer(buf):
-        if m.group(1) not in keys:
-            continue
-        a, b = buf.rfind(b"{", 0, m.start()), buf.find(b"}", m.end())
-        if a < 0 or b < 0:
-            return None
-        record = buf[a:b + 1]
-        if b"}" in record[:-1] or b"{" in record[1:]:
-            return None
-        try:
-            out.append(orjson.loads(record))
-        except orjson.JSONDecodeError:
-            return None
+        if m.group(1) in keys:
+            record = _enclosing_record(buf, m.start(), m.end())
+            if record is None:
+                return None
+            try:
+                out.append(orjson.loads(record))
+            except orjson.JSONDecodeError:
+                return None
     return out
 
 

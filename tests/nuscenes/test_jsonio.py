@@ -1,0 +1,73 @@
+"""The fast table-reading paths (pyarrow stream, key-frame scan, token scan) give exactly what
+the exact orjson path gives, and fall back to it on anything unusual."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fsbench.errors import DataError
+from fsbench.nuscenes import jsonio
+from fsbench.nuscenes.jsonio import Selection, TableReader
+from fsbench.nuscenes.schema import SCHEMAS
+from fsbench.nuscenes.tables import NuScenesTables
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+from tests.helpers.tiny_world import tiny_tables, write_tiny_dataroot
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("jsonio") / "world"
+    write_world(SynthConfig(scenes=2, samples_per_scene=8, dense_sensors=True), root, progress=False)
+    return root
+
+
+def frames_equal(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    assert list(a.columns) == list(b.columns)
+    for col in a.columns:
+        x, y = a[col].to_numpy(), b[col].to_numpy()
+        if x.dtype.kind == "f":
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert [str(v) for v in x] == [str(v) for v in y], col
+
+
+def test_fast_paths_equal_the_exact_path(world: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    exact = NuScenesTables(world, "v1.0-trainval")
+    ann_exact, kf_exact = exact.annotations(), exact.keyframes()
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    fast = NuScenesTables(world, "v1.0-trainval")
+    frames_equal(fast.annotations().drop(columns=["attribute_tokens"]),
+                 ann_exact.drop(columns=["attribute_tokens"]))
+    assert fast.annotations()["attribute_tokens"].map(list).tolist() == ann_exact["attribute_tokens"].map(list).tolist()
+    frames_equal(fast.keyframes(), kf_exact)
+    assert fast.checksums == exact.checksums
+
+
+def test_arrow_stream_falls_back_when_a_string_holds_a_brace(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    t = tiny_tables()
+    t["sample_data"][0]["filename"] = "samples/odd},name.pcd"
+    root = write_tiny_dataroot(tmp_path / "d", tables=t)
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"])
+    assert cols["filename"][0] == "samples/odd},name.pcd"
+    sel = Selection(fields=("token", "is_key_frame"), flag="is_key_frame")
+    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
+    assert list(cols["token"]) == ["sd-0", "sd-1", "sd-2"]
+
+
+def test_fast_path_errors_are_the_exact_ones(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    t = tiny_tables()
+    del t["sample_annotation"][4]["size"]
+    root = write_tiny_dataroot(tmp_path / "d", tables=t)
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    with pytest.raises(DataError, match=r"record 4 \(token ann-ped-1\) has no field 'size'"):
+        NuScenesTables(root, "v1.0-mini").table("sample_annotation")
+    (root / "v1.0-mini" / "ego_pose.json").write_text(json.dumps(t["ego_pose"])[:-5])
+    with pytest.raises(DataError, match="ego_pose.json: not valid JSON"):
+        NuScenesTables(root, "v1.0-mini").keyframes()
