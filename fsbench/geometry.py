@@ -46,23 +46,6 @@ def quaternion_to_matrix(q: FloatArray) -> FloatArray:
     )
 
 
-def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton products a*b of quaternions (N, 4)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def rotate_2d(xy: FloatArray, yaw: FloatArray) -> FloatArray:
     """Rotate points (..., 2) by ``yaw`` (broadcast to ...) counter-clockwise."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -79,17 +62,6 @@ def box_corners_2d(center: FloatArray, length: FloatArray, width: FloatArray,
     return center[:, None, :] + rotate_2d(local, np.asarray(yaw)[:, None])
 
 
-__all__ = [
-    "box_corners_2d",
-    "points_in_boxes",
-    "to_frame",
-    "quaternion_multiply",
-    "quaternion_to_matrix",
-    "quaternion_to_yaw",
-    "rotate_2d",
-    "wrap_angle",
-    "yaw_to_quaternion",
-]
 
 
 def points_in_boxes(points: FloatArray, center: FloatArray, size: FloatArray,
@@ -112,10 +84,12 @@ def points_in_boxes(points: FloatArray, center: FloatArray, size: FloatArray,
     return np.all((proj >= 0) & (proj <= length2), axis=1)
 
 
-def to_frame(points: FloatArray, frame_translation: FloatArray, frame_rotation: FloatArray) -> FloatArray:
-    """Points (N, ..., 3) expressed in frames whose poses are translations (N, 3) and quaternions
-    (N, 4) (frame -> parent), i.e. ``R^T (p - t)``; one frame per leading index."""
-    rot = quaternion_to_matrix(frame_rotation)  # (N, 3, 3)
-    shape = (len(points),) + (1,) * (points.ndim - 2) + (3,)
-    rel = points - frame_translation.reshape(shape)
-    return np.einsum("nji,n...j->n...i", rot, rel)
+__all__ = [
+    "box_corners_2d",
+    "points_in_boxes",
+    "quaternion_to_matrix",
+    "quaternion_to_yaw",
+    "rotate_2d",
+    "wrap_angle",
+    "yaw_to_quaternion",
+]

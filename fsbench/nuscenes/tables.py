@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-import orjson
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -27,7 +26,6 @@ from fsbench.nuscenes.jsonio import (
     EVERYTHING,
     Selection,
     TableReader,
-    records_to_columns,
 )
 from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, TableSchema
 from fsbench.typing import IntArray
@@ -39,7 +37,7 @@ INTEGER_FIELDS: Final[tuple[str, ...]] = (
     "timestamp", "nbr_annotations", "nbr_samples", "num_lidar_pts", "num_radar_pts")
 
 
-def to_frame(path: Path, schema: TableSchema, columns: dict[str, Any],
+def columns_to_frame(path: Path, schema: TableSchema, columns: dict[str, Any],
              fields: tuple[str, ...] | None = None) -> pd.DataFrame:
     """DataFrame of parsed columns, in schema order, integer fields as int64."""
     names = [c for c in schema.columns() if c in columns]
@@ -51,19 +49,6 @@ def to_frame(path: Path, schema: TableSchema, columns: dict[str, Any],
             except (TypeError, ValueError):
                 raise DataError(f"{path}: field '{field}' must be an integer in every record") from None
     return df
-
-
-def parse_table(path: Path, schema: TableSchema, data: bytes) -> pd.DataFrame:
-    """Parse the bytes of one nuScenes JSON table into a columnar DataFrame (all fields).
-
-    Raises DataError for invalid or truncated JSON, a record without a field of ``schema``, or a
-    vector field of the wrong length.
-    """
-    try:
-        records = orjson.loads(data)
-    except orjson.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
-    return to_frame(path, schema, records_to_columns(path, records, schema, EVERYTHING))
 
 
 def available_versions(dataroot: Path) -> list[str]:
@@ -117,7 +102,7 @@ class NuScenesTables:
             if key not in self._tables and pending in self._pending:
                 columns, digest = self._pending.pop(pending).result()
                 self._checksums.setdefault(name, digest)
-                self._tables[pending] = to_frame(self.path(name), SCHEMAS[name], columns)
+                self._tables[pending] = columns_to_frame(self.path(name), SCHEMAS[name], columns)
         if key not in self._tables:
             if name in self._tables:  # the whole table is already there
                 self._tables[key] = _select(self._tables[name], selection)
@@ -127,7 +112,7 @@ class NuScenesTables:
                 raise DataError(f"{path}: table '{name}' is missing from {self.table_root}")
             columns, digest = self.reader.read(path, SCHEMAS[name], selection)
             self._checksums.setdefault(name, digest)
-            self._tables[key] = to_frame(path, SCHEMAS[name], columns)
+            self._tables[key] = columns_to_frame(path, SCHEMAS[name], columns)
             log.debug("read %s: %d records kept", path, len(self._tables[key]))
         return self._tables[key]
 
@@ -350,4 +335,4 @@ def _select(frame: pd.DataFrame, selection: Selection) -> pd.DataFrame:
     return out
 
 
-__all__ = ["NuScenesTables", "available_versions", "parse_table"]
+__all__ = ["NuScenesTables", "available_versions", "columns_to_frame"]
