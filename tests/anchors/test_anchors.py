@@ -55,12 +55,11 @@ def test_anchors_per_group_in_config_order(work: Path) -> None:
     assert (work / "anchors" / "anchors.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_same_seed_same_bytes_other_seed_may_differ(work: Path, tmp_path: Path) -> None:
+def test_same_seed_same_bytes(work: Path) -> None:
     run_anchors(work, AnchorConfig(seed=4))
-    first = (work / "anchors" / "anchors.parquet").read_bytes()
+    first = [(work / "anchors" / n).read_bytes() for n in ("anchors.parquet", "meta.json", "anchors.png")]
     run_anchors(work, AnchorConfig(seed=4))
-    assert (work / "anchors" / "anchors.parquet").read_bytes() == first
-    assert (work / "anchors" / "meta.json").read_bytes()
+    assert [(work / "anchors" / n).read_bytes() for n in ("anchors.parquet", "meta.json", "anchors.png")] == first
 
 
 def test_small_group_falls_back_without_shifting_later_groups(tmp_path: Path) -> None:

@@ -52,7 +52,7 @@ def test_writes_the_three_files(built) -> None:
     assert meta["config"]["future_steps"] == 12 and meta["config"]["buffer_s"] == 0.15
     assert meta["split"] == "mini_val" and meta["version"] == VERSION
     assert set(meta["table_checksums_sha256"]) >= {"sample_annotation", "sample", "ego_pose"}
-    assert "future_local_xy" in meta["frames"]["future_local_xy"] or meta["frames"]["future_local_xy"]
+    assert "LIDAR_TOP" in meta["frames"]["future_local_xy"]
 
 
 def test_car_future_past_velocity_and_distance(built) -> None:
