@@ -165,5 +165,55 @@ def anchors(work: Path, modes: int, seed: int, full_future: bool) -> None:
     click.echo(f"wrote {work}/anchors")
 
 
+@main.command(epilog="""\b
+Example:
+  fsbench score --work fsbench-work --pred data/synth/detections/weak_val.json --name weak
+  fsbench score --work fsbench-work --runs weak strong
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ (and runs/); writes WORK/scores/NAME/.")
+@click.option("--pred", "pred_file", type=click.Path(path_type=Path, dir_okay=False),
+              help="A nuScenes detection submission JSON to import as run --name, then score.")
+@click.option("--name", help="Run name for --pred.")
+@click.option("--runs", "runs", multiple=True, help="Score these runs under WORK/runs (repeatable).")
+@click.option("--profile", default="nuscenes-detection", show_default=True, help="Scoring profile.")
+@click.option("--missing-samples-empty/--no-missing-samples-empty", default=False, show_default=True,
+              help="Treat samples of the split missing from the submission as having no boxes "
+                   "(the devkit rejects such a submission).")
+@click.option("--breakdowns/--no-breakdowns", default=True, show_default=True,
+              help="Also write AP/recall by distance, visibility and motion (breakdown.parquet).")
+@reports_errors
+def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], profile: str,
+          missing_samples_empty: bool, breakdowns: bool) -> None:
+    """Score runs: nuScenes mAP / TP errors / NDS identical to the official devkit."""
+    from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
+    from fsbench.eval.score import ScoreOptions, import_run, read_run, score_run
+
+    options = ScoreOptions(profile=profile, missing_samples_empty=missing_samples_empty, breakdowns=breakdowns)
+    todo = []
+    if pred_file is not None:
+        if not name:
+            raise click.UsageError("--pred needs --name NAME (the run to import it as)")
+        pred = import_run(work, name, pred_file, options.detection.max_boxes_per_sample)
+        todo.append((name, pred, {"source": {"path": str(pred_file)}}))
+    elif name:
+        raise click.UsageError("--name goes with --pred FILE")
+    for run in runs:
+        pred, meta = read_run(work, run)
+        todo.append((run, pred, meta))
+    if not todo:
+        raise click.UsageError("nothing to score: pass --pred FILE --name NAME or --runs NAME")
+    for run, pred, meta in todo:
+        result = score_run(work, run, pred, meta, options)
+        errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
+        click.echo(f"{run}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
+        click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
+        for c in options.detection.class_names:
+            tp = result.label_tp_errors[c]
+            click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
+                f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
+        click.echo(f"  wrote {work}/scores/{run}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

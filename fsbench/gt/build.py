@@ -8,7 +8,9 @@ tables documented in docs/formats.md.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Final
 
@@ -24,11 +26,13 @@ from fsbench.gt import chains
 from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
 from fsbench.gt.motion import motion_labels
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
-from fsbench.io.parquet import write_table
+from fsbench.io.parquet import write_batches, write_table
 from fsbench.nuscenes.categories import BICYCLE_RACK_CATEGORY
 from fsbench.nuscenes.jsonio import TableReader
 from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
+from fsbench.timing import stopwatch
+from fsbench.typing import BoolArray, FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
@@ -45,13 +49,155 @@ FRAMES: Final[dict[str, str]] = {
 }
 
 
+BATCH_ROWS: Final[int] = 1 << 18
+"""Boxes per record batch, and per row group of boxes.parquet."""
+
+
+@dataclasses.dataclass
+class BoxColumns:
+    """Everything the boxes table is made of, as arrays over all annotations read, and
+    :meth:`batch`, which assembles the rows of a selection of them.
+
+    Chains, masks and velocities need every annotation (a chain may leave the split's rows only
+    by ending); the per-box columns are assembled batch by batch, so that writing one batch can
+    overlap with computing the next.
+    """
+
+    rows: IntArray  # (B,) the annotations of the split, rows of the tables below
+    strings: dict[str, pa.Array]  # (N,) string columns, Arrow arrays
+    ints: dict[str, np.ndarray]  # (N,) integer columns
+    ts: IntArray  # (N,) sample timestamp, microseconds
+    xyz: FloatArray  # (N, 3) global centre
+    xy: FloatArray  # (N, 2) contiguous copy of the global x, y
+    size: FloatArray  # (N, 3) w, l, h
+    rot: FloatArray  # (N, 4) w, x, y, z
+    n_pts: IntArray  # (N,) lidar + radar points
+    fut_rows: IntArray  # (N, F) rows of the future chain, -1 past its end
+    fut_mask: BoolArray  # (N, F) the PredictHelper rule
+    past_rows: IntArray  # (N, P)
+    past_mask: BoolArray  # (N, P)
+    velocity: FloatArray  # (N, 3) NuScenes.box_velocity
+    pos_in_scene: IntArray  # (N,) index of the annotation's sample in its scene
+    own_local: FloatArray  # (N, 2) centre in the LIDAR_TOP frame of the annotation's own sample
+    ego_dist: FloatArray  # (N,) 2-D distance to the key frame's ego pose
+    in_rack: BoolArray  # (B,) bike-rack flag of each row of ``rows``
+
+    @classmethod
+    def compute(cls, tables: NuScenesTables, ann: pd.DataFrame, keyframes: pd.DataFrame,
+                samples: pd.DataFrame, rows: IntArray, config: GtConfig) -> BoxColumns:
+        ts = ann["timestamp"].to_numpy(dtype=np.int64)
+        xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
+        nxt = tables.lookup("sample_annotation", "next", "sample_annotation", optional=True)
+        prv = tables.lookup("sample_annotation", "prev", "sample_annotation", optional=True)
+        # chains over every annotation (a chain never leaves its scene)
+        fut_rows = chains.follow(nxt, config.future_steps)
+        fut_mask = chains.predict_helper_mask(ts, fut_rows, config.future_horizon_s, config.buffer_s,
+                                              PREDICT_HELPER_RATE_HZ)
+        past_rows = chains.follow(prv, config.past_steps)
+        past_mask = chains.predict_helper_mask(ts, past_rows, config.past_horizon_s, config.buffer_s,
+                                               PREDICT_HELPER_RATE_HZ)
+        # per-sample key-frame pose (keyframes has one row per sample, in the sample table's order)
+        smp_pos = tables.lookup("sample_annotation", "sample_token", "sample")
+        ego_t = keyframes[["ego_translation_x", "ego_translation_y", "ego_translation_z"]].to_numpy()
+        ego_q = keyframes[["ego_rotation_w", "ego_rotation_x", "ego_rotation_y", "ego_rotation_z"]].to_numpy()
+        sen_t = keyframes[["sensor_translation_x", "sensor_translation_y", "sensor_translation_z"]].to_numpy()
+        sen_q = keyframes[["sensor_rotation_w", "sensor_rotation_x", "sensor_rotation_y",
+                           "sensor_rotation_z"]].to_numpy()
+        to_sensor, sensor_origin = sensor_frames(ego_t, ego_q, sen_t, sen_q)
+        ego_dx = xyz[:, 0] - ego_t[smp_pos, 0]
+        ego_dy = xyz[:, 1] - ego_t[smp_pos, 1]
+        strings = {name: _strings(ann[col]) for name, col in (
+            ("annotation_token", "token"), ("sample_token", "sample_token"), ("instance_token", "instance_token"),
+            ("scene_token", "scene_token"), ("category_name", "category_name"),
+            ("detection_class", "detection_class"), ("attribute_name", "attribute_name"),
+            ("visibility_token", "visibility_token"))}
+        return cls(
+            rows=rows, strings=strings,
+            ints={c: ann[c].to_numpy() for c in ("num_attributes", "num_lidar_pts", "num_radar_pts")},
+            ts=ts, xyz=xyz, xy=np.ascontiguousarray(xyz[:, :2]),
+            size=ann[["size_w", "size_l", "size_h"]].to_numpy(),
+            rot=ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy(),
+            n_pts=(ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64),
+            fut_rows=fut_rows, fut_mask=fut_mask, past_rows=past_rows, past_mask=past_mask,
+            velocity=chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s),
+            pos_in_scene=samples["index_in_scene"].to_numpy()[smp_pos],
+            own_local=np.einsum("nij,nj->ni", to_sensor[smp_pos, :2], xyz - sensor_origin[smp_pos]),
+            ego_dist=np.sqrt(ego_dx * ego_dx + ego_dy * ego_dy),
+            in_rack=bike_rack_flags(ann, rows),
+        )
+
+    def batch(self, lo: int, hi: int) -> pa.RecordBatch:
+        """The boxes of ``rows[lo:hi]`` (columns documented in docs/formats.md)."""
+        rows = self.rows[lo:hi]
+        take = pa.array(rows)
+        fr, fm = self.fut_rows[rows], self.fut_mask[rows]
+        fr0 = np.maximum(fr, 0)
+        future_xy = self.xy[fr0]
+        future_xy[~fm] = np.nan
+        future_t = chains.elapsed_s(self.ts, fr, fm, own=rows)
+        future_local = self.own_local[fr0]  # each future position in the LIDAR_TOP frame of its own sample
+        future_local[~fm] = np.nan
+        future_offset = np.where(fm, self.pos_in_scene[fr0] - self.pos_in_scene[rows][:, None], -1)
+        pr, pm = self.past_rows[rows], self.past_mask[rows]
+        past_xy = self.xy[np.maximum(pr, 0)]
+        past_xy[~pm] = np.nan
+        xyz, size, rot, vel = self.xyz[rows], self.size[rows], self.rot[rows], self.velocity[rows]
+        labels = motion_labels(xyz[:, :2], vel[:, :2], future_xy, future_t, fm, size)
+        s = {name: arr.take(take) for name, arr in self.strings.items()}
+        columns: dict[str, Any] = {
+            "annotation_token": s["annotation_token"],
+            "sample_token": s["sample_token"],
+            "instance_token": s["instance_token"],
+            "scene_token": s["scene_token"],
+            "timestamp": pa.array(self.ts[rows], pa.int64()),
+            "category_name": s["category_name"],
+            "detection_class": s["detection_class"],
+            "attribute_name": s["attribute_name"],
+            "num_attributes": pa.array(self.ints["num_attributes"][rows], pa.int32()),
+            "visibility_token": s["visibility_token"],
+            "num_lidar_pts": pa.array(self.ints["num_lidar_pts"][rows], pa.int32()),
+            "num_radar_pts": pa.array(self.ints["num_radar_pts"][rows], pa.int32()),
+            "translation_x": xyz[:, 0], "translation_y": xyz[:, 1], "translation_z": xyz[:, 2],
+            "size_w": size[:, 0], "size_l": size[:, 1], "size_h": size[:, 2],
+            "rotation_w": rot[:, 0], "rotation_x": rot[:, 1], "rotation_y": rot[:, 2], "rotation_z": rot[:, 3],
+            "yaw": quaternion_to_yaw(rot),
+            "velocity_x": vel[:, 0], "velocity_y": vel[:, 1],
+            "ego_dist": self.ego_dist[rows],
+            "in_bike_rack": pa.array(self.in_rack[lo:hi], pa.bool_()),
+            "motion_label": pa.array(labels, pa.string()),
+            "num_future": pa.array(fm.sum(axis=1), pa.int16()),
+            "future_xy": fixed_list(future_xy, pa.float64()),
+            "future_valid": fixed_list(fm, pa.bool_()),
+            "future_time_s": fixed_list(future_t, pa.float64()),
+            "future_num_pts": fixed_list(np.where(fm, self.n_pts[fr0], -1).astype(np.int32), pa.int32()),
+            "future_sample_offset": fixed_list(future_offset.astype(np.int16), pa.int16()),
+            "future_local_xy": fixed_list(future_local, pa.float64()),
+            "num_past": pa.array(pm.sum(axis=1), pa.int16()),
+            "past_xy": fixed_list(past_xy, pa.float64()),
+            "past_valid": fixed_list(pm, pa.bool_()),
+            "past_time_s": fixed_list(chains.elapsed_s(self.ts, pr, pm, own=rows), pa.float64()),
+        }
+        return pa.RecordBatch.from_pydict(columns)
+
+    def batches(self, rows_per_batch: int = BATCH_ROWS) -> Iterator[pa.RecordBatch]:
+        """The boxes table in batches of ``rows_per_batch`` rows (at least one batch)."""
+        n = len(self.rows)
+        for lo in range(0, max(n, 1), rows_per_batch):
+            yield self.batch(lo, min(lo + rows_per_batch, n))
+
+
 @dataclasses.dataclass
 class GroundTruth:
-    """What build-gt produces: the samples table, the boxes table and the meta data."""
+    """What build-gt produces: the samples table, the meta data and the boxes (assembled batch
+    by batch from :class:`BoxColumns`; :attr:`boxes` is the whole table in memory)."""
 
     samples: pa.Table
-    boxes: pa.Table
     meta: dict[str, Any]
+    columns: BoxColumns
+
+    @functools.cached_property
+    def boxes(self) -> pa.Table:
+        return pa.Table.from_batches(list(self.columns.batches()))
 
 
 def fixed_list(values: np.ndarray, dtype: pa.DataType) -> pa.FixedSizeListArray:
@@ -75,100 +221,23 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
     """Forecasting ground truth of every annotation of the scenes of ``split``."""
     # parsed by pyarrow on the other core while the key frames of sample_data are scanned
     tables.prefetch("sample_annotation")
-    scenes = scene_selection(tables, split)
-    samples = tables.samples()
-    keyframes = tables.keyframes(config.sensor_channel)
-    ann = tables.annotations()
+    with stopwatch(log, "scenes and samples"):
+        scenes = scene_selection(tables, split)
+        samples = tables.samples()
+    with stopwatch(log, "key frames and ego poses"):
+        keyframes = tables.keyframes(config.sensor_channel)
+    with stopwatch(log, "annotations (waiting for the prefetch, then joins)"):
+        ann = tables.annotations()
+    tables.reader.start_checksums()  # the parsing is over: hash on the core it leaves idle
     n_all = len(ann)
     in_split = ann["scene_token"].isin(scenes["token"]).to_numpy()
     if not in_split.any():
         raise DataError(f"split '{split}' selects {len(scenes)} scenes of {tables.table_root} but none "
                         "of their samples has an annotation")
-    ts = ann["timestamp"].to_numpy(dtype=np.int64)
-    xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
-    nxt = tables.lookup("sample_annotation", "next", "sample_annotation", optional=True)
-    prv = tables.lookup("sample_annotation", "prev", "sample_annotation", optional=True)
-    n_pts = (ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64)
-
-    # chains over every annotation (a chain never leaves its scene), then keep the split
-    fut_rows = chains.follow(nxt, config.future_steps)
-    fut_mask = chains.predict_helper_mask(ts, fut_rows, config.future_horizon_s, config.buffer_s,
-                                          PREDICT_HELPER_RATE_HZ)
-    past_rows = chains.follow(prv, config.past_steps)
-    past_mask = chains.predict_helper_mask(ts, past_rows, config.past_horizon_s, config.buffer_s,
-                                           PREDICT_HELPER_RATE_HZ)
-    velocity = chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s)
-
-    # per-sample key-frame pose, and the sample's place in its scene
-    smp_pos = tables.lookup("sample_annotation", "sample_token", "sample")
-    kf = keyframes  # one row per sample, in the order of the sample table
-    ego_t = kf[["ego_translation_x", "ego_translation_y", "ego_translation_z"]].to_numpy()
-    ego_q = kf[["ego_rotation_w", "ego_rotation_x", "ego_rotation_y", "ego_rotation_z"]].to_numpy()
-    sen_t = kf[["sensor_translation_x", "sensor_translation_y", "sensor_translation_z"]].to_numpy()
-    sen_q = kf[["sensor_rotation_w", "sensor_rotation_x", "sensor_rotation_y", "sensor_rotation_z"]].to_numpy()
-    index_in_scene = samples["index_in_scene"].to_numpy()
-
-    rows = np.flatnonzero(in_split)
-    fr, fm = fut_rows[rows], fut_mask[rows]
-    fr0 = np.maximum(fr, 0)
-    future_xy = np.where(fm[..., None], xyz[fr0, :2], np.nan)
-    future_t = chains.elapsed_s(ts, fut_rows, fut_mask)[rows]
-    future_pts = np.where(fm, n_pts[fr0], -1)
-    future_offset = np.where(fm, index_in_scene[smp_pos[fr0]] - index_in_scene[smp_pos[rows]][:, None], -1)
-    # each valid future position in the LIDAR_TOP frame of its own sample
-    to_sensor, sensor_origin = sensor_frames(ego_t, ego_q, sen_t, sen_q)
-    future_local = np.full(future_xy.shape, np.nan)
-    step = smp_pos[fr[fm]]
-    rel = xyz[fr[fm]] - sensor_origin[step]
-    future_local[fm] = np.einsum("nij,nj->ni", to_sensor[step, :2], rel)
-    pr, pm = past_rows[rows], past_mask[rows]
-    past_xy = np.where(pm[..., None], xyz[np.maximum(pr, 0), :2], np.nan)
-    past_t = chains.elapsed_s(ts, past_rows, past_mask)[rows]
-
-    sel = ann.iloc[rows]
-    size = sel[["size_w", "size_l", "size_h"]].to_numpy()
-    rot = sel[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy()
-    ego_dx = xyz[rows, 0] - ego_t[smp_pos[rows], 0]
-    ego_dy = xyz[rows, 1] - ego_t[smp_pos[rows], 1]
-    ego_dist = np.sqrt(ego_dx * ego_dx + ego_dy * ego_dy)
-    in_rack = bike_rack_flags(ann, rows)
-    labels = motion_labels(xyz[rows, :2], velocity[rows, :2], future_xy, future_t, fm, size)
-    n_future = fm.sum(axis=1)
-
-    columns: dict[str, Any] = {
-        "annotation_token": _strings(sel["token"]),
-        "sample_token": _strings(sel["sample_token"]),
-        "instance_token": _strings(sel["instance_token"]),
-        "scene_token": _strings(sel["scene_token"]),
-        "timestamp": pa.array(ts[rows], pa.int64()),
-        "category_name": _strings(sel["category_name"]),
-        "detection_class": pa.array(sel["detection_class"].astype(object).where(sel["detection_class"].notna(), None), pa.string()),
-        "attribute_name": _strings(sel["attribute_name"]),
-        "num_attributes": pa.array(sel["num_attributes"].to_numpy(), pa.int32()),
-        "visibility_token": _strings(sel["visibility_token"]),
-        "num_lidar_pts": pa.array(sel["num_lidar_pts"].to_numpy(), pa.int32()),
-        "num_radar_pts": pa.array(sel["num_radar_pts"].to_numpy(), pa.int32()),
-        "translation_x": xyz[rows, 0], "translation_y": xyz[rows, 1], "translation_z": xyz[rows, 2],
-        "size_w": size[:, 0], "size_l": size[:, 1], "size_h": size[:, 2],
-        "rotation_w": rot[:, 0], "rotation_x": rot[:, 1], "rotation_y": rot[:, 2], "rotation_z": rot[:, 3],
-        "yaw": quaternion_to_yaw(rot),
-        "velocity_x": velocity[rows, 0], "velocity_y": velocity[rows, 1],
-        "ego_dist": ego_dist,
-        "in_bike_rack": pa.array(in_rack, pa.bool_()),
-        "motion_label": pa.array(labels, pa.string()),
-        "num_future": pa.array(n_future, pa.int16()),
-        "future_xy": fixed_list(future_xy, pa.float64()),
-        "future_valid": fixed_list(fm, pa.bool_()),
-        "future_time_s": fixed_list(future_t, pa.float64()),
-        "future_num_pts": fixed_list(future_pts.astype(np.int32), pa.int32()),
-        "future_sample_offset": fixed_list(future_offset.astype(np.int16), pa.int16()),
-        "future_local_xy": fixed_list(future_local, pa.float64()),
-        "num_past": pa.array(pm.sum(axis=1), pa.int16()),
-        "past_xy": fixed_list(past_xy, pa.float64()),
-        "past_valid": fixed_list(pm, pa.bool_()),
-        "past_time_s": fixed_list(past_t, pa.float64()),
-    }
-    boxes = pa.table(columns)
+    with stopwatch(log, "chains, masks, velocities and frames"):
+        columns = BoxColumns.compute(tables, ann, keyframes, samples, np.flatnonzero(in_split), config)
+    n_future = columns.fut_mask[columns.rows].sum(axis=1)
+    kf = keyframes
     keep_samples = samples["scene_token"].isin(scenes["token"]).to_numpy()
     sm = samples[keep_samples]
     sm_kf = kf[keep_samples]
@@ -193,7 +262,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         "version": tables.version,
         "split": split,
         "scenes": int(len(scenes)),
-        "counts": {"samples": samples_table.num_rows, "boxes": boxes.num_rows,
+        "counts": {"samples": samples_table.num_rows, "boxes": len(columns.rows),
                    "annotations_read": n_all,
                    "with_full_future": int((n_future == config.future_steps).sum())},
         "table_checksums_sha256": tables.checksums,
@@ -210,7 +279,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
                             "(FutureDet, PF-Track)",
         },
     }
-    return GroundTruth(samples=samples_table, boxes=boxes, meta=meta)
+    return GroundTruth(samples=samples_table, meta=meta, columns=columns)
 
 
 def _strings(series: pd.Series) -> pa.Array:
@@ -263,16 +332,17 @@ def write_ground_truth(gt: GroundTruth, work: Path) -> Path:
     target = Path(work) / GT_DIR
     with atomic_directory(target, overwrite=True) as tmp:
         write_table(gt.samples, tmp / "samples.parquet")
-        write_table(gt.boxes, tmp / "boxes.parquet", dictionary=LOW_CARDINALITY)
+        write_batches(gt.columns.batches(), tmp / "boxes.parquet", dictionary=LOW_CARDINALITY)
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(gt.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
     return target
 
 
 def build_gt(dataroot: Path, version: str, split: str, work: Path, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``."""
-    with TableReader() as reader:
+    with TableReader(defer_checksums=True) as reader:
         tables = NuScenesTables(dataroot, version, reader=reader)
         gt = build_ground_truth(tables, split, config)
-    write_ground_truth(gt, work)
-    log.info("build-gt: %d boxes of %d samples in %s", gt.boxes.num_rows, gt.samples.num_rows, work)
+    with stopwatch(log, "writing"):
+        write_ground_truth(gt, work)
+    log.info("build-gt: %d boxes of %d samples in %s", len(gt.columns.rows), gt.samples.num_rows, work)
     return gt

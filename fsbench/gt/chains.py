@@ -40,9 +40,14 @@ def predict_helper_mask(timestamp_us: IntArray, rows: IntArray, seconds: float, 
     return np.logical_and.accumulate(ok, axis=1)
 
 
-def elapsed_s(timestamp_us: IntArray, rows: IntArray, mask: BoolArray) -> FloatArray:
-    """Signed seconds from each row's own sample to the sample of each step (N, S); NaN off-mask."""
-    dt = (timestamp_us[np.maximum(rows, 0)] - timestamp_us[:, None]) / 1e6
+def elapsed_s(timestamp_us: IntArray, rows: IntArray, mask: BoolArray, own: IntArray | None = None) -> FloatArray:
+    """Signed seconds from each row's own sample to the sample of each step (N, S); NaN off-mask.
+
+    ``rows`` (N, S) index ``timestamp_us``; row i of ``rows`` belongs to annotation ``own[i]``
+    (default: i, when ``rows`` covers every annotation).
+    """
+    t0 = timestamp_us if own is None else timestamp_us[own]
+    dt = (timestamp_us[np.maximum(rows, 0)] - t0[:, None]) / 1e6
     return np.where(mask, dt, np.nan)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+from collections.abc import Iterable
 from pathlib import Path
 
 import pyarrow as pa
@@ -20,6 +22,29 @@ def write_table(table: pa.Table, path: Path, *, dictionary: list[str] | None = N
     with atomic_open(path, "wb") as fh:
         pq.write_table(table, fh, compression="snappy", use_dictionary=dictionary or False,
                        write_statistics=False)
+
+
+def write_batches(batches: Iterable[pa.RecordBatch], path: Path, *, dictionary: list[str] | None = None) -> None:
+    """Write record batches (one row group each, all of the first batch's schema) to ``path``
+    atomically, with the options of :func:`write_table`.
+
+    The next batch is computed in a worker thread while the current one is encoded, so that
+    producing and writing overlap (both release the GIL for most of their work).
+    """
+    it = iter(batches)
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-batches") as ahead:
+        pending = ahead.submit(next, it, None)
+        first = pending.result()
+        if first is None:
+            raise ValueError(f"{path}: no record batches to write")
+        with atomic_open(path, "wb") as fh, pq.ParquetWriter(
+                fh, first.schema, compression="snappy", use_dictionary=dictionary or False,
+                write_statistics=False) as writer:
+            batch: pa.RecordBatch | None = first
+            while batch is not None:
+                pending = ahead.submit(next, it, None)
+                writer.write_batch(batch, row_group_size=max(batch.num_rows, 1))
+                batch = pending.result()
 
 
 def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None) -> pa.Table:

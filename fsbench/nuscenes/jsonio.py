@@ -9,7 +9,8 @@ Three ways, chosen per file:
   ``pyarrow.json`` parses into columns on all cores without creating a Python object per record;
 - a selection of the records flagged ``true`` in one boolean field (the key frames of
   sample_data), optionally with a given value in another, or of a few records by token (their
-  ego poses): a scan finds the few records needed and only those are parsed.
+  ego poses): numpy finds the record boundaries, Arrow's RE2 kernels search all records at once
+  through a zero-copy view of the file, and only the few records needed are parsed.
 
 Only nuScenes tables are read this way: arrays of flat records whose strings hold no braces. A
 file that breaks that assumption is detected (brace counts) and read the slow, exact way.
@@ -22,11 +23,13 @@ import dataclasses
 import hashlib
 import mmap
 import re
+import threading
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 import orjson
+import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.json as pj
@@ -37,6 +40,9 @@ from fsbench.nuscenes.schema import VECTOR_COMPONENTS, TableSchema
 ARROW_MIN_BYTES: Final[int] = 32 << 20
 """Files at least this big are parsed with pyarrow."""
 _OPEN, _CLOSE, _COMMA, _SPACE = ord("{"), ord("}"), ord(","), ord(" ")
+_SCAN_CHUNK: Final[int] = 8 << 20
+"""Bytes per numpy pass when finding record boundaries (keeps temporaries small)."""
+_SEPARATORS: Final[bytes] = b" \t\r\n"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,17 +126,17 @@ def _loads(path: Path, data: bytes | bytearray) -> Any:
         raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
 
 
-def _map(path: Path, writable: bool) -> Any:
-    """The bytes of ``path``: a memory map (private copy-on-write when ``writable``)."""
+def _map(path: Path) -> Any:
+    """The bytes of ``path``, memory-mapped read-only."""
     with open(path, "rb") as fh:
         if path.stat().st_size == 0:
             return bytearray()
-        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_COPY if writable else mmap.ACCESS_READ)
+        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
 
 
 def sha256_of(path: Path) -> str:
     """sha256 of the file's bytes."""
-    data = _map(path, writable=False)
+    data = _map(path)
     try:
         return hashlib.sha256(data).hexdigest()
     finally:
@@ -145,8 +151,8 @@ def _as_object_stream(buf: bytearray) -> bool:
     start, stop = buf.find(b"["), buf.rfind(b"]")
     if start < 0 or stop < start or buf[:start].strip() or buf[stop + 1:].strip():
         return False
-    close = np.flatnonzero(arr == _CLOSE)
-    n_open = int(np.count_nonzero(arr == _OPEN))
+    close = _closing_braces(arr)
+    n_open = sum(int(np.count_nonzero(arr[lo:lo + _SCAN_CHUNK] == _OPEN)) for lo in range(0, len(arr), _SCAN_CHUNK))
     if len(close) == 0 or n_open != len(close):
         return False
     after = close[:-1] + 1
@@ -157,6 +163,21 @@ def _as_object_stream(buf: bytearray) -> bool:
     arr[start] = _SPACE
     arr[stop] = _SPACE
     return True
+
+
+def _read_into_memory(path: Path) -> bytearray:
+    """The file's bytes in a writable buffer (one read; cheaper than a copy-on-write map that
+    is then written to)."""
+    buf = bytearray(path.stat().st_size)
+    with open(path, "rb") as fh:
+        view = memoryview(buf)
+        done = 0
+        while done < len(buf):
+            n = fh.readinto(view[done:])
+            if not n:
+                raise DataError(f"{path}: the file shrank while it was being read")
+            done += n
+    return buf
 
 
 def _arrow_columns(table: pa.Table, schema: TableSchema, fields: tuple[str, ...]) -> dict[str, Any] | None:
@@ -180,7 +201,10 @@ def _arrow_columns(table: pa.Table, schema: TableSchema, fields: tuple[str, ...]
             for j, comp in enumerate(comps):
                 columns[f"{field}_{comp}"] = flat[:, j]
         elif field in schema.lists:
-            columns[field] = col.to_pylist()
+            if not pa.types.is_list(col.type) or not (pa.types.is_string(col.type.value_type)
+                                                      or pa.types.is_null(col.type.value_type)):
+                return None
+            columns[field] = col.cast(pa.list_(pa.string())).to_pandas(types_mapper=pd.ArrowDtype)
         elif pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             columns[field] = col.to_pandas()
         elif pa.types.is_integer(col.type) or pa.types.is_floating(col.type) or pa.types.is_boolean(col.type):
@@ -190,84 +214,147 @@ def _arrow_columns(table: pa.Table, schema: TableSchema, fields: tuple[str, ...]
     return columns
 
 
-_FLAG_CACHE: dict[str, re.Pattern[bytes]] = {}
+@dataclasses.dataclass(frozen=True)
+class _Records:
+    """The records of a JSON array of flat objects, located without parsing them.
 
+    ``array[i]`` holds the bytes from just after record i-1's closing brace (just after the
+    opening bracket for i = 0) to record i's closing brace, separators included, as a zero-copy
+    Arrow view of the file, so that RE2 kernels can search all records without a Python loop.
+    """
 
-def _enclosing_record(buf: Any, start: int, end: int) -> bytes | None:
-    """The bytes of the flat record around ``buf[start:end]``; None when it is not one."""
-    a, b = buf.rfind(b"{", 0, start), buf.find(b"}", end)
-    if a < 0 or b < 0:
-        return None
-    record = buf[a:b + 1]
-    if b"}" in record[:-1] or b"{" in record[1:]:
-        return None
-    return record
+    buf: Any
+    ends: np.ndarray  # (N,) offset just past each record's closing brace
+    starts: np.ndarray  # (N,) offset where array[i] starts
+    array: pa.LargeBinaryArray
 
-
-def _scan_records(buf: Any, pattern: re.Pattern[bytes], keep) -> list[Any] | None:
-    """Parse the records around the matches of ``pattern`` for which ``keep(match, record)``;
-    None when the file does not look like an array of flat records (the exact path then reads
-    it)."""
-    out = []
-    for m in pattern.finditer(buf):
-        record = _enclosing_record(buf, m.start(), m.end())
-        if record is None:
-            return None
-        verdict = keep(m, record)
-        if verdict is None:
-            return None
-        if verdict:
-            try:
-                out.append(orjson.loads(record))
-            except orjson.JSONDecodeError:
+    def text(self, rows: np.ndarray) -> bytes | None:
+        """The records of ``rows`` as a stream of objects (one per line); None when one of them
+        is not exactly one flat object after a comma (the exact path then reads the file)."""
+        out = []
+        buf = self.buf
+        for i in rows.tolist():
+            piece = buf[self.starts[i]:self.ends[i]]
+            j = piece.find(b"{")
+            if j < 0 or piece.find(b"{", j + 1) >= 0 or piece[:j].strip(_SEPARATORS) != (b"," if i else b""):
                 return None
-    return out
+            out.append(piece[j:])
+        return b"\n".join(out)
 
 
-def _flagged_records(buf: Any, field: str, value_in: tuple[str, frozenset[str]] | None) -> list[Any] | None:
+def _closing_braces(arr: np.ndarray) -> np.ndarray:
+    """Offsets of every ``}`` byte, found in chunks (small temporaries)."""
+    found = [np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == _CLOSE) + lo for lo in range(0, len(arr), _SCAN_CHUNK)]
+    return np.concatenate(found).astype(np.int64) if found else np.zeros(0, np.int64)
+
+
+def _locate_records(buf: Any) -> _Records | None:
+    """Record boundaries of a JSON array of flat objects (its closing braces, found with
+    numpy); None when the bytes do not look like one.
+
+    A brace inside a string splits a record in two; that is harmless because every record a
+    caller parses is checked to be exactly one object (:meth:`_Records.parse`), and a piece
+    without its token makes the token search fall back.
+    """
+    ends = _closing_braces(np.frombuffer(buf, dtype=np.uint8)) + 1
+    first = buf.find(b"[")
+    if len(ends) == 0 or first < 0 or buf[:first].strip(_SEPARATORS):
+        return None
+    if buf[int(ends[-1]):].strip(_SEPARATORS) != b"]":
+        return None
+    starts = np.concatenate([[first + 1], ends[:-1]]).astype(np.int64)
+    offsets = np.concatenate([starts, ends[-1:]])
+    array = pa.LargeBinaryArray.from_buffers(pa.large_binary(), len(ends), [None, pa.py_buffer(offsets),
+                                                                            pa.py_buffer(buf)])
+    return _Records(buf, ends, starts, array)
+
+
+def _string_value(records: pa.Array, field: str) -> pa.Array:
+    """The value of string field ``field`` in each record (null where it is absent or holds an
+    escape sequence)."""
+    pattern = r'"' + re.escape(field) + r'"\s*:\s*"(?P<v>[^"\\]*)"'
+    return pc.struct_field(pc.extract_regex(records, pattern), [0])
+
+
+_TEMPLATE: Final = re.compile(rb'(\s*,\s*\{\s*"token"\s*:\s*")([^"\\]*)"')
+
+
+def _leading_tokens(records: _Records) -> tuple[pa.Array, np.ndarray]:
+    """The ``token`` of every record that starts like the second one does (e.g.
+    ``,\\n  {\\n    "token": "`` and a value of the same length), read with one numpy gather,
+    and a mask of the records read that way (the others hold nulls)."""
+    n = len(records.ends)
+    known = np.zeros(n, dtype=bool)
+    m = _TEMPLATE.match(records.buf[records.starts[1]:records.ends[1]]) if n > 1 else None
+    if m is None:
+        return pa.nulls(n, pa.large_binary()), known
+    prefix = np.frombuffer(m.group(1), dtype=np.uint8)
+    width, length = len(prefix), len(m.group(2))
+    arr = np.frombuffer(records.buf, dtype=np.uint8)
+    starts = records.starts[1:]
+    starts = starts[starts + width + length < len(arr)]
+    windows = np.lib.stride_tricks.sliding_window_view(arr, width + length + 1)[starts]  # (n-1, W) copy
+    value = windows[:, width:width + length]
+    ok = ((windows[:, :width] == prefix).all(axis=1) & (windows[:, -1] == ord('"'))
+          & ~((value == ord('"')) | (value == ord("\\"))).any(axis=1))
+    known[1:1 + len(starts)] = ok
+    fixed = np.zeros((n, length), dtype=np.uint8)
+    fixed[1:1 + len(starts)] = value
+    tokens = pa.FixedSizeBinaryArray.from_buffers(pa.binary(length), n, [None, pa.py_buffer(fixed)])
+    return tokens.cast(pa.large_binary()), known
+
+
+def _flagged_records(buf: Any, field: str, value_in: tuple[str, frozenset[str]] | None) -> bytes | None:
     """The records of ``buf`` in which ``field`` is ``true`` (and, with ``value_in``, whose other
-    string field is in the set)."""
-    pat = _FLAG_CACHE.setdefault(field, re.compile(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*true\b'))
-    if value_in is None:
-        return _scan_records(buf, pat, lambda m, record: True)
-    value_pat = re.compile(rb'"' + re.escape(value_in[0].encode()) + rb'"\s*:\s*"([^"]*)"')
-    wanted = {v.encode() for v in value_in[1]}
+    string field is in the set), as a stream of objects; None when the file needs the exact
+    path. The caller parses them and checks that they pass the selection."""
+    records = _locate_records(buf)
+    if records is None:
+        return None
+    flagged = pc.match_substring_regex(records.array, r'"' + re.escape(field) + r'"\s*:\s*true\b')
+    rows = np.flatnonzero(flagged.to_numpy(zero_copy_only=False))
+    if value_in is not None:
+        values = _string_value(records.array.take(pa.array(rows)), value_in[0])
+        if values.null_count:
+            return None
+        wanted = pa.array(sorted(v.encode() for v in value_in[1]), type=pa.large_binary())
+        rows = rows[pc.is_in(values, value_set=wanted).to_numpy(zero_copy_only=False)]
+    return records.text(rows)
 
-    def keep(m: re.Match[bytes], record: bytes) -> bool | None:
-        v = value_pat.search(record)
-        return None if v is None else v.group(1) in wanted  # None: the exact path reports it
 
-    return _scan_records(buf, pat, keep)
-
-
-_TOKEN_PAT: Final = re.compile(rb'"token"\s*:\s*"([^"]*)"')
-
-
-def _records_with_tokens(buf: Any, wanted: frozenset[str]) -> list[Any] | None:
-    """The records of ``buf`` whose ``token`` is in ``wanted``."""
-    keys = {t.encode() for t in wanted}
-    out = []
-    for m in _TOKEN_PAT.finditer(buf):
-        if m.group(1) in keys:
-            record = _enclosing_record(buf, m.start(), m.end())
-            if record is None:
-                return None
-            try:
-                out.append(orjson.loads(record))
-            except orjson.JSONDecodeError:
-                return None
-    return out
+def _records_with_tokens(buf: Any, wanted: frozenset[str]) -> bytes | None:
+    """The records of ``buf`` whose ``token`` is in ``wanted``, as a stream of objects; None
+    when the file needs the exact path."""
+    records = _locate_records(buf)
+    if records is None:
+        return None
+    tokens, known = _leading_tokens(records)
+    if not known.all():  # records laid out differently from the template: RE2 search
+        missing = pa.array(np.flatnonzero(~known))
+        later = _string_value(records.array.take(missing), "token")
+        if later.null_count:
+            return None
+        tokens = pc.replace_with_mask(tokens, pa.array(~known), later)
+    keys = pa.array(sorted(t.encode() for t in wanted), type=pa.large_binary())
+    rows = np.flatnonzero(pc.is_in(tokens, value_set=keys).to_numpy(zero_copy_only=False))
+    return records.text(rows)
 
 
 class TableReader:
     """Reads nuScenes tables into columns (see the module docstring for the strategy).
 
-    File checksums are computed in a background thread while the tables are parsed; use the
-    reader as a context manager (or call :meth:`close`) to stop that thread.
+    File checksums are computed in a background thread. With ``defer_checksums`` that thread
+    waits until :meth:`start_checksums` (so that hashing uses a core the parsing leaves idle,
+    rather than competing with it); asking a checksum future for its result before that is a
+    deadlock, which :attr:`NuScenesTables.checksums` avoids by starting them. Use the reader as
+    a context manager (or call :meth:`close`) to stop that thread.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, defer_checksums: bool = False) -> None:
         self._hashing = cf.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256")
+        self._go = threading.Event()
+        if not defer_checksums:
+            self._go.set()
 
     def __enter__(self) -> TableReader:
         return self
@@ -275,8 +362,17 @@ class TableReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def start_checksums(self) -> None:
+        """Let the deferred checksums run."""
+        self._go.set()
+
     def close(self) -> None:
-        self._hashing.shutdown(wait=True)
+        self._go.set()
+        self._hashing.shutdown(wait=True, cancel_futures=True)
+
+    def _sha256_when_allowed(self, path: Path) -> str:
+        self._go.wait()
+        return sha256_of(path)
 
     def read(self, path: Path, schema: TableSchema, selection: Selection = EVERYTHING
              ) -> tuple[dict[str, Any], cf.Future[str]]:
@@ -286,54 +382,71 @@ class TableReader:
         Raises DataError naming the file, the record and the field for invalid JSON, a record
         that is not an object or lacks a field, or a vector field of the wrong length.
         """
-        digest = self._hashing.submit(sha256_of, path)
+        digest = self._hashing.submit(self._sha256_when_allowed, path)
         size = path.stat().st_size
         fields = schema.fields if selection.fields is None else selection.fields
-        if size >= ARROW_MIN_BYTES and selection.flag is not None and selection.token_in is None:
-            buf = _map(path, writable=False)
-            records = _flagged_records(buf, selection.flag, selection.value_in)
-            if records is not None:
-                try:
-                    return records_to_columns(path, records, schema,
-                                              dataclasses.replace(selection, flag=None, value_in=None)), digest
-                except DataError:
-                    pass  # the exact path below names the record by its index in the file
-        elif size >= ARROW_MIN_BYTES and selection.token_in is not None and len(selection.token_in) < 200_000:
-            records = _records_with_tokens(_map(path, writable=False), selection.token_in)
-            if records is not None:
-                try:
-                    return records_to_columns(path, records, schema,
-                                              dataclasses.replace(selection, token_in=None)), digest
-                except DataError:
-                    pass
+        if size >= ARROW_MIN_BYTES and (selection.flag is not None or selection.token_in is not None
+                                        and len(selection.token_in) < 200_000):
+            if selection.flag is not None:
+                text = _flagged_records(_map(path), selection.flag, selection.value_in)
+            else:
+                text = _records_with_tokens(_map(path), selection.token_in)
+            columns = None if text is None else _selected_columns(text, schema, selection, fields)
+            if columns is not None:
+                return columns, digest
         elif size >= ARROW_MIN_BYTES:
-            columns = self._read_arrow(path, schema, selection, fields)
+            buf = _read_into_memory(path)
+            table = _parse_stream(buf) if _as_object_stream(buf) else None
+            table = None if table is None else _filter(table, selection)
+            columns = None if table is None else _arrow_columns(table, schema, fields)
             if columns is not None:
                 return columns, digest
         return records_to_columns(path, _loads(path, path.read_bytes()), schema, selection), digest
 
-    @staticmethod
-    def _read_arrow(path: Path, schema: TableSchema, selection: Selection,
-                    fields: tuple[str, ...]) -> dict[str, Any] | None:
-        buf = _map(path, writable=True)
-        if not _as_object_stream(buf):
+
+
+def _parse_stream(buf: Any) -> pa.Table | None:
+    """pyarrow's parse of a stream of JSON objects; None when it refuses it."""
+    try:
+        return pj.read_json(pa.py_buffer(buf), parse_options=pj.ParseOptions(newlines_in_values=True),
+                            read_options=pj.ReadOptions(block_size=32 << 20))
+    except pa.ArrowInvalid:
+        return None
+
+
+def _filter(table: pa.Table, selection: Selection) -> pa.Table | None:
+    """The rows of ``table`` that ``selection`` keeps; None when a field it filters on is
+    missing or not of the expected type."""
+    filters = []
+    if selection.token_in is not None:
+        filters.append(("token", selection.token_in))
+    if selection.value_in is not None:
+        filters.append(selection.value_in)
+    for field, wanted in filters:
+        if field not in table.column_names or not pa.types.is_string(table.schema.field(field).type):
             return None
-        try:
-            table = pj.read_json(pa.py_buffer(buf), parse_options=pj.ParseOptions(newlines_in_values=True),
-                                 read_options=pj.ReadOptions(block_size=32 << 20))
-        except pa.ArrowInvalid:
+        table = table.filter(pc.is_in(table.column(field), value_set=pa.array(sorted(wanted), pa.string())))
+    if selection.flag is not None:
+        if selection.flag not in table.column_names or not pa.types.is_boolean(table.schema.field(selection.flag).type):
             return None
-        filters = []
-        if selection.token_in is not None:
-            filters.append(("token", selection.token_in))
-        if selection.value_in is not None:
-            filters.append(selection.value_in)
-        for field, wanted in filters:
-            if field not in table.column_names:
-                return None
-            table = table.filter(pc.is_in(table.column(field), value_set=pa.array(sorted(wanted))))
-        if selection.flag is not None:
-            if selection.flag not in table.column_names:
-                return None
-            table = table.filter(pc.equal(table.column(selection.flag), True))
-        return _arrow_columns(table, schema, fields)
+        table = table.filter(pc.equal(table.column(selection.flag), True))
+    return table
+
+
+def _selected_columns(text: bytes, schema: TableSchema, selection: Selection,
+                      fields: tuple[str, ...]) -> dict[str, Any] | None:
+    """Columns of the records a scan selected; None (exact path) unless every one of them
+    passes the selection and parses cleanly."""
+    if not text:
+        return _empty_columns(schema, fields)
+    table = _parse_stream(text)
+    if table is None:
+        return None
+    kept = _filter(table, selection)
+    if kept is None or kept.num_rows != table.num_rows:
+        return None
+    return _arrow_columns(table, schema, fields)
+
+
+def _empty_columns(schema: TableSchema, fields: tuple[str, ...]) -> dict[str, Any]:
+    return records_to_columns(Path("<none>"), [], schema, Selection(fields=fields))

@@ -128,6 +128,7 @@ class NuScenesTables:
     @property
     def checksums(self) -> dict[str, str]:
         """sha256 of every table read so far, by table name."""
+        self.reader.start_checksums()
         return {name: digest.result() for name, digest in sorted(self._checksums.items())}
 
     def index(self, name: str) -> pa.Array:
@@ -171,18 +172,17 @@ class NuScenesTables:
         return pos.astype(np.int64)
 
     def check_list_references(self, source: str, field: str, target: str,
-                              lists: Sequence[Sequence[str]] | None = None) -> None:
+                              lists: pa.ListArray | None = None) -> None:
         """Check every token of the list field ``field`` of ``source`` against ``target``."""
-        lists = self.table(source)[field].tolist() if lists is None else lists
-        flat = [t for tokens in lists for t in tokens]
-        owner = np.repeat(np.arange(len(lists)), [len(t) for t in lists])
-        pos = positions(self.index(target), pd.Series(flat, dtype=object))
-        if (pos < 0).any():
-            j = int(np.flatnonzero(pos < 0)[0])
-            i = int(owner[j])
+        lists = token_lists(self.table(source)[field]) if lists is None else lists
+        flat = pc.list_flatten(lists)
+        pos = pc.index_in(flat, value_set=self.index(target))
+        if pos.null_count:
+            j = int(np.flatnonzero(pos.is_null().to_numpy(zero_copy_only=False))[0])
+            i = int(pc.list_parent_indices(lists)[j].as_py())
             raise DataError(
                 f"{self.path(source)}: record {i} (token {self.table(source)['token'].iloc[i]}) "
-                f"field '{field}' holds {flat[j]!r}, which matches no record of "
+                f"field '{field}' holds {flat[j].as_py()!r}, which matches no record of "
                 f"{self.path(target).name}"
             )
 
@@ -229,24 +229,24 @@ class NuScenesTables:
         out = ann.copy()
         inst_pos = self.lookup("sample_annotation", "instance_token", "instance")
         cat_pos = self.lookup("instance", "category_token", "category")
-        cat_names = self.table("category")["name"].to_numpy()
-        out["category_name"] = cat_names[cat_pos[inst_pos]]
-        out["detection_class"] = out["category_name"].map(CATEGORY_TO_DETECTION_CLASS)
-        attr_lists = ann["attribute_tokens"].tolist()
-        first = [t[0] if t else "" for t in attr_lists]
-        out["num_attributes"] = np.fromiter((len(t) for t in attr_lists), np.int64, len(attr_lists))
+        cat_names = self.table("category")["name"]
+        out["category_name"] = _pick(cat_names, cat_pos[inst_pos])
+        out["detection_class"] = _pick(cat_names.map(CATEGORY_TO_DETECTION_CLASS), cat_pos[inst_pos])
+        attr_lists = token_lists(ann["attribute_tokens"])
+        num_attributes = pc.list_value_length(attr_lists).to_numpy(zero_copy_only=False).astype(np.int64)
+        out["num_attributes"] = num_attributes
         self.check_list_references("sample_annotation", "attribute_tokens", "attribute", attr_lists)
-        attr_pos = self.lookup("sample_annotation", "attribute_tokens", "attribute", optional=True,
-                               values=first)
-        attr_names = np.append(self.table("attribute")["name"].to_numpy(dtype=object), "")
-        out["attribute_name"] = attr_names[attr_pos]  # -1 picks the trailing ''
+        # the first attribute of each annotation (the devkit's DetectionBox takes that one)
+        attr_pos = np.full(len(ann), -1, dtype=np.int64)
+        attr_pos[num_attributes > 0] = positions(self.index("attribute"),
+                                                 pc.list_flatten(pc.list_slice(attr_lists, 0, 1)))
+        out["attribute_name"] = _pick(self.table("attribute")["name"], attr_pos, missing="")
         vis_pos = self.lookup("sample_annotation", "visibility_token", "visibility", optional=True)
-        levels = np.append(self.table("visibility")["level"].to_numpy(dtype=object), "")
-        out["visibility_level"] = levels[vis_pos]
+        out["visibility_level"] = _pick(self.table("visibility")["level"], vis_pos, missing="")
         smp_pos = self.lookup("sample_annotation", "sample_token", "sample")
         sample = self.table("sample")
         out["timestamp"] = sample["timestamp"].to_numpy()[smp_pos]
-        out["scene_token"] = sample["scene_token"].to_numpy()[smp_pos]
+        out["scene_token"] = _pick(sample["scene_token"], smp_pos)
         return out
 
     def keyframes(self, channel: str = "LIDAR_TOP") -> pd.DataFrame:
@@ -300,6 +300,16 @@ class NuScenesTables:
         return out
 
 
+def _pick(values: pd.Series, pos: IntArray, missing: str | None = None) -> pd.Series:
+    """``values[pos]`` as a string column, built in Arrow (no Python object per row); ``pos``
+    -1 gives ``missing``."""
+    arr = pa.array(values, type=pa.string(), from_pandas=True)
+    if missing is not None:
+        arr = pa.concat_arrays([arr, pa.array([missing], pa.string())])
+        pos = np.where(pos < 0, len(arr) - 1, pos)
+    return arr.take(pa.array(pos)).to_pandas()
+
+
 def unique_tokens(path: Path, tokens: pd.Series) -> pa.Array:
     """``tokens`` as an Arrow string array, checked to be unique (DataError names a duplicate)."""
     arr = pa.array(tokens, type=pa.string(), from_pandas=True)
@@ -310,9 +320,17 @@ def unique_tokens(path: Path, tokens: pd.Series) -> pa.Array:
     return arr
 
 
-def positions(tokens: pa.Array, values: pd.Series) -> IntArray:
+def token_lists(series: pd.Series) -> pa.ListArray:
+    """A list-of-tokens column (Arrow-backed or Python lists) as one Arrow list array."""
+    arr = pa.array(series, type=pa.list_(pa.string()), from_pandas=True)
+    return arr.combine_chunks() if isinstance(arr, pa.ChunkedArray) else arr
+
+
+def positions(tokens: pa.Array, values: pd.Series | pa.Array) -> IntArray:
     """Position of each value in ``tokens`` (unique), -1 where absent."""
-    found = pc.index_in(pa.array(values, type=pa.string(), from_pandas=True), value_set=tokens)
+    if not isinstance(values, pa.Array):
+        values = pa.array(values, type=pa.string(), from_pandas=True)
+    found = pc.index_in(values, value_set=tokens)
     return found.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
 
 

@@ -71,3 +71,58 @@ def test_fast_path_errors_are_the_exact_ones(tmp_path: Path, monkeypatch: pytest
     (root / "v1.0-mini" / "ego_pose.json").write_text(json.dumps(t["ego_pose"])[:-5])
     with pytest.raises(DataError, match="ego_pose.json: not valid JSON"):
         NuScenesTables(root, "v1.0-mini").keyframes()
+
+
+def _write_raw(path: Path, records: list[dict], layouts: dict[int, str]) -> None:
+    """A JSON array written with indent 0, except records given a raw text in ``layouts``."""
+    parts = [layouts.get(i, json.dumps(r, indent=0)) for i, r in enumerate(records)]
+    path.write_text("[\n" + ",\n".join(parts) + "\n]")
+
+
+def test_token_scan_reads_records_laid_out_differently(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    t = tiny_tables()
+    root = write_tiny_dataroot(tmp_path / "d", tables=t)
+    poses = t["ego_pose"]
+    # token last, odd spacing, and an escaped token: the template, RE2 and the exact path all meet
+    def reordered(rec: dict) -> str:
+        return json.dumps({k: rec[k] for k in reversed(list(rec))}, separators=(" ,", " : "))
+
+    escaped = json.dumps(poses[2]).replace(poses[2]["token"], poses[2]["token"].replace("-", "\\u002d"))
+    _write_raw(root / "v1.0-mini" / "ego_pose.json", poses, {1: reordered(poses[1]), 2: escaped})
+    exact = NuScenesTables(root, "v1.0-mini").keyframes()
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    frames_equal(NuScenesTables(root, "v1.0-mini").keyframes(), exact)
+    # the second record is the template: the gather reads it, RE2 reads the moved third one
+    _write_raw(root / "v1.0-mini" / "ego_pose.json", poses, {2: reordered(poses[2])})
+    buf = (root / "v1.0-mini" / "ego_pose.json").read_bytes()
+    tokens, known = jsonio._leading_tokens(jsonio._locate_records(buf))
+    assert known.tolist() == [False, True, False] and tokens[1].as_py() == poses[1]["token"].encode()
+    text = jsonio._records_with_tokens(buf, frozenset(p["token"] for p in poses))
+    assert jsonio._parse_stream(text).column("token").to_pylist() == [p["token"] for p in poses]
+
+
+def test_flag_scan_odd_spacing_and_no_match(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    t = tiny_tables()
+    root = write_tiny_dataroot(tmp_path / "d", tables=t)
+    sd = t["sample_data"]
+    odd = json.dumps(sd[1], separators=(",", " :  ")).replace("true", "true ")
+    _write_raw(root / "v1.0-mini" / "sample_data.json", sd, {1: odd})
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    sel = Selection(fields=("token", "is_key_frame"), flag="is_key_frame")
+    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
+    assert list(cols["token"]) == [r["token"] for r in sd if r["is_key_frame"]]
+    for r in sd:
+        r["is_key_frame"] = False
+    _write_raw(root / "v1.0-mini" / "sample_data.json", sd, {})
+    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
+    assert len(cols["token"]) == 0
+    with pytest.raises(DataError, match="has no key-frame LIDAR_TOP record"):
+        NuScenesTables(root, "v1.0-mini").keyframes()
+
+
+def test_deferred_checksums_start_when_asked(tmp_path: Path) -> None:
+    root = write_tiny_dataroot(tmp_path / "d")
+    with TableReader(defer_checksums=True) as reader:
+        tables = NuScenesTables(root, "v1.0-mini", reader=reader)
+        tables.table("scene")
+        assert set(tables.checksums) == {"scene"}  # starts them instead of waiting forever

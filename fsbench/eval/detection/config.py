@@ -1,0 +1,108 @@
+"""Settings of the nuScenes detection evaluation, with the official ``detection_cvpr_2019``
+values as defaults and as a named JSON preset."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from importlib import resources
+from types import MappingProxyType
+from typing import Any, Final, Mapping
+
+from fsbench.errors import ConfigError
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+
+TP_METRICS: Final[tuple[str, ...]] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
+"""The five true-positive errors, in the devkit's order (NDS sums their scores in this order)."""
+TP_METRIC_NAMES: Final[Mapping[str, str]] = MappingProxyType(
+    {"trans_err": "mATE", "scale_err": "mASE", "orient_err": "mAOE", "vel_err": "mAVE", "attr_err": "mAAE"})
+FORCED_NAN: Final[Mapping[str, tuple[str, ...]]] = MappingProxyType(
+    {"traffic_cone": ("attr_err", "vel_err", "orient_err"), "barrier": ("attr_err", "vel_err")})
+"""TP errors the devkit does not define for a class (they are NaN and skipped by the mean)."""
+PERIOD_PI_CLASSES: Final[frozenset[str]] = frozenset({"barrier"})
+"""Classes whose orientation error has period pi (a barrier looks the same both ways)."""
+N_RECALL_POINTS: Final[int] = 101
+PRESET: Final[str] = "detection_cvpr_2019"
+
+_DEFAULT_RANGES: Final[Mapping[str, float]] = MappingProxyType({
+    "car": 50, "truck": 50, "bus": 50, "trailer": 50, "construction_vehicle": 50,
+    "pedestrian": 40, "motorcycle": 40, "bicycle": 40, "traffic_cone": 30, "barrier": 30})
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectionConfig:
+    """The nuScenes detection evaluation settings; defaults are ``detection_cvpr_2019``.
+
+    ``class_range_m`` also fixes the class order (the devkit's), which the means follow.
+    """
+
+    name: str = PRESET
+    class_range_m: Mapping[str, float] = dataclasses.field(default_factory=lambda: _DEFAULT_RANGES)
+    dist_fcn: str = "center_distance"
+    dist_ths_m: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    dist_th_tp_m: float = 2.0
+    min_recall: float = 0.1
+    min_precision: float = 0.1
+    max_boxes_per_sample: int = 500
+    mean_ap_weight: int = 5
+    source: str = "nuscenes-devkit 1.2.0, nuscenes/eval/detection/configs/detection_cvpr_2019.json"
+
+    def __post_init__(self) -> None:
+        if list(self.class_range_m) != list(DETECTION_CLASSES):
+            raise ConfigError(f"class_range_m must name the 10 detection classes in the devkit's order "
+                              f"({', '.join(DETECTION_CLASSES)}); got {', '.join(self.class_range_m)}")
+        if any(not r > 0 for r in self.class_range_m.values()):
+            raise ConfigError(f"every class range must be > 0 m, got {dict(self.class_range_m)}")
+        if self.dist_fcn != "center_distance":
+            raise ConfigError(f"dist_fcn must be 'center_distance' (the only one the devkit defines), got {self.dist_fcn!r}")
+        if not self.dist_ths_m or any(not t > 0 for t in self.dist_ths_m):
+            raise ConfigError(f"dist_ths_m must be positive distances in metres, got {self.dist_ths_m}")
+        if self.dist_th_tp_m not in self.dist_ths_m:
+            raise ConfigError(f"dist_th_tp_m ({self.dist_th_tp_m}) must be one of dist_ths_m {self.dist_ths_m}")
+        if not 0 <= self.min_recall <= 1:
+            raise ConfigError(f"min_recall must be in [0, 1], got {self.min_recall}")
+        if not 0 <= self.min_precision < 1:
+            raise ConfigError(f"min_precision must be in [0, 1), got {self.min_precision}")
+        if self.max_boxes_per_sample < 1:
+            raise ConfigError(f"max_boxes_per_sample must be >= 1, got {self.max_boxes_per_sample}")
+        if self.mean_ap_weight < 0:
+            raise ConfigError(f"mean_ap_weight must be >= 0, got {self.mean_ap_weight}")
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return tuple(self.class_range_m)
+
+    def to_json(self) -> dict[str, Any]:
+        """The fsbench form (units in the names), as in the preset files."""
+        return {"name": self.name, "source": self.source, "class_range_m": dict(self.class_range_m),
+                "dist_fcn": self.dist_fcn, "dist_ths_m": list(self.dist_ths_m), "dist_th_tp_m": self.dist_th_tp_m,
+                "min_recall": self.min_recall, "min_precision": self.min_precision,
+                "max_boxes_per_sample": self.max_boxes_per_sample, "mean_ap_weight": self.mean_ap_weight}
+
+    def devkit_cfg(self) -> dict[str, Any]:
+        """The devkit's ``DetectionConfig.serialize()`` layout (the ``cfg`` of metrics_summary.json)."""
+        return {"class_range": dict(self.class_range_m), "dist_fcn": self.dist_fcn, "dist_ths": list(self.dist_ths_m),
+                "dist_th_tp": self.dist_th_tp_m, "min_recall": self.min_recall, "min_precision": self.min_precision,
+                "max_boxes_per_sample": self.max_boxes_per_sample, "mean_ap_weight": self.mean_ap_weight}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> DetectionConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown detection config fields {sorted(unknown)}; known: {sorted(known)}")
+        kwargs = dict(data)
+        if "class_range_m" in kwargs:
+            kwargs["class_range_m"] = MappingProxyType(dict(kwargs["class_range_m"]))
+        if "dist_ths_m" in kwargs:
+            kwargs["dist_ths_m"] = tuple(kwargs["dist_ths_m"])
+        return cls(**kwargs)
+
+    @classmethod
+    def preset(cls, name: str = PRESET) -> DetectionConfig:
+        """A named preset shipped in ``fsbench/eval/detection/configs/``."""
+        folder = resources.files("fsbench.eval.detection") / "configs"
+        names = sorted(p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json"))
+        if name not in names:
+            raise ConfigError(f"unknown detection config {name!r}; known: {', '.join(names)}")
+        return cls.from_json(json.loads((folder / f"{name}.json").read_text()))

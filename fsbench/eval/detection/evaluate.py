@@ -1,0 +1,429 @@
+"""nuScenes detection evaluation of one run against WORK/gt: filters, matching, metrics, and the
+output tables (devkit-layout JSON, long-form Parquet, matches, breakdowns).
+
+The maths lives in :mod:`fsbench.eval.detection.algo`; this module loads, selects and assembles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import pyarrow as pa
+
+from fsbench.errors import DataError
+from fsbench.eval.detection import algo
+from fsbench.eval.detection.config import (
+    FORCED_NAN,
+    PERIOD_PI_CLASSES,
+    TP_METRIC_NAMES,
+    TP_METRICS,
+    DetectionConfig,
+)
+from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions
+from fsbench.geometry import points_in_boxes
+from fsbench.gt.build import GT_DIR
+from fsbench.io.parquet import read_table
+from fsbench.nuscenes.categories import (
+    ATTRIBUTES,
+    BICYCLE_RACK_CATEGORY,
+    DETECTION_CLASSES,
+)
+from fsbench.timing import stopwatch
+
+log = logging.getLogger(__name__)
+
+CYCLE_CLASSES: Final[tuple[int, ...]] = (DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle"))
+DISTANCE_BINS_M: Final[tuple[tuple[float, float], ...]] = ((0, 20), (20, 30), (30, 40), (40, 50))
+VISIBILITY_BINS: Final[dict[str, str]] = {"1": "0-40", "2": "40-60", "3": "60-80", "4": "80-100"}
+"""nuScenes visibility tokens and the share of the object visible in the camera images (%)."""
+GT_COLUMNS: Final[list[str]] = [
+    "annotation_token", "sample_token", "category_name", "detection_class", "attribute_name", "num_attributes",
+    "visibility_token", "num_lidar_pts", "num_radar_pts", "translation_x", "translation_y", "translation_z",
+    "size_w", "size_l", "size_h", "rotation_w", "rotation_x", "rotation_y", "rotation_z", "velocity_x",
+    "velocity_y", "ego_dist", "in_bike_rack", "motion_label"]
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalGroundTruth:
+    """The ground truth of WORK/gt as arrays: the split's samples and every annotation."""
+
+    sample_tokens: pa.Array  # (S,)
+    ego_xy: np.ndarray  # (S, 2) LIDAR_TOP ego pose of each sample
+    token: pa.Array  # (N,) annotation tokens
+    sample: np.ndarray  # (N,) index into sample_tokens
+    detection_class: np.ndarray  # (N,) index into DETECTION_CLASSES, -1 when not evaluated
+    is_rack: np.ndarray  # (N,)
+    translation: np.ndarray  # (N, 3)
+    size: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray  # (N, 2)
+    num_pts: np.ndarray
+    attribute: np.ndarray  # (N,) index into ATTRIBUTES, -1 for ''
+    num_attributes: np.ndarray
+    ego_dist: np.ndarray
+    in_bike_rack: np.ndarray
+    visibility: np.ndarray  # (N,) visibility token ('' none)
+    motion_label: np.ndarray
+    checksum_source: Path
+
+
+def load_ground_truth(work: Path) -> EvalGroundTruth:
+    """Read WORK/gt/{samples,boxes}.parquet for scoring."""
+    gt_dir = Path(work) / GT_DIR
+    hint = "run `fsbench build-gt` first"
+    samples = read_table(gt_dir / "samples.parquet", hint=hint,
+                         columns=["sample_token", "ego_translation_x", "ego_translation_y"])
+    boxes = read_table(gt_dir / "boxes.parquet", hint=hint, columns=GT_COLUMNS)
+    tokens = samples.column("sample_token").combine_chunks()
+    s_idx = pa.compute.index_in(boxes.column("sample_token"), value_set=tokens)
+    if s_idx.null_count:
+        raise DataError(f"{gt_dir / 'boxes.parquet'}: boxes of samples missing from samples.parquet; rebuild "
+                        "the ground truth with `fsbench build-gt`")
+
+    def col(name: str) -> np.ndarray:
+        return boxes.column(name).combine_chunks().to_numpy(zero_copy_only=False)
+
+    def names_to_index(name: str, vocab: tuple[str, ...]) -> np.ndarray:
+        idx = pa.compute.index_in(boxes.column(name), value_set=pa.array(vocab))
+        return idx.fill_null(-1).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64)
+
+    return EvalGroundTruth(
+        sample_tokens=tokens,
+        ego_xy=np.stack([samples.column("ego_translation_x").to_numpy(),
+                         samples.column("ego_translation_y").to_numpy()], axis=1),
+        token=boxes.column("annotation_token").combine_chunks(),
+        sample=s_idx.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
+        detection_class=names_to_index("detection_class", DETECTION_CLASSES),
+        is_rack=col("category_name") == BICYCLE_RACK_CATEGORY,
+        translation=np.stack([col(f"translation_{c}") for c in "xyz"], axis=1),
+        size=np.stack([col(f"size_{c}") for c in "wlh"], axis=1),
+        rotation=np.stack([col(f"rotation_{c}") for c in "wxyz"], axis=1),
+        velocity=np.stack([col("velocity_x"), col("velocity_y")], axis=1),
+        num_pts=col("num_lidar_pts").astype(np.int64) + col("num_radar_pts").astype(np.int64),
+        attribute=names_to_index("attribute_name", ATTRIBUTES),
+        num_attributes=col("num_attributes").astype(np.int64),
+        ego_dist=col("ego_dist"),
+        in_bike_rack=col("in_bike_rack").astype(bool),
+        visibility=col("visibility_token").astype(object),
+        motion_label=col("motion_label").astype(object),
+        checksum_source=gt_dir,
+    )
+
+
+# ---------------------------------------------------------------------------- filters
+def in_bike_rack(sample: np.ndarray, xyz: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
+    """Whether each point (N, 3) of sample ``sample`` (N,) lies in a bicycle rack of that sample
+    (rule 6, the devkit's ``points_in_box``)."""
+    out = np.zeros(len(sample), dtype=bool)
+    racks = np.flatnonzero(gt.is_rack)
+    if len(sample) == 0 or len(racks) == 0:
+        return out
+    rack_sample = gt.sample[racks]
+    srt = np.argsort(rack_sample, kind="stable")
+    racks, rack_sample = racks[srt], rack_sample[srt]
+    lo = np.searchsorted(rack_sample, sample, "left")
+    n = np.searchsorted(rack_sample, sample, "right") - lo
+    box = np.repeat(np.arange(len(sample)), n)
+    rack = racks[np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)]
+    inside = points_in_boxes(xyz[box], gt.translation[rack], gt.size[rack], gt.rotation[rack])
+    out[box[inside]] = True
+    return out
+
+
+def gt_keep(gt: EvalGroundTruth, config: DetectionConfig) -> np.ndarray:
+    """Ground truth that is evaluated (rules 1, 4, 5, 6): a detection class, within its range,
+    with points, not a cycle in a bike rack."""
+    cls = gt.detection_class
+    multi = np.flatnonzero((cls >= 0) & (gt.num_attributes > 1))
+    if len(multi):
+        raise DataError(f"{gt.checksum_source / 'boxes.parquet'}: annotation {gt.token[int(multi[0])].as_py()} has "
+                        f"{gt.num_attributes[multi[0]]} attributes; the nuScenes evaluation allows at most one "
+                        "per ground-truth box")
+    ranges = np.array([config.class_range_m[c] for c in DETECTION_CLASSES], dtype=np.float64)
+    return (cls >= 0) & (gt.ego_dist < ranges[np.maximum(cls, 0)]) & (gt.num_pts != 0) & ~gt.in_bike_rack
+
+
+def pred_ego_dist(pred: Predictions, pred_sample: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
+    """2-D distance of each box to its sample's LIDAR_TOP ego pose (rule 4)."""
+    dx = pred.translation[:, 0] - gt.ego_xy[pred_sample, 0]
+    dy = pred.translation[:, 1] - gt.ego_xy[pred_sample, 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def pred_keep(pred: Predictions, pred_sample: np.ndarray, ego_dist: np.ndarray, gt: EvalGroundTruth,
+              config: DetectionConfig) -> np.ndarray:
+    """Predictions that are evaluated (rules 4, 6, and 3 when the submission gives num_pts)."""
+    ranges = np.array([config.class_range_m[c] for c in DETECTION_CLASSES], dtype=np.float64)
+    keep = (ego_dist < ranges[pred.detection_class]) & (pred.num_pts != 0)
+    cyc = np.flatnonzero(keep & np.isin(pred.detection_class, CYCLE_CLASSES))
+    keep[cyc[in_bike_rack(pred_sample[cyc], pred.translation[cyc], gt)]] = False
+    return keep
+
+
+def sample_index(pred: Predictions, gt: EvalGroundTruth, source: str, allow_missing: bool) -> np.ndarray:
+    """Index of each prediction's sample in the ground truth's samples; DataError when the
+    submission's samples are not exactly the split's (missing ones allowed with
+    ``allow_missing``)."""
+    keys = pa.array(pred.sample_tokens, pa.string())
+    pos = pa.compute.index_in(keys, value_set=gt.sample_tokens)
+    if pos.null_count:
+        bad = [t for t, p in zip(pred.sample_tokens, pos.to_pylist()) if p is None]
+        raise DataError(f"{source}: {len(bad)} sample tokens are not samples of the ground truth's split "
+                        f"(first: {bad[0]}); score against the split the submission was made for "
+                        "(`fsbench build-gt --split ...`)")
+    present = np.zeros(len(gt.sample_tokens), dtype=bool)
+    present[pos.to_numpy(zero_copy_only=False)] = True
+    if not allow_missing and not present.all():
+        missing = np.flatnonzero(~present)
+        raise DataError(f"{source}: {len(missing)} samples of the split have no entry in the submission (first: "
+                        f"{gt.sample_tokens[int(missing[0])].as_py()}); the nuScenes evaluation requires every "
+                        "sample, with an empty list where there is no box (or pass --missing-samples-empty)")
+    return pos.to_numpy(zero_copy_only=False).astype(np.int64)[pred.sample]
+
+
+# ---------------------------------------------------------------------------- evaluation
+@dataclasses.dataclass
+class DetectionResult:
+    """Everything one detection evaluation produces."""
+
+    config: DetectionConfig
+    label_aps: dict[str, dict[float, float]]
+    label_tp_errors: dict[str, dict[str, float]]
+    metric_data: dict[tuple[str, float], algo.MetricData]
+    npos: dict[str, int]
+    n_tp: dict[str, int]
+    matches: pa.Table
+    gt_matched: np.ndarray  # (T, N) whether each annotation row was matched at each threshold
+    gt_evaluated: np.ndarray  # (N,)
+    eval_time_s: float
+    context: Any = None  # (predictions, kept rows, their samples, their ego distances, kept GT rows)
+
+    @property
+    def mean_dist_aps(self) -> dict[str, float]:
+        return {c: np.mean(list(d.values())) for c, d in self.label_aps.items()}
+
+    @property
+    def mean_ap(self) -> float:
+        return float(np.mean(list(self.mean_dist_aps.values())))
+
+    @property
+    def tp_errors(self) -> dict[str, float]:
+        return {m: float(np.nanmean([self.label_tp_errors[c][m] for c in self.config.class_names]))
+                for m in TP_METRICS}
+
+    @property
+    def tp_scores(self) -> dict[str, float]:
+        return {m: max(0.0, 1.0 - e) for m, e in self.tp_errors.items()}
+
+    @property
+    def nd_score(self) -> float:
+        return algo.nd_score(self.mean_ap, self.tp_errors, self.config.mean_ap_weight)
+
+    def summary(self, meta: dict[str, Any]) -> dict[str, Any]:
+        """metrics_summary.json in the devkit's layout (``DetectionMetrics.serialize()`` + meta)."""
+        return {"label_aps": {c: {float(t): v for t, v in d.items()} for c, d in self.label_aps.items()},
+                "mean_dist_aps": {c: float(v) for c, v in self.mean_dist_aps.items()},
+                "mean_ap": self.mean_ap, "label_tp_errors": self.label_tp_errors, "tp_errors": self.tp_errors,
+                "tp_scores": self.tp_scores, "nd_score": self.nd_score, "eval_time": self.eval_time_s,
+                "cfg": self.config.devkit_cfg(), "meta": meta}
+
+    def details(self) -> dict[str, Any]:
+        """metrics_details.json in the devkit's layout (``DetectionMetricDataList.serialize()``)."""
+        return {f"{c}:{t}": md.serialize() for (c, t), md in self.metric_data.items()}
+
+
+def tp_error_values(pred: Predictions, p: np.ndarray, gt: EvalGroundTruth, g: np.ndarray,
+                    class_name: str) -> dict[str, np.ndarray]:
+    """The five errors (n,) of matched pairs (predictions ``p``, ground truth ``g``) (rule 10)."""
+    trans = algo.center_distance(pred.translation[p, :2], gt.translation[g, :2])
+    vel = algo.center_distance(pred.velocity[p], gt.velocity[g])
+    scale = 1 - algo.scale_iou(gt.size[g], pred.size[p])
+    period = np.pi if class_name in PERIOD_PI_CLASSES else 2 * np.pi
+    orient = np.abs(algo.angle_diff(algo.quaternion_yaw(gt.rotation[g]), algo.quaternion_yaw(pred.rotation[p]),
+                                    period))
+    gt_attr = gt.attribute[g]
+    attr = np.where(gt_attr == NO_ATTRIBUTE, np.nan, 1 - (gt_attr == pred.attribute[p]).astype(float))
+    return {"trans_err": trans, "vel_err": vel, "scale_err": scale, "orient_err": orient, "attr_err": attr}
+
+
+@dataclasses.dataclass
+class _Scored:
+    label_aps: dict[str, dict[float, float]]
+    mds: dict[tuple[str, float], algo.MetricData]
+    npos: dict[str, int]
+    n_tp: dict[str, int]
+    rank: np.ndarray
+    match: np.ndarray  # (T, len(pk)) rows of gk
+    errors_tp: dict[str, np.ndarray]
+
+
+def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGroundTruth, gk: np.ndarray,
+           config: DetectionConfig, *, with_errors: bool = True) -> _Scored:
+    """Matching and per-class curves of the predictions ``pk`` against the ground truth ``gk``."""
+    n_cls = len(DETECTION_CLASSES)
+    p_cls, g_cls = pred.detection_class[pk], gt.detection_class[gk]
+    p_group = p_sample[pk] * n_cls + p_cls
+    g_group = gt.sample[gk] * n_cls + g_cls
+    ths = np.array(config.dist_ths_m, dtype=np.float64)
+    order = algo.score_order(pred.score[pk], pk)  # positions in pk, best first
+    rank = np.empty(len(pk), dtype=np.int64)
+    rank[order] = np.arange(len(pk))
+    cands = algo.candidate_pairs(p_group, pred.translation[pk, :2], g_group, gt.translation[gk, :2], ths.max())
+    match = algo.greedy_match(rank, p_group, cands, ths, len(gk))
+    label_aps: dict[str, dict[float, float]] = {}
+    mds: dict[tuple[str, float], algo.MetricData] = {}
+    npos: dict[str, int] = {}
+    n_tp: dict[str, int] = {}
+    errors_tp = {m: np.full(len(pk), np.nan) for m in TP_METRICS}
+    t_tp = list(config.dist_ths_m).index(config.dist_th_tp_m)
+    for c, name in enumerate(config.class_names):
+        sel = order[p_cls[order] == c]
+        npos[name] = int(np.count_nonzero(g_cls == c))
+        label_aps[name] = {}
+        for t, th in enumerate(config.dist_ths_m):
+            matched = match[t, sel]
+            is_tp = matched >= 0
+            errs = None
+            if with_errors and is_tp.any():
+                errs = tp_error_values(pred, pk[sel[is_tp]], gt, gk[matched[is_tp]], name)
+            if t == t_tp:
+                n_tp[name] = int(is_tp.sum())
+                if errs is not None:
+                    for m in TP_METRICS:
+                        errors_tp[m][sel[is_tp]] = errs[m]
+            md = algo.accumulate(is_tp, pred.score[pk[sel]], npos[name], errs)
+            mds[(name, th)] = md
+            label_aps[name][th] = algo.calc_ap(md, config.min_recall, config.min_precision)
+    return _Scored(label_aps, mds, npos, n_tp, rank, match, errors_tp)
+
+
+def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *, source: str,
+             allow_missing: bool = False) -> DetectionResult:
+    """The nuScenes detection evaluation of ``pred`` (rules 1-12 of protocols.md section 1)."""
+    start = time.perf_counter()
+    with stopwatch(log, "detection filters"):
+        p_sample = sample_index(pred, gt, source, allow_missing)
+        p_dist = pred_ego_dist(pred, p_sample, gt)
+        pk = np.flatnonzero(pred_keep(pred, p_sample, p_dist, gt, config))
+        gk = np.flatnonzero(gt_keep(gt, config))
+    with stopwatch(log, "detection matching and metrics"):
+        sc = _score(pred, pk, p_sample, gt, gk, config)
+    label_tp: dict[str, dict[str, float]] = {}
+    for name in config.class_names:
+        label_tp[name] = {}
+        for m in TP_METRICS:
+            if m in FORCED_NAN.get(name, ()):
+                label_tp[name][m] = float("nan")
+            else:
+                label_tp[name][m] = algo.calc_tp(sc.mds[(name, config.dist_th_tp_m)], config.min_recall, m)
+    gt_matched = np.zeros((len(config.dist_ths_m), len(gt.sample)), dtype=bool)
+    for t in range(len(config.dist_ths_m)):
+        gt_matched[t, gk[sc.match[t][sc.match[t] >= 0]]] = True
+    gt_evaluated = np.zeros(len(gt.sample), dtype=bool)
+    gt_evaluated[gk] = True
+    eval_time = time.perf_counter() - start
+    matches = matches_table(pred, pk, p_sample, p_dist, sc.rank, sc.match, gk, gt, sc.errors_tp, config)
+    result = DetectionResult(config, sc.label_aps, label_tp, sc.mds, sc.npos, sc.n_tp, matches, gt_matched,
+                             gt_evaluated, eval_time)
+    result.context = (pred, pk, p_sample, p_dist, gk)
+    return result
+
+
+def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
+    """AP per class (mean over thresholds) and recall per class and threshold with ground truth
+    and predictions restricted to each ego-distance bin (:data:`DISTANCE_BINS_M`)."""
+    pred, pk, p_sample, p_dist, gk = result.context
+    config = result.config
+    rows: list[dict[str, Any]] = []
+    for lo, hi in DISTANCE_BINS_M:
+        pb = pk[(p_dist[pk] >= lo) & (p_dist[pk] < hi)]
+        gb = gk[(gt.ego_dist[gk] >= lo) & (gt.ego_dist[gk] < hi)]
+        sc = _score(pred, pb, p_sample, gt, gb, config, with_errors=False)
+        label = f"{lo:g}-{hi:g}m"
+        for name in config.class_names:
+            rows.append({"breakdown": "distance", "bin": label, "class": name, "threshold_m": None,
+                         "metric": "ap", "value": float(np.mean(list(sc.label_aps[name].values()))),
+                         "count": sc.npos[name]})
+            c = DETECTION_CLASSES.index(name)
+            for t, th in enumerate(config.dist_ths_m):
+                hit = int(np.count_nonzero(sc.match[t][pred.detection_class[pb] == c] >= 0))
+                rows.append({"breakdown": "distance", "bin": label, "class": name, "threshold_m": th,
+                             "metric": "recall", "value": hit / sc.npos[name] if sc.npos[name] else float("nan"),
+                             "count": sc.npos[name]})
+    return rows
+
+
+def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
+    """Recall of the evaluated ground truth per visibility bin and motion label, per class and
+    threshold, and averaged over the thresholds (the ForeSight supplementary table)."""
+    rows: list[dict[str, Any]] = []
+    config = result.config
+    ev = result.gt_evaluated
+    keys = {"visibility": np.array([VISIBILITY_BINS.get(v, "unknown") for v in gt.visibility], dtype=object),
+            "motion": np.array([v if v else "unknown" for v in gt.motion_label], dtype=object)}
+    for breakdown, labels in keys.items():
+        for label in sorted({v for v in labels[ev]}):
+            in_bin = ev & (labels == label)
+            for c, name in enumerate(DETECTION_CLASSES):
+                sel = in_bin & (gt.detection_class == c)
+                n = int(sel.sum())
+                recalls = [float(result.gt_matched[t, sel].mean()) if n else float("nan")
+                           for t in range(len(config.dist_ths_m))]
+                for th, r in zip(config.dist_ths_m, recalls):
+                    rows.append({"breakdown": breakdown, "bin": label, "class": name, "threshold_m": th,
+                                 "metric": "recall", "value": r, "count": n})
+                rows.append({"breakdown": breakdown, "bin": label, "class": name, "threshold_m": None,
+                             "metric": "average_recall", "value": float(np.mean(recalls)) if n else float("nan"),
+                             "count": n})
+    return rows
+
+
+def detection_rows(result: DetectionResult) -> list[dict[str, Any]]:
+    """The metrics as long-form rows (class, threshold, metric, value, count), with summary rows
+    (class 'all')."""
+    rows: list[dict[str, Any]] = []
+    for name in result.config.class_names:
+        for th, ap in result.label_aps[name].items():
+            rows.append({"class": name, "threshold_m": th, "metric": "ap", "value": ap, "count": result.npos[name]})
+        rows.append({"class": name, "threshold_m": None, "metric": "mean_ap", "value": float(result.mean_dist_aps[name]),
+                     "count": result.npos[name]})
+        for m in TP_METRICS:
+            rows.append({"class": name, "threshold_m": result.config.dist_th_tp_m, "metric": m,
+                         "value": result.label_tp_errors[name][m], "count": result.n_tp[name]})
+    total = sum(result.npos.values())
+    rows.append({"class": "all", "threshold_m": None, "metric": "mAP", "value": result.mean_ap, "count": total})
+    for m, v in result.tp_errors.items():
+        rows.append({"class": "all", "threshold_m": result.config.dist_th_tp_m, "metric": TP_METRIC_NAMES[m],
+                     "value": v, "count": sum(result.n_tp.values())})
+    rows.append({"class": "all", "threshold_m": None, "metric": "NDS", "value": result.nd_score, "count": total})
+    return rows
+
+
+def matches_table(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, p_dist: np.ndarray, rank: np.ndarray,
+                  match: np.ndarray, gk: np.ndarray, gt: EvalGroundTruth, errors: dict[str, np.ndarray],
+                  config: DetectionConfig) -> pa.Table:
+    """One row per evaluated prediction, in submission order (docs/formats.md, matches.parquet)."""
+    t_tp = list(config.dist_ths_m).index(config.dist_th_tp_m)
+    gt_row = np.where(match >= 0, gk[np.maximum(match, 0)], -1)  # (T, P) rows of boxes.parquet
+    n = len(pk)
+    columns: dict[str, Any] = {
+        "pred_index": pa.array(pk, pa.int64()),
+        "sample_token": gt.sample_tokens.take(pa.array(p_sample[pk])),
+        "detection_class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[pred.detection_class[pk]], pa.string()),
+        "score": pred.score[pk],
+        "rank": pa.array(rank, pa.int64()),
+        "ego_dist": p_dist[pk],
+        "is_tp": pa.FixedSizeListArray.from_arrays(pa.array((match >= 0).T.reshape(-1)), len(config.dist_ths_m)),
+        "gt_row": pa.FixedSizeListArray.from_arrays(pa.array(gt_row.T.reshape(-1).astype(np.int64)),
+                                                    len(config.dist_ths_m)),
+        "matched_annotation_token": gt.token.take(pa.array(gt_row[t_tp], mask=gt_row[t_tp] < 0)) if n
+        else pa.array([], pa.string()),
+    }
+    for m in TP_METRICS:
+        columns[m] = errors[m]
+    return pa.table(columns)

@@ -1,0 +1,187 @@
+"""``fsbench score``: import a results file as a run, score runs, write WORK/scores/NAME/.
+
+Runs live under WORK/runs/NAME/ (predictions.parquet + meta.json, docs/formats.md); scores of a
+run under WORK/scores/NAME/: metrics_summary.json and metrics_details.json (the devkit's
+layout), detection.parquet, breakdown.parquet, matches.parquet, pr_curves.png, meta.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import re
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import orjson
+import pyarrow as pa
+
+import fsbench
+from fsbench.errors import ConfigError, DataError
+from fsbench.eval.detection.config import DetectionConfig
+from fsbench.eval.detection.evaluate import (
+    DetectionResult,
+    detection_rows,
+    distance_breakdown,
+    evaluate,
+    load_ground_truth,
+    recall_breakdowns,
+)
+from fsbench.eval.detection.render import pr_curves_png
+from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_submission
+from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.io.parquet import read_table, write_table
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.timing import stopwatch
+
+log = logging.getLogger(__name__)
+
+RUNS_DIR: Final[str] = "runs"
+SCORES_DIR: Final[str] = "scores"
+PROFILES: Final[dict[str, str]] = {"nuscenes-detection": "nuscenes-devkit 1.2.0 detection_cvpr_2019"}
+"""Scoring profiles known so far (the forecast profiles build on this detection part)."""
+_NAME: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+def check_name(name: str) -> str:
+    if not _NAME.match(name):
+        raise ConfigError(f"run name {name!r}: use letters, digits, '_', '-' and '.', starting with a letter or digit")
+    return name
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 24), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------- runs
+def predictions_table(pred: Predictions) -> pa.Table:
+    """The predictions as the run table (one row per box, submission order)."""
+    cols: dict[str, Any] = {"sample_token": pa.array(pred.sample_tokens, pa.string()).take(pa.array(pred.sample))}
+    for i, c in enumerate("xyz"):
+        cols[f"translation_{c}"] = pred.translation[:, i]
+    for i, c in enumerate("wlh"):
+        cols[f"size_{c}"] = pred.size[:, i]
+    for i, c in enumerate("wxyz"):
+        cols[f"rotation_{c}"] = pred.rotation[:, i]
+    cols["velocity_x"], cols["velocity_y"] = pred.velocity[:, 0], pred.velocity[:, 1]
+    cols["detection_name"] = pa.array(DETECTION_CLASSES).take(pa.array(pred.detection_class))
+    cols["detection_score"] = pred.score
+    attrs = pa.array(list(ATTRIBUTES) + [""])
+    cols["attribute_name"] = attrs.take(pa.array(np.where(pred.attribute == NO_ATTRIBUTE, len(ATTRIBUTES),
+                                                          pred.attribute)))
+    cols["num_pts"] = pa.array(pred.num_pts, pa.int64())
+    return pa.table(cols)
+
+
+def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500) -> Predictions:
+    """Read a nuScenes submission JSON and write it as WORK/runs/NAME/ (atomically)."""
+    check_name(name)
+    with stopwatch(log, f"reading {source}"):
+        pred = read_submission(source, max_boxes_per_sample)
+    meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
+            "source": {"path": str(source), "sha256": sha256_file(source)}, "submission_meta": pred.meta,
+            "frame": "global", "sample_tokens": pred.sample_tokens}
+    with atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
+        write_table(predictions_table(pred), tmp / "predictions.parquet", dictionary=["detection_name", "attribute_name"])
+        atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
+    return pred
+
+
+def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
+    """The predictions of WORK/runs/NAME/ and its meta.json."""
+    folder = Path(work) / RUNS_DIR / check_name(name)
+    if not folder.is_dir():
+        known = sorted(p.name for p in (Path(work) / RUNS_DIR).glob("*") if p.is_dir())
+        raise DataError(f"{folder} does not exist; runs under {Path(work) / RUNS_DIR}: "
+                        f"{', '.join(known) if known else 'none'} (import one with --pred FILE --name NAME)")
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"{folder / 'meta.json'}: missing or not valid JSON: {exc}") from None
+    table = read_table(folder / "predictions.parquet", hint="re-import or re-run it")
+    tokens = list(meta.get("sample_tokens") or dict.fromkeys(table.column("sample_token").to_pylist()))
+    s = pa.compute.index_in(table.column("sample_token"), value_set=pa.array(tokens, pa.string()))
+    if s.null_count:
+        raise DataError(f"{folder / 'predictions.parquet'}: sample tokens missing from meta.json's sample_tokens")
+
+    def col(n: str) -> np.ndarray:
+        return table.column(n).combine_chunks().to_numpy(zero_copy_only=False)
+
+    cls = pa.compute.index_in(table.column("detection_name"), value_set=pa.array(DETECTION_CLASSES))
+    attr = pa.compute.index_in(table.column("attribute_name"), value_set=pa.array(ATTRIBUTES))
+    if cls.null_count:
+        raise DataError(f"{folder / 'predictions.parquet'}: unknown detection_name values")
+    pred = Predictions(
+        sample_tokens=tokens, sample=s.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
+        translation=np.stack([col(f"translation_{c}") for c in "xyz"], 1),
+        size=np.stack([col(f"size_{c}") for c in "wlh"], 1),
+        rotation=np.stack([col(f"rotation_{c}") for c in "wxyz"], 1),
+        velocity=np.stack([col("velocity_x"), col("velocity_y")], 1),
+        detection_class=cls.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
+        score=col("detection_score").astype(np.float64),
+        attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
+        num_pts=col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, -1),
+        meta=meta.get("submission_meta", {}))
+    return pred, meta
+
+
+# ---------------------------------------------------------------------------- scoring
+@dataclasses.dataclass(frozen=True)
+class ScoreOptions:
+    """How to score: the profile, the detection settings, and the input policy."""
+
+    profile: str = "nuscenes-detection"
+    detection: DetectionConfig = dataclasses.field(default_factory=DetectionConfig)
+    missing_samples_empty: bool = False
+    breakdowns: bool = True
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ConfigError(f"unknown profile {self.profile!r}; known: {', '.join(PROFILES)}")
+
+
+def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
+    table = pa.Table.from_pylist(rows)
+    n = table.num_rows
+    return table.add_column(0, "profile", pa.array([profile] * n, pa.string())).add_column(
+        0, "run", pa.array([run] * n, pa.string()))
+
+
+def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions) -> DetectionResult:
+    """Score ``pred`` (the run NAME) against WORK/gt and write WORK/scores/NAME/ atomically."""
+    work = Path(work)
+    gt = load_ground_truth(work)
+    result = evaluate(pred, gt, options.detection, source=str(run_meta.get("source", {}).get("path", name)),
+                      allow_missing=options.missing_samples_empty)
+    gt_meta_path = work / "gt" / "meta.json"
+    gt_meta = json.loads(gt_meta_path.read_text()) if gt_meta_path.is_file() else {}
+    meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": options.profile,
+            "profile_source": PROFILES[options.profile], "detection_config": options.detection.to_json(),
+            "missing_samples_empty": options.missing_samples_empty,
+            "inputs": {"run": run_meta.get("source", {"path": str(work / RUNS_DIR / name)}),
+                       "gt_boxes_sha256": sha256_file(work / "gt" / "boxes.parquet"),
+                       "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
+            "matches_thresholds_m": list(options.detection.dist_ths_m),
+            "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)"}}
+    with stopwatch(log, "writing scores"), atomic_directory(work / SCORES_DIR / name, overwrite=True) as tmp:
+        atomic_write_bytes(tmp / "metrics_summary.json",
+                           json.dumps(result.summary(pred.meta), indent=2).encode())
+        atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
+        write_table(_with_run(detection_rows(result), name, options.profile), tmp / "detection.parquet",
+                    dictionary=["run", "profile", "class", "metric"])
+        if options.breakdowns:
+            rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
+            write_table(_with_run(rows, name, options.profile), tmp / "breakdown.parquet",
+                        dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
+        write_table(result.matches, tmp / "matches.parquet", dictionary=["detection_class"])
+        atomic_write_bytes(tmp / "pr_curves.png", pr_curves_png(result.metric_data, options.detection.class_names,
+                                                                options.detection.dist_ths_m))
+        atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
+    return result

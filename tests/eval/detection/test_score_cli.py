@@ -1,0 +1,143 @@
+"""Reading submissions (fast path = exact path), bad inputs with clear errors and nothing written
+under WORK/scores/NAME, and ``fsbench score`` end to end with CliRunner."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from cli.main import main
+from fsbench.errors import DataError
+from fsbench.eval.detection import submission as sb
+from fsbench.gt.build import build_gt
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+
+WORLD = SynthConfig(scenes=2, seed=4, samples_per_scene=10)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    base = tmp_path_factory.mktemp("score")
+    root = base / "world"
+    write_world(WORLD, root, progress=False, workers=1)
+    build_gt(root, WORLD.version, "val", base / "work")
+    sub = json.loads((root / "detections" / "weak_val.json").read_text())
+    return root, base / "work", sub
+
+
+def test_fast_path_equals_exact_path(world, tmp_path: Path) -> None:
+    root, _, sub = world
+    path = root / "detections" / "weak_val.json"
+    buf = path.read_bytes()
+    fast = sb._parse_fast(path, buf, 500)
+    exact = sb._parse_exact(path, json.loads(buf), 500)
+    assert fast is not None
+    for field in ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score",
+                  "attribute", "num_pts"):
+        np.testing.assert_array_equal(getattr(fast, field), getattr(exact, field))
+    assert fast.sample_tokens == exact.sample_tokens and fast.meta == exact.meta
+    # NaN literals (Python's json.dump) take the exact path and keep NaN velocities
+    sub2 = copy.deepcopy(sub)
+    first = next(t for t, b in sub2["results"].items() if b)
+    sub2["results"][first][0]["velocity"] = [float("nan"), 1.0]
+    p = tmp_path / "nan.json"
+    p.write_text(json.dumps(sub2))
+    pred = sb.read_submission(p)
+    assert np.isnan(pred.velocity[0, 0]) and pred.velocity[0, 1] == 1.0
+
+
+def _bad(sub: dict, edit) -> dict:
+    out = copy.deepcopy(sub)
+    edit(out)
+    return out
+
+
+def _first(sub: dict) -> tuple[str, list]:
+    token = next(t for t, b in sub["results"].items() if b)
+    return token, sub["results"][token]
+
+
+CASES = {
+    "too many boxes": (lambda s: _first(s)[1].extend([_first(s)[1][0]] * 501), r"has \d+ boxes; at most 500"),
+    "nan score": (lambda s: _first(s)[1][0].update(detection_score=float("nan")), r"box 0 field 'detection_score' must be a number"),
+    "negative score": (lambda s: _first(s)[1][0].update(detection_score=-0.5), r"box 0 field 'detection_score' = -0.5.*crashes on negative"),
+    "unknown class": (lambda s: _first(s)[1][0].update(detection_name="tram"), r"'detection_name' = 'tram' is not a detection class; known: car"),
+    "unknown attribute": (lambda s: _first(s)[1][0].update(attribute_name="x.y"), r"'attribute_name' = 'x.y' is not a nuScenes attribute"),
+    "wrong length": (lambda s: _first(s)[1][0].update(translation=[1.0, 2.0]), r"field 'translation' must be a list of 3 numbers"),
+    "missing field": (lambda s: _first(s)[1][0].pop("velocity"), r"box 0 has no field 'velocity'"),
+    "token not in split": (lambda s: s["results"].update({"f" * 32: []}), r"1 sample tokens are not samples of the ground truth's split"),
+    "missing sample": (lambda s: s["results"].pop(next(iter(s["results"]))), r"1 samples of the split have no entry in the submission"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_input_is_a_clear_error_and_writes_nothing(world, tmp_path: Path, case: str) -> None:
+    _, work, sub = world
+    edit, message = CASES[case]
+    path = tmp_path / f"{case.replace(' ', '_')}.json"
+    path.write_text(json.dumps(_bad(sub, edit)))
+    result = CliRunner().invoke(main, ["score", "--work", str(work), "--pred", str(path), "--name", "bad"])
+    assert result.exit_code == 1, result.output
+    assert str(path) in result.output or case in ("token not in split", "missing sample")
+    import re
+    assert re.search(message, result.output), result.output
+    assert not (work / "scores" / "bad").exists()
+
+
+def test_malformed_json(world, tmp_path: Path) -> None:
+    _, work, _ = world
+    path = tmp_path / "broken.json"
+    path.write_text('{"meta": {}, "results": {"a": [')
+    with pytest.raises(DataError, match="broken.json: not valid JSON"):
+        sb.read_submission(path)
+
+
+def test_missing_samples_flag_treats_them_as_empty(world, tmp_path: Path) -> None:
+    _, work, sub = world
+    s = copy.deepcopy(sub)
+    s["results"].pop(next(iter(s["results"])))
+    path = tmp_path / "partial.json"
+    path.write_text(json.dumps(s))
+    result = CliRunner().invoke(main, ["score", "--work", str(work), "--pred", str(path), "--name", "partial",
+                                       "--missing-samples-empty"])
+    assert result.exit_code == 0, result.output
+
+
+def test_score_pred_then_runs(world, tmp_path: Path) -> None:
+    root, work, _ = world
+    runner = CliRunner()
+    res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(root / "detections" / "weak_val.json"),
+                               "--name", "weak"])
+    assert res.exit_code == 0, res.output
+    assert "weak: mAP" in res.output and "NDS" in res.output
+    out = work / "scores" / "weak"
+    summary = json.loads((out / "metrics_summary.json").read_text())
+    assert set(summary) == {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
+                            "nd_score", "eval_time", "cfg", "meta"}
+    assert set(summary["label_aps"]["car"]) == {"0.5", "1.0", "2.0", "4.0"}
+    details = json.loads((out / "metrics_details.json").read_text())
+    assert "car:0.5" in details and len(details["car:0.5"]["precision"]) == 101
+    det = pq.read_table(out / "detection.parquet").to_pandas()
+    assert {"run", "profile", "class", "threshold_m", "metric", "value", "count"} <= set(det.columns)
+    assert det.query("metric == 'NDS'")["value"].item() == pytest.approx(summary["nd_score"])
+    matches = pq.read_table(out / "matches.parquet")
+    assert matches.num_rows > 0 and matches.schema.field("is_tp").type.list_size == 4
+    bd = pq.read_table(out / "breakdown.parquet").to_pandas()
+    assert set(bd["breakdown"]) == {"distance", "visibility", "motion"}
+    assert (out / "pr_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the imported run scores the same
+    res2 = runner.invoke(main, ["score", "--work", str(work), "--runs", "weak"])
+    assert res2.exit_code == 0, res2.output
+    again = json.loads((out / "metrics_summary.json").read_text())
+    assert again["nd_score"] == summary["nd_score"] and again["label_aps"] == summary["label_aps"]
+    res3 = runner.invoke(main, ["score", "--work", str(work), "--runs", "nope"])
+    assert res3.exit_code == 1 and "runs under" in res3.output and "weak" in res3.output
+    res4 = runner.invoke(main, ["score", "--work", str(work), "--runs", "weak", "--profile", "x"])
+    assert res4.exit_code == 1 and "unknown profile 'x'; known: nuscenes-detection" in res4.output
