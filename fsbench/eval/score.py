@@ -81,10 +81,14 @@ def predictions_table(pred: Predictions) -> pa.Table:
 
 
 def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500) -> Predictions:
-    """Read a nuScenes submission JSON and write it as WORK/runs/NAME/ (atomically)."""
+    """Read a nuScenes submission JSON (or a ``.parquet`` table in the runs' predictions layout)
+    and write it as WORK/runs/NAME/ (atomically)."""
     check_name(name)
     with stopwatch(log, f"reading {source}"):
-        pred = read_submission(source, max_boxes_per_sample)
+        if Path(source).suffix == ".parquet":
+            pred = predictions_from_table(read_table(source), Path(source), None, {})
+        else:
+            pred = read_submission(source, max_boxes_per_sample)
     meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
             "source": {"path": str(source), "sha256": sha256_file(source)}, "submission_meta": pred.meta,
             "frame": "global", "sample_tokens": pred.sample_tokens}
@@ -106,10 +110,28 @@ def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{folder / 'meta.json'}: missing or not valid JSON: {exc}") from None
     table = read_table(folder / "predictions.parquet", hint="re-import or re-run it")
-    tokens = list(meta.get("sample_tokens") or dict.fromkeys(table.column("sample_token").to_pylist()))
+    return predictions_from_table(table, folder / "predictions.parquet", meta.get("sample_tokens"),
+                                  meta.get("submission_meta", {})), meta
+
+
+PREDICTION_COLUMNS: Final[tuple[str, ...]] = (
+    "sample_token", "translation_x", "translation_y", "translation_z", "size_w", "size_l", "size_h",
+    "rotation_w", "rotation_x", "rotation_y", "rotation_z", "velocity_x", "velocity_y", "detection_name",
+    "detection_score", "attribute_name")
+
+
+def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str] | None,
+                           meta: dict[str, Any]) -> Predictions:
+    """Predictions from a table in the runs' predictions.parquet layout (docs/formats.md);
+    ``sample_tokens`` lists the samples (empty ones included), default: those with boxes."""
+    missing = [c for c in PREDICTION_COLUMNS if c not in table.column_names]
+    if missing:
+        raise DataError(f"{path}: missing columns {missing}; a predictions table has {list(PREDICTION_COLUMNS)} "
+                        "(and optionally num_pts)")
+    tokens = list(sample_tokens or dict.fromkeys(table.column("sample_token").to_pylist()))
     s = pa.compute.index_in(table.column("sample_token"), value_set=pa.array(tokens, pa.string()))
     if s.null_count:
-        raise DataError(f"{folder / 'predictions.parquet'}: sample tokens missing from meta.json's sample_tokens")
+        raise DataError(f"{path}: sample tokens missing from the run's sample_tokens list")
 
     def col(n: str) -> np.ndarray:
         return table.column(n).combine_chunks().to_numpy(zero_copy_only=False)
@@ -117,19 +139,28 @@ def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
     cls = pa.compute.index_in(table.column("detection_name"), value_set=pa.array(DETECTION_CLASSES))
     attr = pa.compute.index_in(table.column("attribute_name"), value_set=pa.array(ATTRIBUTES))
     if cls.null_count:
-        raise DataError(f"{folder / 'predictions.parquet'}: unknown detection_name values")
-    pred = Predictions(
+        bad = table.column("detection_name").filter(cls.is_null())[0].as_py()
+        raise DataError(f"{path}: detection_name {bad!r} is not a detection class; known: {', '.join(DETECTION_CLASSES)}")
+    attr_names = table.column("attribute_name")
+    unknown = pa.compute.and_(attr.is_null(), pa.compute.not_equal(attr_names, ""))
+    if pa.compute.any(unknown).as_py():
+        bad = attr_names.filter(unknown)[0].as_py()
+        raise DataError(f"{path}: attribute_name {bad!r} is not a nuScenes attribute; known: '', {', '.join(ATTRIBUTES)}")
+    score = col("detection_score").astype(np.float64)
+    if np.any(~np.isfinite(score)) or np.any(score < 0):
+        i = int(np.flatnonzero(~np.isfinite(score) | (score < 0))[0])
+        raise DataError(f"{path}: row {i} detection_score = {score[i]!r}; scores must be finite and >= 0")
+    return Predictions(
         sample_tokens=tokens, sample=s.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         translation=np.stack([col(f"translation_{c}") for c in "xyz"], 1),
         size=np.stack([col(f"size_{c}") for c in "wlh"], 1),
         rotation=np.stack([col(f"rotation_{c}") for c in "wxyz"], 1),
         velocity=np.stack([col("velocity_x"), col("velocity_y")], 1),
         detection_class=cls.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
-        score=col("detection_score").astype(np.float64),
+        score=score,
         attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         num_pts=col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, -1),
-        meta=meta.get("submission_meta", {}))
-    return pred, meta
+        meta=meta)
 
 
 # ---------------------------------------------------------------------------- scoring

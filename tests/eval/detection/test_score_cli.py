@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -141,3 +142,24 @@ def test_score_pred_then_runs(world, tmp_path: Path) -> None:
     assert res3.exit_code == 1 and "runs under" in res3.output and "weak" in res3.output
     res4 = runner.invoke(main, ["score", "--work", str(work), "--runs", "weak", "--profile", "x"])
     assert res4.exit_code == 1 and "unknown profile 'x'; known: nuscenes-detection" in res4.output
+
+
+def test_parquet_predictions_score_like_the_json(world, tmp_path: Path) -> None:
+    root, work, _ = world
+    runner = CliRunner()
+    assert runner.invoke(main, ["score", "--work", str(work), "--pred", str(root / "detections" / "weak_val.json"),
+                                "--name", "json"]).exit_code == 0
+    table = pq.read_table(work / "runs" / "json" / "predictions.parquet")
+    path = tmp_path / "preds.parquet"
+    pq.write_table(table, path)
+    res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(path), "--name", "pq"])
+    assert res.exit_code == 0, res.output
+    a = json.loads((work / "scores" / "json" / "metrics_summary.json").read_text())
+    b = json.loads((work / "scores" / "pq" / "metrics_summary.json").read_text())
+    assert a["label_aps"] == b["label_aps"] and a["nd_score"] == b["nd_score"]
+    bad = table.set_column(table.column_names.index("detection_name"), "detection_name",
+                           pa.array(["tram"] * table.num_rows))
+    pq.write_table(bad, tmp_path / "bad.parquet")
+    res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(tmp_path / "bad.parquet"), "--name", "pqbad"])
+    assert res.exit_code == 1 and "detection_name 'tram' is not a detection class" in res.output
+    assert not (work / "scores" / "pqbad").exists()
