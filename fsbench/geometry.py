@@ -93,3 +93,22 @@ __all__ = [
     "wrap_angle",
     "yaw_to_quaternion",
 ]
+
+
+def points_in_group_boxes(point_group: np.ndarray, points: FloatArray, box_group: np.ndarray,
+                          center: FloatArray, size: FloatArray, rotation: FloatArray) -> np.ndarray:
+    """Whether each point (N, 3) lies in any box (M, ...) of its own group (N,) / (M,) integer
+    ids, e.g. a sample (:func:`points_in_boxes` rule). Pairs come from a sorted merge of the
+    group ids, not a loop."""
+    out = np.zeros(len(point_group), dtype=bool)
+    if len(point_group) == 0 or len(box_group) == 0:
+        return out
+    srt = np.argsort(box_group, kind="stable")
+    sorted_groups = box_group[srt]
+    lo = np.searchsorted(sorted_groups, point_group, "left")
+    n = np.searchsorted(sorted_groups, point_group, "right") - lo
+    point = np.repeat(np.arange(len(point_group)), n)
+    box = srt[np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)]
+    inside = points_in_boxes(points[point], center[box], size[box], rotation[box])
+    out[point[inside]] = True
+    return out

@@ -8,7 +8,6 @@ layout), detection.parquet, breakdown.parquet, matches.parquet, pr_curves.png, m
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import re
@@ -35,6 +34,7 @@ from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_su
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.timing import stopwatch
 
 log = logging.getLogger(__name__)
@@ -50,14 +50,6 @@ def check_name(name: str) -> str:
     if not _NAME.match(name):
         raise ConfigError(f"run name {name!r}: use letters, digits, '_', '-' and '.', starting with a letter or digit")
     return name
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 24), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------------- runs
@@ -90,7 +82,7 @@ def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 
         else:
             pred = read_submission(source, max_boxes_per_sample)
     meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
-            "source": {"path": str(source), "sha256": sha256_file(source)}, "submission_meta": pred.meta,
+            "source": {"path": str(source), "sha256": sha256_of(source)}, "submission_meta": pred.meta,
             "frame": "global", "sample_tokens": pred.sample_tokens}
     with atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
         write_table(predictions_table(pred), tmp / "predictions.parquet", dictionary=["detection_name", "attribute_name"])
@@ -197,7 +189,7 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
             "profile_source": PROFILES[options.profile], "detection_config": options.detection.to_json(),
             "missing_samples_empty": options.missing_samples_empty,
             "inputs": {"run": run_meta.get("source", {"path": str(work / RUNS_DIR / name)}),
-                       "gt_boxes_sha256": sha256_file(work / "gt" / "boxes.parquet"),
+                       "gt_boxes_sha256": sha256_of(work / "gt" / "boxes.parquet"),
                        "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
             "matches_thresholds_m": list(options.detection.dist_ths_m),
             "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)"}}

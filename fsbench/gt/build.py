@@ -21,7 +21,11 @@ import pyarrow as pa
 
 import fsbench
 from fsbench.errors import DataError
-from fsbench.geometry import points_in_boxes, quaternion_to_matrix, quaternion_to_yaw
+from fsbench.geometry import (
+    points_in_group_boxes,
+    quaternion_to_matrix,
+    quaternion_to_yaw,
+)
 from fsbench.gt import chains
 from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
 from fsbench.gt.motion import motion_labels
@@ -237,10 +241,9 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
     with stopwatch(log, "chains, masks, velocities and frames"):
         columns = BoxColumns.compute(tables, ann, keyframes, samples, np.flatnonzero(in_split), config)
     n_future = columns.fut_mask[columns.rows].sum(axis=1)
-    kf = keyframes
     keep_samples = samples["scene_token"].isin(scenes["token"]).to_numpy()
     sm = samples[keep_samples]
-    sm_kf = kf[keep_samples]
+    sm_kf = keyframes[keep_samples]
     sample_cols: dict[str, Any] = {
         "sample_token": _strings(sm["token"]),
         "scene_token": _strings(sm["scene_token"]),
@@ -301,24 +304,18 @@ def sensor_frames(ego_t: np.ndarray, ego_q: np.ndarray, sen_t: np.ndarray,
 def bike_rack_flags(ann: pd.DataFrame, rows: np.ndarray) -> np.ndarray:
     """For each annotation in ``rows``: a bicycle or motorcycle whose centre lies inside a bicycle
     rack annotated in the same sample (False for every other class)."""
-    out = np.zeros(len(rows), dtype=bool)
     sub = ann.iloc[rows]
     cycles = np.flatnonzero(sub["detection_class"].isin(["bicycle", "motorcycle"]).to_numpy())
     racks = ann[ann["category_name"] == BICYCLE_RACK_CATEGORY]
+    out = np.zeros(len(rows), dtype=bool)
     if len(cycles) == 0 or racks.empty:
         return out
-    pairs = pd.DataFrame({"cycle": cycles, "sample_token": sub["sample_token"].to_numpy()[cycles]}).merge(
-        pd.DataFrame({"rack": np.arange(len(racks)), "sample_token": racks["sample_token"].to_numpy()}),
-        on="sample_token")
-    if pairs.empty:
-        return out
-    c = pairs["cycle"].to_numpy()
-    r = pairs["rack"].to_numpy()
+    codes, _ = pd.factorize(np.concatenate([sub["sample_token"].to_numpy()[cycles], racks["sample_token"].to_numpy()]))
     cols = ["translation_x", "translation_y", "translation_z"]
-    inside = points_in_boxes(sub[cols].to_numpy()[c], racks[cols].to_numpy()[r],
-                             racks[["size_w", "size_l", "size_h"]].to_numpy()[r],
-                             racks[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy()[r])
-    out[np.unique(c[inside])] = True
+    out[cycles] = points_in_group_boxes(
+        codes[:len(cycles)], sub[cols].to_numpy()[cycles], codes[len(cycles):], racks[cols].to_numpy(),
+        racks[["size_w", "size_l", "size_h"]].to_numpy(),
+        racks[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy())
     return out
 
 

@@ -242,10 +242,22 @@ class _Records:
         return b"\n".join(out)
 
 
-def _closing_braces(arr: np.ndarray) -> np.ndarray:
-    """Offsets of every ``}`` byte, found in chunks (small temporaries)."""
-    found = [np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == _CLOSE) + lo for lo in range(0, len(arr), _SCAN_CHUNK)]
+def byte_positions(arr: np.ndarray, *values: int) -> np.ndarray:
+    """Offsets (in order) of every byte of ``arr`` (uint8) equal to one of ``values``, found in
+    chunks so that the temporaries stay small."""
+    found = []
+    for lo in range(0, len(arr), _SCAN_CHUNK):
+        chunk = arr[lo:lo + _SCAN_CHUNK]
+        hit = chunk == values[0]
+        for v in values[1:]:
+            hit |= chunk == v
+        found.append(np.flatnonzero(hit) + lo)
     return np.concatenate(found).astype(np.int64) if found else np.zeros(0, np.int64)
+
+
+def _closing_braces(arr: np.ndarray) -> np.ndarray:
+    """Offsets of every ``}`` byte."""
+    return byte_positions(arr, _CLOSE)
 
 
 def _locate_records(buf: Any) -> _Records | None:

@@ -10,7 +10,6 @@ at nothing.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Final
@@ -137,22 +136,19 @@ class NuScenesTables:
             self._indexes[name] = unique_tokens(self.path(name), self.table(name)["token"])
         return self._indexes[name]
 
-    def lookup(self, source: str, field: str, target: str, *, optional: bool = False,
-               values: Sequence[str] | None = None) -> IntArray:
+    def lookup(self, source: str, field: str, target: str, *, optional: bool = False) -> IntArray:
         """Row index in ``target`` of every token in column ``field`` of table ``source``.
 
-        ``values`` (one per record of ``source``) replaces the column, e.g. the first token of a
-        list field. Empty strings map to -1 when ``optional``; any other token that matches no
-        record raises DataError naming the source file, the record and the field.
+        Empty strings map to -1 when ``optional``; any other token that matches no record raises
+        DataError naming the source file, the record and the field.
         """
-        return self.resolve(source, self.table(source), field, target, optional=optional, values=values)
+        return self.resolve(source, self.table(source), field, target, optional=optional)
 
     def resolve(self, source: str, frame: pd.DataFrame, field: str, target: str, *,
-                target_frame: pd.DataFrame | None = None, optional: bool = False,
-                values: Sequence[str] | None = None) -> IntArray:
+                target_frame: pd.DataFrame | None = None, optional: bool = False) -> IntArray:
         """:meth:`lookup` for the rows of ``frame`` (a table of ``source`` or a subset of it)
         against ``target_frame`` (default: the whole ``target`` table)."""
-        col = frame[field] if values is None else pd.Series(values, dtype=object)
+        col = frame[field]
         if target_frame is None:
             tokens = self.index(target)
         else:

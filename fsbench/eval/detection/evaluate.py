@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 
 from fsbench.errors import DataError
@@ -25,7 +26,7 @@ from fsbench.eval.detection.config import (
     DetectionConfig,
 )
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions
-from fsbench.geometry import points_in_boxes
+from fsbench.geometry import points_in_group_boxes
 from fsbench.gt.build import GT_DIR
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import (
@@ -119,20 +120,9 @@ def load_ground_truth(work: Path) -> EvalGroundTruth:
 def in_bike_rack(sample: np.ndarray, xyz: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
     """Whether each point (N, 3) of sample ``sample`` (N,) lies in a bicycle rack of that sample
     (rule 6, the devkit's ``points_in_box``)."""
-    out = np.zeros(len(sample), dtype=bool)
     racks = np.flatnonzero(gt.is_rack)
-    if len(sample) == 0 or len(racks) == 0:
-        return out
-    rack_sample = gt.sample[racks]
-    srt = np.argsort(rack_sample, kind="stable")
-    racks, rack_sample = racks[srt], rack_sample[srt]
-    lo = np.searchsorted(rack_sample, sample, "left")
-    n = np.searchsorted(rack_sample, sample, "right") - lo
-    box = np.repeat(np.arange(len(sample)), n)
-    rack = racks[np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)]
-    inside = points_in_boxes(xyz[box], gt.translation[rack], gt.size[rack], gt.rotation[rack])
-    out[box[inside]] = True
-    return out
+    return points_in_group_boxes(sample, xyz, gt.sample[racks], gt.translation[racks], gt.size[racks],
+                                 gt.rotation[racks])
 
 
 def gt_keep(gt: EvalGroundTruth, config: DetectionConfig) -> np.ndarray:
@@ -201,7 +191,9 @@ class DetectionResult:
     gt_matched: np.ndarray  # (T, N) whether each annotation row was matched at each threshold
     gt_evaluated: np.ndarray  # (N,)
     eval_time_s: float
-    context: Any = None  # (predictions, kept rows, their samples, their ego distances, kept GT rows)
+    context: tuple[Predictions, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    """(predictions, evaluated prediction rows, sample of every prediction, ego distance of every
+    prediction, evaluated GT rows): what the breakdowns re-score."""
 
     @property
     def mean_dist_aps(self) -> dict[str, float]:
@@ -328,10 +320,8 @@ def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *,
     gt_evaluated[gk] = True
     eval_time = time.perf_counter() - start
     matches = matches_table(pred, pk, p_sample, p_dist, sc.rank, sc.match, gk, gt, sc.errors_tp, config)
-    result = DetectionResult(config, sc.label_aps, label_tp, sc.mds, sc.npos, sc.n_tp, matches, gt_matched,
-                             gt_evaluated, eval_time)
-    result.context = (pred, pk, p_sample, p_dist, gk)
-    return result
+    return DetectionResult(config, sc.label_aps, label_tp, sc.mds, sc.npos, sc.n_tp, matches, gt_matched,
+                           gt_evaluated, eval_time, (pred, pk, p_sample, p_dist, gk))
 
 
 def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
@@ -364,8 +354,8 @@ def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict
     rows: list[dict[str, Any]] = []
     config = result.config
     ev = result.gt_evaluated
-    keys = {"visibility": np.array([VISIBILITY_BINS.get(v, "unknown") for v in gt.visibility], dtype=object),
-            "motion": np.array([v if v else "unknown" for v in gt.motion_label], dtype=object)}
+    keys = {"visibility": pd.Series(gt.visibility).map(VISIBILITY_BINS).fillna("unknown").to_numpy(dtype=object),
+            "motion": pd.Series(gt.motion_label).fillna("unknown").replace("", "unknown").to_numpy(dtype=object)}
     for breakdown, labels in keys.items():
         for label in sorted({v for v in labels[ev]}):
             in_bin = ev & (labels == label)

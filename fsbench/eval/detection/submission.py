@@ -4,8 +4,8 @@ columns and validated.
 A submission is ``{"meta": {...}, "results": {sample_token: [box, ...], ...}}``; each box has
 ``sample_token``, ``translation`` (3), ``size`` (3), ``rotation`` (4, w x y z), ``velocity``
 (2; NaN allowed), ``detection_name``, ``detection_score``, ``attribute_name`` ('' allowed) and
-optionally ``num_pts``. The order of the boxes (samples in file order, then list order) is kept
-in :attr:`Predictions.order`: it breaks score ties exactly as the devkit does.
+optionally ``num_pts``. The boxes keep their order (samples in file order, then list order): the
+row index breaks score ties exactly as the devkit does.
 
 Reading is fast on real sizes: the box objects are found with numpy (they are the innermost
 objects three levels deep), the rest of the file (meta, sample keys, list lengths) is parsed by
@@ -31,6 +31,7 @@ import pyarrow.json as pj
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.nuscenes.jsonio import byte_positions
 
 BOX_FIELDS: Final[tuple[str, ...]] = ("sample_token", "translation", "size", "rotation", "velocity",
                                       "detection_name", "detection_score", "attribute_name")
@@ -58,11 +59,6 @@ class Predictions:
 
     def __len__(self) -> int:
         return len(self.score)
-
-    @property
-    def order(self) -> np.ndarray:
-        """Position of each box in the submission (the devkit's tie-break on equal scores)."""
-        return np.arange(len(self.score))
 
 
 # ---------------------------------------------------------------------------- exact path
@@ -151,16 +147,6 @@ def _parse_exact(path: Path, data: Any, max_boxes: int) -> Predictions:
 
 
 # ---------------------------------------------------------------------------- fast path
-def _braces(arr: np.ndarray) -> np.ndarray:
-    """Offsets of every '{' and '}' byte, in file order (found in chunks)."""
-    chunk = 8 << 20
-    found = []
-    for lo in range(0, len(arr), chunk):
-        c = arr[lo:lo + chunk]
-        found.append(np.flatnonzero((c == _OPEN) | (c == _CLOSE)) + lo)
-    return np.concatenate(found).astype(np.int64) if found else np.zeros(0, np.int64)
-
-
 _OPEN, _CLOSE, _SPACE, _ZERO = ord("{"), ord("}"), ord(" "), ord("0")
 
 
@@ -169,7 +155,7 @@ def _parse_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
     if b"NaN" in buf or b"Infinity" in buf:
         return None
     arr = np.frombuffer(buf, dtype=np.uint8)
-    where = _braces(arr)
+    where = byte_positions(arr, _OPEN, _CLOSE)
     if len(where) == 0:
         return None
     is_open = arr[where] == _OPEN
