@@ -106,7 +106,7 @@ def candidate_pairs(pred_group: IntArray, pred_xy: FloatArray, gt_group: IntArra
 
 
 def greedy_match(rank: IntArray, pred_group: IntArray, candidates: Candidates, thresholds: FloatArray,
-                 n_gt: int) -> IntArray:
+                 n_gt: int, accept: BoolArray | None = None) -> IntArray:
     """The devkit's greedy matching for every threshold at once (rule 7): (T, P) index of the
     ground truth each prediction takes, -1 for a false positive.
 
@@ -115,6 +115,10 @@ def greedy_match(rank: IntArray, pred_group: IntArray, candidates: Candidates, t
     earlier one (lower index), if that distance is below the threshold (strict). Groups do not
     interact, so round r handles the r-th prediction with candidates of every group and
     threshold at once; only the rounds and each prediction's few candidates are loops.
+
+    ``accept`` (C,), optional, makes the match conditional (UniAD's EPA): a prediction whose
+    nearest free ground truth is a pair with ``accept`` False stays unmatched and leaves that
+    ground truth free for later predictions.
     """
     n_pred, n_th = len(rank), len(thresholds)
     match = np.full((n_th, n_pred), -1, dtype=np.int64)
@@ -131,6 +135,7 @@ def greedy_match(rank: IntArray, pred_group: IntArray, candidates: Candidates, t
     # candidates by threshold, group, rank, distance, ground-truth index
     srt = np.lexsort((cg, cd, rank[cp], pred_group[cp], ct))
     ct, cp, cg = ct[srt], cp[srt], cg[srt]
+    acc = None if accept is None else accept[ci][srt]
     # one run of candidates per (threshold, prediction)
     new_run = np.ones(len(cp), dtype=bool)
     new_run[1:] = (cp[1:] != cp[:-1]) | (ct[1:] != ct[:-1])
@@ -156,10 +161,13 @@ def greedy_match(rank: IntArray, pred_group: IntArray, candidates: Candidates, t
             idx = start[active] + j
             slot = ct[idx] * n_gt + cg[idx]
             free = ~taken[slot]
+            closed = active[free]
+            if acc is not None:
+                free &= acc[idx]
             won = active[free]
             taken[slot[free]] = True
             match[run_th[runs[won]], run_pred[runs[won]]] = cg[idx[free]]
-            open_[won] = False
+            open_[closed] = False
     return match
 
 
@@ -207,8 +215,9 @@ def accumulate(is_tp: BoolArray, score: FloatArray, npos: int, tp_errors: dict[s
     """Precision, recall, confidence and TP-error curves of one class at one threshold (rules 8,
     10): the devkit's ``accumulate`` after its matching loop.
 
-    ``is_tp`` and ``score`` (P,) in :func:`score_order`; ``tp_errors`` maps each TP metric to
-    its values (n_tp,) at the TPs in the same order (None when the curves are not needed).
+    ``is_tp`` and ``score`` (P,) in :func:`score_order`; ``tp_errors`` maps each TP metric (the
+    five of :data:`TP_METRICS`, or any other per-TP value such as a forecast error) to its
+    values (n_tp,) at the TPs in the same order (None when the curves are not needed).
     """
     if npos == 0 or not is_tp.any():
         return MetricData.no_predictions()
@@ -222,8 +231,8 @@ def accumulate(is_tp: BoolArray, score: FloatArray, npos: int, tp_errors: dict[s
     errors: dict[str, FloatArray] = {}
     if tp_errors is not None:
         tp_conf = score[is_tp]
-        for name in TP_METRICS:
-            tmp = cummean(tp_errors[name])
+        for name, values in tp_errors.items():
+            tmp = cummean(values)
             errors[name] = np.interp(conf[::-1], tp_conf[::-1], tmp[::-1])[::-1]
     return MetricData(rec_interp, prec, conf, errors)
 

@@ -1,0 +1,299 @@
+"""``fsbench score --compare BASELINE``: an ablation table of scored runs against a baseline,
+with paired bootstrap confidence intervals over scenes.
+
+Reads WORK/scores/NAME/ of every run (scored under one profile; runs scored under different
+profiles are never compared), writes WORK/scores/comparison.parquet (long form: run, metric,
+class, value, baseline value, delta, 95 % interval of the delta), WORK/scores/report.md (the
+ablation table) and WORK/scores/horizons.png (minADE / minFDE against the horizon per run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import pyarrow as pa
+
+from fsbench.errors import ConfigError, DataError
+from fsbench.eval import bootstrap as bs
+from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
+from fsbench.eval.detection.evaluate import gt_keep, load_ground_truth
+from fsbench.eval.forecast.evaluate import ALL
+from fsbench.eval.profiles import Aggregation, Profile
+from fsbench.io.atomic import atomic_write_bytes
+from fsbench.io.parquet import read_table, write_table
+from fsbench.io.png import PALETTE, draw_polyline, encode_png
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.nuscenes.jsonio import sha256_of
+
+log = logging.getLogger(__name__)
+
+SCORES_DIR: Final[str] = "scores"
+HIGHER_IS_BETTER: Final[frozenset[str]] = frozenset({"mAP", "NDS", "epa", "forecast_map", "matched_recall"})
+HEADLINE: Final[tuple[tuple[str, str], ...]] = (
+    ("mAP", "mAP"), ("NDS", "NDS"), ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"),
+    ("miss_rate", "MR"), ("min_ade_k1", "minADE@1"), ("brier_min_fde", "brier-minFDE"), ("forecast_map", "fmAP"))
+"""(metric, column title) of the ablation table, for the unit 'all' (EPA also per group)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunData:
+    name: str
+    folder: Path
+    meta: dict[str, Any]
+    detection: dict[str, float]  # mAP, NDS
+    forecast: pa.Table | None  # forecast.parquet rows
+
+
+def _load(work: Path, name: str) -> RunData:
+    folder = Path(work) / SCORES_DIR / name
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+        summary = json.loads((folder / "metrics_summary.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"{folder}: not a complete score folder ({exc}); score the run first") from None
+    fc = read_table(folder / "forecast.parquet") if (folder / "forecast.parquet").is_file() else None
+    return RunData(name, folder, meta, {"mAP": summary["mean_ap"], "NDS": summary["nd_score"]}, fc)
+
+
+def _sample_scenes(work: Path) -> tuple[dict[str, int], int]:
+    samples = read_table(Path(work) / "gt" / "samples.parquet", columns=["sample_token", "scene_token"])
+    scenes, idx = np.unique(samples.column("scene_token").to_numpy(zero_copy_only=False).astype(object),
+                            return_inverse=True)
+    return dict(zip(samples.column("sample_token").to_pylist(), idx.tolist())), len(scenes)
+
+
+class _DetectionBootstrap:
+    """mAP and NDS of one run under scene weights, from its matches.parquet."""
+
+    def __init__(self, work: Path, run: RunData, profile: Profile, scene_of_sample: dict[str, int], n_scenes: int):
+        cfg = profile.detection
+        gt = load_ground_truth(work)
+        gk = np.flatnonzero(gt_keep(gt, cfg))
+        sample_scene = np.array([scene_of_sample[t] for t in gt.sample_tokens.to_pylist()], dtype=np.int64)
+        self.npos = np.zeros((n_scenes, len(DETECTION_CLASSES)))
+        np.add.at(self.npos, (sample_scene[gt.sample[gk]], gt.detection_class[gk]), 1)
+        m = read_table(run.folder / "matches.parquet")
+        self.cls = np.array([DETECTION_CLASSES.index(c) for c in m.column("detection_class").to_pylist()], dtype=np.int64)
+        self.scene = np.array([scene_of_sample[t] for t in m.column("sample_token").to_pylist()], dtype=np.int64)
+        self.rank = m.column("rank").to_numpy()
+        self.score = m.column("score").to_numpy()
+        n_th = len(cfg.dist_ths_m)
+        self.is_tp = m.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
+        self.errors = {e: m.column(e).to_numpy() for e in TP_METRICS}
+        self.cfg = cfg
+
+    def stats(self, w_scene: np.ndarray) -> dict[str, np.ndarray]:
+        """(B,) mAP and NDS for scene weights (B, S)."""
+        cfg = self.cfg
+        b = w_scene.shape[0]
+        aps = np.zeros((b, len(cfg.class_names)))
+        tp_err = {e: np.full((b, len(cfg.class_names)), np.nan) for e in TP_METRICS}
+        t_tp = list(cfg.dist_ths_m).index(cfg.dist_th_tp_m)
+        for k, name in enumerate(cfg.class_names):
+            c = DETECTION_CLASSES.index(name)
+            sel = np.flatnonzero(self.cls == c)
+            sel = sel[np.argsort(self.rank[sel], kind="stable")]
+            npos = w_scene @ self.npos[:, c]
+            w = w_scene[:, self.scene[sel]]
+            for t in range(len(cfg.dist_ths_m)):
+                is_tp = self.is_tp[sel, t].astype(bool)
+                values = None
+                if t == t_tp:
+                    values = {e: self.errors[e][sel][is_tp] for e in TP_METRICS if e not in FORCED_NAN.get(name, ())}
+                if not is_tp.any():
+                    if t == t_tp:
+                        for e in TP_METRICS:
+                            tp_err[e][:, k] = np.nan if e in FORCED_NAN.get(name, ()) else 1.0
+                    continue
+                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w, npos, values)
+                has = (npos > 0) & ((w * is_tp).sum(axis=1) > 0)
+                aps[:, k] += np.where(has, bs.weighted_ap(prec, cfg.min_recall, cfg.min_precision), 0.0)
+                if t == t_tp:
+                    for e in TP_METRICS:
+                        if e in FORCED_NAN.get(name, ()):
+                            continue
+                        tp_err[e][:, k] = np.where(has, bs.weighted_tp(conf, curves[e], cfg.min_recall), 1.0)
+        mean_ap = (aps / len(cfg.dist_ths_m)).mean(axis=1)
+        errs = np.stack([np.nanmean(tp_err[e], axis=1) for e in TP_METRICS], axis=1)
+        nds = (cfg.mean_ap_weight * mean_ap + np.clip(1 - errs, 0, None).sum(axis=1)) / (cfg.mean_ap_weight + len(TP_METRICS))
+        return {"mAP": mean_ap, "NDS": nds}
+
+
+def _forecast_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
+    """(B,) resampled values of the decomposable forecast metrics per (metric, unit)."""
+    cfg = profile.forecast
+    path = run.folder / "forecast_scenes.parquet"
+    if cfg is None or not path.is_file():
+        return {}
+    t = read_table(path).to_pandas()
+    out: dict[tuple[str, str], np.ndarray] = {}
+    for unit, g in t.groupby("unit", sort=False):
+        g = g.sort_values("scene")
+        if cfg.aggregation is Aggregation.MEAN:
+            for col in g.columns:
+                if col.endswith("_sum"):
+                    m = col.removesuffix("_sum")
+                    out[(m, str(unit))] = bs.ratio(w_scene, g[col].to_numpy(float), g[f"{m}_count"].to_numpy(float))
+        e = cfg.epa
+        h, f, n, tp = (w_scene @ g[c].to_numpy(float) for c in ("epa_hits", "epa_fp", "epa_gt", "epa_tp"))
+        if e.fp_zero_without_tp:
+            f = np.where(tp == 0, 0.0, f)
+        den = n + e.epsilon
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.where(den > 0, (h - e.fp_weight * f) / den, np.nan)
+        out[("epa", str(unit))] = np.maximum(v, 0.0) if e.clip_at_zero else v
+    return out
+
+
+def _point_values(run: RunData) -> dict[tuple[str, str], tuple[float, int]]:
+    vals = {(m, ALL): (v, 0) for m, v in run.detection.items()}
+    if run.forecast is not None:
+        for r in run.forecast.select(["class", "metric", "value", "count"]).to_pylist():
+            vals[(r["metric"], r["class"])] = (r["value"], r["count"])
+    return vals
+
+
+def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DEFAULT_RESAMPLES,
+            seed: int = bs.DEFAULT_SEED) -> pa.Table:
+    """The comparison table of ``runs`` against ``baseline`` (all scored already); writes
+    comparison.parquet, report.md and horizons.png under WORK/scores/ and returns the table."""
+    work = Path(work)
+    if baseline not in runs:
+        runs = [baseline] + list(runs)
+    data = [_load(work, r) for r in runs]
+    base = next(d for d in data if d.name == baseline)
+    ref = base.meta.get("resolved_profile")
+    for d in data:
+        if d.meta.get("resolved_profile") != ref:
+            raise ConfigError(f"run {d.name} was scored under profile {d.meta.get('profile')!r} and baseline {baseline} "
+                              f"under {base.meta.get('profile')!r} (or another version of it): runs scored under "
+                              "different profiles are never compared; score them again with one --profile")
+    profile = Profile.from_json(ref, f"{base.folder / 'meta.json'}")
+    scene_of_sample, n_scenes = _sample_scenes(work)
+    w = bs.scene_weights(n_scenes, n_resamples, seed)
+    resampled: dict[str, dict[tuple[str, str], np.ndarray]] = {}
+    by_matches: dict[str, dict[str, np.ndarray]] = {}
+    for d in data:
+        with_det: dict[str, np.ndarray] = {}
+        if n_resamples:
+            key = sha256_of(d.folder / "matches.parquet")
+            if key not in by_matches:  # runs with the same detections (forecast ablations) share them
+                by_matches[key] = _DetectionBootstrap(work, d, profile, scene_of_sample, n_scenes).stats(w)
+            with_det = by_matches[key]
+        resampled[d.name] = {(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
+    points = {d.name: _point_values(d) for d in data}
+    rows: list[dict[str, Any]] = []
+    for d in data:
+        for key, (value, count) in points[d.name].items():
+            metric, unit = key
+            bval = points[baseline].get(key, (float("nan"), 0))[0]
+            lo = hi = float("nan")
+            if key in resampled[d.name] and key in resampled[baseline]:
+                lo, hi = bs.percentile_interval(resampled[d.name][key] - resampled[baseline][key])
+            rows.append({"run": d.name, "baseline": baseline, "profile": profile.name, "metric": metric, "class": unit,
+                         "value": value, "baseline_value": bval, "delta": value - bval, "ci_low": lo, "ci_high": hi,
+                         "better": "higher" if metric in HIGHER_IS_BETTER or metric.startswith("forecast_ap") else "lower",
+                         "count": count, "resamples": n_resamples, "seed": seed})
+    table = pa.Table.from_pylist(rows)
+    folder = work / SCORES_DIR
+    write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
+    atomic_write_bytes(folder / "report.md", report_markdown(table, profile, baseline).encode())
+    atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))
+    return table
+
+
+def _columns(profile: Profile, table: pa.Table) -> list[tuple[str, str, str]]:
+    """(metric, unit, title) of the ablation table's columns present in ``table``."""
+    present = set(zip(table.column("metric").to_pylist(), table.column("class").to_pylist()))
+    cols: list[tuple[str, str, str]] = []
+    for metric, title in HEADLINE:
+        if (metric, ALL) in present:
+            cols.append((metric, ALL, title))
+        if metric == "epa" and profile.forecast is not None:
+            cols += [(metric, g, f"EPA[{g}]") for g in profile.forecast.groups if (metric, g) in present]
+    return cols
+
+
+def ablation_rows(table: pa.Table, profile: Profile) -> tuple[list[str], list[list[str]]]:
+    """Header and cells of the ablation table: one row per run, arrows for the better direction,
+    the best value of each column marked with '*', the delta and its interval under it."""
+    cols = _columns(profile, table)
+    recs = table.to_pylist()
+    runs = list(dict.fromkeys(r["run"] for r in recs))
+    by = {(r["run"], r["metric"], r["class"]): r for r in recs}
+    header = ["run"] + [f"{t} {'↑' if m in HIGHER_IS_BETTER else '↓'}" for m, _, t in cols]
+    best: dict[tuple[str, str], float] = {}
+    for m, u, _ in cols:
+        vals = [by[(r, m, u)]["value"] for r in runs if (r, m, u) in by and not np.isnan(by[(r, m, u)]["value"])]
+        if vals:
+            best[(m, u)] = max(vals) if m in HIGHER_IS_BETTER else min(vals)
+    cells: list[list[str]] = []
+    for r in runs:
+        row = [r]
+        for m, u, _ in cols:
+            rec = by.get((r, m, u))
+            if rec is None or np.isnan(rec["value"]):
+                row.append("-")
+                continue
+            text = f"{rec['value']:.4f}" + ("*" if best.get((m, u)) == rec["value"] else "")
+            if rec["run"] != rec["baseline"]:
+                ci = "" if np.isnan(rec["ci_low"]) else f" [{rec['ci_low']:+.4f}, {rec['ci_high']:+.4f}]"
+                text += f" ({rec['delta']:+.4f}{ci})"
+            row.append(text)
+        cells.append(row)
+    return header, cells
+
+
+def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
+    header, cells = ablation_rows(table, profile)
+    n = table.column("resamples")[0].as_py() if table.num_rows else 0
+    lines = [f"# Comparison against `{baseline}` (profile `{profile.name}` v{profile.version})", "",
+             f"Values for the unit 'all' (EPA also per group). `*`: the best value of the column. In parentheses: "
+             f"the difference to `{baseline}` and its 95 % paired bootstrap interval over scenes ({n} resamples; "
+             "no interval for the recall-curve metrics that are not recomputed per resample).", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(c) + " |" for c in cells]
+    return "\n".join(lines) + "\n"
+
+
+def terminal_table(table: pa.Table, profile: Profile) -> str:
+    header, cells = ablation_rows(table, profile)
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*c) for c in cells])
+
+
+def horizon_png(data: list[RunData], profile: Profile, width_px: int = 640, height_px: int = 320) -> bytes:
+    """minADE (left) and minFDE (right) of the unit 'all' against the horizon, one line per run
+    in palette order (the order of the comparison table)."""
+    image = np.full((height_px, width_px, 3), 255, dtype=np.uint8)
+    if profile.forecast is None:
+        return encode_png(image)
+    horizons = profile.forecast.horizons_s
+    panels = (("ade", 0), ("fde", width_px // 2))
+    series = {}
+    for d in data:
+        if d.forecast is None:
+            continue
+        vals = {(r["metric"], r["class"]): r["value"] for r in d.forecast.select(["metric", "class", "value"]).to_pylist()}
+        series[d.name] = {k: np.array([vals.get((f"{k}@{h:g}s", ALL), np.nan) for h in horizons]) for k, _ in panels}
+    top = max((np.nanmax(v[k]) for v in series.values() for k, _ in panels if np.isfinite(v[k]).any()), default=1.0)
+    margin, inner_w, inner_h = 30, width_px // 2 - 60, height_px - 60
+    grey = np.array([160, 160, 160], dtype=np.uint8)
+    for key, ox in panels:
+        x0, y0 = ox + margin, margin
+        draw_polyline(image, np.array([[x0, y0], [x0, y0 + inner_h], [x0 + inner_w, y0 + inner_h]], float), grey, 1)
+        for i, (_, s) in enumerate(series.items()):
+            v = s[key]
+            ok = np.isfinite(v)
+            if ok.sum() < 2:
+                continue
+            xs = x0 + (np.array(horizons)[ok] / max(horizons)) * inner_w
+            ys = y0 + inner_h * (1 - v[ok] / top)
+            draw_polyline(image, np.stack([xs, ys], axis=1), PALETTE[i % len(PALETTE)], 2)
+    return encode_png(image)

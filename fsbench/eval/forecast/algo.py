@@ -1,0 +1,115 @@
+"""Forecast metrics as pure array functions.
+
+Shapes: P matched agents (prediction / ground-truth pairs), M modes, T future steps, K modes
+kept. Ground-truth positions are NaN where a step is not valid; ``valid`` says which steps
+count. Every function is vectorised over agents; none loops over boxes.
+
+The rules that differ between protocols are parameters (the profiles of
+:mod:`fsbench.eval.profiles` fix them): which step the endpoint is, whether a miss looks at the
+largest error of any valid step or at the endpoint, strict or inclusive thresholds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fsbench.typing import BoolArray, FloatArray, IntArray
+
+
+def displacement_errors(trajs: FloatArray, gt_xy: FloatArray) -> FloatArray:
+    """xy L2 error (P, M, T) of every mode (P, M, T, 2) against the ground truth (P, T, 2)."""
+    d = trajs - gt_xy[:, None, :, :]
+    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+
+
+def top_k_modes(prob: FloatArray, k: int) -> IntArray:
+    """Indices (P, min(k, M)) of the k most probable modes of each agent (P, M), most probable
+    first; on equal probabilities the lower mode index first."""
+    order = np.argsort(-prob, axis=1, kind="stable")
+    return order[:, :k]
+
+
+def take_modes(x: np.ndarray, modes: IntArray) -> np.ndarray:
+    """``x`` (P, M, ...) restricted to the modes (P, K) of each agent: (P, K, ...)."""
+    idx = modes.reshape(modes.shape + (1,) * (x.ndim - 2))
+    return np.take_along_axis(x, idx, axis=1)
+
+
+def ade_per_mode(err: FloatArray, valid: BoolArray) -> FloatArray:
+    """Mean error over the valid steps (P, M); NaN for an agent without a valid step."""
+    n = valid.sum(axis=1)
+    total = np.where(valid[:, None, :], err, 0.0).sum(axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n[:, None] > 0, total / n[:, None], np.nan)
+
+
+def last_valid_step(valid: BoolArray) -> IntArray:
+    """Index (P,) of the last valid step, -1 where none is valid."""
+    t = valid.shape[1]
+    rev = np.argmax(valid[:, ::-1], axis=1)
+    return np.where(valid.any(axis=1), t - 1 - rev, -1)
+
+
+def final_step(valid: BoolArray, step: int) -> IntArray:
+    """``step`` (P,) where that step is valid, -1 elsewhere."""
+    return np.where(valid[:, step], step, -1)
+
+
+def at_step(err: FloatArray, step: IntArray) -> FloatArray:
+    """Error (P, M) of every mode at each agent's step (P,); NaN where the step is -1."""
+    out = np.take_along_axis(err, np.maximum(step, 0)[:, None, None], axis=2)[:, :, 0]
+    return np.where(step[:, None] >= 0, out, np.nan)
+
+
+def max_per_mode(err: FloatArray, valid: BoolArray) -> FloatArray:
+    """Largest error over the valid steps (P, M); NaN without a valid step."""
+    m = np.where(valid[:, None, :], err, -np.inf).max(axis=2)
+    return np.where(valid.any(axis=1)[:, None], m, np.nan)
+
+
+def nan_min_over_modes(x: FloatArray) -> FloatArray:
+    """Minimum over modes (P,) of (P, M), NaN where the agent's row is all NaN."""
+    filled = np.where(np.isnan(x), np.inf, x)
+    m = filled.min(axis=1)
+    return np.where(np.isinf(m) & np.isnan(x).all(axis=1), np.nan, m)
+
+
+def exceeds(x: FloatArray, threshold: float, inclusive: bool) -> FloatArray:
+    """1.0 where ``x`` > threshold (>= when ``inclusive``), 0.0 elsewhere, NaN where x is NaN."""
+    hit = (x >= threshold) if inclusive else (x > threshold)
+    return np.where(np.isnan(x), np.nan, hit.astype(np.float64))
+
+
+def best_mode(x: FloatArray) -> IntArray:
+    """Index (P,) of the mode with the smallest value (P, M), NaN last; the lower index on ties."""
+    return np.argmin(np.where(np.isnan(x), np.inf, x), axis=1)
+
+
+def brier_min_fde(fde: FloatArray, prob: FloatArray) -> FloatArray:
+    """minFDE + (1 - p)^2 (P,) with p the normalised probability of the mode of smallest final
+    error (the Argoverse 2 motion-forecasting metric); ``fde`` and ``prob`` (P, M)."""
+    k = best_mode(fde)
+    total = prob.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = np.where(total > 0, np.take_along_axis(prob, k[:, None], axis=1)[:, 0] / total, 0.0)
+    return nan_min_over_modes(fde) + (1.0 - p) ** 2
+
+
+def horizon_errors(err: FloatArray, valid: BoolArray, step: int) -> tuple[FloatArray, FloatArray]:
+    """minADE over steps 0..step and minFDE at ``step`` (each (P,)), for agents whose ``step``
+    is valid (NaN elsewhere); the best mode is chosen separately for each."""
+    ok = valid[:, step]
+    sub_valid = valid[:, :step + 1]
+    ade = nan_min_over_modes(ade_per_mode(err[:, :, :step + 1], sub_valid))
+    fde = nan_min_over_modes(at_step(err, np.where(ok, step, -1)))
+    return np.where(ok, ade, np.nan), np.where(ok, fde, np.nan)
+
+
+def weighted_mean(x: FloatArray, weight: FloatArray | None = None) -> float:
+    """Mean of the non-NaN values (NaN when there is none), optionally weighted."""
+    ok = ~np.isnan(x)
+    if weight is None:
+        return float(x[ok].mean()) if ok.any() else float("nan")
+    w = weight[ok]
+    total = w.sum()
+    return float((x[ok] * w).sum() / total) if total > 0 else float("nan")

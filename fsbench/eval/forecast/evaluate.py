@@ -1,0 +1,520 @@
+"""Forecast evaluation of one run under one profile: filters, t0 matching, per-agent errors,
+aggregation per class / group, EPA, forecasting mAP, breakdowns and per-scene statistics.
+
+The maths is in :mod:`fsbench.eval.forecast.algo` and :mod:`fsbench.eval.forecast.matching`;
+this module selects and assembles. Units: a row's ``class`` is a detection class, a class
+group of the profile, or ``all``; ``level`` says which.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import pyarrow as pa
+
+from fsbench.errors import ConfigError, DataError
+from fsbench.eval.detection import algo as det
+from fsbench.eval.detection.evaluate import (
+    DISTANCE_BINS_M,
+    VISIBILITY_BINS,
+    EvalGroundTruth,
+    in_bike_rack,
+)
+from fsbench.eval.detection.submission import Predictions
+from fsbench.eval.forecast import algo
+from fsbench.eval.forecast import matching as mt
+from fsbench.eval.profiles import (
+    Aggregation,
+    Endpoint,
+    EpaDenominator,
+    ForecastConfig,
+    FutureSteps,
+    Matching,
+    MissRule,
+    NoFuture,
+    Pooling,
+    RangeFilter,
+)
+from fsbench.gt.build import GT_DIR, sensor_frames
+from fsbench.io.parquet import read_table
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.typing import BoolArray, FloatArray, IntArray
+
+ALL: Final[str] = "all"
+PAIR_METRICS: Final[tuple[str, ...]] = ("min_ade", "min_fde", "miss_rate", "min_ade_k1", "min_fde_k1",
+                                        "miss_rate_k1", "brier_min_fde")
+"""Per matched agent; ``_k1``: the most probable mode only. The K of the others is the profile's."""
+LOWER_IS_BETTER: Final[frozenset[str]] = frozenset(PAIR_METRICS) | {"ade", "fde"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ForecastGroundTruth:
+    """The future of every box of WORK/gt, and the per-sample LIDAR_TOP frames."""
+
+    future_xy: FloatArray  # (N, F, 2) global, NaN past the chain
+    future_valid: BoolArray  # (N, F)
+    future_num_pts: IntArray  # (N, F) lidar + radar points at each step, -1 past the chain
+    future_offset: IntArray  # (N, F) how many samples ahead in the scene, -1 past the chain
+    future_local_xy: FloatArray  # (N, F, 2) in the LIDAR_TOP frame of that step's sample
+    local_xy: FloatArray  # (N, 2) the box centre in its own sample's LIDAR_TOP frame
+    scene: IntArray  # (N,) index into scene_tokens
+    sample_scene: IntArray  # (S,)
+    scene_tokens: list[str]
+    to_sensor: FloatArray  # (S, 3, 3) global -> LIDAR_TOP rotation
+    sensor_origin: FloatArray  # (S, 3)
+
+
+def _fixed(table: pa.Table, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    values = table.column(name).combine_chunks().flatten()
+    return values.to_numpy(zero_copy_only=False).reshape((table.num_rows,) + shape)
+
+
+def load_forecast_ground_truth(work: Path, gt: EvalGroundTruth) -> ForecastGroundTruth:
+    """The future columns of WORK/gt/boxes.parquet (rows as in ``gt``) and the samples' frames."""
+    gt_dir = Path(work) / GT_DIR
+    hint = "run `fsbench build-gt` first"
+    samples = read_table(gt_dir / "samples.parquet", hint=hint)
+    cols = ["future_xy", "future_valid", "future_num_pts", "future_sample_offset", "future_local_xy"]
+    boxes = read_table(gt_dir / "boxes.parquet", hint=hint, columns=cols)
+    if samples.column("sample_token").to_pylist() != gt.sample_tokens.to_pylist():
+        raise DataError(f"{gt_dir / 'samples.parquet'} changed while scoring; rerun")
+    n_steps = boxes.schema.field("future_valid").type.list_size
+    s = samples.to_pandas()
+    to_sensor, origin = sensor_frames(
+        s[[f"ego_translation_{c}" for c in "xyz"]].to_numpy(), s[[f"ego_rotation_{c}" for c in "wxyz"]].to_numpy(),
+        s[[f"sensor_translation_{c}" for c in "xyz"]].to_numpy(), s[[f"sensor_rotation_{c}" for c in "wxyz"]].to_numpy())
+    scene_tokens, sample_scene = np.unique(s["scene_token"].to_numpy(dtype=object), return_inverse=True)
+    rel = gt.translation - origin[gt.sample]
+    local = np.einsum("nij,nj->ni", to_sensor[gt.sample], rel)[:, :2]
+    return ForecastGroundTruth(
+        future_xy=_fixed(boxes, "future_xy", (n_steps, 2)).astype(np.float64, copy=False),
+        future_valid=_fixed(boxes, "future_valid", (n_steps,)).astype(bool, copy=False),
+        future_num_pts=_fixed(boxes, "future_num_pts", (n_steps,)).astype(np.int64),
+        future_offset=_fixed(boxes, "future_sample_offset", (n_steps,)).astype(np.int64),
+        future_local_xy=_fixed(boxes, "future_local_xy", (n_steps, 2)).astype(np.float64, copy=False),
+        local_xy=local, scene=sample_scene[gt.sample].astype(np.int64), sample_scene=sample_scene.astype(np.int64),
+        scene_tokens=[str(t) for t in scene_tokens], to_sensor=to_sensor, sensor_origin=origin)
+
+
+# ---------------------------------------------------------------------------- selection
+def _class_ids(cfg: ForecastConfig) -> IntArray:
+    return np.array([DETECTION_CLASSES.index(c) for c in cfg.classes], dtype=np.int64)
+
+
+def _group_index(cfg: ForecastConfig) -> IntArray:
+    """Group index (C_all,) of each detection class, -1 outside every group."""
+    out = np.full(len(DETECTION_CLASSES), -1, dtype=np.int64)
+    for g, members in enumerate(cfg.groups.values()):
+        for c in members:
+            out[DETECTION_CLASSES.index(c)] = g
+    return out
+
+
+def _in_range(cls: IntArray, ego_dist: FloatArray, local_xy: FloatArray, cfg: ForecastConfig,
+              ranges: dict[str, float]) -> BoolArray:
+    if cfg.range_filter is RangeFilter.SQUARE:
+        return (np.abs(local_xy[:, 0]) < cfg.square_half_m) & (np.abs(local_xy[:, 1]) < cfg.square_half_m)
+    if cfg.range_filter is RangeFilter.CLASS:
+        r = np.array([ranges[c] for c in DETECTION_CLASSES])
+        return ego_dist < r[cls]
+    gidx = _group_index(cfg)
+    names = list(cfg.groups)
+    r = np.array([ranges[names[g]] if g >= 0 else np.inf for g in gidx])
+    return ego_dist < r[cls]
+
+
+def gt_selection(gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float]) -> IntArray:
+    """Rows of the ground truth the profile evaluates."""
+    cls = gt.detection_class
+    ok = np.isin(cls, _class_ids(cfg)) & (gt.num_pts >= cfg.gt_min_points)
+    ok &= _in_range(np.maximum(cls, 0), gt.ego_dist, fgt.local_xy, cfg, ranges)
+    if cfg.bike_rack_filter:
+        ok &= ~gt.in_bike_rack
+    return np.flatnonzero(ok)
+
+
+def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt: EvalGroundTruth,
+                   fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float], *, gate: bool = True) -> IntArray:
+    """Rows of the predictions the profile evaluates (its classes, score gate, range, bike racks)."""
+    pc = cfg.prediction_classes if cfg.prediction_classes is not None else cfg.classes
+    ok = np.isin(pred.detection_class, [DETECTION_CLASSES.index(c) for c in pc]) & (pred.num_pts != 0)
+    if gate:
+        ok &= (pred.score >= cfg.score_gate) if cfg.score_gate_inclusive else (pred.score > cfg.score_gate)
+    if cfg.range_filter_predictions:
+        if cfg.range_filter is RangeFilter.SQUARE:
+            rel = pred.translation - fgt.sensor_origin[p_sample]
+            local = np.einsum("nij,nj->ni", fgt.to_sensor[p_sample], rel)[:, :2]
+        else:
+            local = np.zeros((len(pred), 2))
+        ok &= _in_range(pred.detection_class, p_dist, local, cfg, ranges)
+    if cfg.pred_writer_range:
+        ok &= p_dist <= np.array([ranges[c] for c in DETECTION_CLASSES])[pred.detection_class]
+    if cfg.bike_rack_filter:
+        cyc = np.flatnonzero(ok & np.isin(pred.detection_class, [DETECTION_CLASSES.index("bicycle"),
+                                                                DETECTION_CLASSES.index("motorcycle")]))
+        ok[cyc[in_bike_rack(p_sample[cyc], pred.translation[cyc], gt)]] = False
+    return np.flatnonzero(ok)
+
+
+def pool_key(cls: IntArray, cfg: ForecastConfig, pooling: Pooling) -> IntArray:
+    """The key within a sample that pairs may share: the class, its group, or nothing."""
+    if pooling is Pooling.CLASS:
+        return cls.astype(np.int64)
+    if pooling is Pooling.GROUP:
+        return _group_index(cfg)[cls]
+    return np.zeros(len(cls), dtype=np.int64)
+
+
+def gt_future(fgt: ForecastGroundTruth, rows: IntArray, gt_cls: IntArray, cfg: ForecastConfig) -> tuple[FloatArray, BoolArray]:
+    """Positions (n, T, 2) and validity (n, T) of the future of the ground-truth ``rows``."""
+    n_steps = cfg.future_steps
+    if n_steps > fgt.future_valid.shape[1]:
+        raise ConfigError(f"the profile needs {n_steps} future steps but the ground truth has "
+                          f"{fgt.future_valid.shape[1]}; rebuild it with `fsbench build-gt` (--future-steps)")
+    if cfg.future is FutureSteps.CHAIN:
+        return fgt.future_xy[rows, :n_steps], fgt.future_valid[rows, :n_steps]
+    # ViP3D slots: slot i holds the object's position i + 1 samples ahead
+    off, val = fgt.future_offset[rows], fgt.future_valid[rows]
+    local = fgt.future_local_xy[rows]
+    inside = (np.abs(local[..., 0]) < cfg.square_half_m) & (np.abs(local[..., 1]) < cfg.square_half_m)
+    movable = np.isin(gt_cls, _class_ids(cfg))[:, None]
+    ok = val & (off >= 1) & (off <= n_steps) & (fgt.future_num_pts[rows] > 0) & inside & movable
+    xy = np.full((len(rows), n_steps, 2), np.nan)
+    valid = np.zeros((len(rows), n_steps), dtype=bool)
+    r, j = np.nonzero(ok)
+    xy[r, off[r, j] - 1] = fgt.future_xy[rows[r], j]
+    valid[r, off[r, j] - 1] = True
+    return xy, valid
+
+
+# ---------------------------------------------------------------------------- per-agent errors
+def endpoint_steps(valid: BoolArray, rule: Endpoint) -> IntArray:
+    if rule is Endpoint.LAST_VALID:
+        return algo.last_valid_step(valid)
+    return algo.final_step(valid, valid.shape[1] - 1)
+
+
+def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray,
+                cfg: ForecastConfig) -> dict[str, FloatArray]:
+    """The per-agent metrics (n,) of matched pairs: forecasts (n, M, T, 2) with probabilities
+    (n, M) against the ground truth (n, T, 2) / (n, T); plus ADE/FDE per horizon."""
+    out: dict[str, FloatArray] = {}
+    step = endpoint_steps(valid, cfg.endpoint)
+    has = valid.any(axis=1)
+    for suffix, k in (("", cfg.modes), ("_k1", 1)):
+        modes = algo.top_k_modes(prob, k)
+        err = algo.displacement_errors(algo.take_modes(trajs, modes), gt_xy)
+        fde_modes = algo.at_step(err, step)
+        ade = algo.nan_min_over_modes(algo.ade_per_mode(err, valid))
+        fde = algo.nan_min_over_modes(fde_modes)
+        if cfg.miss_rule is MissRule.MAX_ANY_STEP:
+            miss = algo.exceeds(algo.nan_min_over_modes(algo.max_per_mode(err, valid)), cfg.miss_threshold_m,
+                                cfg.miss_inclusive)
+        else:
+            miss = algo.exceeds(fde, cfg.miss_threshold_m, cfg.miss_inclusive)
+        if cfg.no_future is NoFuture.ZERO:
+            ade, fde, miss = (np.where(has, v, 0.0) for v in (ade, fde, miss))
+        out[f"min_ade{suffix}"], out[f"min_fde{suffix}"], out[f"miss_rate{suffix}"] = ade, fde, miss
+        if suffix == "":
+            out["brier_min_fde"] = algo.brier_min_fde(fde_modes, algo.take_modes(prob, modes))
+            for h in cfg.horizons_s:
+                s = int(round(h / cfg.step_s)) - 1
+                a, f = algo.horizon_errors(err, valid, s)
+                out[f"ade@{h:g}s"], out[f"fde@{h:g}s"] = a, f
+    return out
+
+
+def endpoint_error(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray, rule: Endpoint,
+                   k: int) -> FloatArray:
+    """min over the k most probable modes of the error at the endpoint (n,); inf without one."""
+    step = endpoint_steps(valid, rule)
+    err = algo.displacement_errors(algo.take_modes(trajs, algo.top_k_modes(prob, k)), gt_xy)
+    fde = algo.nan_min_over_modes(algo.at_step(err, step))
+    return np.where(np.isnan(fde), np.inf, fde)
+
+
+# ---------------------------------------------------------------------------- result
+@dataclasses.dataclass
+class ForecastResult:
+    rows: list[dict[str, Any]]  # long form: class, level, metric, value, count
+    pairs: pa.Table  # one row per matched pair with its errors and bins
+    scene_stats: pa.Table  # per scene and unit: sums and counts of the decomposable metrics
+    summary: dict[str, float]  # headline metrics of the profile
+
+
+def _units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
+    """(name, level, detection class ids) of every reported unit."""
+    out: list[tuple[str, str, list[int]]] = []
+    if cfg.match.pooling is Pooling.CLASS:
+        out += [(c, "class", [DETECTION_CLASSES.index(c)]) for c in cfg.classes]
+    out += [(g, "group", [DETECTION_CLASSES.index(c) for c in m]) for g, m in cfg.groups.items()]
+    out.append((ALL, "all", [DETECTION_CLASSES.index(c) for c in cfg.classes]))
+    return out
+
+
+def _match(pred: Predictions, pk: IntArray, p_sample: IntArray, gt: EvalGroundTruth, gk: IntArray,
+           cfg: ForecastConfig, match_cfg: Any, accept: Any = None) -> IntArray:
+    """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) under ``match_cfg``."""
+    n_keys = len(DETECTION_CLASSES)
+    pkey = p_sample[pk] * n_keys + pool_key(pred.detection_class[pk], cfg, match_cfg.pooling)
+    gkey = gt.sample[gk] * n_keys + pool_key(gt.detection_class[gk], cfg, match_cfg.pooling)
+    pxy, gxy = pred.translation[pk, :2], gt.translation[gk, :2]
+    if match_cfg.method is Matching.HUNGARIAN:
+        return mt.hungarian(pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive)
+    return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept)
+
+
+def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
+                      gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
+                      ranges: dict[str, float]) -> ForecastResult:
+    """All forecast metrics of one run: forecasts ``trajs`` (P, M, T', 2), global, T' >= the
+    profile's steps, with probabilities ``prob`` (P, M); ``p_sample`` (P,) the ground truth's
+    sample of each box, ``p_dist`` (P,) its ego distance."""
+    if trajs.shape[2] < cfg.future_steps:
+        raise DataError(f"the forecasts have {trajs.shape[2]} steps; the profile scores {cfg.future_steps} "
+                        f"({cfg.horizon_s:g} s); use a profile with future_steps <= {trajs.shape[2]}")
+    trajs = trajs[:, :, :cfg.future_steps]
+    gk = gt_selection(gt, fgt, cfg, ranges)
+    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    g_xy_all, g_valid_all = gt_future(fgt, gk, gt.detection_class[gk], cfg)
+    match = _match(pred, pk, p_sample, gt, gk, cfg, cfg.match)
+    tp = np.flatnonzero(match >= 0)
+    p_rows, g_pos = pk[tp], match[tp]
+    errs = pair_errors(trajs[p_rows], prob[p_rows], g_xy_all[g_pos], g_valid_all[g_pos], cfg)
+    g_rows = gk[g_pos]
+    rows: list[dict[str, Any]] = []
+    g_cls = gt.detection_class[g_rows]
+    units = _units(cfg)
+    metric_names = list(errs)
+    # -- aggregation of the per-agent metrics
+    order = det.score_order(pred.score[pk], pk)
+    for name, level, ids in units:
+        in_unit_pairs = np.isin(g_cls, ids)
+        npos = int(np.isin(gt.detection_class[gk], ids).sum())
+        if cfg.aggregation is Aggregation.TP_CURVE:
+            sel = order[np.isin(pred.detection_class[pk[order]], ids)]
+            is_tp = match[sel] >= 0
+            pos = np.searchsorted(tp, sel[is_tp])  # positions of these TPs among the pairs
+            values = {m: errs[m][pos] for m in metric_names}
+            md = det.accumulate(is_tp, pred.score[pk[sel]], npos, values)
+            for m in metric_names:
+                v = det.calc_tp(md, cfg.min_recall, m) if m in md.errors else 1.0
+                rows.append({"class": name, "level": level, "metric": m, "value": float(v),
+                             "count": int(is_tp.sum())})
+        else:
+            for m in metric_names:
+                x = errs[m][in_unit_pairs]
+                ok = ~np.isnan(x)
+                rows.append({"class": name, "level": level, "metric": m,
+                             "value": float(x[ok].mean()) if ok.any() else float("nan"), "count": int(ok.sum())})
+        rows.append({"class": name, "level": level, "metric": "matched_recall",
+                     "value": float(in_unit_pairs.sum() / npos) if npos else float("nan"), "count": npos})
+    # -- EPA
+    epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges, units)
+    rows += epa_rows
+    # -- forecasting mAP
+    rows += _forecast_map(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges)
+    pairs = _pairs_table(pred, p_rows, g_rows, p_sample, gt, fgt, errs, cfg)
+    stats = _scene_stats(pairs, epa_scene, fgt, metric_names)
+    summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
+    return ForecastResult(rows, pairs, stats, summary)
+
+
+def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
+         gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float],
+         units: list[tuple[str, str, list[int]]]) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
+    """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth)."""
+    e = cfg.epa
+    gk_all = gt_selection(gt, fgt, cfg, ranges)
+    pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    n_scenes = len(fgt.scene_tokens)
+    counts: dict[str, dict[str, IntArray]] = {}
+    base: dict[int, tuple[IntArray, IntArray, IntArray, IntArray]] = {}
+
+    def run(ids: list[int]) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+        """hits, fps, gts, tps per scene for predictions and ground truth of the classes ``ids``."""
+        gk = gk_all[np.isin(gt.detection_class[gk_all], ids)]
+        pk = pk_all[np.isin(pred.detection_class[pk_all], ids)]
+        g_xy, g_valid = gt_future(fgt, gk, gt.detection_class[gk], cfg)
+        plain = _match(pred, pk, p_sample, gt, gk, cfg, e.match)
+        if e.match.method is Matching.GREEDY and e.rejected_pair_frees_gt:
+            def accept(pi: IntArray, gi: IntArray) -> BoolArray:
+                fde = endpoint_error(trajs[pk[pi]], prob[pk[pi]], g_xy[gi], g_valid[gi], e.endpoint, cfg.modes)
+                return _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
+            hit_match = _match(pred, pk, p_sample, gt, gk, cfg, e.match, accept)
+            hit = hit_match >= 0
+        else:
+            hit = np.zeros(len(pk), dtype=bool)
+            m = np.flatnonzero(plain >= 0)
+            fde = endpoint_error(trajs[pk[m]], prob[pk[m]], g_xy[plain[m]], g_valid[plain[m]], e.endpoint, cfg.modes)
+            hit[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
+        fp = plain < 0
+        if e.skip_samples_without_gt:
+            has_gt = np.zeros(len(fgt.sample_scene), dtype=bool)
+            has_gt[gt.sample[gk]] = True
+            fp &= has_gt[p_sample[pk]]
+        if e.denominator is EpaDenominator.GT_WITH_ENDPOINT:
+            g_count = g_valid[:, -1]
+        else:
+            g_count = np.ones(len(gk), dtype=bool)
+        p_scene = fgt.sample_scene[p_sample[pk]]
+        return (np.bincount(p_scene[hit], minlength=n_scenes), np.bincount(p_scene[fp], minlength=n_scenes),
+                np.bincount(fgt.scene[gk][g_count], minlength=n_scenes),
+                np.bincount(p_scene[plain >= 0], minlength=n_scenes))
+
+    rows: list[dict[str, Any]] = []
+    for name, level, ids in units:
+        derived = (cfg.match.pooling is Pooling.CLASS and level != "class") or (
+            cfg.match.pooling is Pooling.GROUP and level == "all")
+        if derived:
+            parts = [base[i] for i in (ids if cfg.match.pooling is Pooling.CLASS else
+                                       [g for g in range(len(cfg.groups))])]
+            h, f, n, t = (sum(p[j] for p in parts) for j in range(4))
+        else:
+            h, f, n, t = run(ids)
+            if cfg.match.pooling is Pooling.CLASS:
+                base[ids[0]] = (h, f, n, t)
+            elif cfg.match.pooling is Pooling.GROUP:
+                base[list(cfg.groups).index(name)] = (h, f, n, t)
+        counts[name] = {"epa_hits": h, "epa_fp": f, "epa_gt": n, "epa_tp": t}
+        rows.append({"class": name, "level": level, "metric": "epa",
+                     "value": epa_value(int(h.sum()), int(f.sum()), int(n.sum()), int(t.sum()), cfg),
+                     "count": int(n.sum())})
+    return rows, counts
+
+
+def _within(x: FloatArray, threshold: float, inclusive: bool) -> BoolArray:
+    return (x <= threshold) if inclusive else (x < threshold)
+
+
+def epa_value(hits: float, fp: float, n_gt: float, n_tp: float, cfg: ForecastConfig) -> float:
+    """(hits - w * fp) / (n_gt + eps), clipped at 0 if the profile says so; NaN without ground
+    truth. UniAD's evaluator reports 0 for a class without any detection match."""
+    e = cfg.epa
+    if e.fp_zero_without_tp and n_tp == 0:
+        fp = 0
+    den = n_gt + e.epsilon
+    if den == 0:
+        return float("nan")
+    v = (hits - e.fp_weight * fp) / den
+    return max(0.0, v) if e.clip_at_zero else float(v)
+
+
+def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
+                  gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
+                  ranges: dict[str, float]) -> list[dict[str, Any]]:
+    """Forecasting AP per class and threshold (the Argoverse 2 / FutureDet metric): ground truth
+    without any valid future step is left out (AV2 drops it); predictions (all scores) are
+    matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
+    is a true positive when the best of its K modes ends within the same threshold of the
+    ground truth's last valid position (a pair that fails still takes its ground truth). AP is
+    the mean of the precision interpolated on 101 recall points (no min-recall cut, as AV2)."""
+    gk = gt_selection(gt, fgt, cfg, ranges)
+    g_xy, g_valid = gt_future(fgt, gk, gt.detection_class[gk], cfg)
+    has_future = g_valid.any(axis=1)
+    gk, g_xy, g_valid = gk[has_future], g_xy[has_future], g_valid[has_future]
+    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges, gate=False)
+    rows: list[dict[str, Any]] = []
+    aps: list[float] = []
+    n_keys = len(DETECTION_CLASSES)
+    for c in cfg.classes:
+        ci = DETECTION_CLASSES.index(c)
+        g = np.flatnonzero(gt.detection_class[gk] == ci)
+        p = pk[pred.detection_class[pk] == ci]
+        order = det.score_order(pred.score[p], p)
+        class_aps = []
+        for th in cfg.forecast_map_thresholds_m:
+            m = mt.greedy(pred.score[p], p_sample[p] * n_keys + ci, pred.translation[p, :2],
+                          gt.sample[gk[g]] * n_keys + ci, gt.translation[gk[g], :2], th)
+            matched = np.flatnonzero(m >= 0)
+            gi = g[m[matched]]
+            fde = endpoint_error(trajs[p[matched]], prob[p[matched]], g_xy[gi], g_valid[gi], Endpoint.LAST_VALID,
+                                 cfg.modes)
+            ok = np.zeros(len(p), dtype=bool)
+            ok[matched] = fde < th
+            ap = interpolated_ap(ok[order], len(g))
+            class_aps.append(ap)
+            rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": len(g)})
+        mean = float(np.mean(class_aps)) if len(g) else float("nan")
+        rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": len(g)})
+        aps.append(mean)
+    rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
+                 "value": float(np.nanmean(aps)) if not np.isnan(aps).all() else float("nan"), "count": len(gk)})
+    return rows
+
+
+def interpolated_ap(is_tp: BoolArray, npos: int) -> float:
+    """Mean precision (AV2's AP) on 101 recall points of predictions ``is_tp`` (P,) in score
+    order; NaN without ground truth, 0 without a true positive."""
+    if npos == 0:
+        return float("nan")
+    if not is_tp.any():
+        return 0.0
+    tp = np.cumsum(is_tp).astype(float)
+    fp = np.cumsum(~is_tp).astype(float)
+    prec = tp / (tp + fp)
+    rec = tp / npos
+    return float(np.mean(np.interp(np.linspace(0, 1, 101), rec, prec, right=0)))
+
+
+def _bins(values: FloatArray, bins: tuple[tuple[float, float], ...]) -> np.ndarray:
+    labels = np.array([f"{lo:g}-{hi:g}m" for lo, hi in bins] + [f">={bins[-1][1]:g}m"], dtype=object)
+    edges = np.array([hi for _, hi in bins])
+    return labels[np.searchsorted(edges, values, side="right")]
+
+
+def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
+                 fgt: ForecastGroundTruth, errs: dict[str, FloatArray], cfg: ForecastConfig) -> pa.Table:
+    """One row per matched pair (prediction row, ground-truth row, scene, bins, errors)."""
+    gidx = _group_index(cfg)
+    groups = np.array(list(cfg.groups) + [""], dtype=object)
+    vis = np.array([VISIBILITY_BINS.get(v, "unknown") for v in gt.visibility[g_rows]], dtype=object) \
+        if len(g_rows) else np.zeros(0, dtype=object)
+    motion = gt.motion_label[g_rows]
+    cols: dict[str, Any] = {
+        "pred_index": pa.array(p_rows, pa.int64()),
+        "gt_row": pa.array(g_rows, pa.int64()),
+        "annotation_token": gt.token.take(pa.array(g_rows, pa.int64())),
+        "scene": pa.array(fgt.scene[g_rows], pa.int32()),
+        "class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[gt.detection_class[g_rows]], pa.string()),
+        "group": pa.array(groups[gidx[gt.detection_class[g_rows]]], pa.string()),
+        "score": pred.score[p_rows],
+        "ego_dist": gt.ego_dist[g_rows],
+        "distance_bin": pa.array(_bins(gt.ego_dist[g_rows], DISTANCE_BINS_M), pa.string()),
+        "motion_label": pa.array([m if m else "unknown" for m in motion], pa.string()),
+        "visibility_bin": pa.array(vis, pa.string()),
+    }
+    for m, v in errs.items():
+        cols[m] = v
+    return pa.table(cols)
+
+
+def _scene_stats(pairs: pa.Table, epa: dict[str, dict[str, IntArray]], fgt: ForecastGroundTruth,
+                 metrics: list[str]) -> pa.Table:
+    """Per scene and unit: for each per-agent metric the sum and count of its values, and the
+    EPA counts; what the paired bootstrap of ``--compare`` resamples."""
+    n_scenes = len(fgt.scene_tokens)
+    scene = pairs.column("scene").to_numpy().astype(np.int64)
+    out: dict[str, list[Any]] = {"unit": [], "scene": []}
+    cols: dict[str, list[np.ndarray]] = {}
+    cls = pairs.column("class").to_numpy(zero_copy_only=False).astype(object)
+    grp = pairs.column("group").to_numpy(zero_copy_only=False).astype(object)
+    for unit in epa:
+        sel = (cls == unit) | (grp == unit) | (unit == ALL)
+        out["unit"].extend([unit] * n_scenes)
+        out["scene"].extend(range(n_scenes))
+        for m in metrics:
+            x = pairs.column(m).to_numpy()[sel]
+            ok = ~np.isnan(x)
+            cols.setdefault(f"{m}_sum", []).append(np.bincount(scene[sel][ok], weights=x[ok], minlength=n_scenes))
+            cols.setdefault(f"{m}_count", []).append(np.bincount(scene[sel][ok], minlength=n_scenes))
+        for k, v in epa[unit].items():
+            cols.setdefault(k, []).append(v)
+    table = {"unit": pa.array(out["unit"], pa.string()), "scene": pa.array(out["scene"], pa.int32()),
+             "scene_token": pa.array([fgt.scene_tokens[s] for s in out["scene"]], pa.string())}
+    for k, parts in cols.items():
+        table[k] = np.concatenate(parts) if parts else np.zeros(0)
+    return pa.table(table)

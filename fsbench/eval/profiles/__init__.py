@@ -1,0 +1,378 @@
+"""Named, versioned scoring profiles: which published protocol a score reproduces.
+
+A profile fixes everything that changes the numbers: the detection settings (every profile has
+the nuScenes detection part) and, except for ``nuscenes-detection``, the forecast protocol
+(classes and grouping, score gate, filters, matching, which ground-truth steps are valid, the
+metric rules, the aggregation and the EPA variant). Presets are JSON files in this package
+(``presets/NAME.json``), loaded into frozen dataclasses that validate every field; each cites
+the code it reproduces (``shared/docs/protocols.md``; fsbench's own ``docs/protocols.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Final, Mapping
+
+from fsbench.errors import ConfigError
+from fsbench.eval.detection.config import DetectionConfig
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+
+DEFAULT_PROFILE: Final[str] = "foresight"
+MOVABLE_CLASSES: Final[tuple[str, ...]] = ("car", "truck", "bus", "trailer", "construction_vehicle",
+                                           "pedestrian", "motorcycle", "bicycle")
+"""Detection classes whose objects move (traffic cones and barriers do not)."""
+
+
+class Matching(str, enum.Enum):
+    """How predictions are paired with ground truth at t0."""
+
+    GREEDY = "greedy"
+    """By score, best first (the devkit's order); each takes the nearest untaken ground truth."""
+    HUNGARIAN = "hungarian"
+    """Minimum total xy distance per sample (scipy's linear_sum_assignment), then pairs beyond
+    the threshold dropped."""
+
+
+class Pooling(str, enum.Enum):
+    """Which predictions may pair with which ground truth."""
+
+    CLASS = "class"  # same detection class
+    GROUP = "group"  # same class group (UniAD: every vehicle class is 'car')
+    AGNOSTIC = "agnostic"  # any evaluated class (ViP3D)
+
+
+class RangeFilter(str, enum.Enum):
+    """The range filter applied to ground truth and predictions at t0."""
+
+    CLASS = "class"  # devkit rule 4, range of the detection class
+    GROUP = "group"  # devkit rule 4, range of the group's name read as a class (UniAD: 'car' 50 m)
+    SQUARE = "square"  # |x|, |y| < square_half_m in the sample's LIDAR_TOP frame (ViP3D)
+
+
+class FutureSteps(str, enum.Enum):
+    """Which future steps of a ground-truth box are valid."""
+
+    CHAIN = "chain"
+    """The PredictHelper chain of build-gt: consecutive linked annotations (a valid prefix)."""
+    SLOTS = "slots"
+    """ViP3D: slot i is the i-th next sample of the scene; valid when the object is annotated
+    there with points, inside the LIDAR_TOP square of that sample, and of a movable class."""
+
+
+class Endpoint(str, enum.Enum):
+    """Which step the final displacement error is taken at."""
+
+    LAST_VALID = "last_valid"  # the last valid step (UniAD, SparseDrive)
+    FINAL_STEP = "final_step"  # the horizon's last step, only where it is valid (ViP3D)
+
+
+class MissRule(str, enum.Enum):
+    """When a forecast misses (min over the K modes)."""
+
+    MAX_ANY_STEP = "max_any_step"  # the largest error over the valid steps (UniAD, devkit)
+    ENDPOINT = "endpoint"  # the final displacement error at the endpoint (ViP3D)
+
+
+class Aggregation(str, enum.Enum):
+    """How per-agent values become a class metric."""
+
+    MEAN = "mean"  # plain mean over matched agents
+    TP_CURVE = "tp_curve"
+    """nuScenes TP-metric style (UniAD): cumulative mean over score-sorted true positives,
+    interpolated onto 101 recall points, mean above min_recall (1.0 when recall never gets there)."""
+
+
+class NoFuture(str, enum.Enum):
+    """What a matched ground-truth box without any valid future step contributes."""
+
+    ZERO = "zero"  # errors 0, no miss (UniAD, SparseDrive)
+    IGNORE = "ignore"  # left out of the forecast metrics
+
+
+class EpaDenominator(str, enum.Enum):
+    ALL_GT = "all_gt"  # every filtered ground-truth box of the class, with or without a future
+    GT_WITH_ENDPOINT = "gt_with_endpoint"  # ground truth whose endpoint step is valid (ViP3D)
+
+
+def _enum(kind: type[enum.Enum], value: Any, field: str) -> Any:
+    try:
+        return kind(value)
+    except ValueError:
+        raise ConfigError(f"{field}: {value!r} is not one of {', '.join(m.value for m in kind)}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchConfig:
+    """Pairing predictions with ground truth at t0 by xy centre distance."""
+
+    method: Matching = Matching.GREEDY
+    pooling: Pooling = Pooling.CLASS
+    threshold_m: float = 2.0
+    inclusive: bool = False
+    """Accept distance <= threshold (ViP3D's cost <= 2 m) instead of < (the devkit's rule)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", _enum(Matching, self.method, "match.method"))
+        object.__setattr__(self, "pooling", _enum(Pooling, self.pooling, "match.pooling"))
+        if not self.threshold_m > 0:
+            raise ConfigError(f"match.threshold_m must be > 0 m (the published protocols use 1 or 2), "
+                              f"got {self.threshold_m}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"method": self.method.value, "pooling": self.pooling.value, "threshold_m": self.threshold_m,
+                "inclusive": self.inclusive}
+
+
+@dataclasses.dataclass(frozen=True)
+class EpaConfig:
+    """End-to-end prediction accuracy: (hits - fp_weight * false positives) / ground truth."""
+
+    match: MatchConfig = dataclasses.field(default_factory=MatchConfig)
+    endpoint_threshold_m: float = 2.0
+    endpoint_inclusive: bool = False
+    """A hit when the endpoint error is <= the threshold (ViP3D) instead of < (UniAD)."""
+    endpoint: Endpoint = Endpoint.LAST_VALID
+    fp_weight: float = 0.5
+    denominator: EpaDenominator = EpaDenominator.ALL_GT
+    epsilon: float = 0.0
+    clip_at_zero: bool = False
+    skip_samples_without_gt: bool = False
+    """ViP3D: predictions of a sample without evaluated ground truth are not counted."""
+    rejected_pair_frees_gt: bool = True
+    """UniAD: a prediction whose forecast misses leaves its ground truth for later predictions
+    (the trajectory test is part of the greedy matching); False: pairs from the plain matching."""
+    fp_zero_without_tp: bool = False
+    """UniAD / SparseDrive: a class whose plain matching has no true positive reports its false
+    positives as 0 (their ``accumulate`` returns early), so its EPA is 0."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "endpoint", _enum(Endpoint, self.endpoint, "epa.endpoint"))
+        object.__setattr__(self, "denominator", _enum(EpaDenominator, self.denominator, "epa.denominator"))
+        if isinstance(self.match, Mapping):
+            object.__setattr__(self, "match", MatchConfig(**self.match))
+        if not self.endpoint_threshold_m > 0:
+            raise ConfigError(f"epa.endpoint_threshold_m must be > 0 m (2 in every protocol), got {self.endpoint_threshold_m}")
+        if not 0 <= self.fp_weight <= 1:
+            raise ConfigError(f"epa.fp_weight must be in [0, 1] (0.5 in every protocol), got {self.fp_weight}")
+        if self.epsilon < 0:
+            raise ConfigError(f"epa.epsilon must be >= 0 (UniAD adds 1e-5), got {self.epsilon}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"match": self.match.to_json(), "endpoint_threshold_m": self.endpoint_threshold_m,
+                "endpoint_inclusive": self.endpoint_inclusive,
+                "endpoint": self.endpoint.value, "fp_weight": self.fp_weight, "denominator": self.denominator.value,
+                "epsilon": self.epsilon, "clip_at_zero": self.clip_at_zero,
+                "skip_samples_without_gt": self.skip_samples_without_gt,
+                "rejected_pair_frees_gt": self.rejected_pair_frees_gt, "fp_zero_without_tp": self.fp_zero_without_tp}
+
+
+_VEHICLE_GROUP: Final[tuple[str, ...]] = ("car", "truck", "bus", "trailer", "construction_vehicle",
+                                          "motorcycle", "bicycle")
+
+
+@dataclasses.dataclass(frozen=True)
+class ForecastConfig:
+    """The forecast protocol of a profile (defaults: the ``foresight`` profile's choices)."""
+
+    classes: tuple[str, ...] = MOVABLE_CLASSES
+    """Ground-truth classes evaluated (and predictions of these classes)."""
+    prediction_classes: tuple[str, ...] | None = None
+    """Predicted classes kept, when they differ from ``classes`` (UniAD writes no
+    construction_vehicle forecasts while its 'car' ground truth includes them)."""
+    groups: Mapping[str, tuple[str, ...]] = dataclasses.field(
+        default_factory=lambda: MappingProxyType({"vehicle": _VEHICLE_GROUP, "pedestrian": ("pedestrian",)}))
+    """Class groups reported next to the classes (and the pooling unit with pooling 'group')."""
+    score_gate: float = 0.0
+    score_gate_inclusive: bool = True
+    range_filter: RangeFilter = RangeFilter.CLASS
+    """Applied to the ground truth, and to the predictions unless ``range_filter_predictions`` is off."""
+    range_filter_predictions: bool = True
+    pred_writer_range: bool = False
+    """Also drop predictions farther than the range of their own detection class (kept when
+    <=): the filter UniAD's and ViP3D's result writers apply before their evaluators."""
+    square_half_m: float = 51.2
+    bike_rack_filter: bool = True
+    gt_min_points: int = 1
+    match: MatchConfig = dataclasses.field(default_factory=lambda: MatchConfig(threshold_m=1.0))
+    future_steps: int = 12
+    step_s: float = 0.5
+    future: FutureSteps = FutureSteps.CHAIN
+    modes: int = 6
+    miss_threshold_m: float = 2.0
+    miss_rule: MissRule = MissRule.MAX_ANY_STEP
+    miss_inclusive: bool = False
+    """A miss when the error is >= the threshold (the devkit's MissRateTopK) instead of >."""
+    endpoint: Endpoint = Endpoint.LAST_VALID
+    aggregation: Aggregation = Aggregation.MEAN
+    min_recall: float = 0.1
+    no_future: NoFuture = NoFuture.IGNORE
+    epa: EpaConfig = dataclasses.field(default_factory=EpaConfig)
+    horizons_s: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    forecast_map_thresholds_m: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name, kind in (("range_filter", RangeFilter), ("future", FutureSteps), ("miss_rule", MissRule),
+                           ("endpoint", Endpoint), ("aggregation", Aggregation), ("no_future", NoFuture)):
+            set_(self, name, _enum(kind, getattr(self, name), f"forecast.{name}"))
+        if isinstance(self.match, Mapping):
+            set_(self, "match", MatchConfig(**self.match))
+        if isinstance(self.epa, Mapping):
+            set_(self, "epa", EpaConfig(**self.epa))
+        set_(self, "classes", tuple(self.classes))
+        if self.prediction_classes is not None:
+            set_(self, "prediction_classes", tuple(self.prediction_classes))
+            bad = [c for c in self.prediction_classes if c not in self.classes]
+            if bad:
+                raise ConfigError(f"forecast.prediction_classes {bad} must be among forecast.classes")
+        set_(self, "groups", MappingProxyType({k: tuple(v) for k, v in dict(self.groups).items()}))
+        set_(self, "horizons_s", tuple(float(h) for h in self.horizons_s))
+        set_(self, "forecast_map_thresholds_m", tuple(float(t) for t in self.forecast_map_thresholds_m))
+        unknown = [c for c in self.classes if c not in DETECTION_CLASSES]
+        if unknown or not self.classes:
+            raise ConfigError(f"forecast.classes: {unknown or 'empty'}; use detection classes: {', '.join(DETECTION_CLASSES)}")
+        for g, members in self.groups.items():
+            if g in DETECTION_CLASSES and members != (g,):
+                if self.range_filter is not RangeFilter.GROUP:
+                    raise ConfigError(f"forecast.groups: group {g!r} is named like a detection class; rename it")
+            outside = set(members) - set(self.classes)
+            if outside or not members:
+                raise ConfigError(f"forecast.groups[{g!r}]: {sorted(outside) or 'empty'}; a group's classes must be "
+                                  f"among forecast.classes {list(self.classes)}")
+        grouped = [c for m in self.groups.values() for c in m]
+        if len(grouped) != len(set(grouped)):
+            raise ConfigError("forecast.groups: a class is in two groups")
+        if self.match.pooling is Pooling.GROUP and set(grouped) != set(self.classes):
+            raise ConfigError("forecast.groups must cover forecast.classes when match.pooling is 'group'")
+        if self.range_filter is RangeFilter.GROUP:
+            bad = [g for g in self.groups if g not in DETECTION_CLASSES]
+            if bad:
+                raise ConfigError(f"range_filter 'group' reads each group's name as a detection class for its range; "
+                                  f"groups {bad} are not class names")
+        if not 0 <= self.score_gate <= 1:
+            raise ConfigError(f"forecast.score_gate must be in [0, 1] (UniAD 0.35, SparseDrive 0.2), got {self.score_gate}")
+        if not self.square_half_m > 0:
+            raise ConfigError(f"forecast.square_half_m must be > 0 (ViP3D: 51.2), got {self.square_half_m}")
+        if self.gt_min_points < 0:
+            raise ConfigError(f"forecast.gt_min_points must be >= 0 (the devkit drops boxes without points: 1), "
+                              f"got {self.gt_min_points}")
+        if not 1 <= self.future_steps <= 40:
+            raise ConfigError(f"forecast.future_steps must be in [1, 40] (12 = 6 s at 2 Hz), got {self.future_steps}")
+        if not self.step_s > 0:
+            raise ConfigError(f"forecast.step_s must be > 0 (0.5 s at the 2 Hz key-frame rate), got {self.step_s}")
+        if not 1 <= self.modes <= 64:
+            raise ConfigError(f"forecast.modes (K) must be in [1, 64] (6 in every protocol), got {self.modes}")
+        if not self.miss_threshold_m > 0:
+            raise ConfigError(f"forecast.miss_threshold_m must be > 0 m (2 in every protocol), got {self.miss_threshold_m}")
+        if not 0 <= self.min_recall < 1:
+            raise ConfigError(f"forecast.min_recall must be in [0, 1) (the nuScenes value is 0.1), got {self.min_recall}")
+        horizon = self.future_steps * self.step_s
+        bad_h = [h for h in self.horizons_s if not (0 < h <= horizon + 1e-9 and abs(h / self.step_s - round(h / self.step_s)) < 1e-9)]
+        if bad_h:
+            raise ConfigError(f"forecast.horizons_s {bad_h}: each must be a multiple of step_s ({self.step_s} s) "
+                              f"within the horizon ({horizon:g} s)")
+        if not self.forecast_map_thresholds_m or any(not t > 0 for t in self.forecast_map_thresholds_m):
+            raise ConfigError(f"forecast.forecast_map_thresholds_m must be positive distances, got {self.forecast_map_thresholds_m}")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.future_steps * self.step_s
+
+    def group_of(self, cls: str) -> str | None:
+        return next((g for g, m in self.groups.items() if cls in m), None)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, enum.Enum):
+                v = v.value
+            elif isinstance(v, (MatchConfig, EpaConfig)):
+                v = v.to_json()
+            elif isinstance(v, Mapping):
+                v = {k: list(m) for k, m in v.items()}
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    """A named scoring protocol: detection settings plus (optionally) the forecast protocol."""
+
+    name: str
+    version: int
+    description: str
+    cites: tuple[str, ...]
+    detection: DetectionConfig = dataclasses.field(default_factory=DetectionConfig)
+    forecast: ForecastConfig | None = None
+    choices: Mapping[str, str] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """Settings the cited source leaves open, and what this profile chose (the foresight profile)."""
+
+    def __post_init__(self) -> None:
+        if not self.name or not self.description or not self.cites:
+            raise ConfigError(f"profile {self.name!r}: name, description and cites are required")
+        if self.version < 1:
+            raise ConfigError(f"profile {self.name!r}: version must be >= 1, got {self.version}")
+        object.__setattr__(self, "cites", tuple(self.cites))
+        object.__setattr__(self, "choices", MappingProxyType(dict(self.choices)))
+
+    def to_json(self) -> dict[str, Any]:
+        """The preset form; ``from_json(to_json())`` gives an equal profile."""
+        return {"name": self.name, "version": self.version, "description": self.description,
+                "cites": list(self.cites), "detection": self.detection.to_json(),
+                "forecast": None if self.forecast is None else self.forecast.to_json(),
+                "choices": dict(self.choices)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any], source: str = "profile") -> Profile:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"{source}: unknown fields {sorted(unknown)}; known: {sorted(known)}")
+        kwargs = dict(data)
+        try:
+            det = kwargs.get("detection")
+            if isinstance(det, str):
+                kwargs["detection"] = DetectionConfig.preset(det)
+            elif isinstance(det, Mapping):
+                kwargs["detection"] = DetectionConfig.from_json(det)
+            fc = kwargs.get("forecast")
+            if isinstance(fc, Mapping):
+                fields = {f.name for f in dataclasses.fields(ForecastConfig)}
+                bad = set(fc) - fields
+                if bad:
+                    raise ConfigError(f"unknown forecast fields {sorted(bad)}; known: {sorted(fields)}")
+                kwargs["forecast"] = ForecastConfig(**fc)
+            return cls(**kwargs)
+        except (TypeError, ConfigError) as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+def _preset_folder() -> Any:
+    return resources.files("fsbench.eval.profiles") / "presets"
+
+
+def profile_names() -> list[str]:
+    """The names of the shipped presets."""
+    return sorted(p.name.removesuffix(".json") for p in _preset_folder().iterdir() if p.name.endswith(".json"))
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """A shipped preset by name, or a profile JSON file by path."""
+    path = Path(name_or_path)
+    if str(name_or_path).endswith(".json") and path.is_file():
+        try:
+            return Profile.from_json(json.loads(path.read_text()), str(path))
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    names = profile_names()
+    if name_or_path not in names:
+        raise ConfigError(f"unknown profile {str(name_or_path)!r}; known: {', '.join(names)} (or a path to a profile .json)")
+    return Profile.from_json(json.loads((_preset_folder() / f"{name_or_path}.json").read_text()), f"preset {name_or_path}")

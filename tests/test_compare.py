@@ -1,0 +1,95 @@
+"""``--compare``: paired bootstrap intervals that contain 0 for runs that differ only by noise
+and exclude it for runs that differ clearly; the ablation table and report; profile mismatch."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsbench.compare import compare, terminal_table
+from fsbench.errors import ConfigError
+from fsbench.eval.detection.submission import read_submission
+from fsbench.eval.profiles import load_profile
+from fsbench.eval.score import ScoreOptions, score_run
+from fsbench.gt.build import build_gt
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+
+WORLD = SynthConfig(scenes=16, seed=11, samples_per_scene=20)
+
+
+def with_forecasts(pred, speed_scale: float, noise_m: float, seed: int):
+    """Constant-velocity forecasts from each box's velocity (times ``speed_scale``), 6 modes
+    with random-walk noise; probabilities uniform."""
+    rng = np.random.default_rng(seed)
+    n = len(pred)
+    t = 0.5 * np.arange(1, 13)
+    vel = np.nan_to_num(pred.velocity) * speed_scale
+    base = pred.translation[:, None, None, :2] + vel[:, None, None, :] * t[None, None, :, None]
+    trajs = base + rng.normal(0, noise_m, (n, 6, 12, 2)).cumsum(axis=2)
+    return dataclasses.replace(pred, trajs=trajs, trajs_prob=np.full((n, 6), 1 / 6))
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("compare")
+    root, work = base / "world", base / "work"
+    write_world(WORLD, root, progress=False, workers=1)
+    build_gt(root, WORLD.version, "val", work)
+    pred = read_submission(root / "detections" / "strong_val.json")
+    opts = ScoreOptions(profile=load_profile("foresight"))
+    runs = {"baseline": with_forecasts(pred, 1.0, 0.05, 1), "noise": with_forecasts(pred, 1.0, 0.05, 13),
+            "stationary": with_forecasts(pred, 0.0, 0.05, 3)}
+    for name, p in runs.items():
+        score_run(work, name, p, {"forecast_frame": "global"}, opts)
+    return work
+
+
+def _row(table, run, metric, unit="all"):
+    recs = [r for r in table.to_pylist() if r["run"] == run and r["metric"] == metric and r["class"] == unit]
+    assert len(recs) == 1, (run, metric, unit)
+    return recs[0]
+
+
+def test_noise_contains_zero_clear_difference_does_not(scored: Path) -> None:
+    # golden seeds: with forecast-noise seeds 1 (baseline) and 13 (noise) every interval of the
+    # noise run contains 0 (over 8 other noise seeds, 15 of 16 minADE intervals did)
+    table = compare(scored, ["baseline", "noise", "stationary"], "baseline", n_resamples=300, seed=0)
+    for metric in ("min_ade", "min_fde", "epa", "mAP", "NDS"):
+        r = _row(table, "noise", metric)
+        assert r["ci_low"] <= 0 <= r["ci_high"], r
+    stat = _row(table, "stationary", "min_ade")
+    assert stat["delta"] > 0 and stat["ci_low"] > 0, stat
+    # stationary forecasts hit the many parked cars that noisy velocities miss: EPA clearly differs
+    epa = _row(table, "stationary", "epa")
+    assert epa["ci_low"] > 0 or epa["ci_high"] < 0, epa
+    # identical detections: the detection deltas are exactly 0
+    assert _row(table, "stationary", "mAP")["delta"] == 0.0
+    base = _row(table, "baseline", "min_ade")
+    assert base["delta"] == 0 and base["ci_low"] == 0 == base["ci_high"]
+    report = (scored / "scores" / "report.md").read_text()
+    assert "| run | mAP ↑ | NDS ↑ | EPA ↑" in report and "minADE ↓" in report
+    assert (scored / "scores" / "horizons.png").read_bytes()[:4] == b"\x89PNG"
+    text = terminal_table(table, load_profile("foresight"))
+    assert text.splitlines()[2].startswith("baseline")
+
+
+def test_bootstrap_is_deterministic(scored: Path) -> None:
+    out = scored / "scores" / "comparison.parquet"
+    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=3)
+    first = out.read_bytes()
+    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=3)
+    assert out.read_bytes() == first
+    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=4)
+    assert out.read_bytes() != first
+
+
+def test_different_profiles_are_never_compared(scored: Path, tmp_path: Path) -> None:
+    pred = with_forecasts(read_submission(next((scored.parent / "world" / "detections").glob("weak_val.json"))),
+                          1.0, 0.05, 9)
+    score_run(scored, "other", pred, {"forecast_frame": "global"}, ScoreOptions(profile=load_profile("uniad")))
+    with pytest.raises(ConfigError, match="different profiles are never compared"):
+        compare(scored, ["baseline", "other"], "baseline", n_resamples=10)
