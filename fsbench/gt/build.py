@@ -18,6 +18,7 @@ import numpy as np
 import orjson
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 import fsbench
 from fsbench.errors import DataError
@@ -28,7 +29,7 @@ from fsbench.geometry import (
 )
 from fsbench.gt import chains
 from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
-from fsbench.gt.motion import motion_labels
+from fsbench.gt.motion import motion_label_array, motion_label_codes
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_batches, write_table
 from fsbench.nuscenes.categories import BICYCLE_RACK_CATEGORY
@@ -70,19 +71,20 @@ class BoxColumns:
     rows: IntArray  # (B,) the annotations of the split, rows of the tables below
     strings: dict[str, pa.Array]  # (N,) string columns, Arrow arrays
     ints: dict[str, np.ndarray]  # (N,) integer columns
-    ts: IntArray  # (N,) sample timestamp, microseconds
+    ts: IntArray  # (N + 1,) sample timestamp, microseconds (the last: a stand-in for row -1)
     xyz: FloatArray  # (N, 3) global centre
-    xy: FloatArray  # (N, 2) contiguous copy of the global x, y
+    xy: FloatArray  # (N + 1, 2) contiguous copy of the global x, y; the last row NaN (row -1)
     size: FloatArray  # (N, 3) w, l, h
     rot: FloatArray  # (N, 4) w, x, y, z
-    n_pts: IntArray  # (N,) lidar + radar points
-    fut_rows: IntArray  # (N, F) rows of the future chain, -1 past its end
+    n_pts: IntArray  # (N + 1,) lidar + radar points; the last -1 (row -1)
+    fut_rows: IntArray  # (N, F) rows of the future chain within the PredictHelper mask, -1 elsewhere
     fut_mask: BoolArray  # (N, F) the PredictHelper rule
-    past_rows: IntArray  # (N, P)
+    past_rows: IntArray  # (N, P) likewise
     past_mask: BoolArray  # (N, P)
     velocity: FloatArray  # (N, 3) NuScenes.box_velocity
-    pos_in_scene: IntArray  # (N,) index of the annotation's sample in its scene
-    own_local: FloatArray  # (N, 2) centre in the LIDAR_TOP frame of the annotation's own sample
+    pos_in_scene: IntArray  # (N + 1,) index of the annotation's sample in its scene
+    own_local: FloatArray  # (N + 1, 2) centre in the LIDAR_TOP frame of the annotation's own
+    #                        sample; the last row NaN (row -1)
     ego_dist: FloatArray  # (N,) 2-D distance to the key frame's ego pose
     in_rack: BoolArray  # (B,) bike-rack flag of each row of ``rows``
 
@@ -91,15 +93,17 @@ class BoxColumns:
                 samples: pd.DataFrame, rows: IntArray, config: GtConfig) -> BoxColumns:
         ts = ann["timestamp"].to_numpy(dtype=np.int64)
         xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
-        nxt = tables.lookup("sample_annotation", "next", "sample_annotation", optional=True)
-        prv = tables.lookup("sample_annotation", "prev", "sample_annotation", optional=True)
-        # chains over every annotation (a chain never leaves its scene)
+        # one hash table for both links (the annotation tokens, then next and prev)
+        nxt, prv = tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
+        # chains over every annotation (a chain never leaves its scene), -1 outside the mask
         fut_rows = chains.follow(nxt, config.future_steps)
         fut_mask = chains.predict_helper_mask(ts, fut_rows, config.future_horizon_s, config.buffer_s,
                                               PREDICT_HELPER_RATE_HZ)
+        fut_rows[~fut_mask] = -1
         past_rows = chains.follow(prv, config.past_steps)
         past_mask = chains.predict_helper_mask(ts, past_rows, config.past_horizon_s, config.buffer_s,
                                                PREDICT_HELPER_RATE_HZ)
+        past_rows[~past_mask] = -1
         # per-sample key-frame pose (keyframes has one row per sample, in the sample table's order)
         smp_pos = tables.lookup("sample_annotation", "sample_token", "sample")
         ego_t = keyframes[["ego_translation_x", "ego_translation_y", "ego_translation_z"]].to_numpy()
@@ -115,71 +119,76 @@ class BoxColumns:
             ("scene_token", "scene_token"), ("category_name", "category_name"),
             ("detection_class", "detection_class"), ("attribute_name", "attribute_name"),
             ("visibility_token", "visibility_token"))}
+        own_local = np.einsum("nij,nj->ni", to_sensor[smp_pos, :2], xyz - sensor_origin[smp_pos])
+        n_pts = (ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64)
+        nan_row = np.full((1, 2), np.nan)
         return cls(
             rows=rows, strings=strings,
             ints={c: ann[c].to_numpy() for c in ("num_attributes", "num_lidar_pts", "num_radar_pts")},
-            ts=ts, xyz=xyz, xy=np.ascontiguousarray(xyz[:, :2]),
+            ts=np.append(ts, ts[:1]), xyz=xyz, xy=np.concatenate([xyz[:, :2], nan_row]),
             size=ann[["size_w", "size_l", "size_h"]].to_numpy(),
             rot=ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy(),
-            n_pts=(ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64),
+            n_pts=np.append(n_pts, -1),
             fut_rows=fut_rows, fut_mask=fut_mask, past_rows=past_rows, past_mask=past_mask,
             velocity=chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s),
-            pos_in_scene=samples["index_in_scene"].to_numpy()[smp_pos],
-            own_local=np.einsum("nij,nj->ni", to_sensor[smp_pos, :2], xyz - sensor_origin[smp_pos]),
+            pos_in_scene=np.append(samples["index_in_scene"].to_numpy()[smp_pos], 0),
+            own_local=np.concatenate([own_local, nan_row]),
             ego_dist=np.sqrt(ego_dx * ego_dx + ego_dy * ego_dy),
-            in_rack=bike_rack_flags(ann, rows),
+            in_rack=bike_rack_flags(ann, rows, smp_pos),
         )
 
     def batch(self, lo: int, hi: int) -> pa.RecordBatch:
         """The boxes of ``rows[lo:hi]`` (columns documented in docs/formats.md)."""
         rows = self.rows[lo:hi]
-        take = pa.array(rows)
-        fr, fm = self.fut_rows[rows], self.fut_mask[rows]
-        fr0 = np.maximum(fr, 0)
-        future_xy = self.xy[fr0]
-        future_xy[~fm] = np.nan
-        future_t = chains.elapsed_s(self.ts, fr, fm, own=rows)
-        future_local = self.own_local[fr0]  # each future position in the LIDAR_TOP frame of its own sample
-        future_local[~fm] = np.nan
-        future_offset = np.where(fm, self.pos_in_scene[fr0] - self.pos_in_scene[rows][:, None], -1)
-        pr, pm = self.past_rows[rows], self.past_mask[rows]
-        past_xy = self.xy[np.maximum(pr, 0)]
-        past_xy[~pm] = np.nan
-        xyz, size, rot, vel = self.xyz[rows], self.size[rows], self.rot[rows], self.velocity[rows]
-        labels = motion_labels(xyz[:, :2], vel[:, :2], future_xy, future_t, fm, size)
-        s = {name: arr.take(take) for name, arr in self.strings.items()}
+        # a run of consecutive annotations (every box of --split all) is sliced, not gathered
+        run = len(rows) > 0 and int(rows[-1]) - int(rows[0]) == len(rows) - 1
+        sel: slice | IntArray = slice(int(rows[0]), int(rows[-1]) + 1) if run else rows
+        fr, fm = self.fut_rows[sel], self.fut_mask[sel]  # fr -1 off the mask: the NaN / -1 rows
+        future_xy = self.xy[fr]
+        future_t = chains.elapsed_s(self.ts, fr, fm, own=sel)
+        future_local = self.own_local[fr]  # each future position in the LIDAR_TOP frame of its own sample
+        future_offset = np.where(fm, self.pos_in_scene[fr] - self.pos_in_scene[sel][:, None], -1)
+        pr, pm = self.past_rows[sel], self.past_mask[sel]
+        past_xy = self.xy[pr]
+        xyz, size, rot, vel = self.xyz[sel], self.size[sel], self.rot[sel], self.velocity[sel]
+        labels = motion_label_codes(xyz[:, :2], vel[:, :2], future_xy, future_t, fm, size)
+        if run:
+            s = {name: arr.slice(sel.start, len(rows)) for name, arr in self.strings.items()}
+        else:
+            take = pa.array(rows)
+            s = {name: arr.take(take) for name, arr in self.strings.items()}
         columns: dict[str, Any] = {
             "annotation_token": s["annotation_token"],
             "sample_token": s["sample_token"],
             "instance_token": s["instance_token"],
             "scene_token": s["scene_token"],
-            "timestamp": pa.array(self.ts[rows], pa.int64()),
+            "timestamp": pa.array(self.ts[sel], pa.int64()),
             "category_name": s["category_name"],
             "detection_class": s["detection_class"],
             "attribute_name": s["attribute_name"],
-            "num_attributes": pa.array(self.ints["num_attributes"][rows], pa.int32()),
+            "num_attributes": pa.array(self.ints["num_attributes"][sel], pa.int32()),
             "visibility_token": s["visibility_token"],
-            "num_lidar_pts": pa.array(self.ints["num_lidar_pts"][rows], pa.int32()),
-            "num_radar_pts": pa.array(self.ints["num_radar_pts"][rows], pa.int32()),
+            "num_lidar_pts": pa.array(self.ints["num_lidar_pts"][sel], pa.int32()),
+            "num_radar_pts": pa.array(self.ints["num_radar_pts"][sel], pa.int32()),
             "translation_x": xyz[:, 0], "translation_y": xyz[:, 1], "translation_z": xyz[:, 2],
             "size_w": size[:, 0], "size_l": size[:, 1], "size_h": size[:, 2],
             "rotation_w": rot[:, 0], "rotation_x": rot[:, 1], "rotation_y": rot[:, 2], "rotation_z": rot[:, 3],
             "yaw": quaternion_to_yaw(rot),
             "velocity_x": vel[:, 0], "velocity_y": vel[:, 1],
-            "ego_dist": self.ego_dist[rows],
+            "ego_dist": self.ego_dist[sel],
             "in_bike_rack": pa.array(self.in_rack[lo:hi], pa.bool_()),
-            "motion_label": pa.array(labels, pa.string()),
+            "motion_label": motion_label_array(labels),
             "num_future": pa.array(fm.sum(axis=1), pa.int16()),
             "future_xy": fixed_list(future_xy, pa.float64()),
             "future_valid": fixed_list(fm, pa.bool_()),
             "future_time_s": fixed_list(future_t, pa.float64()),
-            "future_num_pts": fixed_list(np.where(fm, self.n_pts[fr0], -1).astype(np.int32), pa.int32()),
+            "future_num_pts": fixed_list(self.n_pts[fr].astype(np.int32), pa.int32()),
             "future_sample_offset": fixed_list(future_offset.astype(np.int16), pa.int16()),
             "future_local_xy": fixed_list(future_local, pa.float64()),
             "num_past": pa.array(pm.sum(axis=1), pa.int16()),
             "past_xy": fixed_list(past_xy, pa.float64()),
             "past_valid": fixed_list(pm, pa.bool_()),
-            "past_time_s": fixed_list(chains.elapsed_s(self.ts, pr, pm, own=rows), pa.float64()),
+            "past_time_s": fixed_list(chains.elapsed_s(self.ts, pr, pm, own=sel), pa.float64()),
         }
         return pa.RecordBatch.from_pydict(columns)
 
@@ -301,21 +310,29 @@ def sensor_frames(ego_t: np.ndarray, ego_q: np.ndarray, sen_t: np.ndarray,
     return np.transpose(r_total, (0, 2, 1)), origin
 
 
-def bike_rack_flags(ann: pd.DataFrame, rows: np.ndarray) -> np.ndarray:
+def bike_rack_flags(ann: pd.DataFrame, rows: np.ndarray, sample_pos: np.ndarray | None = None) -> np.ndarray:
     """For each annotation in ``rows``: a bicycle or motorcycle whose centre lies inside a bicycle
-    rack annotated in the same sample (False for every other class)."""
-    sub = ann.iloc[rows]
-    cycles = np.flatnonzero(sub["detection_class"].isin(["bicycle", "motorcycle"]).to_numpy())
-    racks = ann[ann["category_name"] == BICYCLE_RACK_CATEGORY]
+    rack annotated in the same sample (False for every other class).
+
+    ``sample_pos`` (one per annotation of ``ann``): an integer id of each annotation's sample
+    (its row in the sample table); by default the sample tokens are factorised.
+    """
+    det = pa.array(ann["detection_class"], type=pa.string(), from_pandas=True)
+    is_cycle = pc.is_in(det, value_set=pa.array(["bicycle", "motorcycle"])).to_numpy(zero_copy_only=False)
+    cycles = np.flatnonzero(is_cycle[rows])
+    cat = pa.array(ann["category_name"], type=pa.string(), from_pandas=True)
+    racks = np.flatnonzero(pc.equal(cat, BICYCLE_RACK_CATEGORY).fill_null(False).to_numpy(zero_copy_only=False))
     out = np.zeros(len(rows), dtype=bool)
-    if len(cycles) == 0 or racks.empty:
+    if len(cycles) == 0 or len(racks) == 0:
         return out
-    codes, _ = pd.factorize(np.concatenate([sub["sample_token"].to_numpy()[cycles], racks["sample_token"].to_numpy()]))
-    cols = ["translation_x", "translation_y", "translation_z"]
+    cycle_rows = rows[cycles]
+    if sample_pos is None:
+        sample_pos, _ = pd.factorize(ann["sample_token"].to_numpy())
+    xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
     out[cycles] = points_in_group_boxes(
-        codes[:len(cycles)], sub[cols].to_numpy()[cycles], codes[len(cycles):], racks[cols].to_numpy(),
-        racks[["size_w", "size_l", "size_h"]].to_numpy(),
-        racks[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy())
+        sample_pos[cycle_rows], xyz[cycle_rows], sample_pos[racks], xyz[racks],
+        ann[["size_w", "size_l", "size_h"]].to_numpy()[racks],
+        ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy()[racks])
     return out
 
 

@@ -13,11 +13,12 @@ from fsbench.typing import BoolArray, FloatArray, IntArray
 
 def follow(link: IntArray, steps: int) -> IntArray:
     """Rows reached by following ``link`` (N,) 1..``steps`` times: (N, steps), -1 past a chain end."""
-    out = np.full((len(link), steps), -1, dtype=np.int64)
-    cur = link.astype(np.int64)
+    out = np.empty((len(link), steps), dtype=np.int64)
+    ext = np.append(np.asarray(link, dtype=np.int64), -1)  # row -1 is a chain end linking to -1
+    cur = ext[:-1]
     for k in range(steps):
         out[:, k] = cur
-        cur = np.where(cur >= 0, link[np.maximum(cur, 0)], -1)
+        cur = ext[cur]
     return out
 
 
@@ -32,22 +33,28 @@ def predict_helper_mask(timestamp_us: IntArray, rows: IntArray, seconds: float, 
     mask is a prefix of each row.)
     """
     n, s = rows.shape
+    out = np.zeros((n, s), dtype=bool)
     if seconds == 0:
-        return np.zeros((n, s), dtype=bool)
-    elapsed = np.abs(timestamp_us[np.maximum(rows, 0)] - timestamp_us[:, None]) / 1e6
-    ok = (rows >= 0) & (elapsed < seconds + buffer_s)
-    ok[:, int(rate_hz * seconds):] = False
-    return np.logical_and.accumulate(ok, axis=1)
+        return out
+    ts = np.asarray(timestamp_us)
+    alive = np.ones(n, dtype=bool)
+    for k in range(min(s, int(rate_hz * seconds))):  # one column at a time: small temporaries
+        step = rows[:, k]
+        alive &= step >= 0
+        alive &= np.abs(ts[step] - ts) / 1e6 < seconds + buffer_s  # row -1 reads ts[-1]: off anyway
+        out[:, k] = alive
+    return out
 
 
-def elapsed_s(timestamp_us: IntArray, rows: IntArray, mask: BoolArray, own: IntArray | None = None) -> FloatArray:
+def elapsed_s(timestamp_us: IntArray, rows: IntArray, mask: BoolArray,
+              own: IntArray | slice | None = None) -> FloatArray:
     """Signed seconds from each row's own sample to the sample of each step (N, S); NaN off-mask.
 
     ``rows`` (N, S) index ``timestamp_us``; row i of ``rows`` belongs to annotation ``own[i]``
-    (default: i, when ``rows`` covers every annotation).
+    (default: i, when ``rows`` covers every annotation); a slice for a run of annotations.
     """
     t0 = timestamp_us if own is None else timestamp_us[own]
-    dt = (timestamp_us[np.maximum(rows, 0)] - t0[:, None]) / 1e6
+    dt = (timestamp_us[rows] - t0[:, None]) / 1e6  # a row -1 reads the last timestamp: masked
     return np.where(mask, dt, np.nan)
 
 

@@ -316,6 +316,89 @@ def _leading_tokens(records: _Records) -> tuple[pa.Array, np.ndarray]:
     return tokens.cast(pa.large_binary()), known
 
 
+def _template_values(records: _Records, rows: np.ndarray, field: str, width: int | None
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bytes that follow the key ``"field":`` in the records of ``rows``, where that key
+    lies at the same offset from the record's start as in the second record (the template),
+    read with one numpy gather: ``width`` bytes (None: the template's string value, quotes
+    included). Returns the (R, W) bytes and a mask of the records read that way (the others
+    hold zeros); None when the template lacks the key.
+
+    Any ``"field"`` followed by a colon is the key itself (a quote never occurs unescaped inside
+    a JSON string), so a record with the key at the template's offset has that value (unless it
+    repeats the key).
+    """
+    if len(records.ends) < 2:
+        return None
+    template = bytes(records.buf[records.starts[1]:records.ends[1]])
+    m = re.search(rb'"' + re.escape(field.encode()) + rb'"\s*:\s*', template)
+    if m is None:
+        return None
+    if width is None:
+        value = re.match(rb'"[^"\\]*"', template[m.end():])
+        if value is None:
+            return None
+        width = value.end()
+    key = np.frombuffer(m.group(0), dtype=np.uint8)
+    at = records.starts[rows] + m.start()
+    fits = np.flatnonzero(at + len(key) + width <= records.ends[rows])
+    arr = np.frombuffer(records.buf, dtype=np.uint8)
+    windows = np.lib.stride_tricks.sliding_window_view(arr, len(key) + width)[at[fits]]  # (R, W) copy
+    known = np.zeros(len(rows), dtype=bool)
+    known[fits] = (windows[:, :len(key)] == key).all(axis=1)
+    values = np.zeros((len(rows), width), dtype=np.uint8)
+    values[fits] = windows[:, len(key):]
+    return values, known
+
+
+_AFTER_VALUE: Final[bytes] = b",} \t\r\n"
+
+
+def _flags(records: _Records, field: str) -> np.ndarray:
+    """Which records hold ``"field": true`` (the RE2 pattern ``"field"\\s*:\\s*true\\b``), read
+    at the template's offset (:func:`_template_values`) where the record has the key there and
+    ``true`` or ``false`` after it, with RE2 for the others."""
+    n = len(records.ends)
+    pattern = r'"' + re.escape(field) + r'"\s*:\s*true\b'
+    found = _template_values(records, np.arange(n), field, 6)
+    if found is None:
+        return pc.match_substring_regex(records.array, pattern).to_numpy(zero_copy_only=False)
+    values, known = found
+    after = np.frombuffer(_AFTER_VALUE, dtype=np.uint8)
+    true = (values[:, :4] == np.frombuffer(b"true", np.uint8)).all(axis=1) & np.isin(values[:, 4], after)
+    false = (values[:, :5] == np.frombuffer(b"false", np.uint8)).all(axis=1) & np.isin(values[:, 5], after)
+    known &= true | false
+    flags = known & true
+    others = np.flatnonzero(~known)
+    if len(others):
+        flags[others] = pc.match_substring_regex(records.array.take(pa.array(others)), pattern).to_numpy(
+            zero_copy_only=False)
+    return flags
+
+
+def _string_values(records: _Records, rows: np.ndarray, field: str) -> pa.Array:
+    """The value of string field ``field`` in the records of ``rows`` as :func:`_string_value`
+    finds it, read at the template's offset where possible (RE2 for the others)."""
+    found = _template_values(records, rows, field, None)
+    if found is None:
+        return _string_value(records.array.take(pa.array(rows)), field)
+    values, known = found
+    inner = values[:, 1:-1]
+    known &= (values[:, 0] == ord('"')) & (values[:, -1] == ord('"'))
+    known &= ~((inner == ord('"')) | (inner == ord("\\"))).any(axis=1)
+    width = inner.shape[1]
+    fixed = pa.FixedSizeBinaryArray.from_buffers(pa.binary(width), len(rows),
+                                                 [None, pa.py_buffer(np.ascontiguousarray(inner))])
+    out = fixed.cast(pa.large_binary())
+    others = np.flatnonzero(~known)
+    if len(others):
+        later = _string_value(records.array.take(pa.array(rows[others])), field)
+        mask = np.zeros(len(rows), dtype=bool)
+        mask[others] = True
+        out = pc.replace_with_mask(out, pa.array(mask), later.cast(pa.large_binary()))
+    return out
+
+
 def _flagged_records(buf: Any, field: str, value_in: tuple[str, frozenset[str]] | None) -> bytes | None:
     """The records of ``buf`` in which ``field`` is ``true`` (and, with ``value_in``, whose other
     string field is in the set), as a stream of objects; None when the file needs the exact
@@ -323,10 +406,9 @@ def _flagged_records(buf: Any, field: str, value_in: tuple[str, frozenset[str]] 
     records = _locate_records(buf)
     if records is None:
         return None
-    flagged = pc.match_substring_regex(records.array, r'"' + re.escape(field) + r'"\s*:\s*true\b')
-    rows = np.flatnonzero(flagged.to_numpy(zero_copy_only=False))
+    rows = np.flatnonzero(_flags(records, field))
     if value_in is not None:
-        values = _string_value(records.array.take(pa.array(rows)), value_in[0])
+        values = _string_values(records, rows, value_in[0])
         if values.null_count:
             return None
         wanted = pa.array(sorted(v.encode() for v in value_in[1]), type=pa.large_binary())

@@ -144,6 +144,37 @@ class NuScenesTables:
         """
         return self.resolve(source, self.table(source), field, target, optional=optional)
 
+    def lookups(self, source: str, fields: tuple[str, ...], target: str, *,
+                optional: bool = False) -> list[IntArray]:
+        """:meth:`lookup` of several fields of ``source`` against ``target`` with one hash pass.
+
+        The target's tokens and every field are dictionary-encoded together (target first), so
+        that one hash table serves them all: the target's tokens are unique exactly when they
+        take the codes 0..T-1, and a code of T or more is a token that matches no record. Any
+        irregularity (duplicates, nulls, a dangling token) goes through :meth:`lookup`, which
+        raises the same errors as ever.
+        """
+        frame, target_frame = self.table(source), self.table(target)
+        n = len(target_frame)
+        arrays = [pa.array(target_frame["token"], type=pa.string(), from_pandas=True)]
+        arrays += [pa.array(frame[f], type=pa.string(), from_pandas=True) for f in fields]
+        chunks = pc.dictionary_encode(pa.chunked_array(arrays)).chunks
+        codes = [c.indices for c in chunks]
+        if (any(c.null_count for c in codes) or len(codes) != len(arrays)
+                or not np.array_equal(codes[0].to_numpy(), np.arange(n))):
+            return [self.lookup(source, f, target, optional=optional) for f in fields]
+        out = []
+        for values, code in zip(arrays[1:], codes[1:]):
+            pos = code.to_numpy().astype(np.int64)
+            dangling = pos >= n
+            pos[dangling] = -1
+            if dangling.any():
+                empty = pc.equal(values, "").to_numpy(zero_copy_only=False)
+                if not optional or (dangling & ~empty).any():
+                    return [self.lookup(source, f, target, optional=optional) for f in fields]
+            out.append(pos)
+        return out
+
     def resolve(self, source: str, frame: pd.DataFrame, field: str, target: str, *,
                 target_frame: pd.DataFrame | None = None, optional: bool = False) -> IntArray:
         """:meth:`lookup` for the rows of ``frame`` (a table of ``source`` or a subset of it)

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from fsbench.gt.chains import box_velocity, elapsed_s, follow, predict_helper_mask
-from fsbench.gt.motion import motion_labels
+from fsbench.gt.motion import (
+    LABEL_ORDER,
+    motion_label_array,
+    motion_label_codes,
+    motion_labels,
+)
 
 S = 1_000_000  # microseconds per second
 
@@ -122,3 +128,21 @@ def test_no_future_no_label() -> None:
     labels = motion_labels(np.zeros((1, 2)), np.zeros((1, 2)), np.full((1, 12, 2), np.nan),
                            np.full((1, 12), np.nan), np.zeros((1, 12), dtype=bool), np.ones((1, 3)))
     assert labels[0] is None
+
+
+def test_motion_label_codes_and_arrow_labels_agree() -> None:
+    rng = np.random.default_rng(3)
+    n = 200
+    valid = np.logical_and.accumulate(rng.random((n, 12)) < 0.9, axis=1)
+    t = np.where(valid, np.arange(1, 13) * 0.5, np.nan)
+    xy, vel = rng.normal(0, 1, (n, 2)), rng.normal(0, 3, (n, 2))
+    fut = np.where(valid[..., None], rng.normal(0, 20, (n, 12, 2)), np.nan)
+    fut[::3] = xy[::3, None] + vel[::3, None] * t[::3, :, None]  # constant velocity: linear or static
+    vel[::7] = np.nan
+    args = (xy, vel, fut, t, valid, rng.uniform(0.5, 5, (n, 3)))
+    labels = motion_labels(*args)
+    codes = motion_label_codes(*args)
+    assert set(codes.tolist()) == {-1, 0, 1, 2}
+    assert motion_label_array(codes).to_pylist() == labels.tolist()
+    assert motion_label_array(codes).type == pa.string()
+    assert [LABEL_ORDER[c] if c >= 0 else None for c in codes] == labels.tolist()

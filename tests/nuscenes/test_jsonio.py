@@ -126,3 +126,32 @@ def test_deferred_checksums_start_when_asked(tmp_path: Path) -> None:
         tables = NuScenesTables(root, "v1.0-mini", reader=reader)
         tables.table("scene")
         assert set(tables.checksums) == {"scene"}  # starts them instead of waiting forever
+
+
+def test_template_flags_and_values_equal_re2(tmp_path: Path) -> None:
+    """The key-frame flag and the calibrated sensor read at the template's offset agree with the
+    RE2 searches, records laid out differently (moved, spaced, longer values) included."""
+    base = tiny_tables()["sample_data"][1]
+    sd = [dict(base, token=f"sd-{i}", is_key_frame=i % 3 != 1) for i in range(8)]
+    sd[3]["calibrated_sensor_token"] += "-longer"
+    moved = {k: sd[2][k] for k in reversed(list(sd[2]))}
+    odd = json.dumps(sd[4], separators=(",", " :  ")).replace("true", "true ").replace("false", "false ")
+    layouts = {2: json.dumps(moved), 4: odd, 7: json.dumps(sd[7], indent=0).replace("false", "falsey")}
+    path = tmp_path / "sample_data.json"
+    _write_raw(path, sd, layouts)
+    records = jsonio._locate_records(path.read_bytes())
+    pattern = r'"is_key_frame"\s*:\s*true\b'
+    expected = jsonio.pc.match_substring_regex(records.array, pattern).to_numpy(zero_copy_only=False)
+    flags = jsonio._flags(records, "is_key_frame")
+    np.testing.assert_array_equal(flags, expected)
+    assert flags.tolist() == [bool(r["is_key_frame"]) for r in sd]
+    _, known = jsonio._template_values(records, np.arange(len(sd)), "is_key_frame", 6)
+    # record 0 follows '[', record 2 is moved, record 3 has a longer value before the flag, record
+    # 4 is spaced; record 7 has the key in place but neither true nor false after it (RE2 reads it)
+    assert known.tolist() == [False, True, False, False, False, True, True, True]
+    assert not flags[1] and not flags[7] and flags[6]
+    rows = np.arange(len(sd))
+    values = jsonio._string_values(records, rows, "calibrated_sensor_token")
+    assert values.to_pylist() == [r["calibrated_sensor_token"].encode() for r in sd]
+    assert values.equals(jsonio._string_value(records.array, "calibrated_sensor_token"))
+    assert jsonio._string_values(records, rows[:0], "calibrated_sensor_token").to_pylist() == []

@@ -185,3 +185,35 @@ def test_non_integer_timestamp(tmp_path: Path) -> None:
     root = write_with(tmp_path, "sample", 0, timestamp="soon")
     with pytest.raises(DataError, match="sample.json: field 'timestamp' must be an integer"):
         NuScenesTables(root, VERSION).table("sample")
+
+
+def test_lookups_of_several_fields_equal_lookup(tiny: Path) -> None:
+    tables = NuScenesTables(tiny, VERSION)
+    nxt, prv = tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
+    np.testing.assert_array_equal(nxt, tables.lookup("sample_annotation", "next", "sample_annotation", optional=True))
+    np.testing.assert_array_equal(prv, tables.lookup("sample_annotation", "prev", "sample_annotation", optional=True))
+    assert (nxt == -1).any() and (nxt >= 0).any()
+    (smp,) = tables.lookups("sample_annotation", ("sample_token",), "sample")
+    np.testing.assert_array_equal(smp, tables.lookup("sample_annotation", "sample_token", "sample"))
+
+
+@pytest.mark.parametrize(
+    ("index", "changes", "message"),
+    [
+        (1, {"prev": "ann-gone"}, "record 1 (token ann-car-1) field 'prev' = 'ann-gone' matches no record"),
+        (2, {"next": ""}, None),  # an empty link is a chain end, not an error
+        (1, {"token": "ann-car-0"}, "token ann-car-0 appears in more than one record"),
+    ],
+)
+def test_lookups_errors_are_those_of_lookup(tmp_path: Path, index: int, changes: dict, message: str | None) -> None:
+    tables = NuScenesTables(write_with(tmp_path, "sample_annotation", index, **changes), VERSION)
+    if message is None:
+        nxt, _ = tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
+        assert nxt[index] == -1
+        return
+    with pytest.raises(DataError) as err:
+        tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
+    assert message in str(err.value)
+    with pytest.raises(DataError, match="matches no record"):  # not optional: '' is no token either
+        NuScenesTables(write_with(tmp_path / "2", "sample_annotation", 0, next="x"), VERSION).lookups(
+            "sample_annotation", ("next",), "sample_annotation")
