@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 try:
-    from tests.helpers.devkit_oracle import OracleUnavailable, oracle_python
+    from tests.helpers.devkit_oracle import AV2, OracleUnavailable, oracle_python
 except ModuleNotFoundError:  # the repository root is not on sys.path; pytest put tests/ there
-    from helpers.devkit_oracle import OracleUnavailable, oracle_python  # type: ignore[no-redef,import-not-found]
+    from helpers.devkit_oracle import AV2, OracleUnavailable, oracle_python  # type: ignore[no-redef,import-not-found]
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -28,3 +28,13 @@ def devkit_python() -> Path:
         return oracle_python()
     except OracleUnavailable as exc:
         pytest.skip(f"devkit oracle unavailable: {exc.reason}")
+
+
+@pytest.fixture(scope="session")
+def av2_python() -> Path:
+    """Interpreter of the av2 oracle venv (``av2==0.3.6`` without its CUDA torch); skips the
+    test where it cannot be built."""
+    try:
+        return oracle_python(AV2)
+    except OracleUnavailable as exc:
+        pytest.skip(f"av2 oracle unavailable: {exc.reason}")

@@ -1,4 +1,5 @@
-"""On-demand virtual environment holding the official nuScenes devkit, used as a test oracle.
+"""On-demand virtual environments holding reference implementations, used as test oracles:
+the official nuScenes devkit (:data:`DEVKIT`) and Argoverse 2's ``av2`` package (:data:`AV2`).
 
 ``nuscenes-devkit==1.2.0`` pins ``numpy<2``, so it can never be a dependency of fsbench
 itself.  Instead, tests that compare fsbench against the devkit run small scripts from
@@ -28,6 +29,7 @@ import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
@@ -55,6 +57,32 @@ SCRIPTS_DIR: Final[Path] = Path(__file__).resolve().parent / "devkit_scripts"
 VENV_ENV_VAR: Final[str] = "FSBENCH_ORACLE_VENV"
 DISABLE_ENV_VAR: Final[str] = "FSBENCH_NO_ORACLE"
 DEFAULT_VENV: Final[Path] = Path("~/.cache/fsbench/oracle-nuscenes-devkit-1.2.0")
+
+
+@dataclass(frozen=True)
+class OracleSpec:
+    """One oracle environment: what pip installs (one ``pip install`` per step), what must then
+    import, where it lives and which scripts it runs."""
+
+    name: str
+    install_steps: tuple[tuple[str, ...], ...]
+    imports: tuple[str, ...]
+    venv_env_var: str
+    default_venv: Path
+    scripts_dir: Path
+
+
+DEVKIT: Final[OracleSpec] = OracleSpec("nuscenes-devkit 1.2.0", (ORACLE_REQUIREMENTS,), ORACLE_IMPORTS, VENV_ENV_VAR,
+                                       DEFAULT_VENV, SCRIPTS_DIR)
+AV2: Final[OracleSpec] = OracleSpec(
+    "av2 0.3.6",
+    # a plain `pip install av2` pulls a multi-GB CUDA torch; the forecasting evaluation needs none of it
+    (("--no-deps", "av2==0.3.6"),
+     ("numpy", "scipy", "click", "tqdm", "joblib", "universal-pathlib", "opencv-python-headless", "pillow", "pandas",
+      "pyarrow", "matplotlib", "numba")),
+    ("from av2.evaluation.forecasting.eval import evaluate",),
+    "FSBENCH_AV2_ORACLE_VENV", Path("~/.cache/fsbench/oracle-av2-0.3.6"),
+    Path(__file__).resolve().parent / "av2_scripts")
 MARKER_NAME: Final[str] = "fsbench-oracle.json"
 PIP_TIMEOUT_S: Final[float] = 1800.0
 TAIL_CHARS: Final[int] = 4000
@@ -93,13 +121,13 @@ class OracleScriptError(subprocess.CalledProcessError):
         return f"{super().__str__()}\n--- stderr (tail) ---\n{_tail(stderr)}"
 
 
-def venv_dir() -> Path:
+def venv_dir(spec: OracleSpec = DEVKIT) -> Path:
     """Return where the oracle environment lives (``$FSBENCH_ORACLE_VENV`` or the default)."""
-    configured = os.environ.get(VENV_ENV_VAR)
-    return Path(configured or DEFAULT_VENV).expanduser().absolute()
+    configured = os.environ.get(spec.venv_env_var)
+    return Path(configured or spec.default_venv).expanduser().absolute()
 
 
-def oracle_python() -> Path:
+def oracle_python(spec: OracleSpec = DEVKIT) -> Path:
     """Return the oracle environment's interpreter, building the environment if needed.
 
     Raises:
@@ -109,19 +137,19 @@ def oracle_python() -> Path:
     """
     if os.environ.get(DISABLE_ENV_VAR, "") not in ("", "0"):
         raise OracleUnavailable(f"devkit oracle disabled by ${DISABLE_ENV_VAR}")
-    target = venv_dir()
-    if _is_current(target):
+    target = venv_dir(spec)
+    if _is_current(target, spec):
         return _python_of(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     with _build_lock(target):
         # Another process may have finished the build while this one waited for the lock.
-        if not _is_current(target):
-            _build(target)
+        if not _is_current(target, spec):
+            _build(target, spec)
     return _python_of(target)
 
 
 def run_oracle(
-    script: str, *args: str | os.PathLike[str], timeout_s: float = 1800
+    script: str, *args: str | os.PathLike[str], timeout_s: float = 1800, spec: OracleSpec = DEVKIT
 ) -> subprocess.CompletedProcess[str]:
     """Run ``tests/helpers/devkit_scripts/<script>`` with the oracle interpreter.
 
@@ -139,10 +167,10 @@ def run_oracle(
         OracleScriptError: the script exited non-zero.
         subprocess.TimeoutExpired: the script ran past ``timeout_s``.
     """
-    path = SCRIPTS_DIR / script
+    path = spec.scripts_dir / script
     if not path.is_file():
         raise FileNotFoundError(f"no oracle script {path}")
-    python = oracle_python()
+    python = oracle_python(spec)
     command = [str(python), str(path), *(os.fspath(arg) for arg in args)]
     proc = subprocess.run(
         command,
@@ -161,11 +189,13 @@ def _python_of(venv: Path) -> Path:
     return venv / "bin" / "python"
 
 
-def _marker_content() -> dict[str, object]:
-    return {"requirements": list(ORACLE_REQUIREMENTS), "python": sys.version.split()[0]}
+def _marker_content(spec: OracleSpec = DEVKIT) -> dict[str, object]:
+    if spec is DEVKIT:  # the layout of the markers written before there were two oracles
+        return {"requirements": list(ORACLE_REQUIREMENTS), "python": sys.version.split()[0]}
+    return {"install_steps": [list(step) for step in spec.install_steps], "python": sys.version.split()[0]}
 
 
-def _is_current(venv: Path) -> bool:
+def _is_current(venv: Path, spec: OracleSpec = DEVKIT) -> bool:
     """Whether ``venv`` is a finished build made from the current requirements."""
     if not _python_of(venv).exists():
         return False
@@ -173,7 +203,7 @@ def _is_current(venv: Path) -> bool:
         recorded = json.loads((venv / MARKER_NAME).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return bool(recorded == _marker_content())
+    return bool(recorded == _marker_content(spec))
 
 
 @contextmanager
@@ -226,7 +256,7 @@ def _run_step(command: list[str], env: Mapping[str, str], timeout_s: float) -> t
     return proc.returncode, proc.stdout
 
 
-def _build(target: Path) -> None:
+def _build(target: Path, spec: OracleSpec = DEVKIT) -> None:
     """Build the environment in a temporary sibling of ``target``, then move it into place."""
     build_dir = Path(tempfile.mkdtemp(prefix=target.name + ".build-", dir=target.parent))
     try:
@@ -235,20 +265,21 @@ def _build(target: Path) -> None:
         if rc != 0:
             raise RuntimeError(f"creating the oracle venv failed (rc={rc}):\n{_tail(out)}")
         python = str(_python_of(build_dir))
-        pip_cmd = [python, "-m", "pip", "install", "--progress-bar", "off", *ORACLE_REQUIREMENTS]
-        rc, out = _run_step(pip_cmd, env, PIP_TIMEOUT_S)
+        for step in spec.install_steps:
+            pip_cmd = [python, "-m", "pip", "install", "--progress-bar", "off", *step]
+            rc, out = _run_step(pip_cmd, env, PIP_TIMEOUT_S)
+            if rc != 0:
+                hits = [pattern for pattern in NETWORK_FAILURE_PATTERNS if pattern in out]
+                if hits:
+                    raise OracleUnavailable(
+                        f"cannot install the {spec.name} oracle ({hits[0]!r}); pip output tail:\n"
+                        + _tail(out, 1500)
+                    )
+                raise RuntimeError(f"pip install of the {spec.name} oracle failed (rc={rc}):\n{_tail(out)}")
+        rc, out = _run_step([python, "-c", "; ".join(spec.imports)], env, 600)
         if rc != 0:
-            hits = [pattern for pattern in NETWORK_FAILURE_PATTERNS if pattern in out]
-            if hits:
-                raise OracleUnavailable(
-                    f"cannot install the devkit oracle ({hits[0]!r}); pip output tail:\n"
-                    + _tail(out, 1500)
-                )
-            raise RuntimeError(f"pip install of the devkit oracle failed (rc={rc}):\n{_tail(out)}")
-        rc, out = _run_step([python, "-c", "; ".join(ORACLE_IMPORTS)], env, 600)
-        if rc != 0:
-            raise RuntimeError(f"the freshly built devkit oracle does not import:\n{_tail(out)}")
-        marker = json.dumps(_marker_content(), indent=1) + "\n"
+            raise RuntimeError(f"the freshly built {spec.name} oracle does not import:\n{_tail(out)}")
+        marker = json.dumps(_marker_content(spec), indent=1) + "\n"
         (build_dir / MARKER_NAME).write_text(marker, encoding="utf-8")
         _replace_dir(build_dir, target)
     except BaseException:

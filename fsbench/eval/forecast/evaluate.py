@@ -205,8 +205,12 @@ def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: B
     step = endpoint_steps(valid, cfg.endpoint)
     has = valid.any(axis=1)
     for suffix, k in (("", cfg.modes), ("_k1", 1)):
-        modes = algo.top_k_modes(prob, k)
-        err = algo.displacement_errors(algo.take_modes(trajs, modes), gt_xy)
+        if k >= trajs.shape[1]:  # every mode: no gather (the minima do not depend on the order)
+            kept_t, kept_p = trajs, prob
+        else:
+            modes = algo.top_k_modes(prob, k)
+            kept_t, kept_p = algo.take_modes(trajs, modes), algo.take_modes(prob, modes)
+        err = algo.displacement_errors(kept_t, gt_xy)
         fde_modes = algo.at_step(err, step)
         ade = algo.nan_min_over_modes(algo.ade_per_mode(err, valid))
         fde = algo.nan_min_over_modes(fde_modes)
@@ -219,7 +223,7 @@ def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: B
             ade, fde, miss = (np.where(has, v, 0.0) for v in (ade, fde, miss))
         out[f"min_ade{suffix}"], out[f"min_fde{suffix}"], out[f"miss_rate{suffix}"] = ade, fde, miss
         if suffix == "":
-            out["brier_min_fde"] = algo.brier_min_fde(fde_modes, algo.take_modes(prob, modes))
+            out["brier_min_fde"] = algo.brier_min_fde(fde_modes, kept_p)
             for h in cfg.horizons_s:
                 s = int(round(h / cfg.step_s)) - 1
                 a, f = algo.horizon_errors(err, valid, s)
@@ -231,7 +235,8 @@ def endpoint_error(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid
                    k: int) -> FloatArray:
     """min over the k most probable modes of the error at the endpoint (n,); inf without one."""
     step = endpoint_steps(valid, rule)
-    err = algo.displacement_errors(algo.take_modes(trajs, algo.top_k_modes(prob, k)), gt_xy)
+    kept = trajs if k >= trajs.shape[1] else algo.take_modes(trajs, algo.top_k_modes(prob, k))
+    err = algo.displacement_errors(kept, gt_xy)
     fde = algo.nan_min_over_modes(algo.at_step(err, step))
     return np.where(np.isnan(fde), np.inf, fde)
 
@@ -323,66 +328,91 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     return ForecastResult(rows, pairs, stats, summary)
 
 
+def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
+                 gk: IntArray, g_key: IntArray, match_cfg: Any, accept: Any = None) -> IntArray:
+    """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) within the same sample and key."""
+    n_keys = len(DETECTION_CLASSES) + 1
+    pkey = p_sample[pk] * n_keys + p_key
+    gkey = gt.sample[gk] * n_keys + g_key
+    pxy, gxy = pred.translation[pk, :2], gt.translation[gk, :2]
+    if match_cfg.method is Matching.HUNGARIAN:
+        return mt.hungarian(pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive)
+    return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept)
+
+
 def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
          gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float],
          units: list[tuple[str, str, list[int]]]) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
-    """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth)."""
-    e = cfg.epa
-    gk_all = gt_selection(gt, fgt, cfg, ranges)
-    pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
-    n_scenes = len(fgt.scene_tokens)
-    counts: dict[str, dict[str, IntArray]] = {}
-    base: dict[int, tuple[IntArray, IntArray, IntArray, IntArray]] = {}
+    """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth, plain
+    matches).
 
-    def run(ids: list[int]) -> tuple[IntArray, IntArray, IntArray, IntArray]:
-        """hits, fps, gts, tps per scene for predictions and ground truth of the classes ``ids``."""
-        gk = gk_all[np.isin(gt.detection_class[gk_all], ids)]
-        pk = pk_all[np.isin(pred.detection_class[pk_all], ids)]
-        g_xy, g_valid = gt_future(fgt, gk, gt.detection_class[gk], cfg)
-        plain = _match(pred, pk, p_sample, gt, gk, cfg, e.match)
+    The EPA matching pools by ``epa.match.pooling``: per class, per group, or class-agnostic.
+    A unit coarser than the pool (a group of per-class matchings, ``all``) sums its members'
+    counts; a unit finer than the pool is matched on its own (class-agnostic within a group).
+    """
+    e = cfg.epa
+    gk = gt_selection(gt, fgt, cfg, ranges)
+    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    g_cls, p_cls = gt.detection_class[gk], pred.detection_class[pk]
+    g_xy, g_valid = gt_future(fgt, gk, g_cls, cfg)
+    gidx = _group_index(cfg)
+    n_scenes = len(fgt.scene_tokens)
+    has_endpoint = g_valid[:, -1] if e.denominator is EpaDenominator.GT_WITH_ENDPOINT else np.ones(len(gk), bool)
+    p_scene = fgt.sample_scene[p_sample[pk]]
+
+    def run(p_key: IntArray, g_key: IntArray) -> tuple[BoolArray, BoolArray, BoolArray]:
+        """Per prediction: hit, false positive, plain match; under the pool keys (-1: left out)."""
+        ps, gs = np.flatnonzero(p_key >= 0), np.flatnonzero(g_key >= 0)
+        plain_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match)
         if e.match.method is Matching.GREEDY and e.rejected_pair_frees_gt:
             def accept(pi: IntArray, gi: IntArray) -> BoolArray:
-                fde = endpoint_error(trajs[pk[pi]], prob[pk[pi]], g_xy[gi], g_valid[gi], e.endpoint, cfg.modes)
+                fde = endpoint_error(trajs[pk[ps[pi]]], prob[pk[ps[pi]]], g_xy[gs[gi]], g_valid[gs[gi]], e.endpoint,
+                                     cfg.modes)
                 return _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
-            hit_match = _match(pred, pk, p_sample, gt, gk, cfg, e.match, accept)
-            hit = hit_match >= 0
+            hit_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match, accept) >= 0
         else:
-            hit = np.zeros(len(pk), dtype=bool)
-            m = np.flatnonzero(plain >= 0)
-            fde = endpoint_error(trajs[pk[m]], prob[pk[m]], g_xy[plain[m]], g_valid[plain[m]], e.endpoint, cfg.modes)
-            hit[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
-        fp = plain < 0
+            hit_s = np.zeros(len(ps), dtype=bool)
+            m = np.flatnonzero(plain_s >= 0)
+            g = gs[plain_s[m]]
+            fde = endpoint_error(trajs[pk[ps[m]]], prob[pk[ps[m]]], g_xy[g], g_valid[g], e.endpoint, cfg.modes)
+            hit_s[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
+        fp_s = plain_s < 0
         if e.skip_samples_without_gt:
-            has_gt = np.zeros(len(fgt.sample_scene), dtype=bool)
-            has_gt[gt.sample[gk]] = True
-            fp &= has_gt[p_sample[pk]]
-        if e.denominator is EpaDenominator.GT_WITH_ENDPOINT:
-            g_count = g_valid[:, -1]
-        else:
-            g_count = np.ones(len(gk), dtype=bool)
-        p_scene = fgt.sample_scene[p_sample[pk]]
-        return (np.bincount(p_scene[hit], minlength=n_scenes), np.bincount(p_scene[fp], minlength=n_scenes),
-                np.bincount(fgt.scene[gk][g_count], minlength=n_scenes),
-                np.bincount(p_scene[plain >= 0], minlength=n_scenes))
+            has_gt = np.zeros(len(fgt.sample_scene) * (len(DETECTION_CLASSES) + 1), dtype=bool)
+            n_keys = len(DETECTION_CLASSES) + 1
+            has_gt[gt.sample[gk[gs]] * n_keys + g_key[gs]] = True
+            fp_s &= has_gt[p_sample[pk[ps]] * n_keys + p_key[ps]]
+        hit, fp, tp = (np.zeros(len(pk), dtype=bool) for _ in range(3))
+        hit[ps], fp[ps], tp[ps] = hit_s, fp_s, plain_s >= 0
+        return hit, fp, tp
+
+    pooling = e.match.pooling
+    keys = {"class": (p_cls, g_cls), "group": (gidx[p_cls], gidx[g_cls]),
+            "all": (np.zeros(len(pk), np.int64), np.zeros(len(gk), np.int64))}
+    pool_level = {Pooling.CLASS: "class", Pooling.GROUP: "group", Pooling.AGNOSTIC: "all"}[pooling]
+    order = ["class", "group", "all"]
+    runs: dict[str, tuple[BoolArray, BoolArray, BoolArray]] = {}
+
+    def counts_for(level: str, ids: list[int]) -> dict[str, IntArray]:
+        # a unit at least as coarse as the pool sums the pool's counts; a finer one is matched alone
+        source = pool_level if order.index(level) >= order.index(pool_level) else level
+        if source not in runs:
+            runs[source] = run(*keys[source])
+        hit, fp, tp = runs[source]
+        in_p, in_g = np.isin(p_cls, ids), np.isin(g_cls, ids)
+        return {"epa_hits": np.bincount(p_scene[hit & in_p], minlength=n_scenes),
+                "epa_fp": np.bincount(p_scene[fp & in_p], minlength=n_scenes),
+                "epa_gt": np.bincount(fgt.scene[gk][has_endpoint & in_g], minlength=n_scenes),
+                "epa_tp": np.bincount(p_scene[tp & in_p], minlength=n_scenes)}
 
     rows: list[dict[str, Any]] = []
+    counts: dict[str, dict[str, IntArray]] = {}
     for name, level, ids in units:
-        derived = (cfg.match.pooling is Pooling.CLASS and level != "class") or (
-            cfg.match.pooling is Pooling.GROUP and level == "all")
-        if derived:
-            parts = [base[i] for i in (ids if cfg.match.pooling is Pooling.CLASS else
-                                       [g for g in range(len(cfg.groups))])]
-            h, f, n, t = (sum(p[j] for p in parts) for j in range(4))
-        else:
-            h, f, n, t = run(ids)
-            if cfg.match.pooling is Pooling.CLASS:
-                base[ids[0]] = (h, f, n, t)
-            elif cfg.match.pooling is Pooling.GROUP:
-                base[list(cfg.groups).index(name)] = (h, f, n, t)
-        counts[name] = {"epa_hits": h, "epa_fp": f, "epa_gt": n, "epa_tp": t}
+        c = counts_for(level, ids)
+        counts[name] = c
         rows.append({"class": name, "level": level, "metric": "epa",
-                     "value": epa_value(int(h.sum()), int(f.sum()), int(n.sum()), int(t.sum()), cfg),
-                     "count": int(n.sum())})
+                     "value": epa_value(*(int(c[k].sum()) for k in ("epa_hits", "epa_fp", "epa_gt", "epa_tp")), cfg),
+                     "count": int(c["epa_gt"].sum())})
     return rows, counts
 
 
@@ -417,29 +447,39 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     has_future = g_valid.any(axis=1)
     gk, g_xy, g_valid = gk[has_future], g_xy[has_future], g_valid[has_future]
     pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges, gate=False)
+    pk = pk[np.isin(pred.detection_class[pk], _class_ids(cfg))]
+    n_keys = len(DETECTION_CLASSES)
+    ths = np.array(cfg.forecast_map_thresholds_m, dtype=np.float64)
+    # one greedy matching for every class and threshold (the pool is sample x class)
+    p_pool = p_sample[pk] * n_keys + pred.detection_class[pk]
+    g_pool = gt.sample[gk] * n_keys + gt.detection_class[gk]
+    order = det.score_order(pred.score[pk], pk)
+    rank = np.empty(len(pk), dtype=np.int64)
+    rank[order] = np.arange(len(pk))
+    cands = det.candidate_pairs(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
+    match = det.greedy_match(rank, p_pool, cands, ths, len(gk))  # (T, len(pk))
+    fde = np.full(len(pk), np.inf)
     rows: list[dict[str, Any]] = []
     aps: list[float] = []
-    n_keys = len(DETECTION_CLASSES)
+    p_cls_sorted = pred.detection_class[pk[order]]
+    g_cls = gt.detection_class[gk]
+    for t, th in enumerate(ths):
+        m = np.flatnonzero(match[t] >= 0)
+        gi = match[t, m]
+        fde[:] = np.inf
+        fde[m] = endpoint_error(trajs[pk[m]], prob[pk[m]], g_xy[gi], g_valid[gi], Endpoint.LAST_VALID, cfg.modes)
+        ok_sorted = (fde < th)[order]
+        for c in cfg.classes:
+            ci = DETECTION_CLASSES.index(c)
+            npos = int(np.count_nonzero(g_cls == ci))
+            ap = interpolated_ap(ok_sorted[p_cls_sorted == ci], npos)
+            rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": npos})
     for c in cfg.classes:
         ci = DETECTION_CLASSES.index(c)
-        g = np.flatnonzero(gt.detection_class[gk] == ci)
-        p = pk[pred.detection_class[pk] == ci]
-        order = det.score_order(pred.score[p], p)
-        class_aps = []
-        for th in cfg.forecast_map_thresholds_m:
-            m = mt.greedy(pred.score[p], p_sample[p] * n_keys + ci, pred.translation[p, :2],
-                          gt.sample[gk[g]] * n_keys + ci, gt.translation[gk[g], :2], th)
-            matched = np.flatnonzero(m >= 0)
-            gi = g[m[matched]]
-            fde = endpoint_error(trajs[p[matched]], prob[p[matched]], g_xy[gi], g_valid[gi], Endpoint.LAST_VALID,
-                                 cfg.modes)
-            ok = np.zeros(len(p), dtype=bool)
-            ok[matched] = fde < th
-            ap = interpolated_ap(ok[order], len(g))
-            class_aps.append(ap)
-            rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": len(g)})
-        mean = float(np.mean(class_aps)) if len(g) else float("nan")
-        rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": len(g)})
+        npos = int(np.count_nonzero(g_cls == ci))
+        vals = [r["value"] for r in rows if r["class"] == c and r["metric"].startswith("forecast_ap@")]
+        mean = float(np.mean(vals)) if npos else float("nan")
+        rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": npos})
         aps.append(mean)
     rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
                  "value": float(np.nanmean(aps)) if not np.isnan(aps).all() else float("nan"), "count": len(gk)})

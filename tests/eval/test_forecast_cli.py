@@ -1,0 +1,118 @@
+"""``fsbench score`` with forecasts end to end (CliRunner): a submission whose boxes carry trajs
+in the LIDAR_TOP frame scores exactly like the same forecasts in the global frame; --compare
+prints the ablation table; bad inputs fail with clear messages and write nothing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from cli.main import main
+from fsbench.eval.forecast.frames import ForecastFrame, from_global
+from fsbench.gt.build import build_gt, sensor_frames
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+
+WORLD = SynthConfig(scenes=3, seed=5, samples_per_scene=16)
+
+
+def _frames(work: Path):
+    s = pq.read_table(work / "gt" / "samples.parquet").to_pandas()
+    to_sensor, origin = sensor_frames(
+        s[[f"ego_translation_{c}" for c in "xyz"]].to_numpy(), s[[f"ego_rotation_{c}" for c in "wxyz"]].to_numpy(),
+        s[[f"sensor_translation_{c}" for c in "xyz"]].to_numpy(), s[[f"sensor_rotation_{c}" for c in "wxyz"]].to_numpy())
+    return {t: i for i, t in enumerate(s["sample_token"])}, to_sensor, origin
+
+
+def with_trajs(sub: dict, frame: ForecastFrame, work: Path, speed: float = 1.0) -> dict:
+    """Constant-velocity forecasts (2 modes: the velocity and its half) written in ``frame``."""
+    index, to_sensor, origin = _frames(work)
+    out = {"meta": dict(sub["meta"], forecast_frame=frame.value), "results": {}}
+    t = 0.5 * np.arange(1, 13)
+    for token, boxes in sub["results"].items():
+        if not boxes:
+            out["results"][token] = []
+            continue
+        xyz = np.array([b["translation"] for b in boxes])
+        vel = np.nan_to_num(np.array([b["velocity"] for b in boxes], dtype=float)) * speed
+        modes = np.stack([xyz[:, None, :2] + vel[:, None, :] * t[None, :, None] * f for f in (1.0, 0.5)], axis=1)
+        local = from_global(modes, frame, np.full(len(boxes), index[token]), xyz, to_sensor, origin)
+        out["results"][token] = [dict(b, trajs=local[i].tolist(), trajs_prob=[0.6, 0.4]) for i, b in enumerate(boxes)]
+    return out
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory):
+    base = tmp_path_factory.mktemp("fcli")
+    root, work = base / "world", base / "work"
+    write_world(WORLD, root, progress=False, workers=1)
+    build_gt(root, WORLD.version, "val", work)
+    return root, work, json.loads((root / "detections" / "strong_val.json").read_text())
+
+
+def _score(args: list[str]) -> tuple[int, str]:
+    res = CliRunner().invoke(main, ["score", *args])
+    return res.exit_code, res.output
+
+
+def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
+    _, work, sub = world
+    values = {}
+    for frame in (ForecastFrame.GLOBAL, ForecastFrame.LIDAR, ForecastFrame.LIDAR_OFFSETS):
+        path = tmp_path / f"{frame.value}.json"
+        path.write_text(json.dumps(with_trajs(sub, frame, work)))
+        code, out = _score(["--work", str(work), "--pred", str(path), "--name", frame.value, "--profile", "foresight"])
+        assert code == 0, out
+        assert "forecast (foresight) all: EPA" in out
+        t = pq.read_table(work / "scores" / frame.value / "forecast.parquet").to_pandas()
+        values[frame] = t.set_index(["class", "metric"])["value"]
+        for f in ("forecast_pairs.parquet", "forecast_scenes.parquet", "forecast_breakdown.parquet",
+                  "forecast_summary.json", "metrics_summary.json"):
+            assert (work / "scores" / frame.value / f).is_file()
+        meta = json.loads((work / "scores" / frame.value / "meta.json").read_text())
+        assert meta["resolved_profile"]["name"] == "foresight" and meta["forecast_scored"]
+    for frame in (ForecastFrame.LIDAR, ForecastFrame.LIDAR_OFFSETS):
+        np.testing.assert_allclose(values[frame].to_numpy(), values[ForecastFrame.GLOBAL].to_numpy(),
+                                   rtol=1e-9, atol=1e-9, equal_nan=True)
+
+
+def test_compare_prints_the_ablation_table(world, tmp_path: Path) -> None:
+    _, work, sub = world
+    for name, speed in (("baseline", 1.0), ("stationary", 0.0)):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(with_trajs(sub, ForecastFrame.GLOBAL, work, speed)))
+        assert _score(["--work", str(work), "--pred", str(path), "--name", name])[0] == 0
+    code, out = _score(["--work", str(work), "--runs", "baseline", "--runs", "stationary", "--compare", "baseline",
+                        "--bootstrap", "50"])
+    assert code == 0, out
+    lines = out.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("run "))
+    assert "minADE ↓" in lines[header] and "EPA ↑" in lines[header]
+    assert lines[header + 2].startswith("baseline") and lines[header + 3].startswith("stationary")
+    assert (work / "scores" / "report.md").is_file() and (work / "scores" / "comparison.parquet").is_file()
+
+
+def test_undeclared_frame_and_unknown_profile(world, tmp_path: Path) -> None:
+    _, work, sub = world
+    data = with_trajs(sub, ForecastFrame.GLOBAL, work)
+    del data["meta"]["forecast_frame"]
+    path = tmp_path / "noframe.json"
+    path.write_text(json.dumps(data))
+    code, out = _score(["--work", str(work), "--pred", str(path), "--name", "noframe"])
+    assert code == 1 and "does not declare their frame" in out and "forecast_frame" in out
+    assert not (work / "scores" / "noframe").exists()
+    code, out = _score(["--work", str(work), "--pred", str(path), "--name", "x", "--profile", "unaid"])
+    assert code == 1 and "unknown profile 'unaid'; known: foresight, nuscenes-detection, sparsedrive, uniad, vip3d" in out
+
+
+def test_detection_only_run_under_a_forecast_profile(world) -> None:
+    root, work, _ = world
+    code, out = _score(["--work", str(work), "--pred", str(root / "detections" / "weak_val.json"), "--name", "det"])
+    assert code == 0, out
+    assert "no forecasts in run det" in out
+    assert not (work / "scores" / "det" / "forecast.parquet").exists()
