@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import warnings
 from pathlib import Path
 from typing import Any, Final
 
@@ -22,7 +23,7 @@ from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
 from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
 from fsbench.eval.detection.evaluate import gt_keep, load_ground_truth
-from fsbench.eval.forecast.evaluate import ALL
+from fsbench.eval.forecast.evaluate import ALL, report_units
 from fsbench.eval.profiles import Aggregation, Profile
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
@@ -150,6 +151,75 @@ def _forecast_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -> dict
     return out
 
 
+def _forecast_curve_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
+    """(B,) resampled forecasting AP per class and mean, and (TP-curve profiles) the TP-curve
+    metrics per unit, from the scored predictions in score order with per-scene weights."""
+    cfg = profile.forecast
+    out: dict[tuple[str, str], np.ndarray] = {}
+    if cfg is None or not (run.folder / "forecast_ap_preds.parquet").is_file():
+        return out
+    counts = read_table(run.folder / "forecast_gt_counts.parquet").to_pandas()
+    n_scenes = w_scene.shape[1]
+
+    def npos(ids: list[str], column: str) -> np.ndarray:
+        sub = counts[counts["class"].isin(ids)].groupby("scene")[column].sum()
+        per_scene = np.zeros(n_scenes)
+        per_scene[sub.index.to_numpy()] = sub.to_numpy()
+        return w_scene @ per_scene
+
+    ap = read_table(run.folder / "forecast_ap_preds.parquet")
+    cls = ap.column("class").to_numpy(zero_copy_only=False).astype(object)
+    scene = ap.column("scene").to_numpy().astype(np.int64)
+    score = ap.column("score").to_numpy()
+    n_th = len(cfg.forecast_map_thresholds_m)
+    flags = ap.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
+    class_aps = []
+    for c in cfg.classes:
+        sel = np.flatnonzero(cls == c)
+        n_b = npos([c], "gt_with_future")
+        w = w_scene[:, scene[sel]]
+        per_th = []
+        for t in range(n_th):
+            is_tp = flags[sel, t].astype(bool)
+            if not is_tp.any():
+                per_th.append(np.zeros(len(n_b)))
+                continue
+            prec, _, _ = bs.weighted_curves(is_tp, score[sel], w, n_b)
+            has = (w * is_tp).sum(axis=1) > 0
+            per_th.append(np.where(has, prec.mean(axis=1), 0.0))
+        v = np.where(n_b > 0, np.mean(per_th, axis=0), np.nan)
+        out[("forecast_ap", c)] = v
+        class_aps.append(v)
+    stacked = np.stack(class_aps, axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a resample without any class: NaN
+        out[("forecast_map", ALL)] = np.nanmean(stacked, axis=1)
+    path = run.folder / "forecast_curve_preds.parquet"
+    if cfg.aggregation is Aggregation.TP_CURVE and path.is_file():
+        cur = read_table(path)
+        c_cls = cur.column("class").to_numpy(zero_copy_only=False).astype(object)
+        c_scene = cur.column("scene").to_numpy().astype(np.int64)
+        c_score = cur.column("score").to_numpy()
+        c_tp = cur.column("is_tp").to_numpy(zero_copy_only=False).astype(bool)
+        metrics = [m for m in cur.column_names if m not in ("class", "scene", "score", "is_tp")]
+        for name, _level, ids in report_units(cfg):
+            names = [DETECTION_CLASSES[i] for i in ids]
+            sel = np.flatnonzero(np.isin(c_cls, names))
+            is_tp = c_tp[sel]
+            n_b = npos(names, "gt")
+            if not is_tp.any():
+                for m in metrics:
+                    out[(m, name)] = np.ones(len(n_b))
+                continue
+            values = {m: cur.column(m).to_numpy()[sel][is_tp] for m in metrics}
+            w = w_scene[:, c_scene[sel]]
+            _, conf, curves = bs.weighted_curves(is_tp, c_score[sel], w, n_b, values)
+            has = (n_b > 0) & ((w * is_tp).sum(axis=1) > 0)
+            for m in metrics:
+                out[(m, name)] = np.where(has, bs.weighted_tp(conf, curves[m], cfg.min_recall), 1.0)
+    return out
+
+
 def _point_values(run: RunData) -> dict[tuple[str, str], tuple[float, int]]:
     vals = {(m, ALL): (v, 0) for m, v in run.detection.items()}
     if run.forecast is not None:
@@ -185,7 +255,8 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
             if key not in by_matches:  # runs with the same detections (forecast ablations) share them
                 by_matches[key] = _DetectionBootstrap(work, d, profile, scene_of_sample, n_scenes).stats(w)
             with_det = by_matches[key]
-        resampled[d.name] = {(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
+        resampled[d.name] = ({(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
+                             | (_forecast_curve_stats(d, profile, w) if n_resamples else {}))
     points = {d.name: _point_values(d) for d in data}
     rows: list[dict[str, Any]] = []
     for d in data:
@@ -254,8 +325,8 @@ def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
     n = table.column("resamples")[0].as_py() if table.num_rows else 0
     lines = [f"# Comparison against `{baseline}` (profile `{profile.name}` v{profile.version})", "",
              f"Values for the unit 'all' (EPA also per group). `*`: the best value of the column. In parentheses: "
-             f"the difference to `{baseline}` and its 95 % paired bootstrap interval over scenes ({n} resamples; "
-             "no interval for the recall-curve metrics that are not recomputed per resample).", "",
+             f"the difference to `{baseline}` and its 95 % paired bootstrap interval over scenes ({n} resamples).",
+             "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(c) + " |" for c in cells]
     return "\n".join(lines) + "\n"

@@ -93,3 +93,21 @@ def test_different_profiles_are_never_compared(scored: Path, tmp_path: Path) -> 
     score_run(scored, "other", pred, {"forecast_frame": "global"}, ScoreOptions(profile=load_profile("uniad")))
     with pytest.raises(ConfigError, match="different profiles are never compared"):
         compare(scored, ["baseline", "other"], "baseline", n_resamples=10)
+
+
+def test_tp_curve_and_forecast_ap_intervals(scored: Path) -> None:
+    pred = read_submission(scored.parent / "world" / "detections" / "strong_val.json")
+    opts = ScoreOptions(profile=load_profile("uniad"))
+    for name, p in {"u_base": with_forecasts(pred, 1.0, 0.05, 1), "u_noise": with_forecasts(pred, 1.0, 0.05, 13),
+                    "u_stat": with_forecasts(pred, 0.0, 0.05, 3)}.items():
+        score_run(scored, name, p, {"forecast_frame": "global"}, opts)
+    table = compare(scored, ["u_base", "u_noise", "u_stat"], "u_base", n_resamples=200, seed=0)
+    for metric, unit in (("min_ade", "car"), ("min_fde", "car"), ("miss_rate", "car"), ("forecast_map", "all"),
+                         ("forecast_ap", "car"), ("epa", "car")):
+        r = _row(table, "u_noise", metric, unit)
+        assert not np.isnan(r["ci_low"]) and r["ci_low"] <= r["delta"] <= r["ci_high"], r
+        assert r["ci_low"] <= 0 <= r["ci_high"], r
+    r = _row(table, "u_stat", "min_ade", "car")
+    assert r["ci_low"] > 0, r
+    r = _row(table, "u_stat", "forecast_map")
+    assert r["ci_high"] < 0 or r["ci_low"] > 0, r

@@ -9,6 +9,7 @@ group of the profile, or ``all``; ``level`` says which.
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Any, Final
 
@@ -248,9 +249,13 @@ class ForecastResult:
     pairs: pa.Table  # one row per matched pair with its errors and bins
     scene_stats: pa.Table  # per scene and unit: sums and counts of the decomposable metrics
     summary: dict[str, float]  # headline metrics of the profile
+    resampling: dict[str, pa.Table]
+    """What the bootstrap of ``--compare`` re-aggregates beyond the per-scene sums: the scored
+    predictions of forecasting AP (and of the TP curves, with that aggregation) in score order,
+    and the ground-truth counts per class and scene."""
 
 
-def _units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
+def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
     """(name, level, detection class ids) of every reported unit."""
     out: list[tuple[str, str, list[int]]] = []
     if cfg.match.pooling is Pooling.CLASS:
@@ -292,10 +297,22 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     g_rows = gk[g_pos]
     rows: list[dict[str, Any]] = []
     g_cls = gt.detection_class[g_rows]
-    units = _units(cfg)
+    units = report_units(cfg)
     metric_names = list(errs)
     # -- aggregation of the per-agent metrics
     order = det.score_order(pred.score[pk], pk)
+    resampling: dict[str, pa.Table] = {}
+    if cfg.aggregation is Aggregation.TP_CURVE:
+        is_tp_all = match[order] >= 0
+        curve = {"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[pred.detection_class[pk[order]]], pa.string()),
+                 "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
+                 "score": pred.score[pk[order]], "is_tp": pa.array(is_tp_all)}
+        pos_all = np.searchsorted(tp, order[is_tp_all])
+        for m in metric_names:
+            v = np.full(len(order), np.nan)
+            v[is_tp_all] = errs[m][pos_all]
+            curve[m] = v
+        resampling["forecast_curve_preds"] = pa.table(curve)
     for name, level, ids in units:
         in_unit_pairs = np.isin(g_cls, ids)
         npos = int(np.isin(gt.detection_class[gk], ids).sum())
@@ -321,11 +338,25 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges, units)
     rows += epa_rows
     # -- forecasting mAP
-    rows += _forecast_map(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges)
+    fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges)
+    rows += fmap_rows
+    resampling["forecast_ap_preds"] = fmap_preds
+    resampling["forecast_gt_counts"] = _gt_counts(gt, fgt, gk, has_future)
     pairs = _pairs_table(pred, p_rows, g_rows, p_sample, gt, fgt, errs, cfg)
     stats = _scene_stats(pairs, epa_scene, fgt, metric_names)
     summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
-    return ForecastResult(rows, pairs, stats, summary)
+    return ForecastResult(rows, pairs, stats, summary, resampling)
+
+
+def _gt_counts(gt: EvalGroundTruth, fgt: ForecastGroundTruth, gk: IntArray, has_future: BoolArray) -> pa.Table:
+    """Evaluated ground truth per class and scene (``gt``), and those with a future step."""
+    n_scenes, n_cls = len(fgt.scene_tokens), len(DETECTION_CLASSES)
+    key = gt.detection_class[gk] * n_scenes + fgt.scene[gk]
+    total = np.bincount(key, minlength=n_cls * n_scenes)
+    with_future = np.bincount(key[has_future], minlength=n_cls * n_scenes)
+    cls, scene = np.divmod(np.arange(n_cls * n_scenes), n_scenes)
+    return pa.table({"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[cls], pa.string()),
+                     "scene": pa.array(scene, pa.int32()), "gt": total, "gt_with_future": with_future})
 
 
 def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
@@ -435,7 +466,7 @@ def epa_value(hits: float, fp: float, n_gt: float, n_tp: float, cfg: ForecastCon
 
 def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
                   gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
-                  ranges: dict[str, float]) -> list[dict[str, Any]]:
+                  ranges: dict[str, float]) -> tuple[list[dict[str, Any]], pa.Table, BoolArray]:
     """Forecasting AP per class and threshold (the Argoverse 2 / FutureDet metric): ground truth
     without any valid future step is left out (AV2 drops it); predictions (all scores) are
     matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
@@ -444,8 +475,8 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     the mean of the precision interpolated on 101 recall points (no min-recall cut, as AV2)."""
     gk = gt_selection(gt, fgt, cfg, ranges)
     g_xy, g_valid = gt_future(fgt, gk, gt.detection_class[gk], cfg)
-    has_future = g_valid.any(axis=1)
-    gk, g_xy, g_valid = gk[has_future], g_xy[has_future], g_valid[has_future]
+    has_future_all = g_valid.any(axis=1)
+    gk, g_xy, g_valid = gk[has_future_all], g_xy[has_future_all], g_valid[has_future_all]
     pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges, gate=False)
     pk = pk[np.isin(pred.detection_class[pk], _class_ids(cfg))]
     n_keys = len(DETECTION_CLASSES)
@@ -458,16 +489,17 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     rank[order] = np.arange(len(pk))
     cands = det.candidate_pairs(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
     match = det.greedy_match(rank, p_pool, cands, ths, len(gk))  # (T, len(pk))
-    fde = np.full(len(pk), np.inf)
     rows: list[dict[str, Any]] = []
     aps: list[float] = []
     p_cls_sorted = pred.detection_class[pk[order]]
     g_cls = gt.detection_class[gk]
+    fdes = []
     for t, th in enumerate(ths):
         m = np.flatnonzero(match[t] >= 0)
         gi = match[t, m]
-        fde[:] = np.inf
+        fde = np.full(len(pk), np.inf)
         fde[m] = endpoint_error(trajs[pk[m]], prob[pk[m]], g_xy[gi], g_valid[gi], Endpoint.LAST_VALID, cfg.modes)
+        fdes.append(fde)
         ok_sorted = (fde < th)[order]
         for c in cfg.classes:
             ci = DETECTION_CLASSES.index(c)
@@ -483,7 +515,13 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
         aps.append(mean)
     rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
                  "value": float(np.nanmean(aps)) if not np.isnan(aps).all() else float("nan"), "count": len(gk)})
-    return rows
+    tp_flags = np.stack([(fde_t < th)[order] for fde_t, th in zip(fdes, ths)], axis=1)
+    preds = pa.table({"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[p_cls_sorted], pa.string()),
+                      "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
+                      "score": pred.score[pk[order]],
+                      "is_tp": pa.FixedSizeListArray.from_arrays(pa.array(tp_flags.reshape(-1)), len(ths))},
+                     metadata={"fsbench.thresholds_m": json.dumps(list(map(float, ths)))})
+    return rows, preds, has_future_all
 
 
 def interpolated_ap(is_tp: BoolArray, npos: int) -> float:
