@@ -7,6 +7,7 @@ tables documented in docs/formats.md.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import logging
@@ -95,15 +96,20 @@ class BoxColumns:
         xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
         # one hash table for both links (the annotation tokens, then next and prev)
         nxt, prv = tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
-        # chains over every annotation (a chain never leaves its scene), -1 outside the mask
-        fut_rows = chains.follow(nxt, config.future_steps)
-        fut_mask = chains.predict_helper_mask(ts, fut_rows, config.future_horizon_s, config.buffer_s,
-                                              PREDICT_HELPER_RATE_HZ)
-        fut_rows[~fut_mask] = -1
-        past_rows = chains.follow(prv, config.past_steps)
-        past_mask = chains.predict_helper_mask(ts, past_rows, config.past_horizon_s, config.buffer_s,
-                                               PREDICT_HELPER_RATE_HZ)
-        past_rows[~past_mask] = -1
+        # chains over every annotation (a chain never leaves its scene), -1 outside the mask; the
+        # future ones in a worker thread while this one does the rest (numpy releases the GIL)
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-chains") as worker:
+            future = worker.submit(_masked_chain, nxt, ts, config.future_steps, config.future_horizon_s, config)
+            past_rows, past_mask = _masked_chain(prv, ts, config.past_steps, config.past_horizon_s, config)
+            columns = cls._rest(tables, ann, keyframes, samples, rows, config, ts, xyz, nxt, prv)
+            fut_rows, fut_mask = future.result()
+        return cls(**columns, fut_rows=fut_rows, fut_mask=fut_mask, past_rows=past_rows, past_mask=past_mask)
+
+    @staticmethod
+    def _rest(tables: NuScenesTables, ann: pd.DataFrame, keyframes: pd.DataFrame, samples: pd.DataFrame,
+              rows: IntArray, config: GtConfig, ts: IntArray, xyz: FloatArray, nxt: IntArray,
+              prv: IntArray) -> dict[str, Any]:
+        """Every field but the chains."""
         # per-sample key-frame pose (keyframes has one row per sample, in the sample table's order)
         smp_pos = tables.lookup("sample_annotation", "sample_token", "sample")
         ego_t = keyframes[["ego_translation_x", "ego_translation_y", "ego_translation_z"]].to_numpy()
@@ -122,14 +128,13 @@ class BoxColumns:
         own_local = np.einsum("nij,nj->ni", to_sensor[smp_pos, :2], xyz - sensor_origin[smp_pos])
         n_pts = (ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64)
         nan_row = np.full((1, 2), np.nan)
-        return cls(
+        return dict(
             rows=rows, strings=strings,
             ints={c: ann[c].to_numpy() for c in ("num_attributes", "num_lidar_pts", "num_radar_pts")},
             ts=np.append(ts, ts[:1]), xyz=xyz, xy=np.concatenate([xyz[:, :2], nan_row]),
             size=ann[["size_w", "size_l", "size_h"]].to_numpy(),
             rot=ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy(),
             n_pts=np.append(n_pts, -1),
-            fut_rows=fut_rows, fut_mask=fut_mask, past_rows=past_rows, past_mask=past_mask,
             velocity=chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s),
             pos_in_scene=np.append(samples["index_in_scene"].to_numpy()[smp_pos], 0),
             own_local=np.concatenate([own_local, nan_row]),
@@ -213,6 +218,15 @@ class GroundTruth:
         return pa.Table.from_batches(list(self.columns.batches()))
 
 
+def _masked_chain(link: IntArray, ts: IntArray, steps: int, seconds: float,
+                  config: GtConfig) -> tuple[IntArray, BoolArray]:
+    """Rows of the chain (-1 outside the PredictHelper mask) and the mask."""
+    chain = chains.follow(link, steps)
+    mask = chains.predict_helper_mask(ts, chain, seconds, config.buffer_s, PREDICT_HELPER_RATE_HZ)
+    chain[~mask] = -1
+    return chain, mask
+
+
 def fixed_list(values: np.ndarray, dtype: pa.DataType) -> pa.FixedSizeListArray:
     """A fixed-size-list column from an (N, ...) array: each row flattened in C order."""
     n = values.shape[0]
@@ -232,8 +246,11 @@ def scene_selection(tables: NuScenesTables, split: str) -> pd.DataFrame:
 
 def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Forecasting ground truth of every annotation of the scenes of ``split``."""
-    # parsed by pyarrow on the other core while the key frames of sample_data are scanned
-    tables.prefetch("sample_annotation")
+    # parsed by pyarrow on the other core while the key frames of sample_data are scanned; once
+    # that parse is over, the checksums use the core it leaves idle (the key-frame scan is single-threaded)
+    parse = tables.prefetch("sample_annotation")
+    if parse is not None:
+        parse.add_done_callback(lambda _: tables.reader.start_checksums())
     with stopwatch(log, "scenes and samples"):
         scenes = scene_selection(tables, split)
         samples = tables.samples()
@@ -241,7 +258,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         keyframes = tables.keyframes(config.sensor_channel)
     with stopwatch(log, "annotations (waiting for the prefetch, then joins)"):
         ann = tables.annotations()
-    tables.reader.start_checksums()  # the parsing is over: hash on the core it leaves idle
+    tables.reader.start_checksums()  # (already started when the prefetch is done)
     n_all = len(ann)
     in_split = ann["scene_token"].isin(scenes["token"]).to_numpy()
     if not in_split.any():

@@ -144,15 +144,20 @@ def sha256_of(path: Path) -> str:
             data.close()
 
 
-def _as_object_stream(buf: bytearray) -> bool:
-    """Turn a JSON array of flat records into a whitespace-separated stream of objects, in place.
-    False (buffer unchanged) when the content does not look like that."""
-    arr = np.frombuffer(buf, dtype=np.uint8)
-    start, stop = buf.find(b"["), buf.rfind(b"]")
-    if start < 0 or stop < start or buf[:start].strip() or buf[stop + 1:].strip():
+def _as_object_stream(buf: np.ndarray) -> bool:
+    """Turn a JSON array of flat records (uint8 array or bytearray) into a whitespace-separated
+    stream of objects, in place. False (buffer unchanged) when the content does not look like
+    that."""
+    arr = buf if isinstance(buf, np.ndarray) else np.frombuffer(buf, dtype=np.uint8)
+    start, stop = _first_non_space(arr), _last_non_space(arr)
+    if start < 0 or stop <= start or arr[start] != ord("[") or arr[stop] != ord("]"):
         return False
-    close = _closing_braces(arr)
-    n_open = sum(int(np.count_nonzero(arr[lo:lo + _SCAN_CHUNK] == _OPEN)) for lo in range(0, len(arr), _SCAN_CHUNK))
+    close, n_open = [], 0
+    for lo in range(0, len(arr), _SCAN_CHUNK):  # one pass: closing braces, and opening ones counted
+        chunk = arr[lo:lo + _SCAN_CHUNK]
+        close.append(np.flatnonzero(chunk == _CLOSE) + lo)
+        n_open += int(np.count_nonzero(chunk == _OPEN))
+    close = np.concatenate(close).astype(np.int64) if close else np.zeros(0, np.int64)
     if len(close) == 0 or n_open != len(close):
         return False
     after = close[:-1] + 1
@@ -165,10 +170,31 @@ def _as_object_stream(buf: bytearray) -> bool:
     return True
 
 
-def _read_into_memory(path: Path) -> bytearray:
-    """The file's bytes in a writable buffer (one read; cheaper than a copy-on-write map that
-    is then written to)."""
-    buf = bytearray(path.stat().st_size)
+_EDGE: Final[int] = 1 << 16
+"""Bytes looked at for the leading / trailing whitespace of a table (more: the exact path)."""
+_WHITESPACE: Final[bytes] = b" \t\n\r\x0b\x0c"  # what bytes.strip() removes
+
+
+def _first_non_space(arr: np.ndarray) -> int:
+    """Offset of the first byte that is not ASCII whitespace within the first :data:`_EDGE`
+    bytes, -1 if none."""
+    head = arr[:_EDGE].tobytes()
+    rest = len(head) - len(head.lstrip(_WHITESPACE))
+    return rest if rest < len(head) else -1
+
+
+def _last_non_space(arr: np.ndarray) -> int:
+    """Offset of the last byte that is not ASCII whitespace within the last :data:`_EDGE` bytes,
+    -1 if none."""
+    tail = arr[-_EDGE:].tobytes() if len(arr) else b""
+    kept = len(tail.rstrip(_WHITESPACE))
+    return len(arr) - len(tail) + kept - 1 if kept else -1
+
+
+def _read_into_memory(path: Path) -> np.ndarray:
+    """The file's bytes in a writable uint8 array (one read; cheaper than a copy-on-write map
+    that is then written to, and numpy asks for huge pages, so fewer page faults)."""
+    buf = np.empty(path.stat().st_size, dtype=np.uint8)
     with open(path, "rb") as fh:
         view = memoryview(buf)
         done = 0

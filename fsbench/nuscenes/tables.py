@@ -115,14 +115,17 @@ class NuScenesTables:
             log.debug("read %s: %d records kept", path, len(self._tables[key]))
         return self._tables[key]
 
-    def prefetch(self, name: str, selection: Selection = EVERYTHING) -> None:
+    def prefetch(self, name: str, selection: Selection = EVERYTHING
+                 ) -> Future[tuple[dict[str, Any], Future[str]]] | None:
         """Start reading table ``name`` in a background thread (pyarrow parses without holding
-        the GIL), so that it overlaps with other reading; :meth:`subset` picks it up."""
+        the GIL), so that it overlaps with other reading; :meth:`subset` picks it up. Returns
+        the read's future (None when there is nothing to read), e.g. to act when it is done."""
         path = self.path(name)
         key = name if selection.is_everything else (name, selection)
         if key in self._tables or key in self._pending or not path.is_file():
-            return
+            return None
         self._pending[key] = self._prefetcher.submit(self.reader.read, path, SCHEMAS[name], selection)
+        return self._pending[key]
 
     @property
     def checksums(self) -> dict[str, str]:
