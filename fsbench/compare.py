@@ -100,7 +100,7 @@ class _DetectionBootstrap:
             sel = np.flatnonzero(self.cls == c)
             sel = sel[np.argsort(self.rank[sel], kind="stable")]
             npos = w_scene @ self.npos[:, c]
-            w = w_scene[:, self.scene[sel]]
+            scene = self.scene[sel]
             for t in range(len(cfg.dist_ths_m)):
                 is_tp = self.is_tp[sel, t].astype(bool)
                 values = None
@@ -111,8 +111,8 @@ class _DetectionBootstrap:
                         for e in TP_METRICS:
                             tp_err[e][:, k] = np.nan if e in FORCED_NAN.get(name, ()) else 1.0
                     continue
-                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w, npos, values)
-                has = (npos > 0) & ((w * is_tp).sum(axis=1) > 0)
+                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w_scene, scene, npos, values)
+                has = (npos > 0) & (w_scene[:, scene[is_tp]].sum(axis=1) > 0)
                 aps[:, k] += np.where(has, bs.weighted_ap(prec, cfg.min_recall, cfg.min_precision), 0.0)
                 if t == t_tp:
                     for e in TP_METRICS:
@@ -177,15 +177,14 @@ def _forecast_curve_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -
     for c in cfg.classes:
         sel = np.flatnonzero(cls == c)
         n_b = npos([c], "gt_with_future")
-        w = w_scene[:, scene[sel]]
         per_th = []
         for t in range(n_th):
             is_tp = flags[sel, t].astype(bool)
             if not is_tp.any():
                 per_th.append(np.zeros(len(n_b)))
                 continue
-            prec, _, _ = bs.weighted_curves(is_tp, score[sel], w, n_b)
-            has = (w * is_tp).sum(axis=1) > 0
+            prec, _, _ = bs.weighted_curves(is_tp, score[sel], w_scene, scene[sel], n_b)
+            has = w_scene[:, scene[sel][is_tp]].sum(axis=1) > 0
             per_th.append(np.where(has, prec.mean(axis=1), 0.0))
         v = np.where(n_b > 0, np.mean(per_th, axis=0), np.nan)
         out[("forecast_ap", c)] = v
@@ -212,9 +211,8 @@ def _forecast_curve_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -
                     out[(m, name)] = np.ones(len(n_b))
                 continue
             values = {m: cur.column(m).to_numpy()[sel][is_tp] for m in metrics}
-            w = w_scene[:, c_scene[sel]]
-            _, conf, curves = bs.weighted_curves(is_tp, c_score[sel], w, n_b, values)
-            has = (n_b > 0) & ((w * is_tp).sum(axis=1) > 0)
+            _, conf, curves = bs.weighted_curves(is_tp, c_score[sel], w_scene, c_scene[sel], n_b, values)
+            has = (n_b > 0) & (w_scene[:, c_scene[sel][is_tp]].sum(axis=1) > 0)
             for m in metrics:
                 out[(m, name)] = np.where(has, bs.weighted_tp(conf, curves[m], cfg.min_recall), 1.0)
     return out

@@ -42,12 +42,28 @@ def _interp_rows(x: FloatArray, xp: FloatArray, fp: FloatArray, right: float | N
     return out
 
 
-def weighted_curves(is_tp: BoolArray, score: FloatArray, w: FloatArray, npos: FloatArray,
+CHUNK_VALUES: Final[int] = 1 << 23
+"""Resample x prediction weights held at once (bounds the memory of the weighted curves)."""
+
+
+def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, scene: IntArray, npos: FloatArray,
                     values: dict[str, FloatArray] | None = None) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
     """The devkit's accumulate with weights: precision (B, 101), confidence (B, 101) and each TP
     value's cumulative-mean curve (B, 101), for predictions ``is_tp``/``score`` (P,) in score
-    order with per-resample weights ``w`` (B, P) and ground-truth counts ``npos`` (B,).
-    ``values`` map names to (n_tp,) values at the TPs (NaN skipped)."""
+    order in scenes ``scene`` (P,), with scene weights ``w_scene`` (B, S) and ground-truth counts
+    ``npos`` (B,). ``values`` map names to (n_tp,) values at the TPs (NaN skipped). Resamples
+    are processed in chunks of at most :data:`CHUNK_VALUES` weights."""
+    n_b = w_scene.shape[0]
+    step = max(1, CHUNK_VALUES // max(len(is_tp), 1))
+    parts = [_weighted_curves(is_tp, score, w_scene[lo:hi][:, scene], npos[lo:hi], values) for lo, hi in chunks(n_b, step)]
+    prec = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, N_RECALL))
+    conf = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, N_RECALL))
+    curves = {k: np.concatenate([p[2][k] for p in parts]) for k in (values or {})} if parts else {}
+    return prec, conf, curves
+
+
+def _weighted_curves(is_tp: BoolArray, score: FloatArray, w: FloatArray, npos: FloatArray,
+                     values: dict[str, FloatArray] | None) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
     b = w.shape[0]
     rec_pts = np.linspace(0, 1, N_RECALL)
     tp = np.cumsum(w * is_tp, axis=1)
@@ -106,7 +122,3 @@ def percentile_interval(samples: FloatArray, level: float = 0.95) -> tuple[float
 
 def chunks(n: int, size: int) -> list[tuple[int, int]]:
     return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
-
-
-def scene_of(keys: IntArray, mapping: IntArray) -> IntArray:
-    return mapping[keys]
