@@ -232,14 +232,25 @@ def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: B
     return out
 
 
-def endpoint_error(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray, rule: Endpoint,
-                   k: int) -> FloatArray:
-    """min over the k most probable modes of the error at the endpoint (n,); inf without one."""
+def endpoint_error(trajs: FloatArray, rows: IntArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray,
+                   rule: Endpoint, k: int) -> FloatArray:
+    """min over the k most probable modes of the error at the endpoint (n,), inf without one.
+
+    ``trajs`` (P, M, T, 2) and ``prob`` (P, M) are the whole run's; ``rows`` (n,) the
+    predictions paired with the ground truth ``gt_xy`` (n, T, 2) / ``valid`` (n, T). Only the
+    endpoint step is gathered (n x M x 2 values), not whole forecasts.
+    """
+    n = len(rows)
     step = endpoint_steps(valid, rule)
-    kept = trajs if k >= trajs.shape[1] else algo.take_modes(trajs, algo.top_k_modes(prob, k))
-    err = algo.displacement_errors(kept, gt_xy)
-    fde = algo.nan_min_over_modes(algo.at_step(err, step))
-    return np.where(np.isnan(fde), np.inf, fde)
+    s = np.maximum(step, 0)
+    d = trajs[rows, :, s, :] - gt_xy[np.arange(n), s][:, None, :]  # (n, M, 2)
+    err = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    if k < trajs.shape[1]:
+        keep = np.zeros(err.shape, dtype=bool)
+        np.put_along_axis(keep, algo.top_k_modes(prob[rows], k), True, axis=1)
+        err = np.where(keep, err, np.inf)
+    fde = np.where(np.isnan(err), np.inf, err).min(axis=1) if n else np.zeros(0)
+    return np.where(step >= 0, fde, np.inf)
 
 
 # ---------------------------------------------------------------------------- result
@@ -397,15 +408,14 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
         plain_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match)
         if e.match.method is Matching.GREEDY and e.rejected_pair_frees_gt:
             def accept(pi: IntArray, gi: IntArray) -> BoolArray:
-                fde = endpoint_error(trajs[pk[ps[pi]]], prob[pk[ps[pi]]], g_xy[gs[gi]], g_valid[gs[gi]], e.endpoint,
-                                     cfg.modes)
+                fde = endpoint_error(trajs, pk[ps[pi]], prob, g_xy[gs[gi]], g_valid[gs[gi]], e.endpoint, cfg.modes)
                 return _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
             hit_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match, accept) >= 0
         else:
             hit_s = np.zeros(len(ps), dtype=bool)
             m = np.flatnonzero(plain_s >= 0)
             g = gs[plain_s[m]]
-            fde = endpoint_error(trajs[pk[ps[m]]], prob[pk[ps[m]]], g_xy[g], g_valid[g], e.endpoint, cfg.modes)
+            fde = endpoint_error(trajs, pk[ps[m]], prob, g_xy[g], g_valid[g], e.endpoint, cfg.modes)
             hit_s[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
         fp_s = plain_s < 0
         if e.skip_samples_without_gt:
@@ -498,7 +508,7 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
         m = np.flatnonzero(match[t] >= 0)
         gi = match[t, m]
         fde = np.full(len(pk), np.inf)
-        fde[m] = endpoint_error(trajs[pk[m]], prob[pk[m]], g_xy[gi], g_valid[gi], Endpoint.LAST_VALID, cfg.modes)
+        fde[m] = endpoint_error(trajs, pk[m], prob, g_xy[gi], g_valid[gi], Endpoint.LAST_VALID, cfg.modes)
         fdes.append(fde)
         ok_sorted = (fde < th)[order]
         for c in cfg.classes:
