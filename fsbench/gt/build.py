@@ -77,13 +77,13 @@ class BoxColumns:
     xy: FloatArray  # (N + 1, 2) contiguous copy of the global x, y; the last row NaN (row -1)
     size: FloatArray  # (N, 3) w, l, h
     rot: FloatArray  # (N, 4) w, x, y, z
-    n_pts: IntArray  # (N + 1,) lidar + radar points; the last -1 (row -1)
+    n_pts: IntArray  # (N + 1,) int32 lidar + radar points; the last -1 (row -1)
     fut_rows: IntArray  # (N, F) rows of the future chain within the PredictHelper mask, -1 elsewhere
     fut_mask: BoolArray  # (N, F) the PredictHelper rule
     past_rows: IntArray  # (N, P) likewise
     past_mask: BoolArray  # (N, P)
     velocity: FloatArray  # (N, 3) NuScenes.box_velocity
-    pos_in_scene: IntArray  # (N + 1,) index of the annotation's sample in its scene
+    pos_in_scene: IntArray  # (N + 1,) int32 index of the annotation's sample in its scene
     own_local: FloatArray  # (N + 1, 2) centre in the LIDAR_TOP frame of the annotation's own
     #                        sample; the last row NaN (row -1)
     ego_dist: FloatArray  # (N,) 2-D distance to the key frame's ego pose
@@ -134,9 +134,9 @@ class BoxColumns:
             ts=np.append(ts, ts[:1]), xyz=xyz, xy=np.concatenate([xyz[:, :2], nan_row]),
             size=ann[["size_w", "size_l", "size_h"]].to_numpy(),
             rot=ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy(),
-            n_pts=np.append(n_pts, -1),
+            n_pts=np.append(n_pts, -1).astype(np.int32),  # the column's type
             velocity=chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s),
-            pos_in_scene=np.append(samples["index_in_scene"].to_numpy()[smp_pos], 0),
+            pos_in_scene=np.append(samples["index_in_scene"].to_numpy()[smp_pos], 0).astype(np.int32),
             own_local=np.concatenate([own_local, nan_row]),
             ego_dist=np.sqrt(ego_dx * ego_dx + ego_dy * ego_dy),
             in_rack=bike_rack_flags(ann, rows, smp_pos),
@@ -187,7 +187,7 @@ class BoxColumns:
             "future_xy": fixed_list(future_xy, pa.float64()),
             "future_valid": fixed_list(fm, pa.bool_()),
             "future_time_s": fixed_list(future_t, pa.float64()),
-            "future_num_pts": fixed_list(self.n_pts[fr].astype(np.int32), pa.int32()),
+            "future_num_pts": fixed_list(self.n_pts[fr], pa.int32()),
             "future_sample_offset": fixed_list(future_offset.astype(np.int16), pa.int16()),
             "future_local_xy": fixed_list(future_local, pa.float64()),
             "num_past": pa.array(pm.sum(axis=1), pa.int16()),
@@ -220,8 +220,9 @@ class GroundTruth:
 
 def _masked_chain(link: IntArray, ts: IntArray, steps: int, seconds: float,
                   config: GtConfig) -> tuple[IntArray, BoolArray]:
-    """Rows of the chain (-1 outside the PredictHelper mask) and the mask."""
-    chain = chains.follow(link, steps)
+    """Rows of the chain (-1 outside the PredictHelper mask) and the mask; int32 rows where they
+    fit (half the memory traffic of the gathers)."""
+    chain = chains.follow(link.astype(np.int32) if len(link) < 2**31 - 1 else link, steps)
     mask = chains.predict_helper_mask(ts, chain, seconds, config.buffer_s, PREDICT_HELPER_RATE_HZ)
     chain[~mask] = -1
     return chain, mask

@@ -12,9 +12,13 @@ from fsbench.typing import BoolArray, FloatArray, IntArray
 
 
 def follow(link: IntArray, steps: int) -> IntArray:
-    """Rows reached by following ``link`` (N,) 1..``steps`` times: (N, steps), -1 past a chain end."""
-    out = np.empty((len(link), steps), dtype=np.int64)
-    ext = np.append(np.asarray(link, dtype=np.int64), -1)  # row -1 is a chain end linking to -1
+    """Rows reached by following ``link`` (N,) 1..``steps`` times: (N, steps), -1 past a chain end
+    (of the dtype of ``link``, a signed integer type; int64 for any other)."""
+    link = np.asarray(link)
+    if not np.issubdtype(link.dtype, np.signedinteger):
+        link = link.astype(np.int64)
+    ext = np.append(link, link.dtype.type(-1))  # row -1 is a chain end linking to -1
+    out = np.empty((len(link), steps), dtype=ext.dtype)
     cur = ext[:-1]
     for k in range(steps):
         out[:, k] = cur
