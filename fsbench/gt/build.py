@@ -11,7 +11,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Final
 
@@ -207,11 +207,20 @@ class BoxColumns:
 @dataclasses.dataclass
 class GroundTruth:
     """What build-gt produces: the samples table, the meta data and the boxes (assembled batch
-    by batch from :class:`BoxColumns`; :attr:`boxes` is the whole table in memory)."""
+    by batch from :class:`BoxColumns`; :attr:`boxes` is the whole table in memory).
+
+    The table checksums are hashed in the background while the boxes are assembled and written;
+    :attr:`meta` waits for them (so ask for it while the tables' reader is open).
+    """
 
     samples: pa.Table
-    meta: dict[str, Any]
+    partial_meta: dict[str, Any]  # the meta data but the table checksums
     columns: BoxColumns
+    checksums: Callable[[], dict[str, str]]
+
+    @functools.cached_property
+    def meta(self) -> dict[str, Any]:
+        return {**self.partial_meta, "table_checksums_sha256": self.checksums()}
 
     @functools.cached_property
     def boxes(self) -> pa.Table:
@@ -295,7 +304,6 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         "counts": {"samples": samples_table.num_rows, "boxes": len(columns.rows),
                    "annotations_read": n_all,
                    "with_full_future": int((n_future == config.future_steps).sum())},
-        "table_checksums_sha256": tables.checksums,
         "frames": FRAMES,
         "rules": {
             "future/past": "nuscenes-devkit 1.2.0 PredictHelper._iterate: at most 2*seconds linked "
@@ -309,7 +317,8 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
                             "(FutureDet, PF-Track)",
         },
     }
-    return GroundTruth(samples=samples_table, meta=meta, columns=columns)
+    return GroundTruth(samples=samples_table, partial_meta=meta, columns=columns,
+                       checksums=lambda: tables.checksums)
 
 
 def _strings(series: pd.Series) -> pa.Array:
@@ -374,7 +383,7 @@ def build_gt(dataroot: Path, version: str, split: str, work: Path, config: GtCon
     with TableReader(defer_checksums=True) as reader:
         tables = NuScenesTables(dataroot, version, reader=reader)
         gt = build_ground_truth(tables, split, config)
-    with stopwatch(log, "writing"):
-        write_ground_truth(gt, work)
+        with stopwatch(log, "writing"):  # meta.json last: the checksums are hashed meanwhile
+            write_ground_truth(gt, work)
     log.info("build-gt: %d boxes of %d samples in %s", len(gt.columns.rows), gt.samples.num_rows, work)
     return gt
