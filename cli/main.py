@@ -215,5 +215,58 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         click.echo(f"  wrote {work}/scores/{run}")
 
 
+@main.command(epilog="""\b
+Example:
+  fsbench predict --work fsbench-work --detections data/synth/detections/strong_val.json --model cv --name baseline
+  fsbench predict --detections dets.parquet --model anchors --name anchors --config '{"speed_scale": true}'
+  fsbench predict --detections dets.json --model mypkg.forecaster:factory --name mine --config cfg.json
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ (and anchors/); writes WORK/runs/NAME/.")
+@click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Detector results: a nuScenes detection submission JSON or a .parquet predictions table.")
+@click.option("--model", "model", required=True,
+              help="cv, stationary, anchors, or a plug-in pkg.module:factory (factory(config) -> Forecaster).")
+@click.option("--name", required=True, help="Run name (WORK/runs/NAME; replaced if it exists).")
+@click.option("--config", "config", metavar="JSON",
+              help="Model configuration: a JSON object, or the path of a .json file holding one.")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@reports_errors
+def predict(work: Path, detections: Path, model: str, name: str, config: str | None, progress: bool) -> None:
+    """Run a streaming forecaster over detector results, scene by scene in time order."""
+    from fsbench.predict import parse_config, run_predict
+
+    result = run_predict(work, detections, model, name, parse_config(config), progress=progress)
+    fc = result.meta["forecast"]
+    click.echo(f"{name}: {model} forecasts ({fc['modes']} modes x {fc['steps']} steps) for {result.boxes} boxes of "
+               f"{result.samples} samples in {result.seconds:.1f} s ({result.samples_per_s:.0f} samples/s)")
+    click.echo(f"wrote {result.folder}")
+
+
+@main.command(epilog="""\b
+Example:
+  fsbench demo --work fsbench-demo
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory; the world goes to WORK/data (a previous demo is replaced).")
+@click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
+              help="Scene resamples for the comparison's confidence intervals (0: none; most of the demo's time).")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@reports_errors
+def demo(work: Path, resamples: int, progress: bool) -> None:
+    """The whole chain on a small synthetic world: synth, build-gt, anchors, predict (cv as baseline,
+    stationary, anchors), score --compare baseline."""
+    from fsbench.demo import moving_table, run_demo
+
+    result = run_demo(work, progress=progress, resamples=resamples, echo=click.echo)
+    click.echo("")
+    click.echo(result.table)
+    click.echo("")
+    click.echo("minADE (m) of matched moving vehicles by motion label (agents):")
+    click.echo(moving_table(result.moving_vehicles))
+    click.echo(f"\nwrote {work}/scores (comparison.parquet, report.md, horizons.png) in "
+               f"{result.seconds['total']:.1f} s")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

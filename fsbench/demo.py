@@ -1,0 +1,123 @@
+"""``fsbench demo``: the whole chain on a small synthetic world, ending in the ablation table.
+
+synth (8 scenes x 40 samples, the ``strong`` simulated detector) -> build-gt (val) -> anchors
+(6 modes) -> predict with ``cv`` (run ``baseline``, the paper's StreamPETR + CV), ``stationary``
+and ``anchors`` on the detector's val submission -> score every run under the foresight profile
+-> compare with ``baseline``. Everything goes under WORK: ``WORK/data`` (the dataroot),
+``WORK/gt``, ``WORK/anchors``, ``WORK/runs``, ``WORK/scores``.
+
+The anchors are clustered from the same val ground truth they are scored on: the demo shows the
+mechanics, not a held-out result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+from fsbench.anchors.build import run_anchors
+from fsbench.anchors.config import AnchorConfig
+from fsbench.compare import compare, terminal_table
+from fsbench.eval.profiles import DEFAULT_PROFILE, load_profile
+from fsbench.eval.score import ScoreOptions, read_run, score_run
+from fsbench.gt.build import build_gt
+from fsbench.io.parquet import read_table
+from fsbench.predict.runner import run_predict
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import default_workers, write_world
+
+log = logging.getLogger(__name__)
+
+DEMO_WORLD: Final[SynthConfig] = SynthConfig(scenes=8, seed=0, samples_per_scene=40, detector_presets=("strong",))
+DEMO_RUNS: Final[tuple[tuple[str, str], ...]] = (("baseline", "cv"), ("stationary", "stationary"),
+                                                 ("anchors", "anchors"))
+"""(run name, model) of the demo, the baseline first."""
+MOVING: Final[tuple[str, ...]] = ("linear", "non-linear")
+
+
+@dataclasses.dataclass
+class DemoResult:
+    work: Path
+    table: str  # the ablation table, as printed
+    moving_vehicles: dict[str, dict[str, tuple[float, int]]]  # run -> motion bin -> (minADE, agents)
+    seconds: dict[str, float]  # stage -> wall seconds
+
+
+def moving_vehicle_min_ade(work: Path, run: str, group: str = "vehicle") -> dict[str, tuple[float, int]]:
+    """minADE (K = the profile's modes) and agent count of the matched ``group`` agents per motion
+    bin (``linear``, ``non-linear`` and both as ``moving``), from WORK/scores/RUN/forecast_pairs.parquet."""
+    pairs = read_table(Path(work) / "scores" / run / "forecast_pairs.parquet", hint=f"score run {run} first",
+                       columns=["group", "motion_label", "min_ade"])
+    grp = pairs.column("group").to_numpy(zero_copy_only=False).astype(object)
+    motion = pairs.column("motion_label").to_numpy(zero_copy_only=False).astype(object)
+    ade = pairs.column("min_ade").to_numpy()
+    out = {}
+    for label, bins in [(m, (m,)) for m in MOVING] + [("moving", MOVING)]:
+        sel = (grp == group) & np.isin(motion, bins) & ~np.isnan(ade)
+        out[label] = (float(ade[sel].mean()) if sel.any() else float("nan"), int(sel.sum()))
+    return out
+
+
+def moving_table(rows: dict[str, dict[str, tuple[float, int]]]) -> str:
+    labels = [*MOVING, "moving"]
+    header = f"{'run':<12}" + "".join(f"{lab:>16}" for lab in labels)
+    lines = [header, "-" * len(header)]
+    for run, bins in rows.items():
+        lines.append(f"{run:<12}" + "".join(f"{bins[lab][0]:>9.3f} ({bins[lab][1]:>4d})" for lab in labels))
+    return "\n".join(lines)
+
+
+def run_demo(work: Path, *, world: SynthConfig | None = None, workers: int | None = None, progress: bool = True,
+             resamples: int = 1000, echo: Callable[[str], None] = log.info) -> DemoResult:
+    """Run the demo chain under ``work`` (replacing a previous demo there) on ``world`` (default
+    :data:`DEMO_WORLD`); ``echo`` reports each stage (the CLI passes click.echo)."""
+    work = Path(work)
+    world = world if world is not None else DEMO_WORLD
+    data = work / "data"
+    seconds: dict[str, float] = {}
+    started = time.perf_counter()
+
+    def stage(name: str, t0: float) -> None:
+        seconds[name] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    meta = write_world(world, data, overwrite=True, progress=progress,
+                       workers=workers if workers is not None else default_workers())
+    stage("synth", t0)
+    echo(f"synth: {world.scenes} scenes x {world.samples_per_scene} samples, "
+         f"{meta['table_counts']['sample_annotation']} annotations -> {data} ({seconds['synth']:.1f} s)")
+    t0 = time.perf_counter()
+    gt = build_gt(data, world.version, "val", work)
+    stage("build-gt", t0)
+    echo(f"build-gt: {gt.meta['counts']['boxes']} boxes of {gt.meta['counts']['samples']} samples -> {work / 'gt'} "
+         f"({seconds['build-gt']:.1f} s)")
+    t0 = time.perf_counter()
+    anchors = run_anchors(work, AnchorConfig())
+    stage("anchors", t0)
+    echo("anchors: " + ", ".join(f"{g} {m['trajectories']} trajectories" for g, m in anchors.meta["groups"].items())
+         + f" -> {work / 'anchors'} ({seconds['anchors']:.1f} s)")
+    detections = data / "detections" / f"{world.detector_presets[0]}_val.json"
+    options = ScoreOptions(profile=load_profile(DEFAULT_PROFILE))
+    for name, model in DEMO_RUNS:
+        t0 = time.perf_counter()
+        res = run_predict(work, detections, model, name, progress=progress)
+        stage(f"predict {name}", t0)
+        echo(f"predict {model} -> run {name}: {res.boxes} boxes, {res.samples_per_s:.0f} samples/s")
+    for name, _ in DEMO_RUNS:
+        t0 = time.perf_counter()
+        pred, run_meta = read_run(work, name)
+        score_run(work, name, pred, run_meta, options)
+        stage(f"score {name}", t0)
+    t0 = time.perf_counter()
+    table = compare(work, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], n_resamples=resamples)
+    text = terminal_table(table, options.profile)
+    stage("compare", t0)
+    moving = {name: moving_vehicle_min_ade(work, name) for name, _ in DEMO_RUNS}
+    seconds["total"] = time.perf_counter() - started
+    return DemoResult(work, text, moving, seconds)

@@ -1,0 +1,410 @@
+"""``fsbench predict``: run a forecaster over a detector's results, scene by scene in time order,
+and write the run WORK/runs/NAME/ (predictions.parquet with trajs / trajs_prob, meta.json).
+
+The runner reads WORK/gt/samples.parquet (the split's samples, their ego and LIDAR_TOP poses)
+and the detections (a nuScenes submission JSON or a ``.parquet`` predictions table), visits the
+scenes in the order the detections first list them (then the scenes they lack), and in each
+scene calls ``model.reset(scene)`` and then ``model.step(frame)`` for every sample in
+``index_in_scene`` order (see :mod:`fsbench.predict.protocol`). Every output is checked (shapes,
+finite values, box fields); a bad one is a DataError naming the model, the sample and the field.
+Rows are written in the order visited, so a detections file in the usual order (samples of a
+scene together, in time order) keeps its row order and its detection scores. The run directory
+appears only when everything succeeded (atomic).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import logging
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import orjson
+import pyarrow as pa
+from tqdm import tqdm
+
+import fsbench
+from fsbench.errors import DataError
+from fsbench.eval.detection.submission import Predictions, read_submission
+from fsbench.eval.score import (
+    RUNS_DIR,
+    check_name,
+    predictions_from_table,
+    predictions_table,
+)
+from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.io.parquet import read_table, write_batches
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.predict.models import LoadedModel, ModelContext, load_model
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
+from fsbench.timing import stopwatch
+
+log = logging.getLogger(__name__)
+
+MAX_BOXES_PER_SAMPLE: Final[int] = 500
+BATCH_ROWS: Final[int] = 65_536
+"""Rows of predictions.parquet gathered before they are encoded (one row group each)."""
+BOX_FIELDS: Final[tuple[str, ...]] = tuple(f.name for f in dataclasses.fields(Boxes))
+
+
+@dataclasses.dataclass
+class PredictResult:
+    name: str
+    folder: Path
+    meta: dict[str, Any]
+    samples: int
+    boxes: int
+    seconds: float  # wall time of the model loop (reading and writing included)
+
+    @property
+    def samples_per_s(self) -> float:
+        return self.samples / self.seconds if self.seconds > 0 else float("inf")
+
+
+# ---------------------------------------------------------------------------- inputs
+@dataclasses.dataclass(frozen=True)
+class _Samples:
+    table: pa.Table
+    tokens: list[str]
+    scene: np.ndarray  # (S,) scene index
+    scene_tokens: list[str]
+    scene_names: list[str]
+    index_in_scene: np.ndarray
+    timestamp: np.ndarray
+    ego_t: np.ndarray
+    ego_q: np.ndarray
+    sen_t: np.ndarray
+    sen_q: np.ndarray
+
+
+def _read_samples(work: Path) -> _Samples:
+    path = work / "gt" / "samples.parquet"
+    t = read_table(path, hint=f"run `fsbench build-gt --work {work}` first")
+    tokens = t.column("sample_token").to_pylist()
+    scene_col = t.column("scene_token").to_pylist()
+    scene_tokens = list(dict.fromkeys(scene_col))
+    idx = {s: i for i, s in enumerate(scene_tokens)}
+    names_col = t.column("scene_name").to_pylist()
+    names = {s: n for s, n in zip(scene_col, names_col)}
+
+    def cols(prefix: str, comps: str) -> np.ndarray:
+        return np.stack([t.column(f"{prefix}_{c}").to_numpy() for c in comps], axis=1).astype(np.float64)
+
+    return _Samples(t, tokens, np.array([idx[s] for s in scene_col], np.int64), scene_tokens,
+                    [names[s] for s in scene_tokens], t.column("index_in_scene").to_numpy().astype(np.int64),
+                    t.column("timestamp").to_numpy().astype(np.int64), cols("ego_translation", "xyz"),
+                    cols("ego_rotation", "wxyz"), cols("sensor_translation", "xyz"), cols("sensor_rotation", "wxyz"))
+
+
+def read_detections(path: Path) -> Predictions:
+    """The detections: a nuScenes submission JSON, or a ``.parquet`` predictions table."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path} does not exist (--detections: a nuScenes detection submission JSON or a "
+                        ".parquet predictions table)")
+    if path.suffix == ".parquet":
+        return predictions_from_table(read_table(path), path, None, {})
+    return read_submission(path, MAX_BOXES_PER_SAMPLE)
+
+
+def _scene_locations(work: Path) -> dict[str, str]:
+    """scene token -> map location, from the dataroot build-gt read (empty when unreadable)."""
+    try:
+        meta = json.loads((work / "gt" / "meta.json").read_text())
+        root = Path(meta["dataroot"]) / meta["version"]
+        scenes = orjson.loads((root / "scene.json").read_bytes())
+        logs = {r["token"]: r["location"] for r in orjson.loads((root / "log.json").read_bytes())}
+        return {s["token"]: logs[s["log_token"]] for s in scenes if s.get("log_token") in logs}
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        log.info("predict: no scene locations (%s); models get no lane map", exc)
+        return {}
+
+
+class _LaneMaps:
+    """The lane file of each location, read on first use (None where there is none)."""
+
+    def __init__(self, work: Path) -> None:
+        self.locations = _scene_locations(work)
+        self.root: Path | None = None
+        try:
+            self.root = Path(json.loads((work / "gt" / "meta.json").read_text())["dataroot"]) / "maps" / "fsbench"
+        except (OSError, KeyError, ValueError):
+            pass
+        self.cache: dict[str, LaneMap | None] = {}
+
+    def for_scene(self, scene_token: str) -> LaneMap | None:
+        loc = self.locations.get(scene_token)
+        if loc is None or self.root is None:
+            return None
+        if loc not in self.cache:
+            path = self.root / f"{loc}.json"
+            lanes = None
+            if path.is_file():
+                try:
+                    lanes = LaneMap(loc, orjson.loads(path.read_bytes()))
+                except orjson.JSONDecodeError as exc:
+                    raise DataError(f"{path}: not valid JSON: {exc}") from None
+            self.cache[loc] = lanes
+        return self.cache[loc]
+
+
+# ---------------------------------------------------------------------------- checks
+def _array(v: Any) -> np.ndarray:
+    if hasattr(v, "detach") and hasattr(v, "cpu"):  # a torch tensor
+        v = v.detach().cpu().numpy()
+    return np.asarray(v)
+
+
+class _Checker:
+    """Checks one model output; errors name the model, the sample and the field."""
+
+    def __init__(self, spec: str, modes: int, steps: int) -> None:
+        self.spec, self.modes, self.steps = spec, modes, steps
+
+    def fail(self, frame: Frame, field: str, what: str) -> DataError:
+        return DataError(f"model {self.spec}: sample {frame.sample_token} (scene {frame.scene_name}, index "
+                         f"{frame.index_in_scene}) field '{field}' {what}")
+
+    def float_array(self, frame: Frame, field: str, v: Any, shape: tuple[int, ...], meaning: str,
+                    nan_ok: bool = False) -> np.ndarray:
+        try:
+            a = _array(v)
+            if a.dtype.kind not in "fiu":
+                raise TypeError(a.dtype)
+        except (TypeError, ValueError):
+            raise self.fail(frame, field, f"must be an array of numbers {shape} ({meaning}), got "
+                            f"{type(v).__name__}") from None
+        if a.shape != shape:
+            raise self.fail(frame, field, f"has shape {a.shape}, expected {shape} ({meaning})")
+        a = a.astype(np.float64, copy=False)
+        bad = ~np.isfinite(a) if not nan_ok else np.isinf(a)
+        if bad.any():
+            i = np.unravel_index(int(np.flatnonzero(bad)[0]), a.shape)
+            raise self.fail(frame, field, f"holds {a[i]} at {tuple(int(x) for x in i)}; values must be finite")
+        return a
+
+    def int_array(self, frame: Frame, field: str, v: Any, n: int, lo: int, hi: int, meaning: str) -> np.ndarray:
+        a = _array(v)
+        if a.shape != (n,) or (n and a.dtype.kind not in "iu"):
+            raise self.fail(frame, field, f"must be an integer array of shape ({n},) ({meaning}), got "
+                            f"{a.dtype} {a.shape}")
+        a = a.astype(np.int64, copy=False)
+        bad = (a < lo) | (a >= hi)
+        if bad.any():
+            raise self.fail(frame, field, f"holds {int(a[bad][0])}; {meaning} must be in [{lo}, {hi})")
+        return a
+
+    def boxes(self, frame: Frame, b: Any) -> Boxes:
+        if not isinstance(b, Boxes):
+            raise self.fail(frame, "boxes", f"must be a fsbench.predict.Boxes or None, got {type(b).__name__}")
+        n = len(_array(b.score).reshape(-1))
+        if n > MAX_BOXES_PER_SAMPLE:
+            raise self.fail(frame, "boxes", f"holds {n} boxes; at most {MAX_BOXES_PER_SAMPLE} per sample "
+                            "(the nuScenes rule): keep the highest-scoring ones")
+        out = {
+            "translation": self.float_array(frame, "boxes.translation", b.translation, (n, 3), "boxes, xyz"),
+            "size": self.float_array(frame, "boxes.size", b.size, (n, 3), "boxes, w l h"),
+            "rotation": self.float_array(frame, "boxes.rotation", b.rotation, (n, 4), "boxes, quaternion w x y z"),
+            "velocity": self.float_array(frame, "boxes.velocity", b.velocity, (n, 2), "boxes, vx vy; NaN allowed",
+                                         nan_ok=True),
+            "score": self.float_array(frame, "boxes.score", b.score, (n,), "boxes"),
+            "detection_class": self.int_array(frame, "boxes.detection_class", b.detection_class, n, 0,
+                                              len(DETECTION_CLASSES), "indices into DETECTION_CLASSES"),
+            "attribute": self.int_array(frame, "boxes.attribute", b.attribute, n, -1, len(ATTRIBUTES),
+                                        "indices into ATTRIBUTES (-1 for none)"),
+            "num_pts": self.int_array(frame, "boxes.num_pts", b.num_pts, n, -1, np.iinfo(np.int64).max,
+                                      "point counts (-1 for unknown)"),
+        }
+        if (out["size"] <= 0).any():
+            raise self.fail(frame, "boxes.size", f"holds {out['size'][out['size'] <= 0][0]}; sizes must be > 0")
+        if n and (~np.any(out["rotation"] != 0, axis=1)).any():
+            raise self.fail(frame, "boxes.rotation", "holds the zero quaternion")
+        if (out["score"] < 0).any():
+            raise self.fail(frame, "boxes.score", f"holds {out['score'][out['score'] < 0][0]}; scores must be >= 0")
+        return Boxes(**out)
+
+    def output(self, frame: Frame, out: Any) -> tuple[Boxes, np.ndarray, np.ndarray]:
+        if isinstance(out, tuple) and len(out) in (2, 3):
+            out = Output(*out)
+        if not isinstance(out, Output):
+            raise self.fail(frame, "output", f"must be a fsbench.predict.Output (trajs, probs, boxes=None), got "
+                            f"{type(out).__name__}")
+        boxes = frame.boxes if out.boxes is None else self.boxes(frame, out.boxes)
+        n, m, t = len(boxes), self.modes, self.steps
+        trajs = self.float_array(frame, "trajs", out.trajs, (n, m, t, 2), "boxes, modes, steps, xy")
+        probs = self.float_array(frame, "probs", out.probs, (n, m), "boxes, modes")
+        if (probs < 0).any():
+            raise self.fail(frame, "probs", f"holds {probs[probs < 0][0]}; probabilities must be >= 0")
+        return boxes, trajs, probs
+
+
+# ---------------------------------------------------------------------------- the loop
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+def _visit_order(det_sample: np.ndarray, samples: _Samples) -> list[int]:
+    """Scenes in the order the detections first list them (by their first box's row), then the
+    scenes they lack, in the ground truth's order."""
+    n_scenes = len(samples.scene_tokens)
+    first = np.full(n_scenes, np.iinfo(np.int64).max)
+    if len(det_sample):
+        np.minimum.at(first, samples.scene[det_sample], np.arange(len(det_sample)))
+    return np.lexsort((np.arange(n_scenes), first)).tolist()
+
+
+class _Run:
+    """The model loop as a generator of record batches (so that encoding overlaps it)."""
+
+    def __init__(self, loaded: LoadedModel, pred: Predictions, det_gt: np.ndarray, samples: _Samples,
+                 lanes: _LaneMaps, progress: bool) -> None:
+        self.loaded, self.samples, self.lanes, self.progress = loaded, samples, lanes, progress
+        order = np.argsort(det_gt, kind="stable")
+        self.cols = {f: _readonly(getattr(pred, f)[order]) for f in BOX_FIELDS}
+        self.starts = np.searchsorted(det_gt[order], np.arange(len(samples.tokens) + 1))
+        self.scenes = _visit_order(det_gt, samples)
+        self.n_samples = 0
+        self.n_boxes = 0
+        self.model_s = 0.0  # seconds in model.step
+        self.check_s = 0.0  # seconds checking its outputs
+        self.checker = _Checker(loaded.spec, int(loaded.model.modes), int(loaded.model.steps))
+
+    def frames(self, scene: int) -> Iterator[tuple[int, Frame]]:
+        s = self.samples
+        rows = np.flatnonzero(s.scene == scene)
+        rows = rows[np.argsort(s.index_in_scene[rows], kind="stable")]
+        t0 = s.timestamp[rows[0]] if len(rows) else 0
+        lanes = self.lanes.for_scene(s.scene_tokens[scene])
+        for r in rows.tolist():
+            lo, hi = self.starts[r], self.starts[r + 1]
+            boxes = Boxes(**{f: self.cols[f][lo:hi] for f in BOX_FIELDS})
+            yield r, Frame(scene_token=s.scene_tokens[scene], scene_name=s.scene_names[scene],
+                           sample_token=s.tokens[r], index_in_scene=int(s.index_in_scene[r]),
+                           timestamp=int(s.timestamp[r]), scene_time_s=float(s.timestamp[r] - t0) / 1e6,
+                           ego_translation=_readonly(s.ego_t[r]), ego_rotation=_readonly(s.ego_q[r]),
+                           sensor_translation=_readonly(s.sen_t[r]), sensor_rotation=_readonly(s.sen_q[r]),
+                           boxes=boxes, lanes=lanes, step_s=STEP_S)
+
+    def batches(self) -> Iterator[pa.RecordBatch]:
+        with tqdm(self.scenes, desc=f"predict {self.loaded.spec}", unit="scene", disable=not self.progress) as bar:
+            yield from self._batches(bar)
+
+    def _batches(self, bar: tqdm) -> Iterator[pa.RecordBatch]:
+        model, spec = self.loaded.model, self.loaded.spec
+        pending: list[tuple[int, Boxes, np.ndarray, np.ndarray]] = []
+        rows = 0
+        schema: pa.Schema | None = None
+        for scene in bar:
+            token = self.samples.scene_tokens[scene]
+            try:
+                model.reset(token)
+            except Exception as exc:
+                raise DataError(f"model {spec}: reset({token!r}) (scene {self.samples.scene_names[scene]}) raised "
+                                f"{type(exc).__name__}: {exc}") from exc
+            for r, frame in self.frames(scene):
+                t0 = time.perf_counter()
+                try:
+                    out = model.step(frame)
+                except Exception as exc:
+                    raise DataError(f"model {spec}: step() at sample {frame.sample_token} (scene {frame.scene_name}, "
+                                    f"index {frame.index_in_scene}) raised {type(exc).__name__}: {exc}") from exc
+                t1 = time.perf_counter()
+                boxes, trajs, probs = self.checker.output(frame, out)
+                self.model_s += t1 - t0
+                self.check_s += time.perf_counter() - t1
+                pending.append((r, boxes, trajs, probs))
+                rows += len(boxes)
+                self.n_samples += 1
+                if rows >= BATCH_ROWS:
+                    batch = self._batch(pending)
+                    schema = batch.schema
+                    yield batch
+                    pending, rows = [], 0
+            bar.set_postfix(samples=self.n_samples, boxes=self.n_boxes + rows, refresh=False)
+        if pending or schema is None:
+            yield self._batch(pending)
+
+    def _batch(self, pending: list[tuple[int, Boxes, np.ndarray, np.ndarray]]) -> pa.RecordBatch:
+        m, t = self.checker.modes, self.checker.steps
+
+        def cat(f: str, width: tuple[int, ...], dtype: Any) -> np.ndarray:
+            parts = [getattr(b, f) for _, b, _, _ in pending]
+            return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros((0, *width), dtype)
+
+        sample = np.concatenate([np.full(len(b), r, np.int64) for r, b, _, _ in pending]) if pending \
+            else np.zeros(0, np.int64)
+        pred = Predictions(
+            sample_tokens=self.samples.tokens, sample=sample, translation=cat("translation", (3,), np.float64),
+            size=cat("size", (3,), np.float64), rotation=cat("rotation", (4,), np.float64),
+            velocity=cat("velocity", (2,), np.float64), detection_class=cat("detection_class", (), np.int64),
+            score=cat("score", (), np.float64), attribute=cat("attribute", (), np.int64),
+            num_pts=cat("num_pts", (), np.int64), meta={},
+            trajs=np.concatenate([x for _, _, x, _ in pending]) if pending else np.zeros((0, m, t, 2)),
+            trajs_prob=np.concatenate([p for _, _, _, p in pending]) if pending else np.zeros((0, m)))
+        self.n_boxes += len(pred)
+        table = predictions_table(pred)
+        return table.combine_chunks().to_batches(max_chunksize=max(len(pred), 1))[0] if len(pred) else \
+            pa.RecordBatch.from_arrays([pa.array([], type=f.type) for f in table.schema], schema=table.schema)
+
+
+def run_predict(work: Path, detections: Path, model: str, name: str, config: dict[str, Any] | None = None, *,
+                progress: bool = True) -> PredictResult:
+    """Run ``model`` over ``detections`` and write WORK/runs/NAME/ (see the module docstring)."""
+    work, detections = Path(work), Path(detections)
+    check_name(name)
+    started = time.perf_counter()
+    samples = _read_samples(work)
+    gt_meta_path = work / "gt" / "meta.json"
+    gt_meta = json.loads(gt_meta_path.read_text()) if gt_meta_path.is_file() else {}
+    steps = int(gt_meta.get("config", {}).get("future_steps", 12))
+    loaded = load_model(model, config or {}, ModelContext(work=work, steps=steps))
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256") as hasher:
+        digest = hasher.submit(sha256_of, detections) if detections.is_file() else None
+        with stopwatch(log, f"reading {detections}"):
+            pred = read_detections(detections)
+        gt_index = {t: i for i, t in enumerate(samples.tokens)}
+        missing = [t for t in pred.sample_tokens if t not in gt_index]
+        if missing:
+            raise DataError(f"{detections}: {len(missing)} sample tokens of the detections are not samples of the "
+                            f"ground truth's split ({gt_meta.get('split', '?')}, {work / 'gt'}; first: {missing[0]}); "
+                            "run build-gt for the split the detections were made for")
+        pos = np.array([gt_index[t] for t in pred.sample_tokens], np.int64)
+        det_gt = pos[pred.sample] if len(pred) else np.zeros(0, np.int64)
+        absent = len(samples.tokens) - len(set(pos.tolist()))
+        if absent and detections.suffix != ".parquet":
+            log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
+                        detections, absent)
+        run = _Run(loaded, pred, det_gt, samples, _LaneMaps(work), progress)
+        submission_meta = {k: v for k, v in (pred.meta if isinstance(pred.meta, dict) else {}).items()
+                           if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
+        del pred
+        meta: dict[str, Any] = {
+            "fsbench_version": fsbench.__version__, "name": name, "kind": "predict", "model": loaded.to_json(),
+            "source": {"path": str(detections), "sha256": None}, "inputs": loaded.inputs,
+            "forecast_frame": "global", "frame": "global",
+            "forecast": {"modes": int(loaded.model.modes), "steps": int(loaded.model.steps), "step_s": STEP_S},
+            "gt": {"path": str(work / "gt"), "split": gt_meta.get("split"), "version": gt_meta.get("version"),
+                   "samples_sha256": sha256_of(work / "gt" / "samples.parquet")},
+            "submission_meta": submission_meta,
+            "sample_tokens": samples.tokens,
+        }
+        if "anchors" in loaded.inputs:
+            meta["anchors"] = loaded.inputs["anchors"]
+        with atomic_directory(work / RUNS_DIR / name, overwrite=True) as tmp:
+            write_batches(run.batches(), tmp / "predictions.parquet",
+                          dictionary=["sample_token", "detection_name", "attribute_name"])
+            meta["source"]["sha256"] = digest.result() if digest is not None else None
+            atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2 |
+                                                               orjson.OPT_SERIALIZE_NUMPY))
+    seconds = time.perf_counter() - started
+    log.info("predict %s: %d samples, %d boxes in %.2f s (%.0f samples/s); model.step %.2f s, output checks %.2f s",
+             name, run.n_samples, run.n_boxes, seconds, run.n_samples / max(seconds, 1e-9), run.model_s, run.check_s)
+    return PredictResult(name, work / RUNS_DIR / name, meta, run.n_samples, run.n_boxes, seconds)
