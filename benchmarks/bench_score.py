@@ -2,21 +2,24 @@
 
 Usage::
 
-    python benchmarks/bench_score.py DATAROOT [--preset weak] [--no-devkit]
+    python benchmarks/bench_score.py DATAROOT [--preset weak] [--no-devkit] [--repeat 3] [--gt WORK]
 
 DATAROOT is a synth world (``fsbench synth --out W --scenes 150``: 6000 val samples, about 1.2M
-predicted boxes per preset). Builds the val ground truth in a temporary WORK, then times in
-subprocesses (wall time and peak RSS from the OS): ``fsbench score --pred`` (JSON import and
-scoring), ``fsbench score --runs`` (scoring the imported run), and, unless --no-devkit, the
-devkit's DetectionEval with the oracle interpreter (tests/helpers/devkit_oracle.py). Prints the
-ratio and checks that mAP and NDS agree.
+predicted boxes per preset). Builds the val ground truth in a temporary WORK (or copies the gt/
+of ``--gt WORK``), then times in subprocesses (wall time, and peak RSS of that process from
+``wait4``): ``fsbench score --pred`` (JSON import and scoring), ``fsbench score --runs`` (scoring
+the imported run), each ``--repeat`` times (the minimum and every run are printed, with the
+phases of the fastest from ``fsbench -vv``), and, unless --no-devkit, the devkit's
+DetectionEval with the oracle interpreter (tests/helpers/devkit_oracle.py). Prints the ratio and
+checks that mAP and NDS agree.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import resource
+import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,11 +30,29 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def timed(cmd: list[str]) -> tuple[float, float]:
+def timed(cmd: list[str]) -> tuple[float, float, str]:
+    """Wall seconds, peak RSS (GiB) of the process and its stderr."""
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    return wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        err.seek(0)
+        text = err.read().decode(errors="replace")
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{text}")
+    return wall, usage.ru_maxrss / 2**20, text
+
+
+def best_of(cmd: list[str], repeat: int, label: str) -> float:
+    runs = [timed(cmd) for _ in range(repeat)]
+    wall, peak, log = min(runs)
+    print(f"{label}: {wall:.2f} s wall (min of {repeat}: {', '.join(f'{r[0]:.2f}' for r in runs)}), "
+          f"{max(r[1] for r in runs):.2f} GiB peak RSS")
+    for line in log.splitlines():
+        if line.startswith("DEBUG") and ": " in line:
+            print("    " + line.split(": ", 1)[1])
+    return wall
 
 
 def main() -> None:
@@ -39,17 +60,22 @@ def main() -> None:
     parser.add_argument("dataroot", type=Path)
     parser.add_argument("--preset", default="weak")
     parser.add_argument("--no-devkit", action="store_true")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--gt", type=Path, help="a WORK whose gt/ (of the val split) to copy instead of building it")
     args = parser.parse_args()
     sub = args.dataroot / "detections" / f"{args.preset}_val.json"
     fsb = [sys.executable, "-m", "cli.main"]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) / "work"
-        subprocess.run(fsb + ["build-gt", "--dataroot", str(args.dataroot), "--split", "val", "--work", str(work)],
-                       check=True, capture_output=True)
-        wall, peak = timed(fsb + ["score", "--work", str(work), "--pred", str(sub), "--name", "bench"])
-        print(f"fsbench score --pred (import + score): {wall:.1f} s wall, {peak:.2f} GiB peak RSS (max so far)")
-        wall_r, _ = timed(fsb + ["score", "--work", str(work), "--runs", "bench"])
-        print(f"fsbench score --runs (score the imported run): {wall_r:.1f} s wall")
+        if args.gt:
+            shutil.copytree(args.gt / "gt", work / "gt")
+        else:
+            subprocess.run(fsb + ["build-gt", "--dataroot", str(args.dataroot), "--split", "val", "--work", str(work)],
+                           check=True, capture_output=True)
+        wall = best_of(fsb + ["-vv", "score", "--work", str(work), "--pred", str(sub), "--name", "bench"], args.repeat,
+                       "fsbench score --pred (import + score)")
+        wall_r = best_of(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench"], args.repeat,
+                         "fsbench score --runs (score the imported run)")
         ours = json.loads((work / "scores" / "bench" / "metrics_summary.json").read_text())
         print(f"fsbench: mAP {ours['mean_ap']:.6f} NDS {ours['nd_score']:.6f}")
         if args.no_devkit:
@@ -57,10 +83,10 @@ def main() -> None:
         from tests.helpers.devkit_oracle import oracle_python
 
         out = Path(tmp) / "devkit"
-        dk_wall, dk_peak = timed([str(oracle_python()), str(ROOT / "tests/helpers/devkit_scripts/detection_eval.py"),
+        dk_wall, dk_peak, _ = timed([str(oracle_python()), str(ROOT / "tests/helpers/devkit_scripts/detection_eval.py"),
                                   str(args.dataroot), "v1.0-trainval", "val", str(sub), str(out)])
         dk = json.loads((out / "metrics_summary.json").read_text())
-        print(f"devkit DetectionEval: {dk_wall:.1f} s wall, {dk_peak:.2f} GiB peak RSS (max so far); "
+        print(f"devkit DetectionEval: {dk_wall:.1f} s wall, {dk_peak:.2f} GiB peak RSS; "
               f"mAP {dk['mean_ap']:.6f} NDS {dk['nd_score']:.6f}")
         print(f"ratio devkit / fsbench --pred: {dk_wall / wall:.1f}x; devkit / fsbench --runs: {dk_wall / wall_r:.1f}x")
         if abs(dk["mean_ap"] - ours["mean_ap"]) > 1e-12 or abs(dk["nd_score"] - ours["nd_score"]) > 1e-12:

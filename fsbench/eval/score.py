@@ -7,6 +7,7 @@ layout), detection.parquet, breakdown.parquet, matches.parquet, pr_curves.png, m
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import logging
@@ -69,24 +70,37 @@ def predictions_table(pred: Predictions) -> pa.Table:
     cols["attribute_name"] = attrs.take(pa.array(np.where(pred.attribute == NO_ATTRIBUTE, len(ATTRIBUTES),
                                                           pred.attribute)))
     cols["num_pts"] = pa.array(pred.num_pts, pa.int64())
-    return pa.table(cols)
+    if pred.trajs is None:
+        return pa.table(cols)
+    _, m, t = pred.trajs.shape[:3]
+    cols["trajs"] = pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs.reshape(-1)), m * t * 2)
+    cols["trajs_prob"] = pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs_prob.reshape(-1)), m)
+    return pa.table(cols, metadata={FORECAST_SHAPE_KEY: json.dumps({"modes": m, "steps": t})})
 
 
 def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500) -> Predictions:
     """Read a nuScenes submission JSON (or a ``.parquet`` table in the runs' predictions layout)
     and write it as WORK/runs/NAME/ (atomically)."""
     check_name(name)
-    with stopwatch(log, f"reading {source}"):
-        if Path(source).suffix == ".parquet":
-            pred = predictions_from_table(read_table(source), Path(source), None, {})
-        else:
-            pred = read_submission(source, max_boxes_per_sample)
-    meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
-            "source": {"path": str(source), "sha256": sha256_of(source)}, "submission_meta": pred.meta,
-            "frame": "global", "sample_tokens": pred.sample_tokens}
-    with atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
-        write_table(predictions_table(pred), tmp / "predictions.parquet", dictionary=["detection_name", "attribute_name"])
-        atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256") as hasher:
+        digest = hasher.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
+        with stopwatch(log, f"reading {source}"):
+            if Path(source).suffix == ".parquet":
+                pred = predictions_from_table(read_table(source), Path(source), None, {})
+            else:
+                pred = read_submission(source, max_boxes_per_sample)
+        meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
+                "source": {"path": str(source), "sha256": None}, "submission_meta": pred.meta,
+                "frame": "global", "sample_tokens": pred.sample_tokens}
+        if pred.trajs is not None:
+            meta["forecast"] = {"modes": int(pred.trajs.shape[1]), "steps": int(pred.trajs.shape[2])}
+        if isinstance(pred.meta, dict) and "forecast_frame" in pred.meta:
+            meta["forecast_frame"] = pred.meta["forecast_frame"]
+        with stopwatch(log, "writing the run"), atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
+            write_table(predictions_table(pred), tmp / "predictions.parquet",
+                        dictionary=["sample_token", "detection_name", "attribute_name"])
+            meta["source"]["sha256"] = digest.result()
+            atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
     return pred
 
 
@@ -106,6 +120,8 @@ def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
                                   meta.get("submission_meta", {})), meta
 
 
+FORECAST_SHAPE_KEY: Final[str] = "fsbench.forecast_shape"
+"""Parquet schema metadata key of a run table with forecasts: ``{"modes": M, "steps": T}``."""
 PREDICTION_COLUMNS: Final[tuple[str, ...]] = (
     "sample_token", "translation_x", "translation_y", "translation_z", "size_w", "size_l", "size_h",
     "rotation_w", "rotation_x", "rotation_y", "rotation_z", "velocity_x", "velocity_y", "detection_name",
@@ -152,7 +168,63 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
         score=score,
         attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         num_pts=col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, -1),
-        meta=meta)
+        meta=meta, **_forecast_columns(table, path))
+
+
+def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarray, int]:
+    """The values (rows * size,) of a FixedSizeList<double> column (zero-copy when it is one
+    chunk without nulls) and its list size."""
+    col = table.column(name)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        lengths = np.unique(pa.compute.list_value_length(col).to_numpy(zero_copy_only=False))
+        if len(lengths) > 1 or col.null_count:
+            raise DataError(f"{path}: column {name} must be a FixedSizeList<double> (lists of one length, no "
+                            f"nulls); found lists of lengths {lengths[:5].tolist()}")
+        col = col.cast(pa.list_(pa.float64(), int(lengths[0]) if len(lengths) else 1))
+    if not pa.types.is_fixed_size_list(col.type) or not (
+            pa.types.is_floating(col.type.value_type) or pa.types.is_integer(col.type.value_type)):
+        raise DataError(f"{path}: column {name} must be a FixedSizeList<double>, found {col.type}")
+    if col.null_count:
+        raise DataError(f"{path}: column {name} has {col.null_count} null rows")
+    arr = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
+    values = arr.flatten()
+    if values.null_count:
+        raise DataError(f"{path}: column {name} has null values")
+    if not pa.types.is_float64(values.type):
+        values = values.cast(pa.float64())
+    return values.to_numpy(zero_copy_only=False), col.type.list_size
+
+
+def _forecast_columns(table: pa.Table, path: Path) -> dict[str, np.ndarray]:
+    """trajs (P, M, T, 2) and trajs_prob (P, M) from the run table's FixedSizeList columns; M and
+    T from the schema metadata key :data:`FORECAST_SHAPE_KEY` (else M = the trajs_prob list
+    size, T = the trajs list size / 2M)."""
+    has = [c for c in ("trajs", "trajs_prob") if c in table.column_names]
+    if not has:
+        return {}
+    if len(has) == 1:
+        raise DataError(f"{path}: column {has[0]} without {({'trajs', 'trajs_prob'} - set(has)).pop()}; forecasts "
+                        "need both")
+    trajs, size = _fixed_size_values(table, "trajs", path)
+    prob, m = _fixed_size_values(table, "trajs_prob", path)
+    shape = (table.schema.metadata or {}).get(FORECAST_SHAPE_KEY.encode())
+    if shape is not None:
+        declared = json.loads(shape)
+        if declared.get("modes") != m or size != 2 * m * declared.get("steps", -1):
+            raise DataError(f"{path}: {FORECAST_SHAPE_KEY} says {declared} but trajs holds {size} and trajs_prob "
+                            f"{m} values per row")
+    if m < 1 or size % (2 * m) or size == 0:
+        raise DataError(f"{path}: trajs holds {size} values per row, not M x T x 2 for the M = {m} of trajs_prob")
+    n, t = table.num_rows, size // (2 * m)
+    trajs, prob = trajs.reshape(n, m, t, 2), prob.reshape(n, m)
+    bad = ~np.isfinite(trajs).all(axis=(1, 2, 3))
+    if bad.any():
+        raise DataError(f"{path}: row {int(np.flatnonzero(bad)[0])} trajs holds a NaN or infinite value")
+    bad = ~(np.isfinite(prob) & (prob >= 0)).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise DataError(f"{path}: row {i} trajs_prob = {prob[i].tolist()}: probabilities must be finite and >= 0")
+    return {"trajs": trajs, "trajs_prob": prob}
 
 
 # ---------------------------------------------------------------------------- scoring

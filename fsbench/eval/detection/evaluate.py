@@ -194,6 +194,11 @@ class DetectionResult:
     context: tuple[Predictions, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     """(predictions, evaluated prediction rows, sample of every prediction, ego distance of every
     prediction, evaluated GT rows): what the breakdowns re-score."""
+    candidates: algo.Candidates | None = None
+    """The candidate pairs of the matching (positions in the evaluated prediction and GT rows):
+    those of any subset of both rows are the pairs with both ends in it."""
+    score_order: np.ndarray | None = None
+    """Positions in the evaluated prediction rows, best first (:func:`algo.score_order`)."""
 
     @property
     def mean_dist_aps(self) -> dict[str, float]:
@@ -252,20 +257,62 @@ class _Scored:
     rank: np.ndarray
     match: np.ndarray  # (T, len(pk)) rows of gk
     errors_tp: dict[str, np.ndarray]
+    candidates: algo.Candidates
+    order: np.ndarray
+
+
+def candidate_pairs(pred_group: np.ndarray, pred_xy: np.ndarray, gt_group: np.ndarray, gt_xy: np.ndarray,
+                    max_dist: float) -> algo.Candidates:
+    """The pairs of :func:`algo.candidate_pairs` (equal group, xy distance below ``max_dist``),
+    with fewer distances computed: ground truth and predictions also fall in x strips a little
+    wider than ``max_dist``, and only pairs of the same or adjacent strips can be that close.
+    Keys (group, strip) sort so that a prediction's three strips are one range of the sorted
+    ground truth. The matching does not depend on the order of the pairs."""
+    if len(pred_group) == 0 or len(gt_group) == 0 or not np.isfinite(max_dist) or max_dist <= 0:
+        return algo.candidate_pairs(pred_group, pred_xy, gt_group, gt_xy, max_dist)
+    width = max_dist * (1 + 1e-6)  # > max_dist by far more than the rounding of x / width
+    lo_x = min(float(np.min(gt_xy[:, 0])), float(np.min(pred_xy[:, 0])))
+    hi_x = max(float(np.max(gt_xy[:, 0])), float(np.max(pred_xy[:, 0])))
+    n_strips = int((hi_x - lo_x) / width) + 3
+    if not np.isfinite(lo_x) or not np.isfinite(hi_x) or n_strips > (1 << 20):
+        return algo.candidate_pairs(pred_group, pred_xy, gt_group, gt_xy, max_dist)
+    g_key = gt_group * n_strips + (np.floor((gt_xy[:, 0] - lo_x) / width).astype(np.int64) + 1)
+    p_key = pred_group * n_strips + (np.floor((pred_xy[:, 0] - lo_x) / width).astype(np.int64) + 1)
+    order = np.argsort(g_key, kind="stable")
+    sorted_keys = g_key[order]
+    lo = np.searchsorted(sorted_keys, p_key - 1, side="left")
+    hi = np.searchsorted(sorted_keys, p_key + 1, side="right")
+    counts = hi - lo
+    (has,) = np.nonzero(counts)
+    n = counts[has]
+    total = int(n.sum())
+    if total == 0:
+        return algo.Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    p = np.repeat(has, n)
+    first = np.repeat(np.cumsum(n) - n - lo[has], n)
+    g = order[np.arange(total) - first]
+    d = algo.center_distance(pred_xy[p], gt_xy[g])
+    keep = (d < max_dist) & (gt_group[g] == pred_group[p])
+    return algo.Candidates(p[keep], g[keep], d[keep])
 
 
 def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGroundTruth, gk: np.ndarray,
-           config: DetectionConfig, *, with_errors: bool = True) -> _Scored:
-    """Matching and per-class curves of the predictions ``pk`` against the ground truth ``gk``."""
+           config: DetectionConfig, *, with_errors: bool = True, cands: algo.Candidates | None = None,
+           order: np.ndarray | None = None) -> _Scored:
+    """Matching and per-class curves of the predictions ``pk`` against the ground truth ``gk``
+    (``cands``: their candidate pairs, ``order``: their :func:`algo.score_order`, when known)."""
     n_cls = len(DETECTION_CLASSES)
     p_cls, g_cls = pred.detection_class[pk], gt.detection_class[gk]
     p_group = p_sample[pk] * n_cls + p_cls
     g_group = gt.sample[gk] * n_cls + g_cls
     ths = np.array(config.dist_ths_m, dtype=np.float64)
-    order = algo.score_order(pred.score[pk], pk)  # positions in pk, best first
+    p_score = pred.score[pk]
+    if order is None:
+        order = algo.score_order(p_score, pk)  # positions in pk, best first
     rank = np.empty(len(pk), dtype=np.int64)
     rank[order] = np.arange(len(pk))
-    cands = algo.candidate_pairs(p_group, pred.translation[pk, :2], g_group, gt.translation[gk, :2], ths.max())
+    if cands is None:
+        cands = candidate_pairs(p_group, pred.translation[pk, :2], g_group, gt.translation[gk, :2], ths.max())
     match = algo.greedy_match(rank, p_group, cands, ths, len(gk))
     label_aps: dict[str, dict[float, float]] = {}
     mds: dict[tuple[str, float], algo.MetricData] = {}
@@ -273,9 +320,14 @@ def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGrou
     n_tp: dict[str, int] = {}
     errors_tp = {m: np.full(len(pk), np.nan) for m in TP_METRICS}
     t_tp = list(config.dist_ths_m).index(config.dist_th_tp_m)
+    cls_in_order = p_cls[order]
+    by_class = order[np.argsort(cls_in_order, kind="stable")]  # by class, in score order within one
+    bounds = np.searchsorted(np.sort(cls_in_order), np.arange(len(config.class_names) + 1))
+    g_counts = np.bincount(g_cls[g_cls >= 0], minlength=len(config.class_names))
     for c, name in enumerate(config.class_names):
-        sel = order[p_cls[order] == c]
-        npos[name] = int(np.count_nonzero(g_cls == c))
+        sel = by_class[bounds[c]:bounds[c + 1]]  # = order[p_cls[order] == c]
+        sel_score = p_score[sel]
+        npos[name] = int(g_counts[c])
         label_aps[name] = {}
         for t, th in enumerate(config.dist_ths_m):
             matched = match[t, sel]
@@ -288,10 +340,10 @@ def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGrou
                 if errs is not None:
                     for m in TP_METRICS:
                         errors_tp[m][sel[is_tp]] = errs[m]
-            md = algo.accumulate(is_tp, pred.score[pk[sel]], npos[name], errs)
+            md = algo.accumulate(is_tp, sel_score, npos[name], errs)
             mds[(name, th)] = md
             label_aps[name][th] = algo.calc_ap(md, config.min_recall, config.min_precision)
-    return _Scored(label_aps, mds, npos, n_tp, rank, match, errors_tp)
+    return _Scored(label_aps, mds, npos, n_tp, rank, match, errors_tp, cands, order)
 
 
 def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *, source: str,
@@ -321,7 +373,7 @@ def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *,
     eval_time = time.perf_counter() - start
     matches = matches_table(pred, pk, p_sample, p_dist, sc.rank, sc.match, gk, gt, sc.errors_tp, config)
     return DetectionResult(config, sc.label_aps, label_tp, sc.mds, sc.npos, sc.n_tp, matches, gt_matched,
-                           gt_evaluated, eval_time, (pred, pk, p_sample, p_dist, gk))
+                           gt_evaluated, eval_time, (pred, pk, p_sample, p_dist, gk), sc.candidates, sc.order)
 
 
 def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
@@ -330,18 +382,31 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
     pred, pk, p_sample, p_dist, gk = result.context
     config = result.config
     rows: list[dict[str, Any]] = []
+    cands, order = result.candidates, result.score_order
     for lo, hi in DISTANCE_BINS_M:
-        pb = pk[(p_dist[pk] >= lo) & (p_dist[pk] < hi)]
-        gb = gk[(gt.ego_dist[gk] >= lo) & (gt.ego_dist[gk] < hi)]
-        sc = _score(pred, pb, p_sample, gt, gb, config, with_errors=False)
+        p_in = (p_dist[pk] >= lo) & (p_dist[pk] < hi)
+        g_in = (gt.ego_dist[gk] >= lo) & (gt.ego_dist[gk] < hi)
+        pb, gb = pk[p_in], gk[g_in]
+        p_pos = np.cumsum(p_in) - 1
+        sub = sub_order = None
+        if cands is not None:  # the bin's pairs: those with both ends in it, renumbered
+            both = p_in[cands.pred] & g_in[cands.gt]
+            g_pos = np.cumsum(g_in) - 1
+            sub = algo.Candidates(p_pos[cands.pred[both]], g_pos[cands.gt[both]], cands.dist[both])
+        if order is not None:  # a subset keeps the order of (score, index)
+            sub_order = p_pos[order[p_in[order]]]
+        sc = _score(pred, pb, p_sample, gt, gb, config, with_errors=False, cands=sub, order=sub_order)
         label = f"{lo:g}-{hi:g}m"
+        pb_cls = pred.detection_class[pb]
+        hits = np.stack([np.bincount(pb_cls[sc.match[t] >= 0], minlength=len(DETECTION_CLASSES))
+                         for t in range(len(config.dist_ths_m))])
         for name in config.class_names:
             rows.append({"breakdown": "distance", "bin": label, "class": name, "threshold_m": None,
                          "metric": "ap", "value": float(np.mean(list(sc.label_aps[name].values()))),
                          "count": sc.npos[name]})
             c = DETECTION_CLASSES.index(name)
             for t, th in enumerate(config.dist_ths_m):
-                hit = int(np.count_nonzero(sc.match[t][pred.detection_class[pb] == c] >= 0))
+                hit = int(hits[t, c])
                 rows.append({"breakdown": "distance", "bin": label, "class": name, "threshold_m": th,
                              "metric": "recall", "value": hit / sc.npos[name] if sc.npos[name] else float("nan"),
                              "count": sc.npos[name]})
@@ -356,14 +421,24 @@ def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict
     ev = result.gt_evaluated
     keys = {"visibility": pd.Series(gt.visibility).map(VISIBILITY_BINS).fillna("unknown").to_numpy(dtype=object),
             "motion": pd.Series(gt.motion_label).fillna("unknown").replace("", "unknown").to_numpy(dtype=object)}
+    n_th, n_cls = len(config.dist_ths_m), len(DETECTION_CLASSES)
+    cls = gt.detection_class
     for breakdown, labels in keys.items():
-        for label in sorted({v for v in labels[ev]}):
-            in_bin = ev & (labels == label)
+        names = sorted({v for v in labels[ev]})
+        # one count per (label, class) and per (threshold, label, class): group sizes and hits
+        code = np.full(len(labels), -1, dtype=np.int64)
+        for j, label in enumerate(names):
+            code[labels == label] = j
+        sel = ev & (code >= 0) & (cls >= 0)
+        group = code[sel] * n_cls + cls[sel]
+        counts = np.bincount(group, minlength=len(names) * n_cls)
+        hits = np.stack([np.bincount(group[result.gt_matched[t, sel]], minlength=len(names) * n_cls)
+                         for t in range(n_th)])
+        for j, label in enumerate(names):
             for c, name in enumerate(DETECTION_CLASSES):
-                sel = in_bin & (gt.detection_class == c)
-                n = int(sel.sum())
-                recalls = [float(result.gt_matched[t, sel].mean()) if n else float("nan")
-                           for t in range(len(config.dist_ths_m))]
+                n = int(counts[j * n_cls + c])
+                # k / n: what the mean of n booleans with k True gives
+                recalls = [float(hits[t, j * n_cls + c] / n) if n else float("nan") for t in range(n_th)]
                 for th, r in zip(config.dist_ths_m, recalls):
                     rows.append({"breakdown": breakdown, "bin": label, "class": name, "threshold_m": th,
                                  "metric": "recall", "value": r, "count": n})
@@ -404,7 +479,7 @@ def matches_table(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, p_dis
     columns: dict[str, Any] = {
         "pred_index": pa.array(pk, pa.int64()),
         "sample_token": gt.sample_tokens.take(pa.array(p_sample[pk])),
-        "detection_class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[pred.detection_class[pk]], pa.string()),
+        "detection_class": pa.array(DETECTION_CLASSES, pa.string()).take(pa.array(pred.detection_class[pk])),
         "score": pred.score[pk],
         "rank": pa.array(rank, pa.int64()),
         "ego_dist": p_dist[pk],

@@ -7,18 +7,33 @@ A submission is ``{"meta": {...}, "results": {sample_token: [box, ...], ...}}``;
 optionally ``num_pts``. The boxes keep their order (samples in file order, then list order): the
 row index breaks score ties exactly as the devkit does.
 
-Reading is fast on real sizes: the box objects are found with numpy (they are the innermost
-objects three levels deep), the rest of the file (meta, sample keys, list lengths) is parsed by
-orjson with every box replaced by ``0``, and the boxes themselves are parsed by pyarrow as a
-stream of objects. Anything unusual (``NaN`` literals, nested objects, wrong types or lengths)
-goes to the exact path (Python's ``json``), which also produces every error message, naming the
-file, the sample token, the box index and the field.
+Boxes may carry forecasts: ``trajs`` (M x T x 2 nested lists: M modes of T [x, y] steps, in the
+frame the submission's meta declares) and ``trajs_prob`` (M probabilities, finite and >= 0);
+either every box has both, with one M and T, or no box has them.
+
+Reading is fast on real sizes. The box objects are found with numpy (they are the innermost
+objects three levels deep, list elements), the rest of the file (meta, sample keys, list lengths)
+is parsed by orjson with every box replaced by ``0``. When every box has the first box's keys,
+key order and layout (the canonical case, whitespace aside), a byte translation turns the boxes
+into lines of CSV that pyarrow's CSV reader parses in parallel, chunk by chunk, while the next
+chunk is translated; the file's structure (every brace, bracket, colon, comma, quote and
+backslash, in order) must equal the skeleton's with the first box's structure at each box, and
+every key, empty field and value is checked by column. Otherwise pyarrow's JSON reader parses
+the boxes as a stream of objects. Anything else (nested objects, wrong types or lengths, bad
+forecasts, NaN outside velocities) goes to the exact path (Python's ``json``), which also
+produces every error message, naming the file, the sample token, the box index and the field.
+The fast paths accept a file only when the exact path would give the same columns; the one
+leniency left is in number spellings JSON forbids but pyarrow reads (``+1``, ``.5``, ``1.``,
+``01``, ``-NaN``), which no JSON writer produces.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import functools
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any, Final
@@ -27,11 +42,13 @@ import numpy as np
 import orjson
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.csv as pcsv
 import pyarrow.json as pj
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import byte_positions
+from fsbench.timing import stopwatch
 
 BOX_FIELDS: Final[tuple[str, ...]] = ("sample_token", "translation", "size", "rotation", "velocity",
                                       "detection_name", "detection_score", "attribute_name")
@@ -39,6 +56,7 @@ VECTOR_SIZES: Final[dict[str, int]] = {"translation": 3, "size": 3, "rotation": 
 _CLASS_INDEX: Final[dict[str, int]] = {c: i for i, c in enumerate(DETECTION_CLASSES)}
 _ATTR_INDEX: Final[dict[str, int]] = {a: i for i, a in enumerate(ATTRIBUTES)}
 NO_ATTRIBUTE: Final[int] = -1
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +74,8 @@ class Predictions:
     attribute: np.ndarray  # (P,) int64 index into ATTRIBUTES, -1 for ''
     num_pts: np.ndarray  # (P,) int64, -1 where the submission gives none
     meta: dict[str, Any]
+    trajs: np.ndarray | None = None  # (P, M, T, 2) forecast positions (or offsets, as the meta says)
+    trajs_prob: np.ndarray | None = None  # (P, M) mode probabilities, finite and >= 0
 
     def __len__(self) -> int:
         return len(self.score)
@@ -68,6 +88,76 @@ def _where(path: Path, token: str, i: int, field: str | None = None) -> str:
 
 def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _traj_shape(v: Any) -> tuple[int, int] | None:
+    """(M, T) when ``v`` is an M x T x 2 nested list of numbers (M, T >= 1), else None."""
+    if not isinstance(v, list) or not v or not isinstance(v[0], list) or not v[0]:
+        return None
+    steps = len(v[0])
+    for mode in v:
+        if not isinstance(mode, list) or len(mode) != steps:
+            return None
+        for xy in mode:
+            if not isinstance(xy, list) or len(xy) != 2 or not (_number(xy[0]) and _number(xy[1])):
+                return None
+    return len(v), steps
+
+
+def _short(v: Any, limit: int = 120) -> str:
+    text = repr(v)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+class _Forecasts:
+    """The exact path's forecast columns: every box has 'trajs' and 'trajs_prob' with one shape,
+    or no box has them."""
+
+    def __init__(self, path: Path, n: int) -> None:
+        self.path, self.n = path, n
+        self.present: bool | None = None  # decided by the first box
+        self.first = ""
+        self.trajs: np.ndarray | None = None
+        self.prob: np.ndarray | None = None
+
+    def add(self, k: int, token: str, i: int, box: dict[str, Any]) -> None:
+        where = functools.partial(_where, self.path, token, i)
+        has_t, has_p = "trajs" in box, "trajs_prob" in box
+        if has_t != has_p:
+            have, lack = ("trajs", "trajs_prob") if has_t else ("trajs_prob", "trajs")
+            raise DataError(f"{where(lack)} is missing: the box has '{have}'; forecasts need both 'trajs' "
+                            "and 'trajs_prob'")
+        if self.present is None:
+            self.present, self.first = has_t, f"sample {token} box {i}"
+        elif has_t != self.present:
+            state = "has" if has_t else "has no"
+            other = "has them" if self.present else "has none"
+            raise DataError(f"{where('trajs')}: the box {state} forecasts but the first box ({self.first}) "
+                            f"{other}; either every box has 'trajs' and 'trajs_prob' or none has")
+        if not has_t:
+            return
+        trajs, prob = box["trajs"], box["trajs_prob"]
+        shape = _traj_shape(trajs)
+        if shape is None:
+            raise DataError(f"{where('trajs')} must be an M x T x 2 nested list of numbers (M >= 1 modes of "
+                            f"T >= 1 [x, y] steps, every mode as long), found {_short(trajs)}")
+        if self.trajs is None:
+            self.trajs = np.zeros((self.n, *shape, 2))
+            self.prob = np.zeros((self.n, shape[0]))
+        m, t = self.trajs.shape[1:3]
+        if shape != (m, t):
+            raise DataError(f"{where('trajs')} has M x T = {shape[0]} x {shape[1]} (modes x steps); the first "
+                            f"box ({self.first}) has {m} x {t}: every box must have the same")
+        if not all(math.isfinite(c) for mode in trajs for xy in mode for c in xy):
+            raise DataError(f"{where('trajs')} holds a NaN or infinite value: {_short(trajs)}")
+        if not isinstance(prob, list) or len(prob) != m or not all(_number(x) for x in prob):
+            raise DataError(f"{where('trajs_prob')} must be a list of M = {m} numbers (one per mode of "
+                            f"'trajs'), found {_short(prob)}")
+        if not all(math.isfinite(x) and x >= 0 for x in prob):
+            raise DataError(f"{where('trajs_prob')} = {_short(prob)}: probabilities must be finite and >= 0")
+        self.trajs[k] = trajs
+        assert self.prob is not None
+        self.prob[k] = prob
 
 
 def _parse_exact(path: Path, data: Any, max_boxes: int) -> Predictions:
@@ -88,6 +178,7 @@ def _parse_exact(path: Path, data: Any, max_boxes: int) -> Predictions:
     cols = {"sample": np.zeros(n, np.int64), "translation": np.zeros((n, 3)), "size": np.zeros((n, 3)),
             "rotation": np.zeros((n, 4)), "velocity": np.zeros((n, 2)), "detection_class": np.zeros(n, np.int64),
             "score": np.zeros(n), "attribute": np.zeros(n, np.int64), "num_pts": np.full(n, -1, np.int64)}
+    forecasts = _Forecasts(path, n)
     k = 0
     for s, token in enumerate(tokens):
         boxes = data["results"][token]
@@ -138,22 +229,43 @@ def _parse_exact(path: Path, data: Any, max_boxes: int) -> Predictions:
                 if not isinstance(box["num_pts"], int) or isinstance(box["num_pts"], bool):
                     raise DataError(f"{_where(path, token, i, 'num_pts')} must be an integer, found {box['num_pts']!r}")
                 cols["num_pts"][k] = box["num_pts"]
+            forecasts.add(k, token, i, box)
             cols["sample"][k] = s
             cols["detection_class"][k] = _CLASS_INDEX[name]
             cols["score"][k] = float(score)
             cols["attribute"][k] = _ATTR_INDEX.get(attr, NO_ATTRIBUTE)
             k += 1
-    return Predictions(sample_tokens=tokens, meta=data["meta"], **cols)
+    return Predictions(sample_tokens=tokens, meta=data["meta"], trajs=forecasts.trajs, trajs_prob=forecasts.prob,
+                       **cols)
 
 
 # ---------------------------------------------------------------------------- fast path
-_OPEN, _CLOSE, _SPACE, _ZERO = ord("{"), ord("}"), ord(" "), ord("0")
+_OPEN, _CLOSE, _SPACE = ord("{"), ord("}"), ord(" ")
+_STRUCTURAL: Final[bytes] = b'{}[]:,"\\'
+_KEEP_IN_STRUCTURE: Final[bytes] = bytes(b for b in range(256) if b not in _STRUCTURAL + b"\x00")
+"""Deleting these leaves a JSON text's structure: braces, brackets, colons, commas, quotes and
+backslashes (and the NUL that marks a box in the skeleton; raw NUL is invalid JSON)."""
+_TO_CSV: Final[bytes] = bytes.maketrans(b"{}[]:", b"\n\n,,,")
+_WHITESPACE: Final[bytes] = b" \t\r\n"
+_WS_BYTES: Final[np.ndarray] = np.frombuffer(_WHITESPACE, dtype=np.uint8)
+FORECAST_FIELDS: Final[tuple[str, str]] = ("trajs", "trajs_prob")
 
 
-def _parse_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
-    """The fast path (see the module docstring); None when the file needs the exact path."""
-    if b"NaN" in buf or b"Infinity" in buf:
-        return None
+@dataclasses.dataclass(frozen=True)
+class _Skeleton:
+    """Where the box objects are, and the file without them (parsed by orjson)."""
+
+    starts: np.ndarray  # (P,) offset of each box's '{'
+    ends: np.ndarray  # (P,) offset after each box's '}'
+    gap_index: np.ndarray  # offsets of every byte outside the boxes
+    gap_bytes: np.ndarray  # those bytes
+    marked: bytes  # the gap bytes with a NUL where each box was (raw NUL is not valid JSON)
+    tokens: list[str]
+    counts: list[int]
+    meta: dict[str, Any]
+
+
+def _skeleton(buf: Any, max_boxes: int) -> _Skeleton | None:
     arr = np.frombuffer(buf, dtype=np.uint8)
     where = byte_positions(arr, _OPEN, _CLOSE)
     if len(where) == 0:
@@ -166,16 +278,37 @@ def _parse_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
     innermost = np.zeros(len(where), dtype=bool)
     innermost[:-1] = is_open[:-1] & ~is_open[1:]
     box = np.flatnonzero(innermost & (depth == 2))  # top -> results -> (list) -> box
+    starts = where[box]
+    # a box is a list element: '[' or ',' before it (a meta object's own object follows ':')
+    prev = np.full(len(starts), _SPACE, dtype=np.uint8)
+    look = np.arange(len(starts))
+    for back in range(1, 17):
+        at = starts[look] - back
+        prev[look] = np.where(at >= 0, arr[np.maximum(at, 0)], ord(":"))
+        look = look[np.isin(prev[look], _WS_BYTES)]
+        if not len(look):
+            break
+    if len(look):
+        return None
+    box = box[(prev == ord("[")) | (prev == ord(","))]
     starts, ends = where[box], where[box + 1] + 1
-    # the gaps between boxes: spaces in the stream for pyarrow, the skeleton for orjson
     gap_lo = np.concatenate([[0], ends])
-    gap_hi = np.concatenate([starts, [len(buf)]])
+    gap_hi = np.concatenate([starts, [len(arr)]])
     lengths = gap_hi - gap_lo
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     idx = np.repeat(gap_lo - offsets, lengths) + np.arange(int(lengths.sum()))
-    skeleton = np.insert(arr[idx], np.cumsum(lengths)[:-1], _ZERO).tobytes()
+    gaps = arr[idx]
+    if not gaps.all():  # a raw NUL (invalid JSON) would pass for a box marker
+        return None
+    # the gaps with a NUL for each box: one copy, out[box_at + k] for box k
+    box_at = np.cumsum(lengths)[:-1]
+    out = np.zeros(len(gaps) + len(starts), dtype=np.uint8)
+    keep = np.ones(len(out), dtype=bool)
+    keep[box_at + np.arange(len(starts))] = False
+    out[keep] = gaps
+    marked = out.tobytes()
     try:
-        skel = orjson.loads(skeleton)
+        skel = orjson.loads(marked.replace(b"\x00", b"0"))
     except orjson.JSONDecodeError:
         return None
     if not (isinstance(skel, dict) and isinstance(skel.get("results"), dict) and isinstance(skel.get("meta"), dict)):
@@ -187,27 +320,261 @@ def _parse_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
         counts.append(len(v))
     if sum(counts) != len(starts):
         return None
-    table = None
-    if len(starts):
-        stream = bytearray(buf)
-        np.frombuffer(stream, dtype=np.uint8)[idx] = _SPACE
-        try:
-            table = pj.read_json(pa.py_buffer(stream), parse_options=pj.ParseOptions(newlines_in_values=True),
-                                 read_options=pj.ReadOptions(block_size=16 << 20))
-        except pa.ArrowInvalid:
+    return _Skeleton(starts, ends, idx, gaps, marked, list(skel["results"]), counts, skel["meta"])
+
+
+def _token_layout(box: dict[str, Any]) -> list[tuple[str, str, int]] | None:
+    """The CSV fields the first box turns into (see :func:`_parse_csv`): per field (kind, box
+    field, flat index), kind 'key', 'empty', 'num', 'int' or 'str'; None when the box is not of
+    the canonical kind (a known field of the wrong type, an unknown field, nesting)."""
+    out: list[tuple[str, str, int]] = []
+
+    def value(field: str, v: Any, flat: list[int], depth: int) -> bool:
+        if isinstance(v, list):
+            if depth == 0 or not v:
+                return False
+            out.append(("empty", field, -1))
+            for e in v:
+                if not value(field, e, flat, depth - 1):
+                    return False
+            out.append(("empty", field, -1))
+            return True
+        if depth != 0:
+            return False
+        if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+            return False
+        if field == "num_pts":
+            if not isinstance(v, int):
+                return False
+            out.append(("int", field, 0))
+        elif isinstance(v, str):
+            out.append(("str", field, 0))
+        else:
+            out.append(("num", field, flat[0]))
+            flat[0] += 1
+        return True
+
+    depths = {**dict.fromkeys(VECTOR_SIZES, 1), "trajs": 3, "trajs_prob": 1}
+    kinds = {"sample_token": str, "detection_name": str, "attribute_name": str, "detection_score": float,
+             "num_pts": int}
+    for field, v in box.items():
+        if field not in depths and field not in kinds:
             return None
-    sample = np.repeat(np.arange(len(counts)), counts)
-    return _columns_from_arrow(table, list(skel["results"]), sample, skel["meta"])
+        if field in kinds and isinstance(v, str) != (kinds[field] is str):
+            return None
+        out.append(("key", field, -1))
+        if not value(field, v, [0], depths.get(field, 0)):
+            return None
+    return out
 
 
-def _columns_from_arrow(table: pa.Table | None, tokens: list[str], sample: np.ndarray,
-                        meta: dict[str, Any]) -> Predictions | None:
+def _parse_csv(path: Path, buf: Any, sk: _Skeleton) -> Predictions | None:
+    """The canonical layout, every box with the first box's keys, key order, list lengths and
+    structure (whitespace aside): the boxes become lines of a CSV text parsed by pyarrow.
+
+    A byte translation maps ``{`` and ``}`` to newlines and ``[``, ``]``, ``:`` to commas (and
+    drops whitespace), so that each box is one line of fields: keys, values, and the empty
+    fields between adjacent delimiters; the bytes between boxes become newlines. The file's
+    structure (braces, brackets, colons, commas, quotes, backslashes in order) must equal the
+    skeleton's with the first box's at every box, which pins every delimiter and quote to its
+    JSON role; the keys, the empty fields and every value are then checked by column."""
+    if not len(sk.starts):
+        return None
+    first_bytes = bytes(buf[int(sk.starts[0]):int(sk.ends[0])])
+    try:
+        first = orjson.loads(first_bytes)
+    except orjson.JSONDecodeError:
+        return None
+    if not isinstance(first, dict):
+        return None
+    layout = _token_layout(first)
+    if layout is None or any(f not in first for f in BOX_FIELDS):
+        return None
+    if ("trajs" in first) != ("trajs_prob" in first):
+        return None
+    names = [f"f{i}" for i in range(len(layout))]
+    types = {name: _CSV_TYPES[kind] for name, (kind, _, _) in zip(names, layout)}
+    options = (pcsv.ReadOptions(column_names=names, block_size=1 << 20),
+               pcsv.ParseOptions(newlines_in_values=False, double_quote=False),
+               pcsv.ConvertOptions(column_types=types, null_values=[""], strings_can_be_null=False,
+                                   quoted_strings_can_be_null=False))
+    with stopwatch(log, "submission: structure check, CSV text and parse"):
+        parsed = _csv_chunks(buf, sk, options)
+    if parsed is None:
+        return None
+    structure, tables = parsed
+    # every delimiter and quote where the skeleton and the first box put them
+    expected = sk.marked.translate(None, _KEEP_IN_STRUCTURE).replace(
+        b"\x00", first_bytes.translate(None, _KEEP_IN_STRUCTURE))
+    if structure != expected:
+        return None
+    del structure, expected
+    table = pa.concat_tables(tables)
+    n = len(sk.starts)
+    if table.num_rows != n:
+        return None
+    fields: dict[str, list[str]] = {}
+    for name, (kind, field, _) in zip(names, layout):
+        col = table.column(name)
+        if kind == "key":
+            if not pc.all(pc.equal(col, field)).as_py():
+                return None
+        elif kind != "empty":
+            if col.null_count:
+                return None
+            fields.setdefault(field, []).append(name)
+
+    def numbers(field: str) -> np.ndarray:
+        """(n, k) float64 of the field's k number columns, chunks copied once into place."""
+        names_ = fields[field]
+        out = np.empty((n, len(names_)))
+        for j, name in enumerate(names_):
+            np.concatenate([c.to_numpy() for c in table.column(name).chunks], out=out[:, j])
+        return out
+
+    cols = {f: numbers(f) for f in VECTOR_SIZES}
+    if any(cols[f].shape[1] != size for f, size in VECTOR_SIZES.items()):
+        return None
+    if not np.all(np.isfinite(cols["velocity"])):
+        # NaN / Infinity literals (Python's json.dump); pyarrow also reads spellings JSON forbids
+        v = cols["velocity"]
+        if (np.count_nonzero(np.isnan(v)) != buf.count(b"NaN")
+                or np.count_nonzero(np.isinf(v)) != buf.count(b"Infinity")):
+            return None
+    score = table.column(fields["detection_score"][0]).to_numpy()
+    trajs = trajs_prob = None
+    if "trajs" in first:
+        shape = _traj_shape(first["trajs"])
+        if shape is None or not isinstance(first["trajs_prob"], list):
+            return None
+        m, t = shape
+        trajs = numbers("trajs")
+        trajs_prob = numbers("trajs_prob")
+        if (trajs.shape[1] != m * t * 2 or trajs_prob.shape[1] != m or not np.all(np.isfinite(trajs))
+                or not np.all(np.isfinite(trajs_prob)) or np.any(trajs_prob < 0)):
+            return None
+        trajs = trajs.reshape(n, m, t, 2)
+    num_pts = table.column(fields["num_pts"][0]).to_numpy() if "num_pts" in fields else None
+    strings = {f: table.column(fields[f][0]) for f in ("sample_token", "detection_name", "attribute_name")}
+    return _checked(sk.tokens, np.repeat(np.arange(len(sk.counts)), sk.counts), sk.meta, cols, score, strings,
+                    num_pts, trajs, trajs_prob)
+
+
+_CSV_TYPES: Final[dict[str, pa.DataType]] = {"key": pa.string(), "str": pa.string(), "empty": pa.null(),
+                                             "num": pa.float64(), "int": pa.int64()}
+CSV_CHUNK: Final[int] = 16 << 20
+"""Bytes of the submission turned into CSV text at once: each chunk's text is parsed (pyarrow,
+GIL released) while the next one is translated (GIL held)."""
+
+
+def _csv_chunks(buf: Any, sk: _Skeleton, options: tuple[Any, Any, Any]) -> tuple[bytes, list[pa.Table]] | None:
+    """The structure of ``buf`` (the bytes of :data:`_STRUCTURAL`, in order) and its boxes parsed
+    as CSV, chunk by chunk (chunks end at box starts, so that each holds whole boxes); None when
+    pyarrow rejects a chunk."""
+    n = len(sk.starts)
+    targets = np.arange(1, max(1, len(buf) // CSV_CHUNK)) * CSV_CHUNK
+    cut = np.unique(np.clip(np.searchsorted(sk.starts, targets), 1, n))
+    cut = cut[cut < n]
+    bounds = [0, *sk.starts[cut].tolist(), len(buf)]
+    gap_at = np.searchsorted(sk.gap_index, bounds)
+    structure: list[bytes] = []
+    pending: list[concurrent.futures.Future[pa.Table]] = []
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-csv") as parser:
+        for k in range(len(bounds) - 1):
+            lo, hi = bounds[k], bounds[k + 1]
+            chunk = bytearray(memoryview(buf)[lo:hi])  # one copy
+            structure.append(chunk.translate(None, _KEEP_IN_STRUCTURE))
+            # the bytes between boxes -> '}' -> newlines: blank lines, which the CSV reader skips
+            np.frombuffer(chunk, dtype=np.uint8)[sk.gap_index[gap_at[k]:gap_at[k + 1]] - lo] = _CLOSE
+            text = chunk.translate(_TO_CSV, _WHITESPACE)
+            del chunk
+            pending.append(parser.submit(pcsv.read_csv, pa.py_buffer(text), *options))
+        tables = []
+        failed = False
+        for fut in pending:
+            try:
+                tables.append(fut.result())
+            except (pa.ArrowInvalid, pa.ArrowTypeError):
+                failed = True
+    if failed:
+        return None
+    return b"".join(structure), tables
+
+
+def _checked(tokens: list[str], sample: np.ndarray, meta: dict[str, Any], cols: dict[str, np.ndarray],
+             score: np.ndarray, strings: dict[str, Any], num_pts: np.ndarray | None, trajs: np.ndarray | None,
+             trajs_prob: np.ndarray | None) -> Predictions | None:
+    """Predictions from parsed columns when every value passes the exact path's checks, else
+    None (the exact path then names the first bad box)."""
     n = len(sample)
-    if table is None:
+    cls_idx = pc.index_in(strings["detection_name"], value_set=pa.array(DETECTION_CLASSES))
+    attrs = strings["attribute_name"]
+    attr_idx = pc.index_in(attrs, value_set=pa.array(ATTRIBUTES))
+    if cls_idx.null_count or pc.any(pc.and_(attr_idx.is_null(), pc.not_equal(attrs, ""))).as_py():
+        return None
+    if not _tokens_match(strings["sample_token"], tokens, np.bincount(sample, minlength=len(tokens))):
+        return None
+    if (not np.all(np.isfinite(cols["translation"])) or not np.all(np.isfinite(cols["size"]))
+            or not np.all(np.isfinite(cols["rotation"])) or np.any(cols["size"] <= 0)
+            or np.any(~np.any(cols["rotation"] != 0, axis=1))
+            or not np.all(np.isfinite(score)) or np.any(score < 0)):
+        return None
+    return Predictions(
+        sample_tokens=tokens, sample=np.asarray(sample, np.int64), translation=cols["translation"],
+        size=cols["size"], rotation=cols["rotation"], velocity=cols["velocity"],
+        detection_class=_indices(cls_idx), score=np.asarray(score, np.float64),
+        attribute=_indices(attr_idx.fill_null(NO_ATTRIBUTE)),
+        num_pts=np.full(n, -1, np.int64) if num_pts is None else np.asarray(num_pts, np.int64),
+        meta=meta, trajs=trajs, trajs_prob=trajs_prob)
+
+
+def _tokens_match(col: Any, tokens: list[str], counts: np.ndarray) -> bool:
+    """Whether the string column ``col`` (an array or chunked) holds ``tokens[0]`` ``counts[0]`` times, then
+    ``tokens[1]`` ``counts[1]`` times, ...: offsets and bytes compared against the expected text
+    (the boxes' own sample_token against the key they are listed under)."""
+    if not pa.types.is_string(col.type) or col.null_count:
+        return pc.all(pc.equal(col, pa.array(tokens, pa.string()).take(
+            pa.array(np.repeat(np.arange(len(tokens)), counts))))).as_py() is True
+    encoded = [t.encode() for t in tokens]
+    expected = b"".join(t * int(c) for t, c in zip(encoded, counts))
+    want = np.repeat(np.fromiter((len(t) for t in encoded), np.int64, len(encoded)), counts)
+    got, parts, at = [], [], 0
+    for chunk in col.chunks if isinstance(col, pa.ChunkedArray) else [col]:
+        offsets = np.frombuffer(chunk.buffers()[1], dtype=np.int32)[chunk.offset:chunk.offset + len(chunk) + 1]
+        got.append(np.diff(offsets))
+        parts.append(memoryview(chunk.buffers()[2])[offsets[0]:offsets[-1]] if len(chunk) else b"")
+        at += len(chunk)
+    lengths = np.concatenate(got) if got else np.zeros(0, np.int64)
+    return at == len(want) and np.array_equal(lengths, want) and b"".join(parts) == expected
+
+
+def _indices(a: Any) -> np.ndarray:
+    if isinstance(a, pa.ChunkedArray):
+        a = a.combine_chunks()
+    return a.to_numpy(zero_copy_only=False).astype(np.int64)
+
+
+def _parse_json_stream(buf: Any, sk: _Skeleton) -> Predictions | None:
+    """Any key order and layout (no NaN, no forecasts): pyarrow's JSON reader parses the boxes as
+    a stream of objects (the bytes between them turned into spaces)."""
+    if b"NaN" in buf or b"Infinity" in buf:
+        return None
+    sample = np.repeat(np.arange(len(sk.counts)), sk.counts)
+    n = len(sample)
+    if n == 0:
         z = np.zeros
-        return Predictions(tokens, sample.astype(np.int64), z((0, 3)), z((0, 3)), z((0, 4)), z((0, 2)),
-                           z(0, np.int64), z(0), z(0, np.int64), z(0, np.int64), meta)
-    if table.num_rows != n or any(f not in table.column_names for f in BOX_FIELDS):
+        return Predictions(sk.tokens, sample.astype(np.int64), z((0, 3)), z((0, 3)), z((0, 4)), z((0, 2)),
+                           z(0, np.int64), z(0), z(0, np.int64), z(0, np.int64), sk.meta)
+    stream = bytearray(buf)
+    np.frombuffer(stream, dtype=np.uint8)[sk.gap_index] = _SPACE
+    try:
+        table = pj.read_json(pa.py_buffer(stream), parse_options=pj.ParseOptions(newlines_in_values=True),
+                             read_options=pj.ReadOptions(block_size=16 << 20))
+    except pa.ArrowInvalid:
+        return None
+    del stream
+    if (table.num_rows != n or any(f not in table.column_names for f in BOX_FIELDS)
+            or any(f in table.column_names for f in FORECAST_FIELDS)):
         return None
     cols: dict[str, np.ndarray] = {}
     for field, size in VECTOR_SIZES.items():
@@ -222,42 +589,36 @@ def _columns_from_arrow(table: pa.Table | None, tokens: list[str], sample: np.nd
         if values.null_count:
             return None
         cols[field] = values.cast(pa.float64()).to_numpy().reshape(n, size)
+    strings = {}
     for field in ("sample_token", "detection_name", "attribute_name"):
         col = table.column(field)
         if col.null_count or not pa.types.is_string(col.type):
             return None
+        strings[field] = col.combine_chunks()
     score = table.column("detection_score")
     if score.null_count or not (pa.types.is_floating(score.type) or pa.types.is_integer(score.type)):
         return None
     score_np = score.combine_chunks().cast(pa.float64()).to_numpy()
-    names = table.column("detection_name").combine_chunks()
-    cls_idx = pc.index_in(names, value_set=pa.array(DETECTION_CLASSES))
-    attrs = table.column("attribute_name").combine_chunks()
-    attr_idx = pc.index_in(attrs, value_set=pa.array(ATTRIBUTES))
-    if cls_idx.null_count or pc.sum(pc.and_(attr_idx.is_null(), pc.not_equal(attrs, ""))).as_py():
-        return None
-    key_tokens = pa.array(tokens, pa.string()).take(pa.array(sample))
-    if not pc.all(pc.equal(table.column("sample_token").combine_chunks(), key_tokens)).as_py():
-        return None
-    if (not np.all(np.isfinite(cols["translation"])) or not np.all(np.isfinite(cols["size"]))
-            or not np.all(np.isfinite(cols["rotation"])) or np.any(cols["size"] <= 0)
-            or np.any(~np.any(cols["rotation"] != 0, axis=1))
-            or not np.all(np.isfinite(score_np)) or np.any(score_np < 0)):
-        return None
-    num_pts = np.full(n, -1, dtype=np.int64)
+    num_pts = None
     if "num_pts" in table.column_names:
         col = table.column("num_pts").combine_chunks()
         if not pa.types.is_integer(col.type) and not pa.types.is_null(col.type):
             return None
+        num_pts = np.full(n, -1, dtype=np.int64)
         if not pa.types.is_null(col.type):
             present = col.is_valid().to_numpy(zero_copy_only=False)
             num_pts[present] = col.filter(col.is_valid()).to_numpy()
-    return Predictions(
-        sample_tokens=tokens, sample=sample.astype(np.int64), translation=cols["translation"], size=cols["size"],
-        rotation=cols["rotation"], velocity=cols["velocity"],
-        detection_class=cls_idx.to_numpy(zero_copy_only=False).astype(np.int64), score=score_np,
-        attribute=attr_idx.fill_null(NO_ATTRIBUTE).to_numpy(zero_copy_only=False).astype(np.int64),
-        num_pts=num_pts, meta=meta)
+    return _checked(sk.tokens, sample, sk.meta, cols, score_np, strings, num_pts, None, None)
+
+
+def _parse_fast(path: Path, buf: Any, max_boxes: int) -> Predictions | None:
+    """The fast paths (see the module docstring); None when the file needs the exact path."""
+    with stopwatch(log, "submission: skeleton"):
+        sk = _skeleton(buf, max_boxes)
+    if sk is None:
+        return None
+    pred = _parse_csv(path, buf, sk)
+    return pred if pred is not None else _parse_json_stream(buf, sk)
 
 
 def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
@@ -265,7 +626,8 @@ def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path} does not exist")
-    buf = path.read_bytes()
+    with stopwatch(log, "submission: file read"):
+        buf = path.read_bytes()
     fast = _parse_fast(path, buf, max_boxes_per_sample)
     if fast is not None:
         return fast
