@@ -82,3 +82,9 @@ def test_demo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("baseline", "stationary", "anchors"):
         assert (tmp_path / "demo" / "scores" / name / "forecast_pairs.parquet").is_file()
     assert (tmp_path / "demo" / "scores" / "report.md").is_file()
+
+
+def test_help_has_examples() -> None:
+    for cmd in ("predict", "demo"):
+        out = _ok(CliRunner(), [cmd, "--help"])
+        assert "Example:" in out and f"fsbench {cmd} " in out
