@@ -250,3 +250,23 @@ def test_unicode_sample_tokens(tmp_path: Path) -> None:
     fast, exact = _both(path)
     assert fast is not None
     _assert_same(fast, exact)
+
+
+def test_num_pts_on_every_path(tmp_path: Path) -> None:
+    sub = _submission()
+    for k, box in enumerate(b for boxes in sub["results"].values() for b in boxes):
+        box["num_pts"] = k * 3
+    path = _write(tmp_path, sub, name="pts.json")
+    buf = bytearray(path.read_bytes())
+    fast = sb._parse_csv(path, buf, sb._skeleton(buf, 500))
+    assert fast is not None and list(fast.num_pts) == [0, 3, 6, 9, 12]
+    _assert_same(fast, sb._parse_exact(path, json.loads(buf), 500))
+    # num_pts on some boxes only: not the canonical layout; the other paths give -1 where it is missing
+    sub = _submission(forecast=False)
+    sub["results"][TOKENS[0]][1]["num_pts"] = 7
+    path = _write(tmp_path, sub, name="some_pts.json")
+    buf = bytearray(path.read_bytes())
+    assert sb._parse_csv(path, buf, sb._skeleton(buf, 500)) is None
+    pred = sb.read_submission(path)
+    assert list(pred.num_pts) == [-1, 7, -1, -1, -1]
+    _assert_same(pred, sb._parse_exact(path, json.loads(buf), 500))
