@@ -25,6 +25,7 @@ from fsbench.nuscenes.jsonio import (
     EVERYTHING,
     Selection,
     TableReader,
+    sha256_of,
 )
 from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, TableSchema
 from fsbench.typing import IntArray
@@ -129,9 +130,11 @@ class NuScenesTables:
 
     @property
     def checksums(self) -> dict[str, str]:
-        """sha256 of every table read so far, by table name."""
+        """sha256 of every table read so far, by table name (hashed here when the reader was
+        closed before it got to a file)."""
         self.reader.start_checksums()
-        return {name: digest.result() for name, digest in sorted(self._checksums.items())}
+        return {name: sha256_of(self.path(name)) if digest.cancelled() else digest.result()
+                for name, digest in sorted(self._checksums.items())}
 
     def index(self, name: str) -> pa.Array:
         """Tokens of table ``name`` as an Arrow array; raises DataError on duplicate tokens."""
