@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Final
 
 import numpy as np
+from scipy import sparse
 
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
@@ -35,11 +36,51 @@ def ratio(weights: FloatArray, sums: FloatArray, counts: FloatArray) -> FloatArr
         return np.where(den > 0, num / den, np.nan)
 
 
-def _interp_rows(x: FloatArray, xp: FloatArray, fp: FloatArray, right: float | None = None) -> FloatArray:
-    out = np.empty((xp.shape[0], len(x)))
-    for b in range(xp.shape[0]):
-        out[b] = np.interp(x, xp[b], fp[b] if fp.ndim == 2 else fp, right=right)
-    return out
+def interp_rows(x: FloatArray, xp: FloatArray, fp: FloatArray, right: float | None = None) -> FloatArray:
+    """``np.interp(x, xp[b], fp[b], right=right)`` for every row b at once: (B, len(x)).
+
+    ``x`` (Q,) increasing (the recall grid); ``xp`` (B, P) nondecreasing rows; ``fp`` (B, P) or
+    (P,) shared. Exact, without a loop over rows: the number of row entries <= x[k] is a
+    cumulative histogram of each entry's position in the grid; then np.interp's rule (the last
+    xp <= x, linear to the next point; below the first point fp[0]; beyond the last ``right``,
+    at it fp[-1])."""
+    b, p = xp.shape
+    q = len(x)
+    h = np.searchsorted(x, xp, side="left")  # grid points below each entry: entry <= x[k] iff h <= k
+    counts = np.bincount((np.arange(b)[:, None] * (q + 1) + h).reshape(-1), minlength=b * (q + 1))
+    j = np.cumsum(counts.reshape(b, q + 1), axis=1)[:, :q] - 1  # (B, Q) last entry <= x[k], -1 if none
+    fpb = fp if fp.ndim == 2 else np.broadcast_to(fp, (b, p))
+    rows = np.arange(b)[:, None]
+    jj = np.clip(j, 0, p - 1)
+    j1 = np.minimum(jj + 1, p - 1)
+    x0, x1 = xp[rows, jj], xp[rows, j1]
+    y0, y1 = fpb[rows, jj], fpb[rows, j1]
+    dx = x1 - x0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(dx > 0, (x[None, :] - x0) / dx, 0.0)
+    val = y0 + t * (y1 - y0)
+    at_end = jj == p - 1
+    beyond = at_end & (x[None, :] > x0)
+    val = np.where(at_end, y0, val)
+    if right is not None:
+        val = np.where(beyond, right, val)
+    return np.where(j < 0, fpb[:, :1], val)
+
+
+def interp_shared(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
+    """``np.interp(x[b], xp, fp[b])`` for every row b at once: queries ``x`` (B, Q), a shared
+    increasing ``xp`` (P,), values ``fp`` (B, P); (B, Q)."""
+    b, p = fp.shape
+    j = np.searchsorted(xp, x, side="right") - 1
+    jj = np.clip(j, 0, p - 1)
+    rows = np.arange(b)[:, None]
+    j1 = np.minimum(jj + 1, p - 1)
+    dx = xp[j1] - xp[jj]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(dx > 0, (x - xp[jj]) / dx, 0.0)
+    val = fp[rows, jj] + t * (fp[rows, j1] - fp[rows, jj])
+    val = np.where(jj == p - 1, fp[rows, p - 1], val)
+    return np.where(j < 0, fp[rows, 0], val)
 
 
 CHUNK_VALUES: Final[int] = 1 << 23
@@ -51,32 +92,54 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
     """The devkit's accumulate with weights: precision (B, 101), confidence (B, 101) and each TP
     value's cumulative-mean curve (B, 101), for predictions ``is_tp``/``score`` (P,) in score
     order in scenes ``scene`` (P,), with scene weights ``w_scene`` (B, S) and ground-truth counts
-    ``npos`` (B,). ``values`` map names to (n_tp,) values at the TPs (NaN skipped). Resamples
-    are processed in chunks of at most :data:`CHUNK_VALUES` weights."""
+    ``npos`` (B,). ``values`` map names to (n_tp,) values at the TPs (NaN skipped).
+
+    Only the points the interpolation can read are kept: every TP, the prediction just before a
+    TP, and the last one (between them recall is flat). The weight of each run of false
+    positives is a sparse scene-count matrix times the weights, so the work per resample is
+    the number of kept points, not of predictions. Resamples go in chunks of at most
+    :data:`CHUNK_VALUES` values.
+    """
+    n = len(is_tp)
     n_b = w_scene.shape[0]
-    step = max(1, CHUNK_VALUES // max(len(is_tp), 1))
-    parts = [_weighted_curves(is_tp, score, w_scene[lo:hi][:, scene], npos[lo:hi], values) for lo, hi in chunks(n_b, step)]
-    prec = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, N_RECALL))
-    conf = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, N_RECALL))
-    curves = {k: np.concatenate([p[2][k] for p in parts]) for k in (values or {})} if parts else {}
+    if n == 0:
+        zeros = np.zeros((n_b, N_RECALL))
+        return zeros, zeros.copy(), {k: np.ones((n_b, N_RECALL)) for k in (values or {})}
+    keep = is_tp.copy()
+    keep[:-1] |= is_tp[1:]
+    keep[-1] = True
+    kept = np.flatnonzero(keep)
+    seg = np.searchsorted(kept, np.arange(n), side="left")  # the kept point that closes each run
+    counts = sparse.csr_matrix((np.ones(n), (seg, scene)), shape=(len(kept), w_scene.shape[1]))
+    tp_kept = is_tp[kept]
+    scene_kept = scene[kept]
+    step = max(1, CHUNK_VALUES // len(kept))
+    parts = []
+    for lo, hi in chunks(n_b, step):
+        w = w_scene[lo:hi]
+        seg_w = np.asarray((counts @ w.T).T)  # (b, K) weight of each run
+        seg_tp = w[:, scene_kept] * tp_kept  # (b, K) a TP closes its own run
+        parts.append(_curves(seg_w, seg_tp, score[kept], tp_kept, npos[lo:hi], values))
+    prec = np.concatenate([p[0] for p in parts])
+    conf = np.concatenate([p[1] for p in parts])
+    curves = {k: np.concatenate([p[2][k] for p in parts]) for k in (values or {})}
     return prec, conf, curves
 
 
-def _weighted_curves(is_tp: BoolArray, score: FloatArray, w: FloatArray, npos: FloatArray,
-                     values: dict[str, FloatArray] | None) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
-    b = w.shape[0]
+def _curves(seg_w: FloatArray, seg_tp: FloatArray, score: FloatArray, is_tp: BoolArray, npos: FloatArray,
+            values: dict[str, FloatArray] | None) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
     rec_pts = np.linspace(0, 1, N_RECALL)
-    tp = np.cumsum(w * is_tp, axis=1)
-    fp = np.cumsum(w * ~is_tp, axis=1)
+    cum_w = np.cumsum(seg_w, axis=1)
+    tp = np.cumsum(seg_tp, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        prec = np.where(tp + fp > 0, tp / (tp + fp), 0.0)
+        prec = np.where(cum_w > 0, tp / cum_w, 0.0)
         rec = tp / np.maximum(npos, 1e-300)[:, None]
-    prec_i = _interp_rows(rec_pts, rec, prec, right=0)
-    conf_i = _interp_rows(rec_pts, rec, score, right=0)
+    prec_i = interp_rows(rec_pts, rec, prec, right=0)
+    conf_i = interp_rows(rec_pts, rec, score, right=0)
     curves: dict[str, FloatArray] = {}
     if values:
-        wt = w[:, is_tp]
-        tp_conf = score[is_tp]
+        wt = seg_tp[:, is_tp]  # the weight of each TP
+        tp_conf = score[is_tp][::-1]
         for name, v in values.items():
             ok = ~np.isnan(v)
             num = np.cumsum(wt * np.where(ok, v, 0.0), axis=1)
@@ -85,10 +148,7 @@ def _weighted_curves(is_tp: BoolArray, score: FloatArray, w: FloatArray, npos: F
                 cm = np.where(den > 0, num / den, 0.0)
             if not ok.any():
                 cm = np.ones_like(cm)
-            out = np.empty((b, N_RECALL))
-            for r in range(b):
-                out[r] = np.interp(conf_i[r][::-1], tp_conf[::-1], cm[r][::-1])[::-1]
-            curves[name] = out
+            curves[name] = interp_shared(conf_i[:, ::-1], tp_conf, cm[:, ::-1])[:, ::-1]
     return prec_i, conf_i, curves
 
 
