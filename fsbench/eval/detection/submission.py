@@ -14,14 +14,15 @@ either every box has both, with one M and T, or no box has them.
 Reading is fast on real sizes. The box objects are found with numpy (they are the innermost
 objects three levels deep, list elements), the rest of the file (meta, sample keys, list lengths)
 is parsed by orjson with every box replaced by ``0``. When every box has the first box's keys,
-key order and layout (the canonical case, whitespace aside), a byte translation turns the boxes
-into lines of CSV that pyarrow's CSV reader parses in parallel, chunk by chunk, while the next
-chunk is translated; the file's structure (every brace, bracket, colon, comma, quote and
-backslash, in order) must equal the skeleton's with the first box's structure at each box, and
-every key, empty field and value is checked by column. Otherwise pyarrow's JSON reader parses
-the boxes as a stream of objects. Anything else (nested objects, wrong types or lengths, bad
-forecasts, NaN outside velocities) goes to the exact path (Python's ``json``), which also
-produces every error message, naming the file, the sample token, the box index and the field.
+key order, layout and spacing (the canonical case: compact, ``json.dump``'s spacing or indented
+alike), a byte translation turns the boxes into lines of CSV that pyarrow's CSV reader parses in
+parallel, chunk by chunk, while the next chunk is translated; the file's structure (every brace,
+bracket, colon, comma, quote, backslash and whitespace byte, in order) must equal the skeleton's
+with the first box's structure at each box, and every key, empty field and value is checked by
+column. Otherwise pyarrow's JSON reader parses the boxes as a stream of objects. Anything else
+(nested objects, wrong types or lengths, bad forecasts, NaN outside velocities) goes to the
+exact path (Python's ``json``), which also produces every error message, naming the file, the
+sample token, the box index and the field.
 The fast paths accept a file only when the exact path would give the same columns; the one
 leniency left is in number spellings JSON forbids but pyarrow reads (``+1``, ``.5``, ``1.``,
 ``01``, ``-NaN``), which no JSON writer produces.
@@ -241,12 +242,15 @@ def _parse_exact(path: Path, data: Any, max_boxes: int) -> Predictions:
 
 # ---------------------------------------------------------------------------- fast path
 _OPEN, _CLOSE, _SPACE = ord("{"), ord("}"), ord(" ")
-_STRUCTURAL: Final[bytes] = b'{}[]:,"\\'
-_KEEP_IN_STRUCTURE: Final[bytes] = bytes(b for b in range(256) if b not in _STRUCTURAL + b"\x00")
-"""Deleting these leaves a JSON text's structure: braces, brackets, colons, commas, quotes and
-backslashes (and the NUL that marks a box in the skeleton; raw NUL is invalid JSON)."""
-_TO_CSV: Final[bytes] = bytes.maketrans(b"{}[]:", b"\n\n,,,")
 _WHITESPACE: Final[bytes] = b" \t\r\n"
+_STRUCTURAL: Final[bytes] = b'{}[]:,"\\' + _WHITESPACE
+_KEEP_IN_STRUCTURE: Final[bytes] = bytes(b for b in range(256) if b not in _STRUCTURAL + b"\x00")
+"""Deleting these leaves a JSON text's structure: braces, brackets, colons, commas, quotes,
+backslashes and whitespace (and the NUL that marks a box in the skeleton; raw NUL is invalid
+JSON). With whitespace in it, a box has whitespace only where the first box has it: between
+tokens, never inside a string or a number (checked on the first box), so that dropping it from
+the CSV text changes no value."""
+_TO_CSV: Final[bytes] = bytes.maketrans(b"{}[]:", b"\n\n,,,")
 _WS_BYTES: Final[np.ndarray] = np.frombuffer(_WHITESPACE, dtype=np.uint8)
 FORECAST_FIELDS: Final[tuple[str, str]] = ("trajs", "trajs_prob")
 
@@ -370,14 +374,15 @@ def _token_layout(box: dict[str, Any]) -> list[tuple[str, str, int]] | None:
 
 def _parse_csv(path: Path, buf: Any, sk: _Skeleton) -> Predictions | None:
     """The canonical layout, every box with the first box's keys, key order, list lengths and
-    structure (whitespace aside): the boxes become lines of a CSV text parsed by pyarrow.
+    spacing: the boxes become lines of a CSV text parsed by pyarrow.
 
     A byte translation maps ``{`` and ``}`` to newlines and ``[``, ``]``, ``:`` to commas (and
     drops whitespace), so that each box is one line of fields: keys, values, and the empty
     fields between adjacent delimiters; the bytes between boxes become newlines. The file's
-    structure (braces, brackets, colons, commas, quotes, backslashes in order) must equal the
-    skeleton's with the first box's at every box, which pins every delimiter and quote to its
-    JSON role; the keys, the empty fields and every value are then checked by column."""
+    structure (braces, brackets, colons, commas, quotes, backslashes, whitespace, in order) must
+    equal the skeleton's with the first box's at every box, which pins every delimiter and quote
+    to its JSON role and keeps whitespace out of values; the keys, the empty fields and every
+    value are then checked by column."""
     if not len(sk.starts):
         return None
     first_bytes = bytes(buf[int(sk.starts[0]):int(sk.ends[0])])
@@ -456,6 +461,8 @@ def _parse_csv(path: Path, buf: Any, sk: _Skeleton) -> Predictions | None:
         trajs = trajs.reshape(n, m, t, 2)
     num_pts = table.column(fields["num_pts"][0]).to_numpy() if "num_pts" in fields else None
     strings = {f: table.column(fields[f][0]) for f in ("sample_token", "detection_name", "attribute_name")}
+    if any(col[0].as_py() != first[f] for f, col in strings.items()):
+        return None  # whitespace (or an escape) inside one of the first box's strings
     return _checked(sk.tokens, np.repeat(np.arange(len(sk.counts)), sk.counts), sk.meta, cols, score, strings,
                     num_pts, trajs, trajs_prob)
 
@@ -468,7 +475,7 @@ GIL released) while the next one is translated (GIL held)."""
 
 
 def _csv_chunks(buf: Any, sk: _Skeleton, options: tuple[Any, Any, Any]) -> tuple[bytes, list[pa.Table]] | None:
-    """The structure of ``buf`` (the bytes of :data:`_STRUCTURAL`, in order) and its boxes parsed
+    """The structure of ``buf`` (its bytes of :data:`_STRUCTURAL`, in order) and its boxes parsed
     as CSV, chunk by chunk (chunks end at box starts, so that each holds whole boxes); None when
     pyarrow rejects a chunk."""
     n = len(sk.starts)

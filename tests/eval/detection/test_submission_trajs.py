@@ -270,3 +270,20 @@ def test_num_pts_on_every_path(tmp_path: Path) -> None:
     pred = sb.read_submission(path)
     assert list(pred.num_pts) == [-1, 7, -1, -1, -1]
     _assert_same(pred, sb._parse_exact(path, json.loads(buf), 500))
+
+
+@pytest.mark.parametrize(("box", "field", "value", "message"), [
+    (0, "detection_name", "car ", r"'detection_name' = 'car ' is not a detection class"),
+    (1, "detection_name", "car ", r"'detection_name' = 'car ' is not a detection class"),
+    (2, "attribute_name", "vehicle. moving", r"'attribute_name' = 'vehicle. moving' is not a nuScenes attribute"),
+    (1, "attribute_name", "vehicle.\tmoving", r"not valid JSON"),  # a raw tab in a string
+])
+def test_whitespace_inside_strings_is_kept(tmp_path: Path, box: int, field: str, value: str, message: str) -> None:
+    sub = _submission()
+    sub["results"][TOKENS[0]][box][field] = value
+    text = json.dumps(sub, separators=(",", ":")).replace("\\t", "\t")
+    path = tmp_path / "ws.json"
+    path.write_text(text)
+    assert sb._parse_fast(path, bytearray(path.read_bytes()), 500) is None
+    with pytest.raises(DataError, match=message):
+        sb.read_submission(path)
