@@ -168,51 +168,95 @@ def anchors(work: Path, modes: int, seed: int, full_future: bool) -> None:
 @main.command(epilog="""\b
 Example:
   fsbench score --work fsbench-work --pred data/synth/detections/weak_val.json --name weak
-  fsbench score --work fsbench-work --runs weak strong
+  fsbench score --work fsbench-work --runs weak strong --profile uniad
+  fsbench score --work fsbench-work --compare baseline
 """)
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
               show_default=True, help="Working directory with gt/ (and runs/); writes WORK/scores/NAME/.")
 @click.option("--pred", "pred_file", type=click.Path(path_type=Path, dir_okay=False),
-              help="A nuScenes detection submission JSON to import as run --name, then score.")
+              help="A results file to import as run --name, then score: a nuScenes detection submission JSON "
+                   "(boxes may carry trajs / trajs_prob forecasts) or a .parquet predictions table.")
 @click.option("--name", help="Run name for --pred.")
-@click.option("--runs", "runs", multiple=True, help="Score these runs under WORK/runs (repeatable).")
-@click.option("--profile", default="nuscenes-detection", show_default=True, help="Scoring profile.")
+@click.option("--runs", "runs", multiple=True, help="Score these runs under WORK/runs (`--runs a b` or "
+                                                    "`--runs a --runs b`; with --compare, default: every run).")
+@click.argument("more_runs", nargs=-1, metavar="[NAME]...")
+@click.option("--profile", default="foresight", show_default=True,
+              help="Scoring profile: foresight, uniad, sparsedrive, vip3d, nuscenes-detection, or a profile .json.")
+@click.option("--compare", "baseline", metavar="BASELINE",
+              help="Compare the scored runs with run BASELINE: WORK/scores/comparison.parquet, report.md, horizons.png.")
+@click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
+              help="Scene resamples for the comparison's confidence intervals (0: none).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the resampling.")
 @click.option("--missing-samples-empty/--no-missing-samples-empty", default=False, show_default=True,
-              help="Treat samples of the split missing from the submission as having no boxes "
-                   "(the devkit rejects such a submission).")
+              help="Treat samples of the split that the submission lacks as empty (the devkit rejects them).")
 @click.option("--breakdowns/--no-breakdowns", default=True, show_default=True,
-              help="Also write AP/recall by distance, visibility and motion (breakdown.parquet).")
+              help="Also write breakdown.parquet and forecast_breakdown.parquet (distance, visibility, motion).")
 @reports_errors
-def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], profile: str,
-          missing_samples_empty: bool, breakdowns: bool) -> None:
-    """Score runs: nuScenes mAP / TP errors / NDS identical to the official devkit."""
+def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], more_runs: tuple[str, ...],
+          profile: str, baseline: str | None, resamples: int, seed: int, missing_samples_empty: bool,
+          breakdowns: bool) -> None:
+    """Score runs under a protocol profile: nuScenes mAP / TP errors / NDS identical to the official
+    devkit, and the profile's forecast metrics (EPA, minADE, minFDE, MR, ...)."""
     from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
-    from fsbench.eval.score import ScoreOptions, import_run, read_run, score_run
+    from fsbench.eval.profiles import load_profile
+    from fsbench.eval.score import (
+        RUNS_DIR,
+        ScoreOptions,
+        import_run,
+        read_run,
+        score_run,
+    )
 
-    options = ScoreOptions(profile=profile, missing_samples_empty=missing_samples_empty, breakdowns=breakdowns)
+    options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
+                           breakdowns=breakdowns)
+    runs = tuple(dict.fromkeys(runs + more_runs))
     todo = []
     if pred_file is not None:
         if not name:
             raise click.UsageError("--pred needs --name NAME (the run to import it as)")
         pred = import_run(work, name, pred_file, options.detection.max_boxes_per_sample)
-        todo.append((name, pred, {"source": {"path": str(pred_file)}}))
+        todo.append((name, pred, read_run(work, name)[1]))
     elif name:
         raise click.UsageError("--name goes with --pred FILE")
+    if baseline and not runs and pred_file is None:
+        runs = tuple(sorted(p.name for p in (work / RUNS_DIR).glob("*") if (p / "meta.json").is_file()))
     for run in runs:
         pred, meta = read_run(work, run)
         todo.append((run, pred, meta))
     if not todo:
-        raise click.UsageError("nothing to score: pass --pred FILE --name NAME or --runs NAME")
+        raise click.UsageError("nothing to score: pass --pred FILE --name NAME, --runs NAME or --compare BASELINE")
+    if baseline and baseline not in [t[0] for t in todo]:
+        pred, meta = read_run(work, baseline)
+        todo.insert(0, (baseline, pred, meta))
     for run, pred, meta in todo:
-        result = score_run(work, run, pred, meta, options)
+        scores = score_run(work, run, pred, meta, options)
+        result = scores.detection
         errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
         click.echo(f"{run}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
-        click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
-        for c in options.detection.class_names:
-            tp = result.label_tp_errors[c]
-            click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
-                f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
+        if not baseline:
+            click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
+            for c in options.detection.class_names:
+                tp = result.label_tp_errors[c]
+                click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
+                    f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
+        if scores.forecast is not None:
+            s = scores.forecast.summary
+            units = ["all"] + list(options.profile.forecast.groups)
+            for u in units:
+                vals = "  ".join(f"{label} {s[f'{m}/{u}']:.4f}" for m, label in (
+                    ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"), ("miss_rate", "MR"))
+                    if f"{m}/{u}" in s)
+                click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
+        elif options.profile.forecast is not None:
+            click.echo(f"  no forecasts in run {run}: profile {options.profile.name} scored its detection part only")
         click.echo(f"  wrote {work}/scores/{run}")
+    if baseline:
+        from fsbench.compare import compare, terminal_table
+
+        table = compare(work, [t[0] for t in todo], baseline, n_resamples=resamples, seed=seed)
+        click.echo("")
+        click.echo(terminal_table(table, options.profile))
+        click.echo(f"wrote {work}/scores/comparison.parquet, report.md, horizons.png")
 
 
 @main.command(epilog="""\b

@@ -18,20 +18,32 @@ from typing import Any, Final
 import numpy as np
 import orjson
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 import fsbench
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.config import DetectionConfig
 from fsbench.eval.detection.evaluate import (
     DetectionResult,
+    EvalGroundTruth,
     detection_rows,
     distance_breakdown,
     evaluate,
     load_ground_truth,
+    pred_ego_dist,
     recall_breakdowns,
+    sample_index,
 )
 from fsbench.eval.detection.render import pr_curves_png
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_submission
+from fsbench.eval.forecast.breakdown import forecast_breakdown_rows
+from fsbench.eval.forecast.evaluate import (
+    ForecastResult,
+    evaluate_forecast,
+    load_forecast_ground_truth,
+)
+from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
+from fsbench.eval.profiles import DEFAULT_PROFILE, Profile, load_profile
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
@@ -42,8 +54,6 @@ log = logging.getLogger(__name__)
 
 RUNS_DIR: Final[str] = "runs"
 SCORES_DIR: Final[str] = "scores"
-PROFILES: Final[dict[str, str]] = {"nuscenes-detection": "nuscenes-devkit 1.2.0 detection_cvpr_2019"}
-"""Scoring profiles known so far (the forecast profiles build on this detection part)."""
 _NAME: Final = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -230,16 +240,28 @@ def _forecast_columns(table: pa.Table, path: Path) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------- scoring
 @dataclasses.dataclass(frozen=True)
 class ScoreOptions:
-    """How to score: the profile, the detection settings, and the input policy."""
+    """How to score: the profile (detection settings and forecast protocol) and the input policy."""
 
-    profile: str = "nuscenes-detection"
-    detection: DetectionConfig = dataclasses.field(default_factory=DetectionConfig)
+    profile: Profile = dataclasses.field(default_factory=lambda: load_profile(DEFAULT_PROFILE))
     missing_samples_empty: bool = False
     breakdowns: bool = True
 
     def __post_init__(self) -> None:
-        if self.profile not in PROFILES:
-            raise ConfigError(f"unknown profile {self.profile!r}; known: {', '.join(PROFILES)}")
+        if isinstance(self.profile, str):
+            object.__setattr__(self, "profile", load_profile(self.profile))
+
+    @property
+    def detection(self) -> DetectionConfig:
+        return self.profile.detection
+
+
+@dataclasses.dataclass
+class RunScores:
+    """The scores of one run: the detection part always, the forecast part when the profile has
+    one and the run carries forecasts."""
+
+    detection: DetectionResult
+    forecast: ForecastResult | None
 
 
 def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
@@ -249,34 +271,78 @@ def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
         0, "run", pa.array([run] * n, pa.string()))
 
 
-def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions) -> DetectionResult:
-    """Score ``pred`` (the run NAME) against WORK/gt and write WORK/scores/NAME/ atomically."""
+def forecast_frame(run_meta: dict[str, Any], source: str) -> ForecastFrame:
+    """The frame the run's forecasts are written in, as its meta declares it."""
+    value = run_meta.get("forecast_frame", run_meta.get("submission_meta", {}).get("forecast_frame"))
+    return parse_frame(value, source)
+
+
+def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalGroundTruth, options: ScoreOptions,
+              source: str) -> ForecastResult | None:
+    cfg = options.profile.forecast
+    if cfg is None:
+        return None
+    trajs, prob = getattr(pred, "trajs", None), getattr(pred, "trajs_prob", None)
+    if trajs is None or prob is None:
+        log.warning("%s: the run has no forecasts (trajs, trajs_prob); profile %s scores its detection part only",
+                    source, options.profile.name)
+        return None
+    fgt = load_forecast_ground_truth(work, gt)
+    p_sample = sample_index(pred, gt, source, options.missing_samples_empty)
+    frame = forecast_frame(run_meta, source)
+    trajs = to_global(trajs, frame, p_sample, pred.translation, fgt.to_sensor, fgt.sensor_origin)
+    p_dist = pred_ego_dist(pred, p_sample, gt)
+    with stopwatch(log, "forecast metrics"):
+        return evaluate_forecast(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, dict(options.detection.class_range_m))
+
+
+def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions) -> RunScores:
+    """Score ``pred`` (the run NAME) against WORK/gt under the options' profile and write
+    WORK/scores/NAME/ atomically."""
     work = Path(work)
+    profile = options.profile
     gt = load_ground_truth(work)
-    result = evaluate(pred, gt, options.detection, source=str(run_meta.get("source", {}).get("path", name)),
-                      allow_missing=options.missing_samples_empty)
+    source = str(run_meta.get("source", {}).get("path", name))
+    result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
+    fc = _forecast(work, pred, run_meta, gt, options, source)
     gt_meta_path = work / "gt" / "meta.json"
     gt_meta = json.loads(gt_meta_path.read_text()) if gt_meta_path.is_file() else {}
-    meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": options.profile,
-            "profile_source": PROFILES[options.profile], "detection_config": options.detection.to_json(),
+    meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": profile.name,
+            "profile_version": profile.version, "resolved_profile": profile.to_json(),
+            "detection_config": options.detection.to_json(),
             "missing_samples_empty": options.missing_samples_empty,
+            "forecast_scored": fc is not None,
             "inputs": {"run": run_meta.get("source", {"path": str(work / RUNS_DIR / name)}),
                        "gt_boxes_sha256": sha256_of(work / "gt" / "boxes.parquet"),
                        "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
             "matches_thresholds_m": list(options.detection.dist_ths_m),
-            "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)"}}
+            "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",
+                       "forecasts": "global (converted from the run's declared forecast_frame)"}}
     with stopwatch(log, "writing scores"), atomic_directory(work / SCORES_DIR / name, overwrite=True) as tmp:
         atomic_write_bytes(tmp / "metrics_summary.json",
                            json.dumps(result.summary(pred.meta), indent=2).encode())
         atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
-        write_table(_with_run(detection_rows(result), name, options.profile), tmp / "detection.parquet",
+        write_table(_with_run(detection_rows(result), name, profile.name), tmp / "detection.parquet",
                     dictionary=["run", "profile", "class", "metric"])
         if options.breakdowns:
             rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
-            write_table(_with_run(rows, name, options.profile), tmp / "breakdown.parquet",
+            write_table(_with_run(rows, name, profile.name), tmp / "breakdown.parquet",
                         dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
         write_table(result.matches, tmp / "matches.parquet", dictionary=["detection_class"])
+        if fc is not None:
+            write_table(_with_run(fc.rows, name, profile.name), tmp / "forecast.parquet",
+                        dictionary=["run", "profile", "class", "level", "metric"])
+            write_table(fc.pairs, tmp / "forecast_pairs.parquet", dictionary=["class", "group"])
+            write_table(fc.scene_stats, tmp / "forecast_scenes.parquet", dictionary=["unit"])
+            for stem, table in fc.resampling.items():
+                write_table(table, tmp / f"{stem}.parquet", dictionary=["class"])
+            if options.breakdowns:
+                write_table(_with_run(forecast_breakdown_rows(fc.pairs), name, profile.name),
+                            tmp / "forecast_breakdown.parquet",
+                            dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
+            atomic_write_bytes(tmp / "forecast_summary.json", json.dumps(
+                {"profile": profile.name, "run": name, "metrics": fc.summary}, indent=2).encode())
         atomic_write_bytes(tmp / "pr_curves.png", pr_curves_png(result.metric_data, options.detection.class_names,
                                                                 options.detection.dist_ths_m))
-        atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
-    return result
+        atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+    return RunScores(result, fc)

@@ -13,15 +13,18 @@ from fsbench.errors import DataError
 from fsbench.io.atomic import atomic_open
 
 
-def write_table(table: pa.Table, path: Path, *, dictionary: list[str] | None = None) -> None:
+def write_table(table: pa.Table, path: Path, *, dictionary: list[str] | None = None,
+                row_group_rows: int | None = None) -> None:
     """Write ``table`` to ``path`` atomically as snappy-compressed Parquet.
 
     Only the columns named in ``dictionary`` (few distinct values: class names, labels) are
     dictionary-encoded; tokens and numbers are not, which keeps big tables fast to write.
+    ``row_group_rows`` bounds the rows per row group (readers that go group by group then hold
+    one small group at a time).
     """
     with atomic_open(path, "wb") as fh:
         pq.write_table(table, fh, compression="snappy", use_dictionary=dictionary or False,
-                       write_statistics=False)
+                       write_statistics=False, row_group_size=row_group_rows)
 
 
 def write_batches(batches: Iterable[pa.RecordBatch], path: Path, *, dictionary: list[str] | None = None) -> None:
