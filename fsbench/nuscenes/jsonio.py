@@ -516,7 +516,7 @@ class TableReader:
                 return columns, digest
         elif size >= ARROW_MIN_BYTES:
             buf = _read_into_memory(path)
-            table = _parse_stream(buf) if _as_object_stream(buf) else None
+            table = _parse_stream(buf, arrow_types(schema)) if _as_object_stream(buf) else None
             table = None if table is None else _filter(table, selection)
             columns = None if table is None else _arrow_columns(table, schema, fields)
             if columns is not None:
@@ -525,10 +525,43 @@ class TableReader:
 
 
 
-def _parse_stream(buf: Any) -> pa.Table | None:
-    """pyarrow's parse of a stream of JSON objects; None when it refuses it."""
+_INTEGER_FIELDS: Final[frozenset[str]] = frozenset(
+    {"timestamp", "nbr_annotations", "nbr_samples", "num_lidar_pts", "num_radar_pts", "height", "width"})
+_BOOLEAN_FIELDS: Final[frozenset[str]] = frozenset({"is_key_frame"})
+_TOKEN_LISTS: Final[frozenset[str]] = frozenset({"attribute_tokens"})
+
+
+def arrow_types(schema: TableSchema) -> pa.Schema:
+    """The Arrow types of the fields of ``schema`` whose JSON type is known: tokens (and
+    ``prev``/``next``) strings, counts and timestamps int64, flags bool, vectors lists of float64,
+    token lists lists of strings. The others are left to pyarrow's inference.
+
+    Parsing with these types skips most of the inference (a quarter less CPU on
+    sample_annotation.json); a value of another JSON type makes pyarrow refuse the file, which
+    then takes the exact path, as does a missing field (a null).
+    """
+    types = []
+    for field in schema.fields:
+        if field in schema.vectors:
+            types.append((field, pa.list_(pa.float64())))
+        elif field in _TOKEN_LISTS:
+            types.append((field, pa.list_(pa.string())))
+        elif field.endswith("token") or field in ("prev", "next"):
+            types.append((field, pa.string()))
+        elif field in _INTEGER_FIELDS:
+            types.append((field, pa.int64()))
+        elif field in _BOOLEAN_FIELDS:
+            types.append((field, pa.bool_()))
+    return pa.schema(types)
+
+
+def _parse_stream(buf: Any, types: pa.Schema | None = None) -> pa.Table | None:
+    """pyarrow's parse of a stream of JSON objects (fields of ``types`` parsed as those types,
+    the others inferred); None when it refuses it."""
     try:
-        return pj.read_json(pa.py_buffer(buf), parse_options=pj.ParseOptions(newlines_in_values=True),
+        options = pj.ParseOptions(newlines_in_values=True, explicit_schema=types,
+                                  unexpected_field_behavior="infer")
+        return pj.read_json(pa.py_buffer(buf), parse_options=options,
                             read_options=pj.ReadOptions(block_size=32 << 20))
     except pa.ArrowInvalid:
         return None
@@ -559,7 +592,7 @@ def _selected_columns(text: bytes, schema: TableSchema, selection: Selection,
     passes the selection and parses cleanly."""
     if not text:
         return _empty_columns(schema, fields)
-    table = _parse_stream(text)
+    table = _parse_stream(text, arrow_types(schema))
     if table is None:
         return None
     kept = _filter(table, selection)

@@ -155,3 +155,29 @@ def test_template_flags_and_values_equal_re2(tmp_path: Path) -> None:
     assert values.to_pylist() == [r["calibrated_sensor_token"].encode() for r in sd]
     assert values.equals(jsonio._string_value(records.array, "calibrated_sensor_token"))
     assert jsonio._string_values(records, rows[:0], "calibrated_sensor_token").to_pylist() == []
+
+
+def test_typed_parse_falls_back_on_another_json_type(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fields parsed with their known Arrow types (arrow_types): a value of another JSON type makes
+    pyarrow refuse the file and the exact path read it, with the same columns as ever."""
+    t = tiny_tables()
+    t["sample_annotation"][2]["num_lidar_pts"] = 7.0  # a float count: the exact path makes it 7
+    t["sample_annotation"][3]["translation"] = [1, 2, 3]  # integers in a vector: float64 all the same
+    root = write_tiny_dataroot(tmp_path / "d", tables=t)
+    path = root / "v1.0-mini" / "sample_annotation.json"
+    assert "num_lidar_pts" in jsonio.arrow_types(SCHEMAS["sample_annotation"]).names
+    exact = NuScenesTables(root, "v1.0-mini").table("sample_annotation")
+    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
+    buf = jsonio._read_into_memory(path)
+    assert jsonio._as_object_stream(buf)
+    assert jsonio._parse_stream(buf, jsonio.arrow_types(SCHEMAS["sample_annotation"])) is None
+    fast = NuScenesTables(root, "v1.0-mini").table("sample_annotation")
+    frames_equal(fast.drop(columns=["attribute_tokens"]), exact.drop(columns=["attribute_tokens"]))
+    assert fast["num_lidar_pts"].iloc[2] == 7 and fast["translation_x"].iloc[3] == 1.0
+    del t["sample_annotation"][2]["num_lidar_pts"]
+    t["sample_annotation"][2]["num_lidar_pts"] = 7
+    root = write_tiny_dataroot(tmp_path / "e", tables=t)
+    buf = jsonio._read_into_memory(root / "v1.0-mini" / "sample_annotation.json")
+    assert jsonio._as_object_stream(buf)
+    table = jsonio._parse_stream(buf, jsonio.arrow_types(SCHEMAS["sample_annotation"]))
+    assert table is not None and table.schema.field("translation").type.value_type == jsonio.pa.float64()
