@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from fsbench.eval.detection.evaluate import load_ground_truth  # noqa: E402
 from fsbench.eval.detection.submission import Predictions  # noqa: E402
 from fsbench.eval.forecast.evaluate import load_forecast_ground_truth  # noqa: E402
-from fsbench.eval.score import RUNS_DIR, predictions_table  # noqa: E402
+from fsbench.eval.score import RUNS_DIR, TRAJS_ROW_GROUP_ROWS, predictions_table  # noqa: E402
 from fsbench.io.parquet import write_table  # noqa: E402
 
 
@@ -73,7 +73,7 @@ def make_run(work: Path, per_sample: int, seed: int = 0) -> int:
     folder = work / RUNS_DIR / "bench"
     folder.mkdir(parents=True, exist_ok=True)
     write_table(predictions_table(pred), folder / "predictions.parquet",
-                dictionary=["sample_token", "detection_name", "attribute_name"])
+                dictionary=["sample_token", "detection_name", "attribute_name"], row_group_rows=TRAJS_ROW_GROUP_ROWS)
     meta = {"name": "bench", "kind": "benchmark", "source": {"path": "benchmarks/bench_forecast.py"},
             "forecast_frame": "global", "forecast": {"modes": 6, "steps": steps},
             "sample_tokens": pred.sample_tokens, "submission_meta": {}}
@@ -87,7 +87,13 @@ def main() -> None:
     parser.add_argument("--profile", default="foresight")
     parser.add_argument("--boxes-per-sample", type=int, default=300)
     parser.add_argument("--keep", type=Path, help="Use (and keep) this WORK instead of a temporary one.")
+    parser.add_argument("--make-run-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.make_run_only:
+        start = time.perf_counter()
+        n = make_run(args.keep, args.boxes_per_sample)
+        print(f"wrote a run of {n:,} boxes with 6 x 12 forecasts in {time.perf_counter() - start:.1f} s")
+        return
     fsb = [sys.executable, "-m", "cli.main"]
     with tempfile.TemporaryDirectory() as tmp:
         work = args.keep or Path(tmp) / "work"
@@ -95,9 +101,9 @@ def main() -> None:
             subprocess.run(fsb + ["build-gt", "--dataroot", str(args.dataroot), "--split", "val", "--work", str(work)],
                            check=True, capture_output=True)
         if not (work / RUNS_DIR / "bench" / "predictions.parquet").is_file():
-            start = time.perf_counter()
-            n = make_run(work, args.boxes_per_sample)
-            print(f"wrote a run of {n:,} boxes with 6 x 12 forecasts in {time.perf_counter() - start:.1f} s")
+            # in a child process: a child forked from this one would count its pages in its peak RSS
+            subprocess.run([sys.executable, __file__, str(args.dataroot), "--keep", str(work), "--make-run-only",
+                            "--boxes-per-sample", str(args.boxes_per_sample)], check=True)
         start = time.perf_counter()
         proc = subprocess.run(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench", "--profile", args.profile],
                               check=True, capture_output=True, text=True)

@@ -13,7 +13,7 @@ import json
 import logging
 import re
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 import orjson
@@ -36,12 +36,6 @@ from fsbench.eval.detection.evaluate import (
 )
 from fsbench.eval.detection.render import pr_curves_png
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_submission
-from fsbench.eval.forecast.breakdown import forecast_breakdown_rows
-from fsbench.eval.forecast.evaluate import (
-    ForecastResult,
-    evaluate_forecast,
-    load_forecast_ground_truth,
-)
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
 from fsbench.eval.profiles import DEFAULT_PROFILE, Profile, load_profile
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
@@ -49,6 +43,9 @@ from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.timing import stopwatch
+
+if TYPE_CHECKING:  # the forecast modules (scipy) are imported when a run has forecasts
+    from fsbench.eval.forecast.evaluate import ForecastResult
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +79,9 @@ def predictions_table(pred: Predictions) -> pa.Table:
     cols["num_pts"] = pa.array(pred.num_pts, pa.int64())
     if pred.trajs is None:
         return pa.table(cols)
-    _, m, t = pred.trajs.shape[:3]
-    cols["trajs"] = pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs.reshape(-1)), m * t * 2)
+    n, m, t = pred.trajs.shape[:3]
+    raw = np.ascontiguousarray(pred.trajs, dtype="<f8")  # (P, M, T, 2) row-major: 16 x M x T bytes per box
+    cols["trajs"] = pa.FixedSizeBinaryArray.from_buffers(pa.binary(m * t * 2 * 8), n, [None, pa.py_buffer(raw)])
     cols["trajs_prob"] = pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs_prob.reshape(-1)), m)
     return pa.table(cols, metadata={FORECAST_SHAPE_KEY: json.dumps({"modes": m, "steps": t})})
 
@@ -108,7 +106,7 @@ def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 
             meta["forecast_frame"] = pred.meta["forecast_frame"]
         with stopwatch(log, "writing the run"), atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
             write_table(predictions_table(pred), tmp / "predictions.parquet",
-                        dictionary=["sample_token", "detection_name", "attribute_name"])
+                        dictionary=["sample_token", "detection_name", "attribute_name"], row_group_rows=TRAJS_ROW_GROUP_ROWS)
             meta["source"]["sha256"] = digest.result()
             atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
     return pred
@@ -125,9 +123,58 @@ def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
         meta = json.loads((folder / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{folder / 'meta.json'}: missing or not valid JSON: {exc}") from None
-    table = read_table(folder / "predictions.parquet", hint="re-import or re-run it")
-    return predictions_from_table(table, folder / "predictions.parquet", meta.get("sample_tokens"),
-                                  meta.get("submission_meta", {})), meta
+    path = folder / "predictions.parquet"
+    hint = "re-import or re-run it"
+    schema = read_schema(path, hint=hint)
+    trajs = None
+    if "trajs" in schema.names and pa.types.is_fixed_size_binary(schema.field("trajs").type):
+        trajs = read_binary_trajs(path)
+        table = read_table(path, hint=hint, columns=[c for c in schema.names if c != "trajs"])
+        table = table.replace_schema_metadata(schema.metadata)
+    else:
+        table = read_table(path, hint=hint)
+    return predictions_from_table(table, path, meta.get("sample_tokens"), meta.get("submission_meta", {}),
+                                  trajs_values=trajs), meta
+
+
+TRAJS_ROW_GROUP_ROWS: Final[int] = 1 << 17
+"""Rows per row group of a run table with forecasts (read group by group into one array)."""
+
+
+def read_schema(path: Path, hint: str = "") -> pa.Schema:
+    """The Arrow schema of a Parquet file; DataError when it is missing or unreadable."""
+    if not Path(path).is_file():
+        raise DataError(f"{path} does not exist" + (f"; {hint}" if hint else ""))
+    try:
+        return pq.read_schema(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
+
+
+def read_binary_trajs(path: Path) -> np.ndarray:
+    """The ``trajs`` column of a run table (FixedSizeBinary of little-endian float64, 2 M T
+    values per row) as one (rows, 2 M T) array, read row group by row group: one copy, and never
+    the whole column as an Arrow table next to it."""
+    try:
+        pf = pq.ParquetFile(path)
+        width = pf.schema_arrow.field("trajs").type.byte_width
+        if width % 8:
+            raise DataError(f"{path}: column trajs holds {width} bytes per row, not float64 values")
+        per_row = width // 8
+        out = np.empty((pf.metadata.num_rows, per_row), dtype=np.float64)
+        lo = 0
+        for g in range(pf.num_row_groups):
+            col = pf.read_row_group(g, columns=["trajs"]).column(0)
+            if col.null_count:
+                raise DataError(f"{path}: column trajs has {col.null_count} null rows")
+            for chunk in col.chunks:
+                k = len(chunk)
+                buf = np.frombuffer(chunk.buffers()[1], dtype="<f8", count=(chunk.offset + k) * per_row)
+                out[lo:lo + k] = buf.reshape(-1, per_row)[chunk.offset:]
+                lo += k
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
+    return out
 
 
 FORECAST_SHAPE_KEY: Final[str] = "fsbench.forecast_shape"
@@ -139,7 +186,7 @@ PREDICTION_COLUMNS: Final[tuple[str, ...]] = (
 
 
 def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str] | None,
-                           meta: dict[str, Any]) -> Predictions:
+                           meta: dict[str, Any], trajs_values: np.ndarray | None = None) -> Predictions:
     """Predictions from a table in the runs' predictions.parquet layout (docs/formats.md);
     ``sample_tokens`` lists the samples (empty ones included), default: those with boxes."""
     missing = [c for c in PREDICTION_COLUMNS if c not in table.column_names]
@@ -178,7 +225,7 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
         score=score,
         attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         num_pts=col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, -1),
-        meta=meta, **_forecast_columns(table, path))
+        meta=meta, **_forecast_columns(table, path, trajs_values))
 
 
 def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarray, int]:
@@ -191,6 +238,13 @@ def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarr
             raise DataError(f"{path}: column {name} must be a FixedSizeList<double> (lists of one length, no "
                             f"nulls); found lists of lengths {lengths[:5].tolist()}")
         col = col.cast(pa.list_(pa.float64(), int(lengths[0]) if len(lengths) else 1))
+    if pa.types.is_fixed_size_binary(col.type) and col.type.byte_width % 8 == 0:  # a run's trajs
+        if col.null_count:
+            raise DataError(f"{path}: column {name} has {col.null_count} null rows")
+        per_row = col.type.byte_width // 8
+        arr = col.combine_chunks()
+        values = np.frombuffer(arr.buffers()[1], dtype="<f8", count=(arr.offset + len(arr)) * per_row)
+        return values[arr.offset * per_row:].astype(np.float64), per_row
     if not pa.types.is_fixed_size_list(col.type) or not (
             pa.types.is_floating(col.type.value_type) or pa.types.is_integer(col.type.value_type)):
         raise DataError(f"{path}: column {name} must be a FixedSizeList<double>, found {col.type}")
@@ -205,17 +259,20 @@ def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarr
     return values.to_numpy(zero_copy_only=False), col.type.list_size
 
 
-def _forecast_columns(table: pa.Table, path: Path) -> dict[str, np.ndarray]:
+def _forecast_columns(table: pa.Table, path: Path, trajs_values: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """trajs (P, M, T, 2) and trajs_prob (P, M) from the run table's FixedSizeList columns; M and
     T from the schema metadata key :data:`FORECAST_SHAPE_KEY` (else M = the trajs_prob list
     size, T = the trajs list size / 2M)."""
-    has = [c for c in ("trajs", "trajs_prob") if c in table.column_names]
+    has = [c for c in ("trajs", "trajs_prob") if c in table.column_names or (c == "trajs" and trajs_values is not None)]
     if not has:
         return {}
     if len(has) == 1:
         raise DataError(f"{path}: column {has[0]} without {({'trajs', 'trajs_prob'} - set(has)).pop()}; forecasts "
                         "need both")
-    trajs, size = _fixed_size_values(table, "trajs", path)
+    if trajs_values is not None:  # read_binary_trajs
+        trajs, size = trajs_values.reshape(-1), trajs_values.shape[1]
+    else:
+        trajs, size = _fixed_size_values(table, "trajs", path)
     prob, m = _fixed_size_values(table, "trajs_prob", path)
     shape = (table.schema.metadata or {}).get(FORECAST_SHAPE_KEY.encode())
     if shape is not None:
@@ -287,6 +344,11 @@ def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalG
         log.warning("%s: the run has no forecasts (trajs, trajs_prob); profile %s scores its detection part only",
                     source, options.profile.name)
         return None
+    from fsbench.eval.forecast.evaluate import (
+        evaluate_forecast,
+        load_forecast_ground_truth,
+    )
+
     fgt = load_forecast_ground_truth(work, gt)
     p_sample = sample_index(pred, gt, source, options.missing_samples_empty)
     frame = forecast_frame(run_meta, source)
@@ -330,6 +392,8 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
                         dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
         write_table(result.matches, tmp / "matches.parquet", dictionary=["detection_class"])
         if fc is not None:
+            from fsbench.eval.forecast.breakdown import forecast_breakdown_rows
+
             write_table(_with_run(fc.rows, name, profile.name), tmp / "forecast.parquet",
                         dictionary=["run", "profile", "class", "level", "metric"])
             write_table(fc.pairs, tmp / "forecast_pairs.parquet", dictionary=["class", "group"])

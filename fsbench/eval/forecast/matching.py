@@ -19,7 +19,6 @@ from collections.abc import Callable
 from typing import Final
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from fsbench.eval.detection import algo as det
 from fsbench.typing import BoolArray, FloatArray, IntArray
@@ -62,6 +61,10 @@ def hungarian(pred_pool: IntArray, pred_xy: FloatArray, gt_pool: IntArray, gt_xy
 
     The loop runs over pools (samples), not boxes; each pool's cost matrix is built at once.
     """
+    from scipy.optimize import (
+        linear_sum_assignment,  # imported here: only ViP3D-style profiles need it
+    )
+
     n = len(pred_pool)
     match = np.full(n, -1, dtype=np.int64)
     if n == 0 or len(gt_pool) == 0:

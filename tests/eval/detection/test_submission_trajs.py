@@ -1,6 +1,7 @@
 """Forecast fields in submissions (``trajs`` M x T x 2, ``trajs_prob`` M): read by the fast
 (CSV) and the exact path alike, clear errors naming file, sample, box and field, and the run
-table round trip (FixedSizeList columns, M and T in the schema metadata and meta.json)."""
+table round trip (trajs as FixedSizeBinary of float64, trajs_prob a FixedSizeList, M and T in the
+schema metadata and meta.json; a FixedSizeList trajs column is read too)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -160,7 +162,7 @@ def test_run_round_trip(tmp_path: Path) -> None:
     assert meta["forecast"] == {"modes": 2, "steps": 3}
     assert meta["forecast_frame"] == {"kind": "global"}
     table = pq.read_table(work / "runs" / "fc" / "predictions.parquet")
-    assert table.schema.field("trajs").type.list_size == 12 and table.schema.field("trajs_prob").type.list_size == 2
+    assert table.schema.field("trajs").type.byte_width == 12 * 8 and table.schema.field("trajs_prob").type.list_size == 2
     assert json.loads(table.schema.metadata[sc.FORECAST_SHAPE_KEY.encode()]) == {"modes": 2, "steps": 3}
     back, run_meta = sc.read_run(work, "fc")
     _assert_same(pred, back)
@@ -168,6 +170,10 @@ def test_run_round_trip(tmp_path: Path) -> None:
     # a table without the metadata key: M and T from the list sizes
     bare = sc.predictions_from_table(table.replace_schema_metadata(None), path, pred.sample_tokens, pred.meta)
     _assert_same(pred, bare)
+    # a FixedSizeList<double> trajs column (another tool's table) reads to the same arrays
+    i = table.column_names.index("trajs")
+    listed = table.set_column(i, "trajs", pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs.reshape(-1)), 12))
+    _assert_same(pred, sc.predictions_from_table(listed, path, pred.sample_tokens, pred.meta))
 
 
 def test_run_without_forecasts_has_no_columns(tmp_path: Path) -> None:
