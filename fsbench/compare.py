@@ -288,10 +288,17 @@ def _columns(profile: Profile, table: pa.Table) -> list[tuple[str, str, str]]:
     return cols
 
 
-def ablation_rows(table: pa.Table, profile: Profile) -> tuple[list[str], list[list[str]]]:
+TERMINAL_METRICS: Final[frozenset[str]] = frozenset({"mAP", "NDS", "epa", "min_ade", "min_fde", "miss_rate",
+                                                     "forecast_map"})
+"""The columns of the terminal table (report.md has every headline column)."""
+
+
+def ablation_rows(table: pa.Table, profile: Profile, *, deltas: bool = True,
+                  metrics: frozenset[str] | None = None) -> tuple[list[str], list[list[str]]]:
     """Header and cells of the ablation table: one row per run, arrows for the better direction,
-    the best value of each column marked with '*', the delta and its interval under it."""
-    cols = _columns(profile, table)
+    the best value of each column marked with '*'; with ``deltas`` the difference to the
+    baseline and its interval after each value."""
+    cols = [c for c in _columns(profile, table) if metrics is None or c[0] in metrics]
     recs = table.to_pylist()
     runs = list(dict.fromkeys(r["run"] for r in recs))
     by = {(r["run"], r["metric"], r["class"]): r for r in recs}
@@ -310,12 +317,16 @@ def ablation_rows(table: pa.Table, profile: Profile) -> tuple[list[str], list[li
                 row.append("-")
                 continue
             text = f"{rec['value']:.4f}" + ("*" if best.get((m, u)) == rec["value"] else "")
-            if rec["run"] != rec["baseline"]:
-                ci = "" if np.isnan(rec["ci_low"]) else f" [{rec['ci_low']:+.4f}, {rec['ci_high']:+.4f}]"
-                text += f" ({rec['delta']:+.4f}{ci})"
+            if deltas and rec["run"] != rec["baseline"]:
+                text += f" ({_delta(rec)})"
             row.append(text)
         cells.append(row)
     return header, cells
+
+
+def _delta(rec: dict[str, Any], digits: int = 4) -> str:
+    ci = "" if np.isnan(rec["ci_low"]) else f" [{rec['ci_low']:+.{digits}f}, {rec['ci_high']:+.{digits}f}]"
+    return f"{rec['delta']:+.{digits}f}{ci}"
 
 
 def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
@@ -330,11 +341,27 @@ def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def terminal_table(table: pa.Table, profile: Profile) -> str:
-    header, cells = ablation_rows(table, profile)
+def _aligned(header: list[str], cells: list[list[str]]) -> list[str]:
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*c) for c in cells])
+    return [fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*c) for c in cells]
+
+
+def terminal_table(table: pa.Table, profile: Profile) -> str:
+    """The ablation table for a terminal: the values (best marked '*'), then the differences to
+    the baseline with their 95 % intervals, for the columns of :data:`TERMINAL_METRICS`."""
+    header, cells = ablation_rows(table, profile, deltas=False, metrics=TERMINAL_METRICS)
+    lines = _aligned(header, cells)
+    recs = table.to_pylist()
+    by = {(r["run"], r["metric"], r["class"]): r for r in recs}
+    cols = [c for c in _columns(profile, table) if c[0] in TERMINAL_METRICS]
+    others = [r for r in dict.fromkeys(r["run"] for r in recs) if by.get((r, "mAP", ALL), {}).get("baseline") != r]
+    if others:
+        baseline = by[(others[0], "mAP", ALL)]["baseline"]
+        d_cells = [[r] + [(_delta(by[(r, m, u)], 3) if (r, m, u) in by and not np.isnan(by[(r, m, u)]["value"])
+                           else "-") for m, u, _ in cols] for r in others]
+        lines += ["", f"difference to {baseline} [95 % interval]:"] + _aligned(header, d_cells)
+    return "\n".join(lines)
 
 
 def horizon_png(data: list[RunData], profile: Profile, width_px: int = 640, height_px: int = 320) -> bytes:
