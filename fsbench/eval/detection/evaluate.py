@@ -261,41 +261,6 @@ class _Scored:
     order: np.ndarray
 
 
-def candidate_pairs(pred_group: np.ndarray, pred_xy: np.ndarray, gt_group: np.ndarray, gt_xy: np.ndarray,
-                    max_dist: float) -> algo.Candidates:
-    """The pairs of :func:`algo.candidate_pairs` (equal group, xy distance below ``max_dist``),
-    with fewer distances computed: ground truth and predictions also fall in x strips a little
-    wider than ``max_dist``, and only pairs of the same or adjacent strips can be that close.
-    Keys (group, strip) sort so that a prediction's three strips are one range of the sorted
-    ground truth. The matching does not depend on the order of the pairs."""
-    if len(pred_group) == 0 or len(gt_group) == 0 or not np.isfinite(max_dist) or max_dist <= 0:
-        return algo.candidate_pairs(pred_group, pred_xy, gt_group, gt_xy, max_dist)
-    width = max_dist * (1 + 1e-6)  # > max_dist by far more than the rounding of x / width
-    lo_x = min(float(np.min(gt_xy[:, 0])), float(np.min(pred_xy[:, 0])))
-    hi_x = max(float(np.max(gt_xy[:, 0])), float(np.max(pred_xy[:, 0])))
-    n_strips = int((hi_x - lo_x) / width) + 3
-    if not np.isfinite(lo_x) or not np.isfinite(hi_x) or n_strips > (1 << 20):
-        return algo.candidate_pairs(pred_group, pred_xy, gt_group, gt_xy, max_dist)
-    g_key = gt_group * n_strips + (np.floor((gt_xy[:, 0] - lo_x) / width).astype(np.int64) + 1)
-    p_key = pred_group * n_strips + (np.floor((pred_xy[:, 0] - lo_x) / width).astype(np.int64) + 1)
-    order = np.argsort(g_key, kind="stable")
-    sorted_keys = g_key[order]
-    lo = np.searchsorted(sorted_keys, p_key - 1, side="left")
-    hi = np.searchsorted(sorted_keys, p_key + 1, side="right")
-    counts = hi - lo
-    (has,) = np.nonzero(counts)
-    n = counts[has]
-    total = int(n.sum())
-    if total == 0:
-        return algo.Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
-    p = np.repeat(has, n)
-    first = np.repeat(np.cumsum(n) - n - lo[has], n)
-    g = order[np.arange(total) - first]
-    d = algo.center_distance(pred_xy[p], gt_xy[g])
-    keep = (d < max_dist) & (gt_group[g] == pred_group[p])
-    return algo.Candidates(p[keep], g[keep], d[keep])
-
-
 def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGroundTruth, gk: np.ndarray,
            config: DetectionConfig, *, with_errors: bool = True, cands: algo.Candidates | None = None,
            order: np.ndarray | None = None) -> _Scored:
@@ -312,7 +277,8 @@ def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGrou
     rank = np.empty(len(pk), dtype=np.int64)
     rank[order] = np.arange(len(pk))
     if cands is None:
-        cands = candidate_pairs(p_group, pred.translation[pk, :2], g_group, gt.translation[gk, :2], ths.max())
+        cands = algo.candidate_pairs_in_strips(p_group, pred.translation[pk, :2], g_group, gt.translation[gk, :2],
+                                               ths.max())
     match = algo.greedy_match(rank, p_group, cands, ths, len(gk))
     label_aps: dict[str, dict[float, float]] = {}
     mds: dict[tuple[str, float], algo.MetricData] = {}

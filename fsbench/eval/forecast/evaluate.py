@@ -497,7 +497,7 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     order = det.score_order(pred.score[pk], pk)
     rank = np.empty(len(pk), dtype=np.int64)
     rank[order] = np.arange(len(pk))
-    cands = det.candidate_pairs(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
+    cands = det.candidate_pairs_in_strips(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
     match = det.greedy_match(rank, p_pool, cands, ths, len(gk))  # (T, len(pk))
     rows: list[dict[str, Any]] = []
     aps: list[float] = []

@@ -48,7 +48,7 @@ def greedy(score: FloatArray, pred_pool: IntArray, pred_xy: FloatArray, gt_pool:
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
     limit = _limit(threshold_m, inclusive)
-    cands = det.candidate_pairs(pred_pool, pred_xy, gt_pool, gt_xy, limit)
+    cands = det.candidate_pairs_in_strips(pred_pool, pred_xy, gt_pool, gt_xy, limit)
     ok = None if accept is None else np.asarray(accept(cands.pred, cands.gt), dtype=bool)
     return det.greedy_match(rank, pred_pool, cands, np.array([limit]), len(gt_pool), accept=ok)[0]
 

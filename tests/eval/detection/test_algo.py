@@ -113,3 +113,18 @@ def test_config_preset_round_trip_and_validation() -> None:
         DetectionConfig(dist_th_tp_m=3.0)
     with pytest.raises(ConfigError, match="unknown detection config 'x'; known: detection_cvpr_2019"):
         DetectionConfig.preset("x")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_candidate_pairs_in_strips_equal_all_pairs(seed: int) -> None:
+    """The x-strip search finds exactly the pairs of the full per-group search."""
+    rng = np.random.default_rng(seed)
+    n_p, n_g = int(rng.integers(0, 300)), int(rng.integers(0, 300))
+    pg, gg = rng.integers(0, 5, n_p), rng.integers(0, 5, n_g)
+    pxy, gxy = rng.uniform(-30, 30, (n_p, 2)), rng.uniform(-30, 30, (n_g, 2))
+    for max_dist in (0.5, 4.0, 100.0):
+        a = algo.candidate_pairs(pg, pxy, gg, gxy, max_dist)
+        b = algo.candidate_pairs_in_strips(pg, pxy, gg, gxy, max_dist)
+        key_a = sorted(zip(a.pred.tolist(), a.gt.tolist(), a.dist.tolist()))
+        key_b = sorted(zip(b.pred.tolist(), b.gt.tolist(), b.dist.tolist()))
+        assert key_a == key_b
