@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import resource
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from measure import timed  # noqa: E402
 
 from fsbench.eval.detection.evaluate import load_ground_truth  # noqa: E402
 from fsbench.eval.detection.submission import Predictions  # noqa: E402
@@ -104,17 +106,13 @@ def main() -> None:
             # in a child process: a child forked from this one would count its pages in its peak RSS
             subprocess.run([sys.executable, __file__, str(args.dataroot), "--keep", str(work), "--make-run-only",
                             "--boxes-per-sample", str(args.boxes_per_sample)], check=True)
-        start = time.perf_counter()
-        proc = subprocess.run(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench", "--profile", args.profile],
-                              check=True, capture_output=True, text=True)
-        wall = time.perf_counter() - start
-        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
+        wall, peak, text = timed(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench", "--profile", args.profile])
         print(f"fsbench score --runs bench --profile {args.profile}: {wall:.1f} s wall, {peak:.2f} GiB peak RSS")
-        for line in proc.stderr.splitlines():
-            m = re.search(r"fsbench\.\S+: (.+?) took ([\d.]+) s|: (.+): ([\d.]+) s$", line)
-            if m:
+        for line in text.splitlines():
+            if line.startswith("DEBUG") and re.search(r": [\d.]+ s$", line):
                 print("  " + line.split(": ", 1)[1])
-        print(proc.stdout.strip())
+            elif not line.startswith(("DEBUG", "INFO", "WARNING")):
+                print(line)
 
 
 if __name__ == "__main__":

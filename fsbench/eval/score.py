@@ -125,16 +125,17 @@ def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:
         raise DataError(f"{folder / 'meta.json'}: missing or not valid JSON: {exc}") from None
     path = folder / "predictions.parquet"
     hint = "re-import or re-run it"
-    schema = read_schema(path, hint=hint)
-    trajs = None
-    if "trajs" in schema.names and pa.types.is_fixed_size_binary(schema.field("trajs").type):
-        trajs = read_binary_trajs(path)
-        table = read_table(path, hint=hint, columns=[c for c in schema.names if c != "trajs"])
-        table = table.replace_schema_metadata(schema.metadata)
-    else:
-        table = read_table(path, hint=hint)
-    return predictions_from_table(table, path, meta.get("sample_tokens"), meta.get("submission_meta", {}),
-                                  trajs_values=trajs), meta
+    with stopwatch(log, f"reading run {name}"):
+        schema = read_schema(path, hint=hint)
+        trajs = None
+        if "trajs" in schema.names and pa.types.is_fixed_size_binary(schema.field("trajs").type):
+            trajs = read_binary_trajs(path)
+            table = read_table(path, hint=hint, columns=[c for c in schema.names if c != "trajs"])
+            table = table.replace_schema_metadata(schema.metadata)
+        else:
+            table = read_table(path, hint=hint)
+        return predictions_from_table(table, path, meta.get("sample_tokens"), meta.get("submission_meta", {}),
+                                      trajs_values=trajs), meta
 
 
 TRAJS_ROW_GROUP_ROWS: Final[int] = 1 << 17

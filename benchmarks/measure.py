@@ -1,0 +1,24 @@
+"""Shared by the benchmark scripts: run a command and measure it as one process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+import time
+
+
+def timed(cmd: list[str]) -> tuple[float, float, str]:
+    """Run ``cmd``; its wall seconds, its own peak RSS in GiB (``wait4``, so neither this
+    process nor earlier children count) and its stdout + stderr. SystemExit with the output
+    when it fails."""
+    start = time.perf_counter()
+    with tempfile.TemporaryFile() as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        out.seek(0)
+        text = out.read().decode(errors="replace")
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{text}")
+    return wall, usage.ru_maxrss / 2**20, text
