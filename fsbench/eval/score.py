@@ -94,7 +94,10 @@ def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 
         digest = hasher.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
         with stopwatch(log, f"reading {source}"):
             if Path(source).suffix == ".parquet":
-                pred = predictions_from_table(read_table(source), Path(source), None, {})
+                table = read_table(source)
+                frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
+                pred = predictions_from_table(table, Path(source), None,
+                                              {} if frame is None else {"forecast_frame": frame.decode()})
             else:
                 pred = read_submission(source, max_boxes_per_sample)
         meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
@@ -178,6 +181,9 @@ def read_binary_trajs(path: Path) -> np.ndarray:
     return out
 
 
+FORECAST_FRAME_KEY: Final[str] = "fsbench.forecast_frame"
+"""Parquet schema metadata key that declares the frame of the forecasts of a predictions table
+given to ``--pred`` (a submission JSON declares it in ``meta.forecast_frame``)."""
 FORECAST_SHAPE_KEY: Final[str] = "fsbench.forecast_shape"
 """Parquet schema metadata key of a run table with forecasts: ``{"modes": M, "steps": T}``."""
 PREDICTION_COLUMNS: Final[tuple[str, ...]] = (

@@ -116,3 +116,28 @@ def test_detection_only_run_under_a_forecast_profile(world) -> None:
     assert code == 0, out
     assert "no forecasts in run det" in out
     assert not (work / "scores" / "det" / "forecast.parquet").exists()
+
+
+def test_parquet_predictions_declare_their_frame(world, tmp_path: Path) -> None:
+    """A Parquet predictions table declares its forecast frame in the schema metadata."""
+    from fsbench.eval.detection.submission import read_submission
+    from fsbench.eval.score import FORECAST_FRAME_KEY, predictions_table
+
+    _, work, sub = world
+    path = tmp_path / "lidar.json"
+    path.write_text(json.dumps(with_trajs(sub, ForecastFrame.LIDAR, work)))
+    table = predictions_table(read_submission(path))
+    bare = tmp_path / "bare.parquet"
+    pq.write_table(table, bare)
+    code, out = _score(["--work", str(work), "--pred", str(bare), "--name", "pq_bare"])
+    assert code == 1 and "fsbench.forecast_frame" in out
+    declared = tmp_path / "declared.parquet"
+    meta = dict(table.schema.metadata or {}) | {FORECAST_FRAME_KEY.encode(): b"lidar"}
+    pq.write_table(table.replace_schema_metadata(meta), declared)
+    code, out = _score(["--work", str(work), "--pred", str(declared), "--name", "pq_lidar"])
+    assert code == 0, out
+    a = pq.read_table(work / "scores" / "pq_lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
+    if not (work / "scores" / "lidar").exists():
+        assert _score(["--work", str(work), "--pred", str(path), "--name", "lidar"])[0] == 0
+    b = pq.read_table(work / "scores" / "lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
+    np.testing.assert_allclose(a["value"].to_numpy(), b["value"].to_numpy(), rtol=0, atol=1e-12, equal_nan=True)

@@ -29,7 +29,8 @@ def parse_frame(value: object, source: str) -> ForecastFrame:
     known = ", ".join(f.value for f in ForecastFrame)
     if value is None:
         raise DataError(f"{source}: the boxes carry forecasts (trajs) but the meta does not declare their frame; "
-                        f"add \"forecast_frame\": one of {known} to the submission's meta")
+                        f"add \"forecast_frame\": one of {known} to the submission's meta (a Parquet table: the "
+                        "schema metadata key fsbench.forecast_frame)")
     try:
         return ForecastFrame(value)
     except ValueError:
