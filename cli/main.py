@@ -202,20 +202,21 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
     from fsbench.eval.score import (
         RUNS_DIR,
         ScoreOptions,
-        import_run,
         read_run,
         score_run,
+        start_import,
     )
 
     options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
                            breakdowns=breakdowns)
     runs = tuple(dict.fromkeys(runs + more_runs))
     todo = []
+    written = None  # the imported run's write (a thread), finished before the command returns
     if pred_file is not None:
         if not name:
             raise click.UsageError("--pred needs --name NAME (the run to import it as)")
-        pred = import_run(work, name, pred_file, options.detection.max_boxes_per_sample)
-        todo.append((name, pred, read_run(work, name)[1]))
+        pred, run_meta, written = start_import(work, name, pred_file, options.detection.max_boxes_per_sample)
+        todo.append((name, pred, run_meta))
     elif name:
         raise click.UsageError("--name goes with --pred FILE")
     if baseline and not runs and pred_file is None:
@@ -250,6 +251,8 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         elif options.profile.forecast is not None:
             click.echo(f"  no forecasts in run {run}: profile {options.profile.name} scored its detection part only")
         click.echo(f"  wrote {work}/scores/{run}")
+    if written is not None:
+        written.result()
     if baseline:
         from fsbench.compare import compare, terminal_table
 

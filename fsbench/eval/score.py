@@ -88,31 +88,48 @@ def predictions_table(pred: Predictions) -> pa.Table:
 
 def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500) -> Predictions:
     """Read a nuScenes submission JSON (or a ``.parquet`` table in the runs' predictions layout)
-    and write it as WORK/runs/NAME/ (atomically)."""
+    and write it as WORK/runs/NAME/ (atomically) before returning."""
+    pred, _meta, written = start_import(work, name, source, max_boxes_per_sample)
+    written.result()
+    return pred
+
+
+def start_import(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500
+                 ) -> tuple[Predictions, dict[str, Any], concurrent.futures.Future[None]]:
+    """Read ``source`` (as :func:`import_run`) and start writing WORK/runs/NAME/ in a thread:
+    the predictions, the run's meta.json content, and the future of the write (its
+    ``result()`` re-raises a failure; the run directory appears whole or not at all). Parquet
+    encoding releases the GIL, so scoring can go on meanwhile."""
     check_name(name)
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256") as hasher:
-        digest = hasher.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
-        with stopwatch(log, f"reading {source}"):
-            if Path(source).suffix == ".parquet":
-                table = read_table(source)
-                frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
-                pred = predictions_from_table(table, Path(source), None,
-                                              {} if frame is None else {"forecast_frame": frame.decode()})
-            else:
-                pred = read_submission(source, max_boxes_per_sample)
-        meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
-                "source": {"path": str(source), "sha256": None}, "submission_meta": pred.meta,
-                "frame": "global", "sample_tokens": pred.sample_tokens}
-        if pred.trajs is not None:
-            meta["forecast"] = {"modes": int(pred.trajs.shape[1]), "steps": int(pred.trajs.shape[2])}
-        if isinstance(pred.meta, dict) and "forecast_frame" in pred.meta:
-            meta["forecast_frame"] = pred.meta["forecast_frame"]
+    pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="fsbench-import")
+    digest = pool.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
+    with stopwatch(log, f"reading {source}"):
+        if Path(source).suffix == ".parquet":
+            table = read_table(source)
+            frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
+            pred = predictions_from_table(table, Path(source), None,
+                                          {} if frame is None else {"forecast_frame": frame.decode()})
+        else:
+            pred = read_submission(source, max_boxes_per_sample)
+    meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
+            "source": {"path": str(source), "sha256": None}, "submission_meta": pred.meta,
+            "frame": "global", "sample_tokens": pred.sample_tokens}
+    if pred.trajs is not None:
+        meta["forecast"] = {"modes": int(pred.trajs.shape[1]), "steps": int(pred.trajs.shape[2])}
+    if isinstance(pred.meta, dict) and "forecast_frame" in pred.meta:
+        meta["forecast_frame"] = pred.meta["forecast_frame"]
+
+    def write() -> None:
         with stopwatch(log, "writing the run"), atomic_directory(Path(work) / RUNS_DIR / name, overwrite=True) as tmp:
             write_table(predictions_table(pred), tmp / "predictions.parquet",
-                        dictionary=["sample_token", "detection_name", "attribute_name"], row_group_rows=TRAJS_ROW_GROUP_ROWS)
+                        dictionary=["sample_token", "detection_name", "attribute_name"],
+                        row_group_rows=TRAJS_ROW_GROUP_ROWS)
             meta["source"]["sha256"] = digest.result()
             atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2))
-    return pred
+
+    written = pool.submit(write)
+    pool.shutdown(wait=False)
+    return pred, meta, written
 
 
 def read_run(work: Path, name: str) -> tuple[Predictions, dict[str, Any]]:

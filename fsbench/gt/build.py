@@ -29,7 +29,7 @@ from fsbench.geometry import (
     quaternion_to_yaw,
 )
 from fsbench.gt import chains
-from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
+from fsbench.gt.config import GT_DIR, PREDICT_HELPER_RATE_HZ, GtConfig
 from fsbench.gt.motion import motion_label_array, motion_label_codes
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_batches, write_table
@@ -363,7 +363,6 @@ def bike_rack_flags(ann: pd.DataFrame, rows: np.ndarray, sample_pos: np.ndarray 
     return out
 
 
-GT_DIR: Final[str] = "gt"
 LOW_CARDINALITY: Final[list[str]] = ["scene_token", "category_name", "detection_class", "attribute_name",
                                      "visibility_token", "motion_label"]
 

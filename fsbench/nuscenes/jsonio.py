@@ -29,7 +29,6 @@ from typing import Any, Final
 
 import numpy as np
 import orjson
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.json as pj
@@ -230,6 +229,8 @@ def _arrow_columns(table: pa.Table, schema: TableSchema, fields: tuple[str, ...]
             if not pa.types.is_list(col.type) or not (pa.types.is_string(col.type.value_type)
                                                       or pa.types.is_null(col.type.value_type)):
                 return None
+            import pandas as pd  # the table reader's columns are pandas; scoring never gets here
+
             columns[field] = col.cast(pa.list_(pa.string())).to_pandas(types_mapper=pd.ArrowDtype)
         elif pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             columns[field] = col.to_pandas()

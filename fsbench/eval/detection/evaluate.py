@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from fsbench.errors import DataError
@@ -27,7 +26,7 @@ from fsbench.eval.detection.config import (
 )
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions
 from fsbench.geometry import points_in_group_boxes
-from fsbench.gt.build import GT_DIR
+from fsbench.gt.config import GT_DIR
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import (
     ATTRIBUTES,
@@ -379,14 +378,25 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
     return rows
 
 
+def _relabel(values: np.ndarray, mapping: dict[str, str], keep: bool = False) -> np.ndarray:
+    """Each label (N,) mapped through ``mapping`` as an object array: 'unknown' where the label
+    is null, '' or (without ``keep``) has no entry; with ``keep`` other labels stay as they are.
+    One lookup per distinct label (Arrow's dictionary encoding)."""
+    enc = pa.array(values, pa.string()).dictionary_encode()
+    names = enc.dictionary.to_pylist()
+    table = np.array([mapping.get(n, n if keep and n else "unknown") for n in names] + ["unknown"], dtype=object)
+    idx = enc.indices.fill_null(len(names)).to_numpy(zero_copy_only=False)
+    return table[idx]
+
+
 def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
     """Recall of the evaluated ground truth per visibility bin and motion label, per class and
     threshold, and averaged over the thresholds (the ForeSight supplementary table)."""
     rows: list[dict[str, Any]] = []
     config = result.config
     ev = result.gt_evaluated
-    keys = {"visibility": pd.Series(gt.visibility).map(VISIBILITY_BINS).fillna("unknown").to_numpy(dtype=object),
-            "motion": pd.Series(gt.motion_label).fillna("unknown").replace("", "unknown").to_numpy(dtype=object)}
+    keys = {"visibility": _relabel(gt.visibility, VISIBILITY_BINS),
+            "motion": _relabel(gt.motion_label, {}, keep=True)}
     n_th, n_cls = len(config.dist_ths_m), len(DETECTION_CLASSES)
     cls = gt.detection_class
     for breakdown, labels in keys.items():
