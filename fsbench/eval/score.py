@@ -103,14 +103,18 @@ def start_import(work: Path, name: str, source: Path, max_boxes_per_sample: int 
     check_name(name)
     pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="fsbench-import")
     digest = pool.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
-    with stopwatch(log, f"reading {source}"):
-        if Path(source).suffix == ".parquet":
-            table = read_table(source)
-            frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
-            pred = predictions_from_table(table, Path(source), None,
-                                          {} if frame is None else {"forecast_frame": frame.decode()})
-        else:
-            pred = read_submission(source, max_boxes_per_sample)
+    try:
+        with stopwatch(log, f"reading {source}"):
+            if Path(source).suffix == ".parquet":
+                table = read_table(source)
+                frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
+                pred = predictions_from_table(table, Path(source), None,
+                                              {} if frame is None else {"forecast_frame": frame.decode()})
+            else:
+                pred = read_submission(source, max_boxes_per_sample)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
     meta = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
             "source": {"path": str(source), "sha256": None}, "submission_meta": pred.meta,
             "frame": "global", "sample_tokens": pred.sample_tokens}

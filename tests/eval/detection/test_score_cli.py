@@ -163,3 +163,24 @@ def test_parquet_predictions_score_like_the_json(world, tmp_path: Path) -> None:
     res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(tmp_path / "bad.parquet"), "--name", "pqbad"])
     assert res.exit_code == 1 and "detection_name 'tram' is not a detection class" in res.output
     assert not (work / "scores" / "pqbad").exists()
+
+
+def test_start_import_writes_the_same_run_in_a_thread(world, tmp_path: Path) -> None:
+    """``start_import`` returns before the run is on disk; once its future is done the run is
+    the one ``import_run`` writes (same table, same meta)."""
+    from fsbench.eval.score import import_run, start_import
+
+    root, _, _ = world
+    sub = root / "detections" / "weak_val.json"
+    a, b = tmp_path / "a", tmp_path / "b"
+    pred = import_run(a, "x", sub)
+    pred2, meta, written = start_import(b, "x", sub)
+    written.result()
+    assert pq.read_table(a / "runs" / "x" / "predictions.parquet").equals(
+        pq.read_table(b / "runs" / "x" / "predictions.parquet"))
+    assert json.loads((b / "runs" / "x" / "meta.json").read_text()) == meta
+    assert json.loads((a / "runs" / "x" / "meta.json").read_text()) == meta
+    np.testing.assert_array_equal(pred.score, pred2.score)
+    with pytest.raises(DataError):
+        start_import(tmp_path / "c", "y", tmp_path / "missing.json")
+    assert not (tmp_path / "c" / "runs" / "y").exists()
