@@ -30,17 +30,26 @@ def encode_png(image: np.ndarray) -> bytes:
 
 
 def draw_polyline(image: np.ndarray, points_px: np.ndarray, colour: np.ndarray, width: int = 2) -> None:
-    """Draw a polyline (K, 2) of (column, row) pixel coordinates into ``image`` (H, W, 3)."""
+    """Draw a polyline (K, 2) of (column, row) pixel coordinates into ``image`` (H, W, 3).
+
+    Each segment is sampled at twice its length in pixels (at least 2 samples, both ends
+    included), every sample of every segment at once, then stamped with a ``width`` x ``width``
+    brush."""
     h, w = image.shape[:2]
-    for a, b in zip(points_px[:-1], points_px[1:]):
-        n = int(max(abs(b - a).max(), 1)) * 2
-        t = np.linspace(0.0, 1.0, n)[:, None]
-        p = np.round(a + (b - a) * t).astype(int)
-        for dx in range(-(width // 2), width - width // 2):
-            for dy in range(-(width // 2), width - width // 2):
-                c, r = p[:, 0] + dx, p[:, 1] + dy
-                ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-                image[r[ok], c[ok]] = colour
+    pts = np.asarray(points_px, dtype=np.float64)
+    if len(pts) < 2:
+        return
+    a, b = pts[:-1], pts[1:]
+    n = np.maximum(np.abs(b - a).max(axis=1), 1).astype(int) * 2  # samples per segment
+    seg = np.repeat(np.arange(len(a)), n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    t = ((np.arange(n.sum()) - start) / np.repeat(n - 1, n))[:, None]
+    p = np.round(a[seg] + (b[seg] - a[seg]) * t).astype(int)
+    for dx in range(-(width // 2), width - width // 2):
+        for dy in range(-(width // 2), width - width // 2):
+            c, r = p[:, 0] + dx, p[:, 1] + dy
+            ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+            image[r[ok], c[ok]] = colour
 
 
 def plot_anchor_groups(groups: dict[str, np.ndarray], panel_px: int = 320) -> bytes:
