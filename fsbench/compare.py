@@ -18,11 +18,12 @@ from typing import Any, Final
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
 from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
-from fsbench.eval.detection.evaluate import gt_keep, load_ground_truth
+from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
 from fsbench.eval.forecast.evaluate import ALL, report_units
 from fsbench.eval.profiles import Aggregation, Profile
 from fsbench.io.atomic import atomic_write_bytes
@@ -61,26 +62,41 @@ def _load(work: Path, name: str) -> RunData:
     return RunData(name, folder, meta, {"mAP": summary["mean_ap"], "NDS": summary["nd_score"]}, fc)
 
 
-def _sample_scenes(work: Path) -> tuple[dict[str, int], int]:
-    samples = read_table(Path(work) / "gt" / "samples.parquet", columns=["sample_token", "scene_token"])
-    scenes, idx = np.unique(samples.column("scene_token").to_numpy(zero_copy_only=False).astype(object),
-                            return_inverse=True)
-    return dict(zip(samples.column("sample_token").to_pylist(), idx.tolist())), len(scenes)
+@dataclasses.dataclass(frozen=True)
+class _Scenes:
+    """The split's samples and the index of each one's scene (scene tokens sorted, as in
+    forecast_scenes.parquet)."""
+
+    sample_tokens: pa.Array  # (S_samples,)
+    sample_scene: np.ndarray  # (S_samples,)
+    count: int
+
+    @classmethod
+    def of(cls, work: Path) -> _Scenes:
+        samples = read_table(Path(work) / "gt" / "samples.parquet", columns=["sample_token", "scene_token"])
+        scenes, idx = np.unique(samples.column("scene_token").to_numpy(zero_copy_only=False).astype(object),
+                                return_inverse=True)
+        return cls(samples.column("sample_token").combine_chunks(), idx.astype(np.int64), len(scenes))
+
+    def of_tokens(self, tokens: pa.Array | pa.ChunkedArray) -> np.ndarray:
+        """Scene index of each sample token (one hash lookup for all)."""
+        pos = pc.index_in(tokens, value_set=self.sample_tokens)
+        return self.sample_scene[pos.fill_null(0).to_numpy(zero_copy_only=False)]
 
 
 class _DetectionBootstrap:
     """mAP and NDS of one run under scene weights, from its matches.parquet."""
 
-    def __init__(self, work: Path, run: RunData, profile: Profile, scene_of_sample: dict[str, int], n_scenes: int):
+    def __init__(self, gt: EvalGroundTruth, run: RunData, profile: Profile, scenes: _Scenes):
         cfg = profile.detection
-        gt = load_ground_truth(work)
         gk = np.flatnonzero(gt_keep(gt, cfg))
-        sample_scene = np.array([scene_of_sample[t] for t in gt.sample_tokens.to_pylist()], dtype=np.int64)
-        self.npos = np.zeros((n_scenes, len(DETECTION_CLASSES)))
+        sample_scene = scenes.of_tokens(gt.sample_tokens)
+        self.npos = np.zeros((scenes.count, len(DETECTION_CLASSES)))
         np.add.at(self.npos, (sample_scene[gt.sample[gk]], gt.detection_class[gk]), 1)
         m = read_table(run.folder / "matches.parquet")
-        self.cls = np.array([DETECTION_CLASSES.index(c) for c in m.column("detection_class").to_pylist()], dtype=np.int64)
-        self.scene = np.array([scene_of_sample[t] for t in m.column("sample_token").to_pylist()], dtype=np.int64)
+        cls = pc.index_in(m.column("detection_class"), value_set=pa.array(DETECTION_CLASSES))
+        self.cls = cls.to_numpy(zero_copy_only=False).astype(np.int64)
+        self.scene = scenes.of_tokens(m.column("sample_token"))
         self.rank = m.column("rank").to_numpy()
         self.score = m.column("score").to_numpy()
         n_th = len(cfg.dist_ths_m)
@@ -242,7 +258,9 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
                               f"under {base.meta.get('profile')!r} (or another version of it): runs scored under "
                               "different profiles are never compared; score them again with one --profile")
     profile = Profile.from_json(ref, f"{base.folder / 'meta.json'}")
-    scene_of_sample, n_scenes = _sample_scenes(work)
+    scenes = _Scenes.of(work)
+    n_scenes = scenes.count
+    gt: EvalGroundTruth | None = None
     w = bs.scene_weights(n_scenes, n_resamples, seed)
     resampled: dict[str, dict[tuple[str, str], np.ndarray]] = {}
     by_matches: dict[str, dict[str, np.ndarray]] = {}
@@ -251,7 +269,8 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
         if n_resamples:
             key = sha256_of(d.folder / "matches.parquet")
             if key not in by_matches:  # runs with the same detections (forecast ablations) share them
-                by_matches[key] = _DetectionBootstrap(work, d, profile, scene_of_sample, n_scenes).stats(w)
+                gt = gt if gt is not None else load_ground_truth(work)
+                by_matches[key] = _DetectionBootstrap(gt, d, profile, scenes).stats(w)
             with_det = by_matches[key]
         resampled[d.name] = ({(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
                              | (_forecast_curve_stats(d, profile, w) if n_resamples else {}))

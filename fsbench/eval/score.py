@@ -30,9 +30,7 @@ from fsbench.eval.detection.evaluate import (
     distance_breakdown,
     evaluate,
     load_ground_truth,
-    pred_ego_dist,
     recall_breakdowns,
-    sample_index,
 )
 from fsbench.eval.detection.render import pr_curves_png
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_submission
@@ -362,8 +360,8 @@ def forecast_frame(run_meta: dict[str, Any], source: str) -> ForecastFrame:
     return parse_frame(value, source)
 
 
-def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalGroundTruth, options: ScoreOptions,
-              source: str) -> ForecastResult | None:
+def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalGroundTruth, detection: DetectionResult,
+              options: ScoreOptions, source: str) -> ForecastResult | None:
     cfg = options.profile.forecast
     if cfg is None:
         return None
@@ -378,10 +376,9 @@ def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalG
     )
 
     fgt = load_forecast_ground_truth(work, gt)
-    p_sample = sample_index(pred, gt, source, options.missing_samples_empty)
+    _, _, p_sample, p_dist, _ = detection.context  # each box's sample and ego distance, as the detection part found
     frame = forecast_frame(run_meta, source)
     trajs = to_global(trajs, frame, p_sample, pred.translation, fgt.to_sensor, fgt.sensor_origin)
-    p_dist = pred_ego_dist(pred, p_sample, gt)
     with stopwatch(log, "forecast metrics"):
         return evaluate_forecast(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, dict(options.detection.class_range_m))
 
@@ -394,7 +391,7 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
     gt = load_ground_truth(work)
     source = str(run_meta.get("source", {}).get("path", name))
     result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
-    fc = _forecast(work, pred, run_meta, gt, options, source)
+    fc = _forecast(work, pred, run_meta, gt, result, options, source)
     gt_meta_path = work / "gt" / "meta.json"
     gt_meta = json.loads(gt_meta_path.read_text()) if gt_meta_path.is_file() else {}
     meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": profile.name,

@@ -378,7 +378,7 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
     return rows
 
 
-def _relabel(values: np.ndarray, mapping: dict[str, str], keep: bool = False) -> np.ndarray:
+def relabel(values: np.ndarray, mapping: dict[str, str], keep: bool = False) -> np.ndarray:
     """Each label (N,) mapped through ``mapping`` as an object array: 'unknown' where the label
     is null, '' or (without ``keep``) has no entry; with ``keep`` other labels stay as they are.
     One lookup per distinct label (Arrow's dictionary encoding)."""
@@ -395,8 +395,8 @@ def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict
     rows: list[dict[str, Any]] = []
     config = result.config
     ev = result.gt_evaluated
-    keys = {"visibility": _relabel(gt.visibility, VISIBILITY_BINS),
-            "motion": _relabel(gt.motion_label, {}, keep=True)}
+    keys = {"visibility": relabel(gt.visibility, VISIBILITY_BINS),
+            "motion": relabel(gt.motion_label, {}, keep=True)}
     n_th, n_cls = len(config.dist_ths_m), len(DETECTION_CLASSES)
     cls = gt.detection_class
     for breakdown, labels in keys.items():

@@ -103,13 +103,3 @@ def horizon_errors(err: FloatArray, valid: BoolArray, step: int) -> tuple[FloatA
     ade = nan_min_over_modes(ade_per_mode(err[:, :, :step + 1], sub_valid))
     fde = nan_min_over_modes(at_step(err, np.where(ok, step, -1)))
     return np.where(ok, ade, np.nan), np.where(ok, fde, np.nan)
-
-
-def weighted_mean(x: FloatArray, weight: FloatArray | None = None) -> float:
-    """Mean of the non-NaN values (NaN when there is none), optionally weighted."""
-    ok = ~np.isnan(x)
-    if weight is None:
-        return float(x[ok].mean()) if ok.any() else float("nan")
-    w = weight[ok]
-    total = w.sum()
-    return float((x[ok] * w).sum() / total) if total > 0 else float("nan")

@@ -23,6 +23,7 @@ from fsbench.eval.detection.evaluate import (
     VISIBILITY_BINS,
     EvalGroundTruth,
     in_bike_rack,
+    relabel,
 )
 from fsbench.eval.detection.submission import Predictions
 from fsbench.eval.forecast import algo
@@ -48,7 +49,6 @@ ALL: Final[str] = "all"
 PAIR_METRICS: Final[tuple[str, ...]] = ("min_ade", "min_fde", "miss_rate", "min_ade_k1", "min_fde_k1",
                                         "miss_rate_k1", "brier_min_fde")
 """Per matched agent; ``_k1``: the most probable mode only. The K of the others is the profile's."""
-LOWER_IS_BETTER: Final[frozenset[str]] = frozenset(PAIR_METRICS) | {"ade", "fde"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,12 +138,12 @@ def gt_selection(gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastCon
 
 
 def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt: EvalGroundTruth,
-                   fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float], *, gate: bool = True) -> IntArray:
-    """Rows of the predictions the profile evaluates (its classes, score gate, range, bike racks)."""
+                   fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float]) -> IntArray:
+    """Rows of the predictions the profile evaluates before its score gate (its classes, range,
+    bike racks); :func:`passes_gate` then keeps those the forecast metrics and EPA see
+    (forecasting AP takes every score)."""
     pc = cfg.prediction_classes if cfg.prediction_classes is not None else cfg.classes
     ok = np.isin(pred.detection_class, [DETECTION_CLASSES.index(c) for c in pc]) & (pred.num_pts != 0)
-    if gate:
-        ok &= (pred.score >= cfg.score_gate) if cfg.score_gate_inclusive else (pred.score > cfg.score_gate)
     if cfg.range_filter_predictions:
         if cfg.range_filter is RangeFilter.SQUARE:
             rel = pred.translation - fgt.sensor_origin[p_sample]
@@ -158,6 +158,11 @@ def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt
                                                                 DETECTION_CLASSES.index("motorcycle")]))
         ok[cyc[in_bike_rack(p_sample[cyc], pred.translation[cyc], gt)]] = False
     return np.flatnonzero(ok)
+
+
+def passes_gate(score: FloatArray, cfg: ForecastConfig) -> BoolArray:
+    """The profile's score gate (>= or >)."""
+    return (score >= cfg.score_gate) if cfg.score_gate_inclusive else (score > cfg.score_gate)
 
 
 def pool_key(cls: IntArray, cfg: ForecastConfig, pooling: Pooling) -> IntArray:
@@ -279,13 +284,8 @@ def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
 def _match(pred: Predictions, pk: IntArray, p_sample: IntArray, gt: EvalGroundTruth, gk: IntArray,
            cfg: ForecastConfig, match_cfg: Any, accept: Any = None) -> IntArray:
     """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) under ``match_cfg``."""
-    n_keys = len(DETECTION_CLASSES)
-    pkey = p_sample[pk] * n_keys + pool_key(pred.detection_class[pk], cfg, match_cfg.pooling)
-    gkey = gt.sample[gk] * n_keys + pool_key(gt.detection_class[gk], cfg, match_cfg.pooling)
-    pxy, gxy = pred.translation[pk, :2], gt.translation[gk, :2]
-    if match_cfg.method is Matching.HUNGARIAN:
-        return mt.hungarian(pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive)
-    return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept)
+    return _match_keyed(pred, pk, pool_key(pred.detection_class[pk], cfg, match_cfg.pooling), p_sample, gt, gk,
+                        pool_key(gt.detection_class[gk], cfg, match_cfg.pooling), match_cfg, accept)
 
 
 def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
@@ -299,7 +299,8 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
                         f"({cfg.horizon_s:g} s); use a profile with future_steps <= {trajs.shape[2]}")
     trajs = trajs[:, :, :cfg.future_steps]
     gk = gt_selection(gt, fgt, cfg, ranges)
-    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    pk = pk_all[passes_gate(pred.score[pk_all], cfg)]
     g_xy_all, g_valid_all = gt_future(fgt, gk, gt.detection_class[gk], cfg)
     match = _match(pred, pk, p_sample, gt, gk, cfg, cfg.match)
     tp = np.flatnonzero(match >= 0)
@@ -346,10 +347,11 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
         rows.append({"class": name, "level": level, "metric": "matched_recall",
                      "value": float(in_unit_pairs.sum() / npos) if npos else float("nan"), "count": npos})
     # -- EPA
-    epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges, units)
+    epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, pk, gt, gk, g_xy_all, g_valid_all, fgt, cfg, units)
     rows += epa_rows
     # -- forecasting mAP
-    fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, ranges)
+    fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, pk_all, gt, gk, g_xy_all,
+                                                      g_valid_all, fgt, cfg)
     rows += fmap_rows
     resampling["forecast_ap_preds"] = fmap_preds
     resampling["forecast_gt_counts"] = _gt_counts(gt, fgt, gk, has_future)
@@ -382,21 +384,20 @@ def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: Int
     return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept)
 
 
-def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
-         gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, ranges: dict[str, float],
-         units: list[tuple[str, str, list[int]]]) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
+def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
+         gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray, fgt: ForecastGroundTruth,
+         cfg: ForecastConfig, units: list[tuple[str, str, list[int]]]
+         ) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
     """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth, plain
-    matches).
+    matches) of the gated predictions ``pk`` against the evaluated ground truth ``gk`` and its
+    future ``g_xy`` / ``g_valid``.
 
     The EPA matching pools by ``epa.match.pooling``: per class, per group, or class-agnostic.
     A unit coarser than the pool (a group of per-class matchings, ``all``) sums its members'
     counts; a unit finer than the pool is matched on its own (class-agnostic within a group).
     """
     e = cfg.epa
-    gk = gt_selection(gt, fgt, cfg, ranges)
-    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
     g_cls, p_cls = gt.detection_class[gk], pred.detection_class[pk]
-    g_xy, g_valid = gt_future(fgt, gk, g_cls, cfg)
     gidx = _group_index(cfg)
     n_scenes = len(fgt.scene_tokens)
     has_endpoint = g_valid[:, -1] if e.denominator is EpaDenominator.GT_WITH_ENDPOINT else np.ones(len(gk), bool)
@@ -474,21 +475,17 @@ def epa_value(hits: float, fp: float, n_gt: float, n_tp: float, cfg: ForecastCon
     return max(0.0, v) if e.clip_at_zero else float(v)
 
 
-def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
-                  gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
-                  ranges: dict[str, float]) -> tuple[list[dict[str, Any]], pa.Table, BoolArray]:
+def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
+                  gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray, fgt: ForecastGroundTruth,
+                  cfg: ForecastConfig) -> tuple[list[dict[str, Any]], pa.Table, BoolArray]:
     """Forecasting AP per class and threshold (the Argoverse 2 / FutureDet metric): ground truth
     without any valid future step is left out (AV2 drops it); predictions (all scores) are
     matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
     is a true positive when the best of its K modes ends within the same threshold of the
     ground truth's last valid position (a pair that fails still takes its ground truth). AP is
     the mean of the precision interpolated on 101 recall points (no min-recall cut, as AV2)."""
-    gk = gt_selection(gt, fgt, cfg, ranges)
-    g_xy, g_valid = gt_future(fgt, gk, gt.detection_class[gk], cfg)
     has_future_all = g_valid.any(axis=1)
     gk, g_xy, g_valid = gk[has_future_all], g_xy[has_future_all], g_valid[has_future_all]
-    pk = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges, gate=False)
-    pk = pk[np.isin(pred.detection_class[pk], _class_ids(cfg))]
     n_keys = len(DETECTION_CLASSES)
     ths = np.array(cfg.forecast_map_thresholds_m, dtype=np.float64)
     # one greedy matching for every class and threshold (the pool is sample x class)
@@ -559,9 +556,6 @@ def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample
     """One row per matched pair (prediction row, ground-truth row, scene, bins, errors)."""
     gidx = _group_index(cfg)
     groups = np.array(list(cfg.groups) + [""], dtype=object)
-    vis = np.array([VISIBILITY_BINS.get(v, "unknown") for v in gt.visibility[g_rows]], dtype=object) \
-        if len(g_rows) else np.zeros(0, dtype=object)
-    motion = gt.motion_label[g_rows]
     cols: dict[str, Any] = {
         "pred_index": pa.array(p_rows, pa.int64()),
         "gt_row": pa.array(g_rows, pa.int64()),
@@ -572,8 +566,8 @@ def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample
         "score": pred.score[p_rows],
         "ego_dist": gt.ego_dist[g_rows],
         "distance_bin": pa.array(_bins(gt.ego_dist[g_rows], DISTANCE_BINS_M), pa.string()),
-        "motion_label": pa.array([m if m else "unknown" for m in motion], pa.string()),
-        "visibility_bin": pa.array(vis, pa.string()),
+        "motion_label": pa.array(relabel(gt.motion_label[g_rows], {}, keep=True), pa.string()),
+        "visibility_bin": pa.array(relabel(gt.visibility[g_rows], VISIBILITY_BINS), pa.string()),
     }
     for m, v in errs.items():
         cols[m] = v
