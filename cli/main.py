@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
+import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -201,6 +204,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
     from fsbench.eval.profiles import load_profile
     from fsbench.eval.score import (
         RUNS_DIR,
+        GroundTruthLoader,
         ScoreOptions,
         read_run,
         score_run,
@@ -212,15 +216,19 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
     runs = tuple(dict.fromkeys(runs + more_runs))
     todo = []
     written = None  # the imported run's write (a thread), finished before the command returns
+    gt = GroundTruthLoader(work)
     if pred_file is not None:
         if not name:
             raise click.UsageError("--pred needs --name NAME (the run to import it as)")
-        pred, run_meta, written = start_import(work, name, pred_file, options.detection.max_boxes_per_sample)
+        pred, run_meta, written = start_import(work, name, pred_file, options.detection.max_boxes_per_sample,
+                                               on_parse_start=gt.start)  # the ground truth loads meanwhile
         todo.append((name, pred, run_meta))
     elif name:
         raise click.UsageError("--name goes with --pred FILE")
     if baseline and not runs and pred_file is None:
         runs = tuple(sorted(p.name for p in (work / RUNS_DIR).glob("*") if (p / "meta.json").is_file()))
+    if pred_file is None and (runs or baseline):
+        gt.start()  # while the runs are read
     for run in runs:
         pred, meta = read_run(work, run)
         todo.append((run, pred, meta))
@@ -230,7 +238,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         pred, meta = read_run(work, baseline)
         todo.insert(0, (baseline, pred, meta))
     for run, pred, meta in todo:
-        scores = score_run(work, run, pred, meta, options)
+        scores = score_run(work, run, pred, meta, options, gt=gt.result())
         result = scores.detection
         errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
         click.echo(f"{run}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
@@ -315,5 +323,33 @@ def demo(work: Path, resamples: int, progress: bool) -> None:
                f"{result.seconds['total']:.1f} s")
 
 
+def entry() -> None:  # pragma: no cover - the installed ``fsbench`` script; tests call ``main``
+    """The ``fsbench`` console script: :func:`main`, then exit without the interpreter's teardown.
+
+    A command's work is done (files written atomically, background writes waited for) when
+    ``main`` returns; freeing its gigabyte of arrays one by one at exit would add a noticeable
+    part of a fast command's time (0.15-0.2 s of a 5 s ``score``)."""
+    code: Any = 0
+    try:
+        main.main(prog_name="fsbench")
+    except SystemExit as exc:
+        code = exc.code
+    others = [t for t in threading.enumerate() if t is not threading.current_thread() and not t.daemon]
+    for thread in others:  # pool workers end right after their last task
+        thread.join(timeout=1.0)
+    if any(t.is_alive() for t in others):  # still working (e.g. a write after an error): the usual exit waits
+        sys.exit(code)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except OSError:  # e.g. a closed pipe (`fsbench ... | head`)
+            code = code or 1
+    if code is not None and not isinstance(code, int):
+        sys.stderr.write(f"{code}\n")
+        code = 1
+    os._exit(code or 0)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    entry()

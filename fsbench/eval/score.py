@@ -12,6 +12,8 @@ import dataclasses
 import json
 import logging
 import re
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -33,7 +35,11 @@ from fsbench.eval.detection.evaluate import (
     recall_breakdowns,
 )
 from fsbench.eval.detection.render import pr_curves_png
-from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions, read_submission
+from fsbench.eval.detection.submission import (
+    NO_ATTRIBUTE,
+    Predictions,
+    read_submission_hashed,
+)
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
 from fsbench.eval.profiles import DEFAULT_PROFILE, Profile, load_profile
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
@@ -92,24 +98,30 @@ def import_run(work: Path, name: str, source: Path, max_boxes_per_sample: int = 
     return pred
 
 
-def start_import(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500
+def start_import(work: Path, name: str, source: Path, max_boxes_per_sample: int = 500,
+                 on_parse_start: Callable[[], object] | None = None
                  ) -> tuple[Predictions, dict[str, Any], concurrent.futures.Future[None]]:
     """Read ``source`` (as :func:`import_run`) and start writing WORK/runs/NAME/ in a thread:
     the predictions, the run's meta.json content, and the future of the write (its
     ``result()`` re-raises a failure; the run directory appears whole or not at all). Parquet
-    encoding releases the GIL, so scoring can go on meanwhile."""
+    encoding releases the GIL, so scoring can go on meanwhile. ``on_parse_start``: called
+    when the reading leaves the GIL to pyarrow (see :func:`read_submission_hashed`)."""
     check_name(name)
     pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="fsbench-import")
-    digest = pool.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the parsing
+    digest: concurrent.futures.Future[str | None] = concurrent.futures.Future()
     try:
         with stopwatch(log, f"reading {source}"):
             if Path(source).suffix == ".parquet":
+                digest = pool.submit(sha256_of, Path(source))  # hashlib releases the GIL: overlaps the reading
+                if on_parse_start is not None:
+                    on_parse_start()
                 table = read_table(source)
                 frame = (table.schema.metadata or {}).get(FORECAST_FRAME_KEY.encode())
                 pred = predictions_from_table(table, Path(source), None,
                                               {} if frame is None else {"forecast_frame": frame.decode()})
             else:
-                pred = read_submission(source, max_boxes_per_sample)
+                pred, sha = read_submission_hashed(source, max_boxes_per_sample, on_parse_start=on_parse_start)
+                digest.set_result(sha)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
@@ -383,12 +395,36 @@ def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalG
         return evaluate_forecast(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, dict(options.detection.class_range_m))
 
 
-def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions) -> RunScores:
-    """Score ``pred`` (the run NAME) against WORK/gt under the options' profile and write
-    WORK/scores/NAME/ atomically."""
+class GroundTruthLoader:
+    """WORK/gt as :func:`load_ground_truth` reads it, loaded once in a thread that starts when
+    :meth:`start` is called (e.g. while a submission is parsed) or at the first :meth:`result`."""
+
+    def __init__(self, work: Path) -> None:
+        self._work = Path(work)
+        self._future: concurrent.futures.Future[EvalGroundTruth] | None = None
+        self._lock = threading.Lock()
+
+    def start(self) -> concurrent.futures.Future[EvalGroundTruth]:
+        with self._lock:
+            if self._future is None:
+                pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-gt")
+                self._future = pool.submit(load_ground_truth, self._work)
+                pool.shutdown(wait=False)
+            return self._future
+
+    def result(self) -> EvalGroundTruth:
+        """The ground truth (re-raises the loader's error)."""
+        return self.start().result()
+
+
+def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions,
+              gt: EvalGroundTruth | None = None) -> RunScores:
+    """Score ``pred`` (the run NAME) against WORK/gt (``gt``: as :func:`load_ground_truth` reads
+    it, when already loaded) under the options' profile and write WORK/scores/NAME/ atomically."""
     work = Path(work)
     profile = options.profile
-    gt = load_ground_truth(work)
+    if gt is None:
+        gt = load_ground_truth(work)
     source = str(run_meta.get("source", {}).get("path", name))
     result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
     fc = _forecast(work, pred, run_meta, gt, result, options, source)
@@ -405,7 +441,10 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
             "matches_thresholds_m": list(options.detection.dist_ths_m),
             "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",
                        "forecasts": "global (converted from the run's declared forecast_frame)"}}
-    with stopwatch(log, "writing scores"), atomic_directory(work / SCORES_DIR / name, overwrite=True) as tmp:
+    with (stopwatch(log, "writing scores"), atomic_directory(work / SCORES_DIR / name, overwrite=True) as tmp,
+          concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-scores") as writer):
+        # the biggest table is encoded in a thread (releasing the GIL) while the breakdowns are computed
+        matches = writer.submit(write_table, result.matches, tmp / "matches.parquet", dictionary=["detection_class"])
         atomic_write_bytes(tmp / "metrics_summary.json",
                            json.dumps(result.summary(pred.meta), indent=2).encode())
         atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
@@ -415,7 +454,6 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
             rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
             write_table(_with_run(rows, name, profile.name), tmp / "breakdown.parquet",
                         dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
-        write_table(result.matches, tmp / "matches.parquet", dictionary=["detection_class"])
         if fc is not None:
             from fsbench.eval.forecast.breakdown import forecast_breakdown_rows
 
@@ -434,4 +472,5 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
         atomic_write_bytes(tmp / "pr_curves.png", pr_curves_png(result.metric_data, options.detection.class_names,
                                                                 options.detection.dist_ths_m))
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+        matches.result()
     return RunScores(result, fc)

@@ -59,8 +59,13 @@ def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None) 
     if not path.is_file():
         raise DataError(f"{path} does not exist" + (f"; {hint}" if hint else ""))
     try:
-        return pq.read_table(path, columns=columns)
+        # ParquetFile, not pq.read_table: that goes through pyarrow.dataset, whose import (pandas
+        # with it) takes 0.3 s and holds the GIL, stalling the other threads of a command
+        with pq.ParquetFile(path) as pf:
+            if columns is not None:
+                missing = [c for c in columns if c not in pf.schema_arrow.names]
+                if missing:
+                    raise DataError(f"{path} has no column {missing[0]!r}; it has {pf.schema_arrow.names}")
+            return pf.read(columns=columns)
     except (pa.ArrowInvalid, OSError) as exc:
         raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
-    except KeyError as exc:
-        raise DataError(f"{path} has no column {exc}") from None

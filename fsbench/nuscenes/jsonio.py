@@ -271,15 +271,24 @@ class _Records:
 
 def byte_positions(arr: np.ndarray, *values: int) -> np.ndarray:
     """Offsets (in order) of every byte of ``arr`` (uint8) equal to one of ``values``, found in
-    chunks so that the temporaries stay small."""
+    chunks that stay in cache, with the masks reused (fresh temporaries cost a page fault
+    every 4 KiB)."""
     found = []
-    for lo in range(0, len(arr), _SCAN_CHUNK):
-        chunk = arr[lo:lo + _SCAN_CHUNK]
-        hit = chunk == values[0]
+    hit = np.empty(min(len(arr), _POSITION_CHUNK), dtype=bool)
+    more = np.empty_like(hit) if len(values) > 1 else hit
+    for lo in range(0, len(arr), _POSITION_CHUNK):
+        chunk = arr[lo:lo + _POSITION_CHUNK]
+        h = hit[:len(chunk)]
+        np.equal(chunk, values[0], out=h)
         for v in values[1:]:
-            hit |= chunk == v
-        found.append(np.flatnonzero(hit) + lo)
+            m = more[:len(chunk)]
+            np.equal(chunk, v, out=m)
+            h |= m
+        found.append(np.flatnonzero(h) + lo)
     return np.concatenate(found).astype(np.int64) if found else np.zeros(0, np.int64)
+
+
+_POSITION_CHUNK: Final[int] = 1 << 18
 
 
 def _closing_braces(arr: np.ndarray) -> np.ndarray:

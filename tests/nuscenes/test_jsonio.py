@@ -181,3 +181,14 @@ def test_typed_parse_falls_back_on_another_json_type(tmp_path: Path, monkeypatch
     assert jsonio._as_object_stream(buf)
     table = jsonio._parse_stream(buf, jsonio.arrow_types(SCHEMAS["sample_annotation"]))
     assert table is not None and table.schema.field("translation").type.value_type == jsonio.pa.float64()
+
+
+@pytest.mark.parametrize("values", [(ord("{"),), (ord("{"), ord("}")), (0, 255, ord("a"))])
+@pytest.mark.parametrize("size", [0, 1, jsonio._POSITION_CHUNK - 1, jsonio._POSITION_CHUNK, 2 * jsonio._POSITION_CHUNK + 7])
+def test_byte_positions_equal_a_full_search(values: tuple[int, ...], size: int) -> None:
+    rng = np.random.default_rng(size)
+    arr = rng.integers(0, 256, size=size).astype(np.uint8)
+    arr[-1:] = values[0]  # a hit in the last byte of the last chunk
+    got = jsonio.byte_positions(arr, *values)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, np.flatnonzero(np.isin(arr, values)))

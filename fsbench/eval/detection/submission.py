@@ -13,16 +13,26 @@ either every box has both, with one M and T, or no box has them.
 
 Reading is fast on real sizes. The box objects are found with numpy (they are the innermost
 objects three levels deep, list elements), the rest of the file (meta, sample keys, list lengths)
-is parsed by orjson with every box replaced by ``0``. When every box has the first box's keys,
-key order, layout and spacing (the canonical case: compact, ``json.dump``'s spacing or indented
-alike), a byte translation turns the boxes into lines of CSV that pyarrow's CSV reader parses in
-parallel, chunk by chunk, while the next chunk is translated; the file's structure (every brace,
-bracket, colon, comma, quote, backslash and whitespace byte, in order) must equal the skeleton's
-with the first box's structure at each box, and every key, empty field and value is checked by
-column. Otherwise pyarrow's JSON reader parses the boxes as a stream of objects. Anything else
-(nested objects, wrong types or lengths, bad forecasts, NaN outside velocities) goes to the
-exact path (Python's ``json``), which also produces every error message, naming the file, the
-sample token, the box index and the field.
+is parsed by orjson with every box replaced by ``0``. Then, fastest first:
+
+1. Boxes on one line each in the first box's layout (compact or ``json.dump``'s default
+   spacing; no forecasts): the file itself is parsed as CSV in place (:func:`_parse_raw`). Each
+   box's braces become a newline and a comma and the bytes between boxes a filler, so that the
+   box splits at its commas into pieces; every piece must be the first box's piece (key,
+   colon, brackets, quotes, spaces) with another value, checked on every row, and the values
+   are parsed by pyarrow (numbers) or looked up (names and sample tokens, read as dictionary
+   columns).
+2. Every box with the first box's keys, key order, layout and spacing (indented files too,
+   forecasts): a byte translation turns the boxes into lines of CSV that pyarrow's CSV reader
+   parses, chunk by chunk, while the next chunk is translated; the file's structure (every
+   brace, bracket, colon, comma, quote, backslash and whitespace byte, in order) must equal the
+   skeleton's with the first box's structure at each box, and every key, empty field and value
+   is checked by column.
+3. Otherwise pyarrow's JSON reader parses the boxes as a stream of objects.
+
+Anything else (nested objects, wrong types or lengths, bad forecasts, NaN outside velocities)
+goes to the exact path (Python's ``json``), which also produces every error message, naming the
+file, the sample token, the box index and the field.
 The fast paths accept a file only when the exact path would give the same columns; the one
 leniency left is in number spellings JSON forbids but pyarrow reads (``+1``, ``.5``, ``1.``,
 ``01``, ``-NaN``), which no JSON writer produces.
@@ -36,6 +46,9 @@ import functools
 import json
 import logging
 import math
+import mmap
+import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Final
 
@@ -48,7 +61,7 @@ import pyarrow.json as pj
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
-from fsbench.nuscenes.jsonio import byte_positions
+from fsbench.nuscenes.jsonio import byte_positions, sha256_of
 from fsbench.timing import stopwatch
 
 BOX_FIELDS: Final[tuple[str, ...]] = ("sample_token", "translation", "size", "rotation", "velocity",
@@ -443,8 +456,8 @@ def _parse_csv(path: Path, buf: Any, sk: _Skeleton) -> Predictions | None:
     if not np.all(np.isfinite(cols["velocity"])):
         # NaN / Infinity literals (Python's json.dump); pyarrow also reads spellings JSON forbids
         v = cols["velocity"]
-        if (np.count_nonzero(np.isnan(v)) != buf.count(b"NaN")
-                or np.count_nonzero(np.isinf(v)) != buf.count(b"Infinity")):
+        if (np.count_nonzero(np.isnan(v)) != _count(buf, b"NaN")
+                or np.count_nonzero(np.isinf(v)) != _count(buf, b"Infinity")):
             return None
     score = table.column(fields["detection_score"][0]).to_numpy()
     trajs = trajs_prob = None
@@ -511,9 +524,8 @@ def _csv_chunks(buf: Any, sk: _Skeleton, options: tuple[Any, Any, Any]) -> tuple
 def _checked(tokens: list[str], sample: np.ndarray, meta: dict[str, Any], cols: dict[str, np.ndarray],
              score: np.ndarray, strings: dict[str, Any], num_pts: np.ndarray | None, trajs: np.ndarray | None,
              trajs_prob: np.ndarray | None) -> Predictions | None:
-    """Predictions from parsed columns when every value passes the exact path's checks, else
-    None (the exact path then names the first bad box)."""
-    n = len(sample)
+    """Predictions from parsed columns (``strings``: the three string columns) when every value
+    passes the exact path's checks, else None (the exact path then names the first bad box)."""
     cls_idx = pc.index_in(strings["detection_name"], value_set=pa.array(DETECTION_CLASSES))
     attrs = strings["attribute_name"]
     attr_idx = pc.index_in(attrs, value_set=pa.array(ATTRIBUTES))
@@ -521,16 +533,25 @@ def _checked(tokens: list[str], sample: np.ndarray, meta: dict[str, Any], cols: 
         return None
     if not _tokens_match(strings["sample_token"], tokens, np.bincount(sample, minlength=len(tokens))):
         return None
+    return _predictions(tokens, sample, meta, cols, score, _indices(cls_idx), _indices(attr_idx.fill_null(NO_ATTRIBUTE)),
+                        num_pts, trajs, trajs_prob)
+
+
+def _predictions(tokens: list[str], sample: np.ndarray, meta: dict[str, Any], cols: dict[str, np.ndarray],
+                 score: np.ndarray, detection_class: np.ndarray, attribute: np.ndarray, num_pts: np.ndarray | None,
+                 trajs: np.ndarray | None, trajs_prob: np.ndarray | None) -> Predictions | None:
+    """Predictions when the numbers pass the exact path's checks (finite, sizes > 0, no zero
+    quaternion, scores finite and >= 0), else None."""
     if (not np.all(np.isfinite(cols["translation"])) or not np.all(np.isfinite(cols["size"]))
             or not np.all(np.isfinite(cols["rotation"])) or np.any(cols["size"] <= 0)
             or np.any(~np.any(cols["rotation"] != 0, axis=1))
             or not np.all(np.isfinite(score)) or np.any(score < 0)):
         return None
+    n = len(sample)
     return Predictions(
         sample_tokens=tokens, sample=np.asarray(sample, np.int64), translation=cols["translation"],
         size=cols["size"], rotation=cols["rotation"], velocity=cols["velocity"],
-        detection_class=_indices(cls_idx), score=np.asarray(score, np.float64),
-        attribute=_indices(attr_idx.fill_null(NO_ATTRIBUTE)),
+        detection_class=detection_class, score=np.asarray(score, np.float64), attribute=attribute,
         num_pts=np.full(n, -1, np.int64) if num_pts is None else np.asarray(num_pts, np.int64),
         meta=meta, trajs=trajs, trajs_prob=trajs_prob)
 
@@ -561,10 +582,235 @@ def _indices(a: Any) -> np.ndarray:
     return a.to_numpy(zero_copy_only=False).astype(np.int64)
 
 
+@dataclasses.dataclass(frozen=True)
+class _RawField:
+    """One comma-separated piece of the first box: a fixed prefix (key, ':', '[', opening
+    quote, spaces), the value, a fixed suffix (closing quote, ']', spaces)."""
+
+    kind: str  # 'num', 'int' or 'str'
+    field: str  # the box field
+    flat: int  # index within a number list, 0 otherwise
+    prefix: bytes
+    suffix: bytes
+
+
+_RAW_PIECE: Final[re.Pattern[bytes]] = re.compile(
+    rb'([ \t]*(?:"([^"\\]*)"[ \t]*:)?[ \t\[]*)("[^"\\]*"|[^ \t\[\]",:{}]+)([ \t\]]*)')
+RAW_MAX_AFFIXED: Final[int] = 32
+"""Pieces with a prefix or suffix cost a pass of string work each (a box of the detection
+layout has 12); beyond this many (forecasts: one per step) the translated-CSV path is faster."""
+_FILLER: Final[int] = _CLOSE
+_INT_SPELLING: Final[str] = r"^-?(0|[1-9][0-9]*)$"
+
+
+def _raw_layout(interior: bytes, layout: list[tuple[str, str, int]]) -> list[_RawField] | None:
+    """The pieces of the first box's bytes between its braces, split at commas: one value each,
+    in the order of ``layout`` (:func:`_token_layout`); None when a piece is not a key-and-value
+    or value of that shape (a comma or escape in a string, a line break)."""
+    values: list[tuple[str, str, int, str | None]] = []
+    key: str | None = None
+    for kind, field, flat in layout:
+        if kind == "key":
+            key = field
+        elif kind != "empty":
+            values.append((kind, field, flat, key))
+            key = None
+    pieces = interior.split(b",")
+    if len(pieces) != len(values) or b"\n" in interior or b"\r" in interior:
+        return None
+    out = []
+    for piece, (kind, field, flat, key) in zip(pieces, values):
+        m = _RAW_PIECE.fullmatch(piece)
+        if m is None or (m.group(2) is None) != (key is None) or (key is not None and m.group(2) != key.encode()):
+            return None
+        prefix, value, suffix = m.group(1), m.group(3), m.group(4)
+        if (kind == "str") != value.startswith(b'"'):
+            return None
+        if kind == "str":
+            prefix, suffix = prefix + b'"', b'"' + suffix
+        out.append(_RawField(kind, field, flat, prefix, suffix))
+    return out
+
+
+def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | None = None) -> Predictions | None:
+    """The canonical layout on one line per box (compact or ``json.dump``'s spacing, no
+    forecasts): the file's bytes are read as CSV, with a few bytes per box changed.
+
+
+    Each box's ``{`` becomes a newline, its ``}`` a comma and the bytes between boxes a filler,
+    so that every box is one line of comma-separated pieces (quoting off: a pure split) and one
+    trailing field. Each piece must be the first box's piece with another value: its prefix
+    (key, colon, brackets, opening quote, spaces) and suffix checked on every row, the value
+    parsed from what lies between (numbers by pyarrow's parser, strings checked against the
+    known names and the sample tokens). The line count equals the box count (a line break
+    inside a box splits it into lines of the wrong width). So each box's bytes are the first
+    box's with other values, which is valid JSON giving these columns. ``buf`` (writable) is
+    edited in place and restored before returning. ``on_parse_start``: called just before the
+    parse."""
+    if not len(sk.starts) or memoryview(buf).readonly:
+        return None
+    first = _first_box(buf, sk)
+    if first is None or "trajs" in first or "trajs_prob" in first:
+        return None
+    layout = _token_layout(first)
+    if layout is None or any(f not in first for f in BOX_FIELDS):
+        return None
+    pieces = _raw_layout(bytes(buf[int(sk.starts[0]) + 1:int(sk.ends[0]) - 1]), layout)
+    if pieces is None or sum(1 for f in pieces if f.prefix or f.suffix) > RAW_MAX_AFFIXED:
+        return None
+    n = len(sk.starts)
+    names = [f"f{i}" for i in range(len(pieces) + 1)]
+    types = {name: pa.float64() if not (f.prefix or f.suffix) and f.kind == "num"
+             else _DICT_BINARY if f.kind == "str" else pa.binary() for name, f in zip(names, pieces)}
+    options = (pcsv.ReadOptions(column_names=names, block_size=1 << 20),
+               pcsv.ParseOptions(quote_char=False, newlines_in_values=False, ignore_empty_lines=False),
+               pcsv.ConvertOptions(column_types=types, include_columns=names[:-1], null_values=[],
+                                   strings_can_be_null=False, check_utf8=False))
+    arr = np.frombuffer(buf, dtype=np.uint8)
+    try:
+        arr[sk.gap_index] = _FILLER
+        arr[sk.starts] = ord("\n")
+        arr[sk.ends - 1] = ord(",")
+        body = pa.py_buffer(memoryview(buf)[int(sk.starts[0]) + 1:int(sk.ends[-1])])
+        if on_parse_start is not None:
+            on_parse_start()
+        with stopwatch(log, "submission: CSV parse in place"):
+            table = pcsv.read_csv(body, *options)  # one call: the GIL stays free for other threads
+        del body
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    finally:
+        arr[sk.gap_index] = sk.gap_bytes
+        arr[sk.starts] = _OPEN
+        arr[sk.ends - 1] = _CLOSE
+        del arr
+    if table.num_rows != n or len({(f.field, f.flat) for f in pieces}) != len(pieces):
+        return None
+    sample = np.repeat(np.arange(len(sk.counts)), sk.counts)
+    known = {"sample_token": {t.encode(): i for i, t in enumerate(sk.tokens)},
+             "detection_name": {c.encode(): i for i, c in enumerate(DETECTION_CLASSES)},
+             "attribute_name": {b"": NO_ATTRIBUTE, **{a.encode(): i for i, a in enumerate(ATTRIBUTES)}}}
+    with stopwatch(log, "submission: prefixes, suffixes and values"):
+        cols = {field: np.empty((n, size)) for field, size in VECTOR_SIZES.items()}
+        cols["detection_score"] = np.empty((n, 1))
+        if "num_pts" in first:
+            cols["num_pts"] = np.empty((n, 1), dtype=np.int64)
+        codes: dict[str, np.ndarray] = {}
+        numbers: list[tuple[np.ndarray, pa.ChunkedArray, _RawField]] = []
+        for name, piece in zip(names, pieces):
+            if piece.kind == "str":
+                code = _dictionary_codes(table.column(name), piece, known[piece.field])
+                if code is None:
+                    return None
+                codes[piece.field] = code
+            elif piece.field not in cols or piece.flat >= cols[piece.field].shape[1]:
+                return None
+            else:
+                numbers.append((cols[piece.field][:, piece.flat], table.column(name), piece))
+        if len(codes) != 3 or len(numbers) != sum(c.shape[1] for c in cols.values()):
+            return None
+        if not np.array_equal(codes["sample_token"], sample):
+            return None  # a box listed under another sample
+        with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="fsbench-values") as pool:
+            done = list(pool.map(lambda job: _raw_numbers(*job), numbers))  # pyarrow releases the GIL
+        if not all(done):
+            return None
+    del table, numbers
+    if not np.all(np.isfinite(cols["velocity"])):
+        v = cols["velocity"]  # NaN / Infinity literals (Python's json.dump): one per value
+        if (np.count_nonzero(np.isnan(v)) != _count(buf, b"NaN")
+                or np.count_nonzero(np.isinf(v)) != _count(buf, b"Infinity")):
+            return None
+    score = cols.pop("detection_score")[:, 0]
+    num_pts = cols.pop("num_pts")[:, 0] if "num_pts" in cols else None
+    return _predictions(sk.tokens, sample, sk.meta, cols, score, codes["detection_name"], codes["attribute_name"],
+                        num_pts, None, None)
+
+
+_DICT_BINARY: Final[pa.DataType] = pa.dictionary(pa.int32(), pa.binary())
+
+
+def _dictionary_codes(col: pa.ChunkedArray, piece: _RawField, known: dict[bytes, int]) -> np.ndarray | None:
+    """(n,) int64 codes of a string piece read as a dictionary column: each distinct value must
+    be the piece's prefix, a known string and the suffix; None otherwise."""
+    lo, hi = len(piece.prefix), len(piece.suffix)
+    out, at = np.empty(len(col), dtype=np.int64), 0
+    missing = 1 << 62  # no code
+    for chunk in col.chunks:
+        lut = np.empty(len(chunk.dictionary), dtype=np.int64)
+        for j, v in enumerate(chunk.dictionary.to_pylist()):
+            ok = len(v) >= lo + hi and v.startswith(piece.prefix) and v.endswith(piece.suffix)
+            lut[j] = known.get(v[lo:len(v) - hi], missing) if ok else missing
+        k = len(chunk)
+        if chunk.null_count:
+            return None
+        out[at:at + k] = lut[np.frombuffer(chunk.indices.buffers()[1], dtype=np.int32, count=k,
+                                           offset=chunk.indices.offset * 4)]
+        at += k
+    if at != len(out) or (len(out) and out.max() == missing):
+        return None
+    return out
+
+
+def _raw_numbers(out: np.ndarray, col: pa.ChunkedArray, piece: _RawField) -> bool:
+    """Parse one number piece's column into ``out`` (n,); False when a row differs from the
+    first box's prefix and suffix or a value does not parse."""
+    try:
+        value = _raw_values(col, piece)
+        if value is None:
+            return False
+        _fill(out, value)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return False
+    return True
+
+
+def _raw_values(col: pa.ChunkedArray, piece: _RawField) -> pa.ChunkedArray | None:
+    """The values of one number piece's column: float64 numbers or int64 integers; None when a row's prefix or suffix differs from the first box's, or an integer is not
+    spelled as JSON spells one. A value that does not parse raises ArrowInvalid."""
+    if col.type == pa.float64():
+        return col
+    lo, hi = len(piece.prefix), len(piece.suffix)
+    if len(col) and pc.min(pc.binary_length(col)).as_py() < lo + hi:
+        return None
+    if lo and not pc.all(pc.starts_with(col, piece.prefix.decode())).as_py():
+        return None
+    if hi and not pc.all(pc.ends_with(col, piece.suffix.decode())).as_py():
+        return None
+    value = pc.binary_slice(col, lo, -hi if hi else 1 << 30) if lo or hi else col
+    if piece.kind == "num":
+        return pc.cast(value, pa.float64())
+    if not pc.all(pc.match_substring_regex(value, _INT_SPELLING)).as_py():
+        return None
+    return pc.cast(value, pa.int64())
+
+
+def _fill(out: np.ndarray, col: pa.ChunkedArray) -> None:
+    """Copy a number column without nulls into ``out`` (n,), chunk by chunk, from the buffers."""
+    if col.null_count:
+        raise pa.ArrowInvalid("null in a number column")
+    at = 0
+    for chunk in col.chunks:
+        k = len(chunk)
+        out[at:at + k] = np.frombuffer(chunk.buffers()[1], dtype=out.dtype, count=k,
+                                       offset=chunk.offset * out.itemsize)
+        at += k
+    if at != len(out):
+        raise pa.ArrowInvalid("column length")
+
+
+def _first_box(buf: Any, sk: _Skeleton) -> dict[str, Any] | None:
+    try:
+        first = orjson.loads(bytes(buf[int(sk.starts[0]):int(sk.ends[0])]))
+    except orjson.JSONDecodeError:
+        return None
+    return first if isinstance(first, dict) else None
+
+
 def _parse_json_stream(buf: Any, sk: _Skeleton) -> Predictions | None:
     """Any key order and layout (no NaN, no forecasts): pyarrow's JSON reader parses the boxes as
     a stream of objects (the bytes between them turned into spaces)."""
-    if b"NaN" in buf or b"Infinity" in buf:
+    if buf.find(b"NaN") >= 0 or buf.find(b"Infinity") >= 0:
         return None
     sample = np.repeat(np.arange(len(sk.counts)), sk.counts)
     n = len(sample)
@@ -618,28 +864,78 @@ def _parse_json_stream(buf: Any, sk: _Skeleton) -> Predictions | None:
     return _checked(sk.tokens, sample, sk.meta, cols, score_np, strings, num_pts, None, None)
 
 
-def _parse_fast(path: Path, buf: Any, max_boxes: int) -> Predictions | None:
+def _parse_fast(path: Path, buf: Any, max_boxes: int, on_parse_start: Callable[[], object] | None = None
+                ) -> Predictions | None:
     """The fast paths (see the module docstring); None when the file needs the exact path."""
     with stopwatch(log, "submission: skeleton"):
         sk = _skeleton(buf, max_boxes)
-    if sk is None:
-        return None
-    pred = _parse_csv(path, buf, sk)
-    return pred if pred is not None else _parse_json_stream(buf, sk)
+    started = False
+
+    def start() -> None:
+        nonlocal started
+        if on_parse_start is not None and not started:
+            started = True
+            on_parse_start()
+
+    pred = None if sk is None else _parse_raw(buf, sk, start)
+    start()  # (when the in-place path did not run)
+    if sk is None or pred is not None:
+        return pred
+    return _parse_csv(path, buf, sk) or _parse_json_stream(buf, sk)
 
 
 def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
     """Read and check a nuScenes detection submission JSON (see the module docstring)."""
+    return read_submission_hashed(path, max_boxes_per_sample, hashed=False)[0]
+
+
+def read_submission_hashed(path: Path, max_boxes_per_sample: int = 500, *, hashed: bool = True,
+                           on_parse_start: Callable[[], object] | None = None) -> tuple[Predictions, str | None]:
+    """:func:`read_submission` and the sha256 of the file's bytes (hashed in a thread while the
+    file is parsed; None without ``hashed``).
+
+    ``on_parse_start`` is called once the boxes are located, when the parse goes on mostly in
+    pyarrow's threads without the GIL: the moment to start other work in a thread (before it,
+    a thread holding the GIL slows the numpy scan of the file)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path} does not exist")
-    with stopwatch(log, "submission: file read"):
-        buf = path.read_bytes()
-    fast = _parse_fast(path, buf, max_boxes_per_sample)
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256") as pool:
+        digest = pool.submit(sha256_of, path) if hashed else None  # the file's pages; hashlib releases the GIL
+        with stopwatch(log, "submission: file read"):
+            buf = _read(path)
+        fast = _parse_fast(path, buf, max_boxes_per_sample, on_parse_start)
+        sha = digest.result() if digest is not None else None
     if fast is not None:
-        return fast
-    try:
-        data = json.loads(buf)  # Python's parser: it accepts the NaN the devkit's json.dump writes
+        return fast, sha
+    try:  # Python's parser: it accepts the NaN the devkit's json.dump writes
+        data = json.loads(buf if isinstance(buf, (bytes, bytearray)) else bytes(buf))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
-    return _parse_exact(path, data, max_boxes_per_sample)
+    return _parse_exact(path, data, max_boxes_per_sample), sha
+
+
+def _read(path: Path) -> Any:
+    """The file's bytes in a writable buffer (the in-place CSV path edits and restores them):
+    an anonymous memory map, which, unlike a ``bytearray``, is not zeroed before it is read
+    into (the kernel's zeroed pages are written once); the read releases the GIL."""
+    size = path.stat().st_size
+    if size == 0:
+        return bytearray()
+    buf = mmap.mmap(-1, size)
+    with open(path, "rb", buffering=0) as fh:
+        view, done = memoryview(buf), 0
+        try:
+            while done < size:
+                got = fh.readinto(view[done:])
+                if not got:
+                    raise DataError(f"{path}: the file shrank while it was being read")
+                done += got
+        finally:
+            view.release()
+    return buf
+
+
+def _count(buf: Any, sub: bytes) -> int:
+    """``buf.count(sub)`` for any bytes-like buffer (a memory map has no ``count``)."""
+    return buf.count(sub) if isinstance(buf, (bytes, bytearray)) else bytes(buf).count(sub)

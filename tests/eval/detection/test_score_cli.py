@@ -184,3 +184,29 @@ def test_start_import_writes_the_same_run_in_a_thread(world, tmp_path: Path) -> 
     with pytest.raises(DataError):
         start_import(tmp_path / "c", "y", tmp_path / "missing.json")
     assert not (tmp_path / "c" / "runs" / "y").exists()
+
+
+def test_ground_truth_loader_loads_once(world, tmp_path: Path) -> None:
+    from fsbench.eval.detection.evaluate import load_ground_truth
+    from fsbench.eval.score import GroundTruthLoader
+
+    _, work, _ = world
+    loader = GroundTruthLoader(work)
+    first = loader.start()
+    assert loader.start() is first  # one load, however often started
+    gt, direct = loader.result(), load_ground_truth(work)
+    np.testing.assert_array_equal(gt.translation, direct.translation)
+    assert gt.sample_tokens.equals(direct.sample_tokens)
+    missing = GroundTruthLoader(tmp_path / "no-work")
+    with pytest.raises(DataError, match="run `fsbench build-gt` first"):
+        missing.result()
+
+
+def test_read_table_names_a_missing_column(world) -> None:
+    from fsbench.io.parquet import read_table
+
+    _, work, _ = world
+    with pytest.raises(DataError, match=r"samples.parquet has no column 'nope'"):
+        read_table(work / "gt" / "samples.parquet", columns=["sample_token", "nope"])
+    table = read_table(work / "gt" / "samples.parquet", columns=["sample_token"])
+    assert table.column_names == ["sample_token"]
