@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -34,7 +35,8 @@ from measure import timed  # noqa: E402
 def best_of(cmd: list[str], repeat: int, label: str) -> float:
     runs = [timed(cmd) for _ in range(repeat)]
     wall, peak, log = min(runs)
-    print(f"{label}: {wall:.2f} s wall (min of {repeat}: {', '.join(f'{r[0]:.2f}' for r in runs)}), "
+    median = statistics.median(r[0] for r in runs)
+    print(f"{label}: {wall:.2f} s wall (min of {repeat}; median {median:.2f}; all: {', '.join(f'{r[0]:.2f}' for r in runs)}), "
           f"{max(r[1] for r in runs):.2f} GiB peak RSS")
     for line in log.splitlines():
         if line.startswith("DEBUG") and ": " in line:

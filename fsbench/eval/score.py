@@ -425,6 +425,9 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
     profile = options.profile
     if gt is None:
         gt = load_ground_truth(work)
+    hasher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-gt-sha256")
+    gt_sha256 = hasher.submit(sha256_of, work / "gt" / "boxes.parquet")  # while scoring (no GIL)
+    hasher.shutdown(wait=False)
     source = str(run_meta.get("source", {}).get("path", name))
     result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
     fc = _forecast(work, pred, run_meta, gt, result, options, source)
@@ -436,7 +439,7 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
             "missing_samples_empty": options.missing_samples_empty,
             "forecast_scored": fc is not None,
             "inputs": {"run": run_meta.get("source", {"path": str(work / RUNS_DIR / name)}),
-                       "gt_boxes_sha256": sha256_of(work / "gt" / "boxes.parquet"),
+                       "gt_boxes_sha256": gt_sha256.result(),
                        "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
             "matches_thresholds_m": list(options.detection.dist_ths_m),
             "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",

@@ -715,7 +715,8 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
             done = list(pool.map(lambda job: _raw_numbers(*job), numbers))  # pyarrow releases the GIL
         if not all(done):
             return None
-    del table, numbers
+    with stopwatch(log, "submission: freeing the parsed table"):
+        del table, numbers
     if not np.all(np.isfinite(cols["velocity"])):
         v = cols["velocity"]  # NaN / Infinity literals (Python's json.dump): one per value
         if (np.count_nonzero(np.isnan(v)) != _count(buf, b"NaN")
@@ -905,7 +906,8 @@ def read_submission_hashed(path: Path, max_boxes_per_sample: int = 500, *, hashe
         with stopwatch(log, "submission: file read"):
             buf = _read(path)
         fast = _parse_fast(path, buf, max_boxes_per_sample, on_parse_start)
-        sha = digest.result() if digest is not None else None
+        with stopwatch(log, "submission: the rest of the sha256"):
+            sha = digest.result() if digest is not None else None
     if fast is not None:
         return fast, sha
     try:  # Python's parser: it accepts the NaN the devkit's json.dump writes
