@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__: str = version("fsbench")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+__version__: str = "0.1.0"
+"""The package version (pyproject.toml reads it from here; a constant, so that no command pays for
+an ``importlib.metadata`` lookup at start-up)."""
 
 __all__ = ["__version__"]

@@ -645,8 +645,8 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
     known names and the sample tokens). The line count equals the box count (a line break
     inside a box splits it into lines of the wrong width). So each box's bytes are the first
     box's with other values, which is valid JSON giving these columns. ``buf`` (writable) is
-    edited in place and restored before returning. ``on_parse_start``: called just before the
-    parse."""
+    edited in place, and restored unless the parse succeeds (nothing reads it then).
+    ``on_parse_start``: called just before the parse."""
     if not len(sk.starts) or memoryview(buf).readonly:
         return None
     first = _first_box(buf, sk)
@@ -658,7 +658,6 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
     pieces = _raw_layout(bytes(buf[int(sk.starts[0]) + 1:int(sk.ends[0]) - 1]), layout)
     if pieces is None or sum(1 for f in pieces if f.prefix or f.suffix) > RAW_MAX_AFFIXED:
         return None
-    n = len(sk.starts)
     names = [f"f{i}" for i in range(len(pieces) + 1)]
     types = {name: pa.float64() if not (f.prefix or f.suffix) and f.kind == "num"
              else _DICT_BINARY if f.kind == "str" else pa.binary() for name, f in zip(names, pieces)}
@@ -667,23 +666,40 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
                pcsv.ConvertOptions(column_types=types, include_columns=names[:-1], null_values=[],
                                    strings_can_be_null=False, check_utf8=False))
     arr = np.frombuffer(buf, dtype=np.uint8)
-    try:
+    with stopwatch(log, "submission: edits"):
         arr[sk.gap_index] = _FILLER
         arr[sk.starts] = ord("\n")
         arr[sk.ends - 1] = ord(",")
-        body = pa.py_buffer(memoryview(buf)[int(sk.starts[0]) + 1:int(sk.ends[-1])])
-        if on_parse_start is not None:
-            on_parse_start()
-        with stopwatch(log, "submission: CSV parse in place"):
-            table = pcsv.read_csv(body, *options)  # one call: the GIL stays free for other threads
-        del body
-    except (pa.ArrowInvalid, pa.ArrowTypeError):
-        return None
-    finally:
+
+    def restore() -> None:
         arr[sk.gap_index] = sk.gap_bytes
         arr[sk.starts] = _OPEN
         arr[sk.ends - 1] = _CLOSE
-        del arr
+
+    pred = None
+    try:
+        pred = _parse_edited(buf, sk, first, pieces, options, on_parse_start, restore)
+    finally:
+        if pred is None:  # the other paths read the original bytes (a parsed file is not read again)
+            restore()
+    return pred
+
+
+def _parse_edited(buf: Any, sk: _Skeleton, first: dict[str, Any], pieces: list[_RawField], options: tuple[Any, Any, Any],
+                  on_parse_start: Callable[[], object] | None, restore: Callable[[], None]) -> Predictions | None:
+    """:func:`_parse_raw` once the bytes are edited: the CSV parse and the checks of every piece."""
+    n = len(sk.starts)
+    names = options[0].column_names
+    body = pa.py_buffer(memoryview(buf)[int(sk.starts[0]) + 1:int(sk.ends[-1])])
+    if on_parse_start is not None:
+        on_parse_start()
+    try:
+        with stopwatch(log, "submission: CSV parse in place"):
+            table = pcsv.read_csv(body, *options)  # one call: the GIL stays free for other threads
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    finally:
+        del body
     if table.num_rows != n or len({(f.field, f.flat) for f in pieces}) != len(pieces):
         return None
     sample = np.repeat(np.arange(len(sk.counts)), sk.counts)
@@ -715,10 +731,10 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
             done = list(pool.map(lambda job: _raw_numbers(*job), numbers))  # pyarrow releases the GIL
         if not all(done):
             return None
-    with stopwatch(log, "submission: freeing the parsed table"):
-        del table, numbers
+    del table, numbers
     if not np.all(np.isfinite(cols["velocity"])):
         v = cols["velocity"]  # NaN / Infinity literals (Python's json.dump): one per value
+        restore()  # counted in the original bytes
         if (np.count_nonzero(np.isnan(v)) != _count(buf, b"NaN")
                 or np.count_nonzero(np.isinf(v)) != _count(buf, b"Infinity")):
             return None
@@ -920,7 +936,8 @@ def read_submission_hashed(path: Path, max_boxes_per_sample: int = 500, *, hashe
 def _read(path: Path) -> Any:
     """The file's bytes in a writable buffer (the in-place CSV path edits and restores them):
     an anonymous memory map, which, unlike a ``bytearray``, is not zeroed before it is read
-    into (the kernel's zeroed pages are written once); the read releases the GIL."""
+    into (the kernel's zeroed pages are written once); the read releases the GIL. (A private
+    map of the file costs the same: the edits touch every page, and each is copied then.)"""
     size = path.stat().st_size
     if size == 0:
         return bytearray()

@@ -109,7 +109,6 @@ def test_in_place_path_equals_the_exact_path(tmp_path: Path, layout: str) -> Non
     path = _write(tmp_path, LAYOUTS[layout](_submission()))
     pred, before, after = _raw(path)
     assert pred is not None, "the in-place path should take this layout"
-    assert after == before  # restored
     exact = _exact(path)
     _assert_same(pred, exact)
     _assert_same(sb.read_submission(path), exact)

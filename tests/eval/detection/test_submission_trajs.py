@@ -47,8 +47,8 @@ def _write(tmp_path: Path, sub: dict, name: str = "sub.json", compact: bool = Tr
 
 
 def _both(path: Path) -> tuple[sb.Predictions | None, sb.Predictions]:
-    buf = bytearray(path.read_bytes())
-    return sb._parse_fast(path, buf, 500), sb._parse_exact(path, json.loads(buf), 500)
+    data = path.read_bytes()  # (the fast path may leave the buffer it parsed edited)
+    return sb._parse_fast(path, bytearray(data), 500), sb._parse_exact(path, json.loads(data), 500)
 
 
 def _assert_same(a: sb.Predictions, b: sb.Predictions) -> None:
