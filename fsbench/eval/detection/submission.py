@@ -636,7 +636,6 @@ def _parse_raw(buf: Any, sk: _Skeleton, on_parse_start: Callable[[], object] | N
     """The canonical layout on one line per box (compact or ``json.dump``'s spacing, no
     forecasts): the file's bytes are read as CSV, with a few bytes per box changed.
 
-
     Each box's ``{`` becomes a newline, its ``}`` a comma and the bytes between boxes a filler,
     so that every box is one line of comma-separated pieces (quoting off: a pure split) and one
     trailing field. Each piece must be the first box's piece with another value: its prefix
@@ -783,8 +782,9 @@ def _raw_numbers(out: np.ndarray, col: pa.ChunkedArray, piece: _RawField) -> boo
 
 
 def _raw_values(col: pa.ChunkedArray, piece: _RawField) -> pa.ChunkedArray | None:
-    """The values of one number piece's column: float64 numbers or int64 integers; None when a row's prefix or suffix differs from the first box's, or an integer is not
-    spelled as JSON spells one. A value that does not parse raises ArrowInvalid."""
+    """The values of one number piece's column: float64 numbers or int64 integers; None when a
+    row's prefix or suffix differs from the first box's, or an integer is not spelled as JSON
+    spells one. A value that does not parse raises ArrowInvalid."""
     if col.type == pa.float64():
         return col
     lo, hi = len(piece.prefix), len(piece.suffix)
@@ -898,7 +898,8 @@ def _parse_fast(path: Path, buf: Any, max_boxes: int, on_parse_start: Callable[[
     start()  # (when the in-place path did not run)
     if sk is None or pred is not None:
         return pred
-    return _parse_csv(path, buf, sk) or _parse_json_stream(buf, sk)
+    pred = _parse_csv(path, buf, sk)
+    return pred if pred is not None else _parse_json_stream(buf, sk)
 
 
 def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
