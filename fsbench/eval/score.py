@@ -15,7 +15,7 @@ import re
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, TypeVar
 
 import numpy as np
 import orjson
@@ -47,6 +47,8 @@ from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.timing import stopwatch
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:  # the forecast modules (scipy) are imported when a run has forecasts
     from fsbench.eval.forecast.evaluate import ForecastResult
@@ -395,6 +397,14 @@ def _forecast(work: Path, pred: Predictions, run_meta: dict[str, Any], gt: EvalG
         return evaluate_forecast(pred, trajs, prob, p_sample, p_dist, gt, fgt, cfg, dict(options.detection.class_range_m))
 
 
+def _in_thread(name: str, fn: Callable[..., T], *args: Any) -> concurrent.futures.Future[T]:
+    """``fn(*args)`` in a thread of its own (named ``name``); its future."""
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix=name)
+    future = pool.submit(fn, *args)
+    pool.shutdown(wait=False)
+    return future
+
+
 class GroundTruthLoader:
     """WORK/gt as :func:`load_ground_truth` reads it, loaded once in a thread that starts when
     :meth:`start` is called (e.g. while a submission is parsed) or at the first :meth:`result`."""
@@ -407,9 +417,7 @@ class GroundTruthLoader:
     def start(self) -> concurrent.futures.Future[EvalGroundTruth]:
         with self._lock:
             if self._future is None:
-                pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-gt")
-                self._future = pool.submit(load_ground_truth, self._work)
-                pool.shutdown(wait=False)
+                self._future = _in_thread("fsbench-gt", load_ground_truth, self._work)
             return self._future
 
     def result(self) -> EvalGroundTruth:
@@ -425,9 +433,7 @@ def score_run(work: Path, name: str, pred: Predictions, run_meta: dict[str, Any]
     profile = options.profile
     if gt is None:
         gt = load_ground_truth(work)
-    hasher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-gt-sha256")
-    gt_sha256 = hasher.submit(sha256_of, work / "gt" / "boxes.parquet")  # while scoring (no GIL)
-    hasher.shutdown(wait=False)
+    gt_sha256 = _in_thread("fsbench-gt-sha256", sha256_of, work / "gt" / "boxes.parquet")  # while scoring (no GIL)
     source = str(run_meta.get("source", {}).get("path", name))
     result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
     fc = _forecast(work, pred, run_meta, gt, result, options, source)

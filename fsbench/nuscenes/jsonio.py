@@ -193,15 +193,22 @@ def _last_non_space(arr: np.ndarray) -> int:
 def _read_into_memory(path: Path) -> np.ndarray:
     """The file's bytes in a writable uint8 array (one read; cheaper than a copy-on-write map
     that is then written to, and numpy asks for huge pages, so fewer page faults)."""
-    buf = np.empty(path.stat().st_size, dtype=np.uint8)
-    with open(path, "rb") as fh:
-        view = memoryview(buf)
-        done = 0
-        while done < len(buf):
-            n = fh.readinto(view[done:])
-            if not n:
-                raise DataError(f"{path}: the file shrank while it was being read")
-            done += n
+    return read_into(path, np.empty(path.stat().st_size, dtype=np.uint8))
+
+
+def read_into(path: Path, buf: Any) -> Any:
+    """Fill the writable buffer ``buf`` (as long as the file) with the file's bytes and return
+    it; DataError when the file turns out shorter."""
+    with open(path, "rb", buffering=0) as fh:
+        view, done = memoryview(buf), 0
+        try:
+            while done < len(view):
+                n = fh.readinto(view[done:])
+                if not n:
+                    raise DataError(f"{path}: the file shrank while it was being read")
+                done += n
+        finally:
+            view.release()
     return buf
 
 

@@ -61,7 +61,7 @@ import pyarrow.json as pj
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
-from fsbench.nuscenes.jsonio import byte_positions, sha256_of
+from fsbench.nuscenes.jsonio import byte_positions, read_into, sha256_of
 from fsbench.timing import stopwatch
 
 BOX_FIELDS: Final[tuple[str, ...]] = ("sample_token", "translation", "size", "rotation", "velocity",
@@ -940,20 +940,7 @@ def _read(path: Path) -> Any:
     into (the kernel's zeroed pages are written once); the read releases the GIL. (A private
     map of the file costs the same: the edits touch every page, and each is copied then.)"""
     size = path.stat().st_size
-    if size == 0:
-        return bytearray()
-    buf = mmap.mmap(-1, size)
-    with open(path, "rb", buffering=0) as fh:
-        view, done = memoryview(buf), 0
-        try:
-            while done < size:
-                got = fh.readinto(view[done:])
-                if not got:
-                    raise DataError(f"{path}: the file shrank while it was being read")
-                done += got
-        finally:
-            view.release()
-    return buf
+    return read_into(path, mmap.mmap(-1, size)) if size else bytearray()
 
 
 def _count(buf: Any, sub: bytes) -> int:
