@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import os
-import sys
-import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -20,16 +17,35 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def reports_errors(func: F) -> F:
-    """Turn fsbench's input errors into a one-line message and exit status 1 (no traceback)."""
+    """Every error as a one-line message and exit status 1: fsbench's input errors as they are,
+    system errors (permissions, a file in the way) with the path, and anything unexpected as a
+    short message with a hint (``-v`` shows its traceback instead)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
+        except click.ClickException:
+            raise
         except (FsbenchError, FileExistsError) as exc:
             raise click.ClickException(str(exc)) from exc
+        except OSError as exc:
+            where = f": {exc.filename}" if exc.filename else ""
+            raise click.ClickException(f"{exc.strerror or exc}{where}") from exc
+        except Exception as exc:
+            if logging.getLogger().isEnabledFor(logging.INFO):
+                raise
+            raise click.ClickException(f"unexpected {type(exc).__name__}: {str(exc)[:300]} (a bug? rerun with -v "
+                                       "for the traceback)") from exc
 
     return wrapper  # type: ignore[return-value]
+
+
+def locked(command: str, work: Path, create: bool = False) -> Any:
+    """WORK's lock for one command (see Workspace.lock)."""
+    from fsbench.runs import Workspace
+
+    return Workspace(work).lock(command, create=create)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -136,7 +152,8 @@ def build_gt_command(dataroot: Path, version: str, split: str, work: Path, futur
     from fsbench.gt.config import GtConfig
 
     config = GtConfig(future_steps=future_steps, past_steps=past_steps)
-    gt = build_gt(dataroot, version, split, work, config)
+    with locked("fsbench build-gt", work, create=True):
+        gt = build_gt(dataroot, version, split, work, config)
     counts = gt.meta["counts"]
     click.echo(f"wrote {work}/gt: {counts['boxes']} boxes of {counts['samples']} samples "
                f"({gt.meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
@@ -160,7 +177,9 @@ def anchors(work: Path, modes: int, seed: int, full_future: bool) -> None:
     from fsbench.anchors.build import run_anchors
     from fsbench.anchors.config import AnchorConfig
 
-    result = run_anchors(work, AnchorConfig(modes=modes, seed=seed, full_future_only=full_future))
+    config = AnchorConfig(modes=modes, seed=seed, full_future_only=full_future)
+    with locked("fsbench anchors", work):
+        result = run_anchors(work, config)
     for group, meta in result.meta["groups"].items():
         note = " (fallback: fewer trajectories than modes)" if meta["fallback"] else ""
         click.echo(f"{group}: {meta['trajectories']} trajectories, mean squared error "
@@ -194,80 +213,93 @@ Example:
               help="Treat samples of the split that the submission lacks as empty (the devkit rejects them).")
 @click.option("--breakdowns/--no-breakdowns", default=True, show_default=True,
               help="Also write breakdown.parquet and forecast_breakdown.parquet (distance, visibility, motion).")
+@click.option("--strict/--no-strict", default=False, show_default=True,
+              help="Forecasts that look like the wrong frame (first step a median > 10 m from the box) are an "
+                   "error instead of a warning.")
 @reports_errors
 def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], more_runs: tuple[str, ...],
           profile: str, baseline: str | None, resamples: int, seed: int, missing_samples_empty: bool,
-          breakdowns: bool) -> None:
+          breakdowns: bool, strict: bool) -> None:
     """Score runs under a protocol profile: nuScenes mAP / TP errors / NDS identical to the official
-    devkit, and the profile's forecast metrics (EPA, minADE, minFDE, MR, ...)."""
-    from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
+    devkit, and the profile's forecast metrics (EPA, minADE, minFDE, MR, ...).
+
+    Everything is read and scored before anything is written: a failed command leaves every
+    earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import (
-        RUNS_DIR,
-        GroundTruthLoader,
-        ScoreOptions,
-        read_run,
-        score_run,
-        start_import,
-    )
+    from fsbench.eval.score import GroundTruthLoader, ScoreOptions, score_run, write_scores
+    from fsbench.runs import StagedRun, Workspace, check_name, imported_meta, read_predictions, read_run
 
     options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
-                           breakdowns=breakdowns)
-    runs = tuple(dict.fromkeys(runs + more_runs))
-    todo = []
-    written = None  # the imported run's write (a thread), finished before the command returns
-    gt = GroundTruthLoader(work)
-    if pred_file is not None:
-        if not name:
-            raise click.UsageError("--pred needs --name NAME (the run to import it as)")
-        pred, run_meta, written = start_import(work, name, pred_file, options.detection.max_boxes_per_sample,
-                                               on_parse_start=gt.start)  # the ground truth loads meanwhile
-        todo.append((name, pred, run_meta))
-    elif name:
+                           breakdowns=breakdowns, strict=strict)
+    if pred_file is not None and not name:
+        raise click.UsageError("--pred needs --name NAME (the run to import it as)")
+    if name and pred_file is None:
         raise click.UsageError("--name goes with --pred FILE")
-    if baseline and not runs and pred_file is None:
-        runs = tuple(sorted(p.name for p in (work / RUNS_DIR).glob("*") if (p / "meta.json").is_file()))
-    if pred_file is None and (runs or baseline):
-        gt.start()  # while the runs are read
-    for run in runs:
-        pred, meta = read_run(work, run)
-        todo.append((run, pred, meta))
-    if not todo:
-        raise click.UsageError("nothing to score: pass --pred FILE --name NAME, --runs NAME or --compare BASELINE")
-    if baseline and baseline not in [t[0] for t in todo]:
-        pred, meta = read_run(work, baseline)
-        todo.insert(0, (baseline, pred, meta))
-    for run, pred, meta in todo:
-        scores = score_run(work, run, pred, meta, options, gt=gt.result())
-        result = scores.detection
-        errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
-        click.echo(f"{run}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
-        if not baseline:
-            click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
-            for c in options.detection.class_names:
-                tp = result.label_tp_errors[c]
-                click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
-                    f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
-        if scores.forecast is not None:
-            s = scores.forecast.summary
-            units = ["all"] + list(options.profile.forecast.groups)
-            for u in units:
-                vals = "  ".join(f"{label} {s[f'{m}/{u}']:.4f}" for m, label in (
-                    ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"), ("miss_rate", "MR"))
-                    if f"{m}/{u}" in s)
-                click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
-        elif options.profile.forecast is not None:
-            click.echo(f"  no forecasts in run {run}: profile {options.profile.name} scored its detection part only")
-        click.echo(f"  wrote {work}/scores/{run}")
-    if written is not None:
-        written.result()
-    if baseline:
-        from fsbench.compare import compare, terminal_table
+    ws = Workspace(work)
+    ws.require_gt()  # before anything is written (or WORK/runs created)
+    with ws.lock("fsbench score"):
+        runs = tuple(dict.fromkeys(runs + more_runs))
+        if baseline and not runs and pred_file is None:
+            runs = tuple(ws.run_names())
+        todo = []
+        gt = GroundTruthLoader(ws)
+        gt.start()  # while the inputs are read
+        staged = None
+        try:
+            if pred_file is not None:
+                check_name(name)
+                pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
+                run_meta = imported_meta(name, pred_file, sha256, pred)
+                staged = StagedRun(ws, name, pred, run_meta)  # written meanwhile, published once scored
+                todo.append((name, pred, run_meta))
+            for run in runs:
+                todo.append((run, *read_run(ws, run)))
+            if not todo:
+                raise click.UsageError("nothing to score: pass --pred FILE --name NAME, --runs NAME or "
+                                       "--compare BASELINE")
+            if baseline and baseline not in [t[0] for t in todo]:
+                todo.insert(0, (baseline, *read_run(ws, baseline)))
+            scored = [score_run(ws, run, pred, meta, options, gt=gt.result()) for run, pred, meta in todo]
+            if staged is not None:
+                staged.publish()
+        finally:
+            gt.join()
+            if staged is not None:
+                staged.discard()
+        for scores in scored:
+            folder = write_scores(ws, scores, options, gt.result())
+            _echo_scores(scores, options, detail=not baseline)
+            click.echo(f"  wrote {folder}")
+        if baseline:
+            from fsbench.compare import compare, terminal_table
 
-        table = compare(work, [t[0] for t in todo], baseline, n_resamples=resamples, seed=seed)
-        click.echo("")
-        click.echo(terminal_table(table, options.profile))
-        click.echo(f"wrote {work}/scores/comparison.parquet, report.md, horizons.png")
+            table = compare(ws, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples, seed=seed)
+            click.echo("")
+            click.echo(terminal_table(table, options.profile))
+            click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, report.md, horizons.png")
+
+
+def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
+    from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
+
+    result = scores.detection
+    errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
+    click.echo(f"{scores.name}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
+    if detail:
+        click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
+        for c in options.detection.class_names:
+            tp = result.label_tp_errors[c]
+            click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
+                f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
+    if scores.forecast is not None:
+        s = scores.forecast.summary
+        for u in ["all"] + list(options.profile.forecast.groups):
+            vals = "  ".join(f"{label} {s[f'{m}/{u}']:.4f}" for m, label in (
+                ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"), ("miss_rate", "MR"))
+                if f"{m}/{u}" in s)
+            click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
+    elif options.profile.forecast is not None:
+        click.echo(f"  no forecasts in run {scores.name}: profile {options.profile.name} scored its detection part only")
 
 
 @main.command(epilog="""\b
@@ -291,7 +323,8 @@ def predict(work: Path, detections: Path, model: str, name: str, config: str | N
     """Run a streaming forecaster over detector results, scene by scene in time order."""
     from fsbench.predict import parse_config, run_predict
 
-    result = run_predict(work, detections, model, name, parse_config(config), progress=progress)
+    with locked("fsbench predict", work):
+        result = run_predict(work, detections, model, name, parse_config(config), progress=progress)
     fc = result.meta["forecast"]
     click.echo(f"{name}: {model} forecasts ({fc['modes']} modes x {fc['steps']} steps) for {result.boxes} boxes of "
                f"{result.samples} samples in {result.seconds:.1f} s ({result.samples_per_s:.0f} samples/s)")
@@ -302,8 +335,9 @@ def predict(work: Path, detections: Path, model: str, name: str, config: str | N
 Example:
   fsbench demo --work fsbench-demo
 """)
-@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
-              show_default=True, help="Working directory; the world goes to WORK/data (a previous demo is replaced).")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=Path("fsbench-demo"),
+              show_default=True, help="A new or empty directory, or a previous demo's (which is replaced); the "
+                                      "world goes to WORK/data.")
 @click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
               help="Scene resamples for the comparison's confidence intervals (0: none; most of the demo's time).")
 @click.option("--progress/--no-progress", default=True, show_default=True)
@@ -312,6 +346,7 @@ def demo(work: Path, resamples: int, progress: bool) -> None:
     """The whole chain on a small synthetic world: synth, build-gt, anchors, predict (cv as baseline,
     stationary, anchors), score --compare baseline."""
     from fsbench.demo import moving_table, run_demo
+    from fsbench.eval.profiles import DEFAULT_PROFILE
 
     result = run_demo(work, progress=progress, resamples=resamples, echo=click.echo)
     click.echo("")
@@ -319,36 +354,13 @@ def demo(work: Path, resamples: int, progress: bool) -> None:
     click.echo("")
     click.echo("minADE (m) of matched moving vehicles by motion label (agents):")
     click.echo(moving_table(result.moving_vehicles))
-    click.echo(f"\nwrote {work}/scores (comparison.parquet, report.md, horizons.png) in "
+    click.echo(f"\nwrote {work}/scores/{DEFAULT_PROFILE} (comparison.parquet, report.md, horizons.png) in "
                f"{result.seconds['total']:.1f} s")
 
 
 def entry() -> None:  # pragma: no cover - the installed ``fsbench`` script; tests call ``main``
-    """The ``fsbench`` console script: :func:`main`, then exit without the interpreter's teardown.
-
-    A command's work is done (files written atomically, background writes waited for) when
-    ``main`` returns; freeing its gigabyte of arrays one by one at exit would add a noticeable
-    part of a fast command's time (0.15-0.2 s of a 5 s ``score``)."""
-    code: Any = 0
-    try:
-        main.main(prog_name="fsbench")
-    except SystemExit as exc:
-        code = exc.code
-    others = [t for t in threading.enumerate() if t is not threading.current_thread() and not t.daemon]
-    for thread in others:  # pool workers end right after their last task
-        thread.join(timeout=1.0)
-    if any(t.is_alive() for t in others):  # still working (e.g. a write after an error): the usual exit waits
-        sys.exit(code)
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except OSError:  # e.g. a closed pipe (`fsbench ... | head`)
-            code = code or 1
-    if code is not None and not isinstance(code, int):
-        sys.stderr.write(f"{code}\n")
-        code = 1
-    os._exit(code or 0)
+    """The ``fsbench`` console script."""
+    main(prog_name="fsbench")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,16 +1,15 @@
 """``fsbench score --compare BASELINE``: an ablation table of scored runs against a baseline,
 with paired bootstrap confidence intervals over scenes.
 
-Reads WORK/scores/NAME/ of every run (scored under one profile; runs scored under different
-profiles are never compared), writes WORK/scores/comparison.parquet (long form: run, metric,
-class, value, baseline value, delta, 95 % interval of the delta), WORK/scores/report.md (the
-ablation table) and WORK/scores/horizons.png (minADE / minFDE against the horizon per run).
+Reads WORK/scores/PROFILE/NAME/ of every run (scored under one profile; runs scored under
+different profiles are never compared), writes WORK/scores/PROFILE/comparison.parquet (long form:
+run, metric, class, value, baseline value, delta, 95 % interval of the delta), report.md (the
+ablation table) and horizons.png (minADE / minFDE against the horizon per run) beside them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import warnings
 from pathlib import Path
@@ -31,10 +30,12 @@ from fsbench.io.parquet import read_table, write_table
 from fsbench.io.png import PALETTE, draw_polyline, encode_png
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.runs.workspace import Workspace, read_json_object, workspace
 
 log = logging.getLogger(__name__)
 
-SCORES_DIR: Final[str] = "scores"
+MIN_SCENES_FOR_INTERVALS: Final[int] = 10
+"""Fewer scenes than this: the bootstrap intervals are shaky (a warning says so)."""
 HIGHER_IS_BETTER: Final[frozenset[str]] = frozenset({"mAP", "NDS", "epa", "forecast_map", "matched_recall"})
 HEADLINE: Final[tuple[tuple[str, str], ...]] = (
     ("mAP", "mAP"), ("NDS", "NDS"), ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"),
@@ -51,13 +52,16 @@ class RunData:
     forecast: pa.Table | None  # forecast.parquet rows
 
 
-def _load(work: Path, name: str) -> RunData:
-    folder = Path(work) / SCORES_DIR / name
-    try:
-        meta = json.loads((folder / "meta.json").read_text())
-        summary = json.loads((folder / "metrics_summary.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DataError(f"{folder}: not a complete score folder ({exc}); score the run first") from None
+def _load(ws: Workspace, name: str, profile: str) -> RunData:
+    folder = ws.score(name, profile)
+    if not folder.is_dir():
+        raise DataError(f"{folder} does not exist: score run {name} under profile {profile} first")
+    folder = folder.resolve()  # every file from one version
+    hint = f"score run {name} again"
+    meta = read_json_object(folder / "meta.json", hint)
+    summary = read_json_object(folder / "metrics_summary.json", hint)
+    if not all(isinstance(summary.get(k), (int, float)) for k in ("mean_ap", "nd_score")):
+        raise DataError(f"{folder / 'metrics_summary.json'}: no numeric mean_ap / nd_score; {hint}")
     fc = read_table(folder / "forecast.parquet") if (folder / "forecast.parquet").is_file() else None
     return RunData(name, folder, meta, {"mAP": summary["mean_ap"], "NDS": summary["nd_score"]}, fc)
 
@@ -72,8 +76,8 @@ class _Scenes:
     count: int
 
     @classmethod
-    def of(cls, work: Path) -> _Scenes:
-        samples = read_table(Path(work) / "gt" / "samples.parquet", columns=["sample_token", "scene_token"])
+    def of(cls, ws: Workspace) -> _Scenes:
+        samples = read_table(ws.gt_samples, columns=["sample_token", "scene_token"])
         scenes, idx = np.unique(samples.column("scene_token").to_numpy(zero_copy_only=False).astype(object),
                                 return_inverse=True)
         return cls(samples.column("sample_token").combine_chunks(), idx.astype(np.int64), len(scenes))
@@ -242,14 +246,15 @@ def _point_values(run: RunData) -> dict[tuple[str, str], tuple[float, int]]:
     return vals
 
 
-def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DEFAULT_RESAMPLES,
-            seed: int = bs.DEFAULT_SEED) -> pa.Table:
-    """The comparison table of ``runs`` against ``baseline`` (all scored already); writes
-    comparison.parquet, report.md and horizons.png under WORK/scores/ and returns the table."""
-    work = Path(work)
+def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name: str,
+            n_resamples: int = bs.DEFAULT_RESAMPLES, seed: int = bs.DEFAULT_SEED) -> pa.Table:
+    """The comparison table of ``runs`` against ``baseline`` (all scored already under the
+    profile ``profile_name``); writes comparison.parquet, report.md and horizons.png under
+    WORK/scores/PROFILE/ and returns the table."""
+    ws = workspace(work)
     if baseline not in runs:
         runs = [baseline] + list(runs)
-    data = [_load(work, r) for r in runs]
+    data = [_load(ws, r, profile_name) for r in runs]
     base = next(d for d in data if d.name == baseline)
     ref = base.meta.get("resolved_profile")
     for d in data:
@@ -258,8 +263,11 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
                               f"under {base.meta.get('profile')!r} (or another version of it): runs scored under "
                               "different profiles are never compared; score them again with one --profile")
     profile = Profile.from_json(ref, f"{base.folder / 'meta.json'}")
-    scenes = _Scenes.of(work)
+    scenes = _Scenes.of(ws)
     n_scenes = scenes.count
+    if n_resamples and n_scenes < MIN_SCENES_FOR_INTERVALS:
+        log.warning("the comparison's bootstrap intervals rest on %d scenes (fewer than %d): read them as rough",
+                    n_scenes, MIN_SCENES_FOR_INTERVALS)
     gt: EvalGroundTruth | None = None
     w = bs.scene_weights(n_scenes, n_resamples, seed)
     resampled: dict[str, dict[tuple[str, str], np.ndarray]] = {}
@@ -269,7 +277,7 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
         if n_resamples:
             key = sha256_of(d.folder / "matches.parquet")
             if key not in by_matches:  # runs with the same detections (forecast ablations) share them
-                gt = gt if gt is not None else load_ground_truth(work)
+                gt = gt if gt is not None else load_ground_truth(ws)
                 by_matches[key] = _DetectionBootstrap(gt, d, profile, scenes).stats(w)
             with_det = by_matches[key]
         resampled[d.name] = ({(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
@@ -288,7 +296,7 @@ def compare(work: Path, runs: list[str], baseline: str, n_resamples: int = bs.DE
                          "better": "higher" if metric in HIGHER_IS_BETTER or metric.startswith("forecast_ap") else "lower",
                          "count": count, "resamples": n_resamples, "seed": seed})
     table = pa.Table.from_pylist(rows)
-    folder = work / SCORES_DIR
+    folder = ws.scores(profile_name)
     write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
     atomic_write_bytes(folder / "report.md", report_markdown(table, profile, baseline).encode())
     atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))

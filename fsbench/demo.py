@@ -4,7 +4,9 @@ synth (8 scenes x 40 samples, the ``strong`` simulated detector) -> build-gt (va
 (6 modes) -> predict with ``cv`` (run ``baseline``, the paper's StreamPETR + CV), ``stationary``
 and ``anchors`` on the detector's val submission -> score every run under the foresight profile
 -> compare with ``baseline``. Everything goes under WORK: ``WORK/data`` (the dataroot),
-``WORK/gt``, ``WORK/anchors``, ``WORK/runs``, ``WORK/scores``.
+``WORK/gt``, ``WORK/anchors``, ``WORK/runs``, ``WORK/scores``. WORK must be new, empty or a
+previous demo's (marked by ``WORK/.fsbench-demo``): the demo never replaces the ground truth
+and runs of a real work directory.
 
 The anchors are clustered from the same val ground truth they are scored on: the demo shows the
 mechanics, not a held-out result.
@@ -24,11 +26,14 @@ import numpy as np
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.compare import compare, terminal_table
+from fsbench.errors import DataError
+from fsbench.eval.detection.evaluate import load_ground_truth
 from fsbench.eval.profiles import DEFAULT_PROFILE, load_profile
-from fsbench.eval.score import ScoreOptions, read_run, score_run
+from fsbench.eval.score import ScoreOptions, score_run, write_scores
 from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.predict.runner import run_predict
+from fsbench.runs import Workspace, read_run
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import default_workers, write_world
 
@@ -39,6 +44,8 @@ DEMO_RUNS: Final[tuple[tuple[str, str], ...]] = (("baseline", "cv"), ("stationar
                                                  ("anchors", "anchors"))
 """(run name, model) of the demo, the baseline first."""
 MOVING: Final[tuple[str, ...]] = ("linear", "non-linear")
+MARKER: Final[str] = ".fsbench-demo"
+"""The file that marks a WORK as the demo's (it may replace what it wrote there)."""
 
 
 @dataclasses.dataclass
@@ -49,10 +56,11 @@ class DemoResult:
     seconds: dict[str, float]  # stage -> wall seconds
 
 
-def moving_vehicle_min_ade(work: Path, run: str, group: str = "vehicle") -> dict[str, tuple[float, int]]:
+def moving_vehicle_min_ade(work: Path, run: str, group: str = "vehicle",
+                           profile: str = DEFAULT_PROFILE) -> dict[str, tuple[float, int]]:
     """minADE (K = the profile's modes) and agent count of the matched ``group`` agents per motion
-    bin (``linear``, ``non-linear`` and both as ``moving``), from WORK/scores/RUN/forecast_pairs.parquet."""
-    pairs = read_table(Path(work) / "scores" / run / "forecast_pairs.parquet", hint=f"score run {run} first",
+    bin (``linear``, ``non-linear`` and both as ``moving``), from the run's forecast_pairs.parquet."""
+    pairs = read_table(Workspace(work).score(run, profile) / "forecast_pairs.parquet", hint=f"score run {run} first",
                        columns=["group", "motion_label", "min_ade"])
     grp = pairs.column("group").to_numpy(zero_copy_only=False).astype(object)
     motion = pairs.column("motion_label").to_numpy(zero_copy_only=False).astype(object)
@@ -77,7 +85,27 @@ def run_demo(work: Path, *, world: SynthConfig | None = None, workers: int | Non
              resamples: int = 1000, echo: Callable[[str], None] = log.info) -> DemoResult:
     """Run the demo chain under ``work`` (replacing a previous demo there) on ``world`` (default
     :data:`DEMO_WORLD`); ``echo`` reports each stage (the CLI passes click.echo)."""
-    work = Path(work)
+    ws = Workspace(work)
+    claim(ws)
+    with ws.lock("fsbench demo", create=True):
+        return _run_demo(ws, world, workers, progress, resamples, echo)
+
+
+def claim(ws: Workspace) -> None:
+    """DataError unless WORK is new, empty or a previous demo's; marks it as the demo's."""
+    root = ws.root
+    if root.exists() and not root.is_dir():
+        raise DataError(f"--work {root}: a file is in the way of that directory")
+    if root.is_dir() and not (root / MARKER).is_file() and any(p.name != ".fsbench.lock" for p in root.iterdir()):
+        raise DataError(f"--work {root} holds files the demo did not make (a real work directory?); the demo "
+                        "replaces what it finds, so give it a new or empty directory, e.g. --work fsbench-demo")
+    root.mkdir(parents=True, exist_ok=True)
+    (root / MARKER).write_text("made by fsbench demo; it may replace everything in this directory\n")
+
+
+def _run_demo(ws: Workspace, world: SynthConfig | None, workers: int | None, progress: bool, resamples: int,
+              echo: Callable[[str], None]) -> DemoResult:
+    work = ws.root
     world = world if world is not None else DEMO_WORLD
     data = work / "data"
     seconds: dict[str, float] = {}
@@ -93,31 +121,32 @@ def run_demo(work: Path, *, world: SynthConfig | None = None, workers: int | Non
     echo(f"synth: {world.scenes} scenes x {world.samples_per_scene} samples, "
          f"{meta['table_counts']['sample_annotation']} annotations -> {data} ({seconds['synth']:.1f} s)")
     t0 = time.perf_counter()
-    gt = build_gt(data, world.version, "val", work)
+    gt = build_gt(data, world.version, "val", ws)
     stage("build-gt", t0)
-    echo(f"build-gt: {gt.meta['counts']['boxes']} boxes of {gt.meta['counts']['samples']} samples -> {work / 'gt'} "
+    echo(f"build-gt: {gt.meta['counts']['boxes']} boxes of {gt.meta['counts']['samples']} samples -> {ws.gt} "
          f"({seconds['build-gt']:.1f} s)")
     t0 = time.perf_counter()
-    anchors = run_anchors(work, AnchorConfig())
+    anchors = run_anchors(ws, AnchorConfig())
     stage("anchors", t0)
     echo("anchors: " + ", ".join(f"{g} {m['trajectories']} trajectories" for g, m in anchors.meta["groups"].items())
-         + f" -> {work / 'anchors'} ({seconds['anchors']:.1f} s)")
+         + f" -> {ws.anchors} ({seconds['anchors']:.1f} s)")
     detections = data / "detections" / f"{world.detector_presets[0]}_val.json"
     options = ScoreOptions(profile=load_profile(DEFAULT_PROFILE))
     for name, model in DEMO_RUNS:
         t0 = time.perf_counter()
-        res = run_predict(work, detections, model, name, progress=progress)
+        res = run_predict(ws, detections, model, name, progress=progress)
         stage(f"predict {name}", t0)
         echo(f"predict {model} -> run {name}: {res.boxes} boxes, {res.samples_per_s:.0f} samples/s")
+    eval_gt = load_ground_truth(ws)
     for name, _ in DEMO_RUNS:
         t0 = time.perf_counter()
-        pred, run_meta = read_run(work, name)
-        score_run(work, name, pred, run_meta, options)
+        pred, run_meta = read_run(ws, name)
+        write_scores(ws, score_run(ws, name, pred, run_meta, options, gt=eval_gt), options, eval_gt)
         stage(f"score {name}", t0)
     t0 = time.perf_counter()
-    table = compare(work, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], n_resamples=resamples)
+    table = compare(ws, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], options.profile.name, n_resamples=resamples)
     text = terminal_table(table, options.profile)
     stage("compare", t0)
-    moving = {name: moving_vehicle_min_ade(work, name) for name, _ in DEMO_RUNS}
+    moving = {name: moving_vehicle_min_ade(work, name, profile=options.profile.name) for name, _ in DEMO_RUNS}
     seconds["total"] = time.perf_counter() - started
     return DemoResult(work, text, moving, seconds)

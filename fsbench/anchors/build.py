@@ -23,14 +23,14 @@ from fsbench.anchors.config import AnchorConfig
 from fsbench.anchors.kmeans import kmeans
 from fsbench.errors import DataError
 from fsbench.geometry import rotate_2d
-from fsbench.gt.build import GT_DIR, fixed_list
+from fsbench.gt.build import fixed_list
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.io.png import plot_anchor_groups
+from fsbench.runs.workspace import Workspace, workspace
 
 log = logging.getLogger(__name__)
 
-ANCHORS_DIR: Final[str] = "anchors"
 FALLBACK_NOTE: Final[str] = (
     "fewer trajectories than modes: every trajectory is its own anchor and the remaining modes "
     "are the stationary trajectory (all zeros) with count 0")
@@ -122,19 +122,18 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
     return Anchors(table=table, meta=meta, trajectories=trajectories)
 
 
-def run_anchors(work: Path, config: AnchorConfig) -> Anchors:
+def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
     """Read WORK/gt/boxes.parquet, compute the anchors, write WORK/anchors/ atomically."""
-    work = Path(work)
-    boxes_path = work / GT_DIR / "boxes.parquet"
-    if not (work / GT_DIR).is_dir():
-        raise DataError(f"{work / GT_DIR} does not exist: run fsbench build-gt --work {work} first")
+    ws = workspace(work)
+    ws.require_gt()
+    boxes_path = ws.gt_boxes
     needed = ["detection_class", "num_future", "future_valid", "future_xy", "translation_x",
               "translation_y", "yaw"]
-    boxes = read_table(boxes_path, hint=f"run fsbench build-gt --work {work}", columns=needed)
+    boxes = read_table(boxes_path, hint=f"run fsbench build-gt --work {ws.root}", columns=needed)
     anchors = compute_anchors(boxes, config)
     anchors.meta["gt"] = {"path": str(boxes_path),
                           "sha256": hashlib.sha256(boxes_path.read_bytes()).hexdigest()}
-    with atomic_directory(work / ANCHORS_DIR, overwrite=True) as tmp:
+    with atomic_directory(ws.anchors, overwrite=True) as tmp:
         write_table(anchors.table, tmp / "anchors.parquet", dictionary=["group"])
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(anchors.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
         atomic_write_bytes(tmp / "anchors.png", plot_anchor_groups(anchors.trajectories))

@@ -29,7 +29,7 @@ from fsbench.geometry import (
     quaternion_to_yaw,
 )
 from fsbench.gt import chains
-from fsbench.gt.config import GT_DIR, PREDICT_HELPER_RATE_HZ, GtConfig
+from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
 from fsbench.gt.motion import motion_label_array, motion_label_codes
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_batches, write_table
@@ -37,6 +37,7 @@ from fsbench.nuscenes.categories import BICYCLE_RACK_CATEGORY
 from fsbench.nuscenes.jsonio import TableReader
 from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
+from fsbench.runs.workspace import Workspace, workspace
 from fsbench.timing import stopwatch
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
@@ -367,9 +368,9 @@ LOW_CARDINALITY: Final[list[str]] = ["scene_token", "category_name", "detection_
                                      "visibility_token", "motion_label"]
 
 
-def write_ground_truth(gt: GroundTruth, work: Path) -> Path:
+def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
     """Write ``WORK/gt/{samples,boxes}.parquet`` and ``meta.json`` as one atomic directory swap."""
-    target = Path(work) / GT_DIR
+    target = workspace(work).gt
     with atomic_directory(target, overwrite=True) as tmp:
         write_table(gt.samples, tmp / "samples.parquet")
         write_batches(gt.columns.batches(), tmp / "boxes.parquet", dictionary=LOW_CARDINALITY)
@@ -377,7 +378,7 @@ def write_ground_truth(gt: GroundTruth, work: Path) -> Path:
     return target
 
 
-def build_gt(dataroot: Path, version: str, split: str, work: Path, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
+def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``."""
     with TableReader(defer_checksums=True) as reader:
         tables = NuScenesTables(dataroot, version, reader=reader)

@@ -7,9 +7,6 @@ from typing import Any, Final
 
 from fsbench.errors import ConfigError
 
-GT_DIR: Final[str] = "gt"
-"""The folder of WORK that build-gt writes (samples.parquet, boxes.parquet, meta.json)."""
-
 PREDICT_HELPER_BUFFER_S: Final[float] = 0.15
 """nuscenes-devkit ``prediction/helper.py`` BUFFER: a future/past annotation counts while its
 elapsed time is below ``seconds + BUFFER``."""

@@ -43,10 +43,10 @@ import numpy as np
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.predict.protocol import STEP_S, Forecaster, Frame, Output
+from fsbench.runs.workspace import Workspace
 
 log = logging.getLogger(__name__)
 
-ANCHORS_FILE: Final[str] = "anchors/anchors.parquet"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,7 +178,7 @@ def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int
     the file's group order."""
     from fsbench.io.parquet import read_table
 
-    work = path.parent.parent
+    work = path.parent.parent  # WORK/anchors/anchors.parquet
     if not path.is_file():
         raise DataError(f"{path} does not exist: the anchors model needs k-means anchors; run "
                         f"`fsbench anchors --work {work}` first")
@@ -207,7 +207,7 @@ def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int
 
 
 def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
-    o = _options("anchors", config, {"anchors": str(ctx.work / ANCHORS_FILE), "speed_scale": False,
+    o = _options("anchors", config, {"anchors": str(Workspace(ctx.work).anchors_file), "speed_scale": False,
                                      "min_speed_mps": 1.0})
     path = Path(o["anchors"])
     if not isinstance(o["speed_scale"], bool):
@@ -284,6 +284,9 @@ def _load_plugin(spec: str, config: dict[str, Any]) -> LoadedModel:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ConfigError(f"model {spec}: cannot import module {module_name!r} ({exc}); known: {_known()}") from exc
+    except Exception as exc:  # the plug-in's own code failed while it was imported
+        raise ConfigError(f"model {spec}: importing module {module_name!r} raised {type(exc).__name__}: {exc}") \
+            from exc
     factory = getattr(module, attr, None)
     if not callable(factory):
         raise ConfigError(f"model {spec}: module {module_name} has no callable {attr!r} (the factory(config) "

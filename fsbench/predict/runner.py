@@ -14,9 +14,7 @@ appears only when everything succeeded (atomic).
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
-import json
 import logging
 import time
 from collections.abc import Iterator
@@ -30,17 +28,14 @@ from tqdm import tqdm
 
 import fsbench
 from fsbench.errors import DataError
-from fsbench.eval.detection.submission import Predictions, read_submission
-from fsbench.eval.score import (
-    RUNS_DIR,
-    check_name,
-    predictions_from_table,
-    predictions_table,
-)
-from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.io.atomic import StagedDirectory
 from fsbench.io.parquet import read_table, write_batches
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.runs import Predictions, Workspace, check_name, read_predictions
+from fsbench.runs.store import write_meta
+from fsbench.runs.tables import DICTIONARY_COLUMNS, predictions_table
+from fsbench.runs.workspace import workspace
 from fsbench.predict.models import LoadedModel, ModelContext, load_model
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
 from fsbench.timing import stopwatch
@@ -83,9 +78,8 @@ class _Samples:
     sen_q: np.ndarray
 
 
-def _read_samples(work: Path) -> _Samples:
-    path = work / "gt" / "samples.parquet"
-    t = read_table(path, hint=f"run `fsbench build-gt --work {work}` first")
+def _read_samples(ws: Workspace) -> _Samples:
+    t = read_table(ws.gt_samples, hint=f"run `fsbench build-gt --work {ws.root}` first")
     tokens = t.column("sample_token").to_pylist()
     scene_col = t.column("scene_token").to_pylist()
     scene_tokens = list(dict.fromkeys(scene_col))
@@ -102,26 +96,15 @@ def _read_samples(work: Path) -> _Samples:
                     cols("ego_rotation", "wxyz"), cols("sensor_translation", "xyz"), cols("sensor_rotation", "wxyz"))
 
 
-def read_detections(path: Path) -> Predictions:
-    """The detections: a nuScenes submission JSON, or a ``.parquet`` predictions table."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path} does not exist (--detections: a nuScenes detection submission JSON or a "
-                        ".parquet predictions table)")
-    if path.suffix == ".parquet":
-        return predictions_from_table(read_table(path), path, None, {})
-    return read_submission(path, MAX_BOXES_PER_SAMPLE)
-
-
-def _scene_locations(work: Path) -> dict[str, str]:
+def _scene_locations(ws: Workspace) -> dict[str, str]:
     """scene token -> map location, from the dataroot build-gt read (empty when unreadable)."""
     try:
-        meta = json.loads((work / "gt" / "meta.json").read_text())
+        meta = ws.gt_meta
         root = Path(meta["dataroot"]) / meta["version"]
         scenes = orjson.loads((root / "scene.json").read_bytes())
         logs = {r["token"]: r["location"] for r in orjson.loads((root / "log.json").read_bytes())}
         return {s["token"]: logs[s["log_token"]] for s in scenes if s.get("log_token") in logs}
-    except (OSError, KeyError, TypeError, ValueError) as exc:
+    except (DataError, OSError, KeyError, TypeError, ValueError) as exc:
         log.info("predict: no scene locations (%s); models get no lane map", exc)
         return {}
 
@@ -129,12 +112,12 @@ def _scene_locations(work: Path) -> dict[str, str]:
 class _LaneMaps:
     """The lane file of each location, read on first use (None where there is none)."""
 
-    def __init__(self, work: Path) -> None:
-        self.locations = _scene_locations(work)
+    def __init__(self, ws: Workspace) -> None:
+        self.locations = _scene_locations(ws)
         self.root: Path | None = None
         try:
-            self.root = Path(json.loads((work / "gt" / "meta.json").read_text())["dataroot"]) / "maps" / "fsbench"
-        except (OSError, KeyError, ValueError):
+            self.root = Path(ws.gt_meta["dataroot"]) / "maps" / "fsbench"
+        except (DataError, KeyError, TypeError):
             pass
         self.cache: dict[str, LaneMap | None] = {}
 
@@ -355,56 +338,51 @@ class _Run:
             pa.RecordBatch.from_arrays([pa.array([], type=f.type) for f in table.schema], schema=table.schema)
 
 
-def run_predict(work: Path, detections: Path, model: str, name: str, config: dict[str, Any] | None = None, *,
-                progress: bool = True) -> PredictResult:
+def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
+                config: dict[str, Any] | None = None, *, progress: bool = True) -> PredictResult:
     """Run ``model`` over ``detections`` and write WORK/runs/NAME/ (see the module docstring)."""
-    work, detections = Path(work), Path(detections)
+    ws, detections = workspace(work), Path(detections)
     check_name(name)
     started = time.perf_counter()
-    samples = _read_samples(work)
-    gt_meta_path = work / "gt" / "meta.json"
-    gt_meta = json.loads(gt_meta_path.read_text()) if gt_meta_path.is_file() else {}
+    ws.require_gt()
+    samples = _read_samples(ws)
+    gt_meta = ws.gt_meta
     steps = int(gt_meta.get("config", {}).get("future_steps", 12))
-    loaded = load_model(model, config or {}, ModelContext(work=work, steps=steps))
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-sha256") as hasher:
-        digest = hasher.submit(sha256_of, detections) if detections.is_file() else None
-        with stopwatch(log, f"reading {detections}"):
-            pred = read_detections(detections)
-        gt_index = {t: i for i, t in enumerate(samples.tokens)}
-        missing = [t for t in pred.sample_tokens if t not in gt_index]
-        if missing:
-            raise DataError(f"{detections}: {len(missing)} sample tokens of the detections are not samples of the "
-                            f"ground truth's split ({gt_meta.get('split', '?')}, {work / 'gt'}; first: {missing[0]}); "
-                            "run build-gt for the split the detections were made for")
-        pos = np.array([gt_index[t] for t in pred.sample_tokens], np.int64)
-        det_gt = pos[pred.sample] if len(pred) else np.zeros(0, np.int64)
-        absent = len(samples.tokens) - len(set(pos.tolist()))
-        if absent and detections.suffix != ".parquet":
-            log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
-                        detections, absent)
-        run = _Run(loaded, pred, det_gt, samples, _LaneMaps(work), progress)
-        submission_meta = {k: v for k, v in (pred.meta if isinstance(pred.meta, dict) else {}).items()
-                           if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
-        del pred
-        meta: dict[str, Any] = {
-            "fsbench_version": fsbench.__version__, "name": name, "kind": "predict", "model": loaded.to_json(),
-            "source": {"path": str(detections), "sha256": None}, "inputs": loaded.inputs,
-            "forecast_frame": "global", "frame": "global",
-            "forecast": {"modes": int(loaded.model.modes), "steps": int(loaded.model.steps), "step_s": STEP_S},
-            "gt": {"path": str(work / "gt"), "split": gt_meta.get("split"), "version": gt_meta.get("version"),
-                   "samples_sha256": sha256_of(work / "gt" / "samples.parquet")},
-            "submission_meta": submission_meta,
-            "sample_tokens": samples.tokens,
-        }
-        if "anchors" in loaded.inputs:
-            meta["anchors"] = loaded.inputs["anchors"]
-        with atomic_directory(work / RUNS_DIR / name, overwrite=True) as tmp:
-            write_batches(run.batches(), tmp / "predictions.parquet",
-                          dictionary=["sample_token", "detection_name", "attribute_name"])
-            meta["source"]["sha256"] = digest.result() if digest is not None else None
-            atomic_write_bytes(tmp / "meta.json", orjson.dumps(meta, option=orjson.OPT_INDENT_2 |
-                                                               orjson.OPT_SERIALIZE_NUMPY))
+    loaded = load_model(model, config or {}, ModelContext(work=ws.root, steps=steps))
+    pred, sha256 = read_predictions(detections, MAX_BOXES_PER_SAMPLE)
+    gt_index = {t: i for i, t in enumerate(samples.tokens)}
+    missing = [t for t in pred.sample_tokens if t not in gt_index]
+    if missing:
+        raise DataError(f"{detections}: {len(missing)} sample tokens of the detections are not samples of the "
+                        f"ground truth's split ({gt_meta.get('split', '?')}, {ws.gt}; first: {missing[0]}); "
+                        "run build-gt for the split the detections were made for")
+    pos = np.array([gt_index[t] for t in pred.sample_tokens], np.int64)
+    det_gt = pos[pred.sample] if len(pred) else np.zeros(0, np.int64)
+    absent = len(samples.tokens) - len(set(pos.tolist()))
+    if absent and detections.suffix != ".parquet":
+        log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
+                    detections, absent)
+    run = _Run(loaded, pred, det_gt, samples, _LaneMaps(ws), progress)
+    submission_meta = {k: v for k, v in pred.meta.items()
+                       if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
+    del pred
+    meta: dict[str, Any] = {
+        "fsbench_version": fsbench.__version__, "name": name, "kind": "predict", "model": loaded.to_json(),
+        "source": {"path": str(detections), "sha256": sha256}, "inputs": loaded.inputs,
+        "forecast_frame": "global", "frame": "global",
+        "forecast": {"modes": int(loaded.model.modes), "steps": int(loaded.model.steps), "step_s": STEP_S},
+        "gt": {"path": str(ws.gt), "split": gt_meta.get("split"), "version": gt_meta.get("version"),
+               "samples_sha256": sha256_of(ws.gt_samples)},
+        "submission_meta": submission_meta,
+        "sample_tokens": samples.tokens,
+    }
+    if "anchors" in loaded.inputs:
+        meta["anchors"] = loaded.inputs["anchors"]
+    with StagedDirectory(ws.run(name), overwrite=True) as stage:  # every output checked before it is published
+        write_batches(run.batches(), stage.tmp / "predictions.parquet", dictionary=DICTIONARY_COLUMNS)
+        write_meta(stage.tmp, meta)
+        folder = stage.publish()
     seconds = time.perf_counter() - started
     log.info("predict %s: %d samples, %d boxes in %.2f s (%.0f samples/s); model.step %.2f s, output checks %.2f s",
              name, run.n_samples, run.n_boxes, seconds, run.n_samples / max(seconds, 1e-9), run.model_s, run.check_s)
-    return PredictResult(name, work / RUNS_DIR / name, meta, run.n_samples, run.n_boxes, seconds)
+    return PredictResult(name, folder, meta, run.n_samples, run.n_boxes, seconds)

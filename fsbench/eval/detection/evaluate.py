@@ -24,10 +24,10 @@ from fsbench.eval.detection.config import (
     TP_METRICS,
     DetectionConfig,
 )
-from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions
 from fsbench.geometry import points_in_group_boxes
-from fsbench.gt.config import GT_DIR
 from fsbench.io.parquet import read_table
+from fsbench.runs.predictions import NO_ATTRIBUTE, Predictions
+from fsbench.runs.workspace import Workspace, workspace
 from fsbench.nuscenes.categories import (
     ATTRIBUTES,
     BICYCLE_RACK_CATEGORY,
@@ -72,17 +72,16 @@ class EvalGroundTruth:
     checksum_source: Path
 
 
-def load_ground_truth(work: Path) -> EvalGroundTruth:
+def load_ground_truth(work: Path | Workspace) -> EvalGroundTruth:
     """Read WORK/gt/{samples,boxes}.parquet for scoring."""
-    gt_dir = Path(work) / GT_DIR
+    ws = workspace(work)
     hint = "run `fsbench build-gt` first"
-    samples = read_table(gt_dir / "samples.parquet", hint=hint,
-                         columns=["sample_token", "ego_translation_x", "ego_translation_y"])
-    boxes = read_table(gt_dir / "boxes.parquet", hint=hint, columns=GT_COLUMNS)
+    samples = read_table(ws.gt_samples, hint=hint, columns=["sample_token", "ego_translation_x", "ego_translation_y"])
+    boxes = read_table(ws.gt_boxes, hint=hint, columns=GT_COLUMNS)
     tokens = samples.column("sample_token").combine_chunks()
     s_idx = pa.compute.index_in(boxes.column("sample_token"), value_set=tokens)
     if s_idx.null_count:
-        raise DataError(f"{gt_dir / 'boxes.parquet'}: boxes of samples missing from samples.parquet; rebuild "
+        raise DataError(f"{ws.gt_boxes}: boxes of samples missing from samples.parquet; rebuild "
                         "the ground truth with `fsbench build-gt`")
 
     def col(name: str) -> np.ndarray:
@@ -111,7 +110,7 @@ def load_ground_truth(work: Path) -> EvalGroundTruth:
         in_bike_rack=col("in_bike_rack").astype(bool),
         visibility=col("visibility_token").astype(object),
         motion_label=col("motion_label").astype(object),
-        checksum_source=gt_dir,
+        checksum_source=ws.gt,
     )
 
 

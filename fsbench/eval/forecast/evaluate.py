@@ -25,7 +25,6 @@ from fsbench.eval.detection.evaluate import (
     in_bike_rack,
     relabel,
 )
-from fsbench.eval.detection.submission import Predictions
 from fsbench.eval.forecast import algo
 from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
@@ -40,9 +39,11 @@ from fsbench.eval.profiles import (
     Pooling,
     RangeFilter,
 )
-from fsbench.gt.build import GT_DIR, sensor_frames
+from fsbench.gt.build import sensor_frames
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.runs.predictions import Predictions
+from fsbench.runs.workspace import Workspace, workspace
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
 ALL: Final[str] = "all"
@@ -73,15 +74,15 @@ def _fixed(table: pa.Table, name: str, shape: tuple[int, ...]) -> np.ndarray:
     return values.to_numpy(zero_copy_only=False).reshape((table.num_rows,) + shape)
 
 
-def load_forecast_ground_truth(work: Path, gt: EvalGroundTruth) -> ForecastGroundTruth:
+def load_forecast_ground_truth(work: Path | Workspace, gt: EvalGroundTruth) -> ForecastGroundTruth:
     """The future columns of WORK/gt/boxes.parquet (rows as in ``gt``) and the samples' frames."""
-    gt_dir = Path(work) / GT_DIR
+    ws = workspace(work)
     hint = "run `fsbench build-gt` first"
-    samples = read_table(gt_dir / "samples.parquet", hint=hint)
+    samples = read_table(ws.gt_samples, hint=hint)
     cols = ["future_xy", "future_valid", "future_num_pts", "future_sample_offset", "future_local_xy"]
-    boxes = read_table(gt_dir / "boxes.parquet", hint=hint, columns=cols)
+    boxes = read_table(ws.gt_boxes, hint=hint, columns=cols)
     if samples.column("sample_token").to_pylist() != gt.sample_tokens.to_pylist():
-        raise DataError(f"{gt_dir / 'samples.parquet'} changed while scoring; rerun")
+        raise DataError(f"{ws.gt_samples} changed while scoring; rerun")
     n_steps = boxes.schema.field("future_valid").type.list_size
     s = samples.to_pandas()
     to_sensor, origin = sensor_frames(

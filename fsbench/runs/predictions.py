@@ -1,0 +1,94 @@
+"""Predicted boxes as columns (:class:`Predictions`) and the value checks every input shares.
+
+A submission JSON and a Parquet predictions table are read into the same columns and then
+checked by the same vectorised :func:`check_values`, so both inputs accept exactly the same
+boxes: finite positions, sizes > 0, a non-zero quaternion, velocities finite or NaN (NaN is how
+the devkit writes an unknown velocity), scores finite and >= 0, known classes and attributes,
+forecasts finite with probabilities finite and >= 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, Final
+
+import numpy as np
+
+from fsbench.errors import DataError
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+
+NO_ATTRIBUTE: Final[int] = -1
+"""The attribute index of a box without one (``attribute_name`` '')."""
+NO_NUM_PTS: Final[int] = -1
+"""The ``num_pts`` of a box whose input gives none."""
+VECTOR_SIZES: Final[dict[str, int]] = {"translation": 3, "size": 3, "rotation": 4, "velocity": 2}
+FORECAST_FIELDS: Final[tuple[str, str]] = ("trajs", "trajs_prob")
+
+
+@dataclasses.dataclass(frozen=True)
+class Predictions:
+    """Predicted boxes as columns, in input order (P boxes, S samples with a key)."""
+
+    sample_tokens: list[str]  # (S,) the samples, in input order (empty ones included)
+    sample: np.ndarray  # (P,) int64 index into sample_tokens
+    translation: np.ndarray  # (P, 3)
+    size: np.ndarray  # (P, 3)
+    rotation: np.ndarray  # (P, 4) w, x, y, z
+    velocity: np.ndarray  # (P, 2), NaN allowed
+    detection_class: np.ndarray  # (P,) int64 index into DETECTION_CLASSES
+    score: np.ndarray  # (P,)
+    attribute: np.ndarray  # (P,) int64 index into ATTRIBUTES, -1 for ''
+    num_pts: np.ndarray  # (P,) int64, -1 where the input gives none
+    meta: dict[str, Any]
+    trajs: np.ndarray | None = None  # (P, M, T, 2) forecast positions (or offsets, as the meta says)
+    trajs_prob: np.ndarray | None = None  # (P, M) mode probabilities, finite and >= 0
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+
+def empty_predictions(sample_tokens: list[str], meta: dict[str, Any]) -> Predictions:
+    """Predictions without boxes."""
+    z = np.zeros
+    return Predictions(sample_tokens, z(0, np.int64), z((0, 3)), z((0, 3)), z((0, 4)), z((0, 2)), z(0, np.int64),
+                       z(0), z(0, np.int64), z(0, np.int64), meta)
+
+
+def check_values(pred: Predictions, where: Callable[[int, str], str]) -> None:
+    """Raise DataError for the first box whose values the format does not allow.
+
+    ``where(row, field)`` names a box's field in the caller's terms (a JSON path, a table row).
+    Every check runs over whole columns; only the message is built per box."""
+    checks: list[tuple[str, np.ndarray, str]] = []
+    for field in ("translation", "size", "rotation"):
+        checks.append((field, ~np.isfinite(getattr(pred, field)).all(axis=1), "holds a NaN or infinite value"))
+    checks += [
+        ("size", ~(pred.size > 0).all(axis=1), "must be > 0 in every dimension"),
+        ("rotation", ~(pred.rotation != 0).any(axis=1), "is the zero quaternion"),
+        ("velocity", np.isinf(pred.velocity).any(axis=1),
+         "is infinite (NaN is allowed for an unknown velocity, infinity is not)"),
+        ("detection_score", np.isnan(pred.score), "must be a number"),
+        ("detection_score", (pred.score < 0) | np.isinf(pred.score),
+         "must be finite and >= 0 (the official devkit crashes on negative scores: its interpolated confidence "
+         "ends at 0, above them, and fails its 'descending' check); rescale the scores, e.g. with a sigmoid"),
+        ("detection_name", (pred.detection_class < 0) | (pred.detection_class >= len(DETECTION_CLASSES)),
+         f"is not a detection class; known: {', '.join(DETECTION_CLASSES)}"),
+        ("attribute_name", (pred.attribute < NO_ATTRIBUTE) | (pred.attribute >= len(ATTRIBUTES)),
+         f"is not a nuScenes attribute; known: '' (none), {', '.join(ATTRIBUTES)}"),
+    ]
+    if pred.trajs is not None and pred.trajs_prob is not None:
+        checks += [("trajs", ~np.isfinite(pred.trajs).all(axis=(1, 2, 3)), "holds a NaN or infinite value"),
+                   ("trajs_prob", ~(np.isfinite(pred.trajs_prob) & (pred.trajs_prob >= 0)).all(axis=1),
+                    "holds a probability that is not finite and >= 0")]
+    bad = [(int(np.argmax(mask)), field, text) for field, mask, text in checks if mask.any()]
+    if bad:
+        row, field, text = min(bad, key=lambda b: b[0])
+        raise DataError(f"{where(row, field)} {text}, found {_value(pred, row, field)}")
+
+
+def _value(pred: Predictions, row: int, field: str) -> str:
+    names = {"detection_score": "score", "detection_name": "detection_class", "attribute_name": "attribute"}
+    value = getattr(pred, names.get(field, field))[row]
+    text = repr(value.tolist() if isinstance(value, np.ndarray) else value.item())
+    return text if len(text) <= 120 else text[:120] + "..."

@@ -1,0 +1,113 @@
+"""Reading predictions inputs and reading / writing runs (``WORK/runs/NAME/``).
+
+A run is written in two steps so that nothing is lost when a command fails: :func:`stage_run`
+encodes the table into a hidden temporary folder (in a thread, while the caller goes on
+validating and scoring), and :meth:`StagedRun.publish` makes it ``WORK/runs/NAME`` in one atomic
+rename once everything has been checked. An unpublished stage is removed.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+import fsbench
+from fsbench.errors import DataError
+from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
+from fsbench.io.parquet import write_table
+from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.runs.predictions import Predictions
+from fsbench.runs.submission import read_submission
+from fsbench.runs.tables import (
+    DICTIONARY_COLUMNS,
+    TRAJS_ROW_GROUP_ROWS,
+    predictions_table,
+    read_predictions_parquet,
+    read_run_table,
+)
+from fsbench.runs.workspace import Workspace
+from fsbench.threads import Task
+from fsbench.timing import stopwatch
+
+log = logging.getLogger(__name__)
+
+META_OPTIONS = orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY
+
+
+def read_predictions(path: Path, max_boxes_per_sample: int = 500) -> tuple[Predictions, str]:
+    """A predictions input (a submission JSON, or a ``.parquet`` predictions table) and the
+    sha256 of its bytes (hashed in a thread while it is parsed)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path} does not exist (a nuScenes detection submission JSON or a .parquet "
+                        "predictions table)")
+    with Task("sha256", sha256_of, path) as digest, stopwatch(log, f"reading {path}"):
+        if path.suffix == ".parquet":
+            pred = read_predictions_parquet(path)
+        else:
+            pred = read_submission(path, max_boxes_per_sample)
+        return pred, digest.result()
+
+
+def imported_meta(name: str, source: Path, sha256: str, pred: Predictions) -> dict[str, Any]:
+    """The meta.json of a run imported from a results file."""
+    meta: dict[str, Any] = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
+                            "source": {"path": str(source), "sha256": sha256}, "submission_meta": pred.meta,
+                            "frame": "global", "sample_tokens": pred.sample_tokens}
+    if pred.trajs is not None:
+        meta["forecast"] = {"modes": int(pred.trajs.shape[1]), "steps": int(pred.trajs.shape[2])}
+    if "forecast_frame" in pred.meta:
+        meta["forecast_frame"] = pred.meta["forecast_frame"]
+    return meta
+
+
+class StagedRun:
+    """A run being written into a hidden folder beside WORK/runs/NAME (see the module docstring)."""
+
+    def __init__(self, ws: Workspace, name: str, pred: Predictions, meta: dict[str, Any]) -> None:
+        self.folder = ws.run(name)
+        self._stage = StagedDirectory(self.folder, overwrite=True)
+        self._written = Task("run-write", self._write, pred, meta)
+
+    def _write(self, pred: Predictions, meta: dict[str, Any]) -> None:
+        with stopwatch(log, "writing the run"):
+            write_table(predictions_table(pred), self._stage.tmp / "predictions.parquet",
+                        dictionary=DICTIONARY_COLUMNS, row_group_rows=TRAJS_ROW_GROUP_ROWS)
+            write_meta(self._stage.tmp, meta)
+
+    def publish(self) -> Path:
+        """Wait for the write, then make the run WORK/runs/NAME in one rename."""
+        self._written.result()
+        return self._stage.publish()
+
+    def discard(self) -> None:
+        self._written.join()
+        self._stage.discard()
+
+    def __enter__(self) -> StagedRun:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.discard()
+
+
+def write_meta(folder: Path, meta: dict[str, Any]) -> None:
+    """``folder/meta.json`` (indented, numpy values as numbers)."""
+    atomic_write_bytes(Path(folder) / "meta.json", orjson.dumps(meta, option=META_OPTIONS))
+
+
+def read_run(ws: Workspace, name: str) -> tuple[Predictions, dict[str, Any]]:
+    """The predictions of WORK/runs/NAME/ and its meta.json."""
+    folder, meta = ws.run_meta(name)
+    tokens = meta.get("sample_tokens")
+    submission_meta = meta.get("submission_meta", {})
+    if tokens is not None and not (isinstance(tokens, list) and all(isinstance(t, str) for t in tokens)):
+        raise DataError(f"{folder / 'meta.json'}: sample_tokens must be a list of strings; re-import or re-run it")
+    if not isinstance(submission_meta, dict):
+        raise DataError(f"{folder / 'meta.json'}: submission_meta must be an object; re-import or re-run it")
+    with stopwatch(log, f"reading run {name}"):
+        pred = read_run_table(folder / "predictions.parquet", tokens, submission_meta, hint="re-import or re-run it")
+    return pred, meta

@@ -1,0 +1,338 @@
+"""The nuScenes detection submission JSON, read into :class:`Predictions` columns.
+
+A submission is ``{"meta": {...}, "results": {sample_token: [box, ...], ...}}``; each box has
+``sample_token`` (its key), ``translation`` (3), ``size`` (3), ``rotation`` (4, w x y z),
+``velocity`` (2; NaN allowed, as the devkit's ``json.dump`` writes an unknown velocity),
+``detection_name``, ``detection_score``, ``attribute_name`` ('' allowed) and optionally
+``num_pts`` (an integer). Boxes may carry forecasts: ``trajs`` (M x T x 2: M modes of T [x, y]
+steps, in the frame ``meta.forecast_frame`` declares) and ``trajs_prob`` (M); either every box has
+both, with one M and T, or none has. The boxes keep their order (samples in file order, then
+list order): the row index breaks score ties exactly as the devkit does.
+
+What is accepted is JSON (RFC 8259, UTF-8) as Python's ``json`` reads it, with ``NaN`` allowed
+only in velocities, no key given twice in one object, nesting bounded by the interpreter's
+recursion limit and numbers within float64 / int64. Everything else is refused with a message
+naming the file and the JSON path of the bad field.
+
+Two readers, one typed model (:class:`_Box`, msgspec):
+
+- **exact** (:func:`_read_exact`): Python's ``json`` with a hook that refuses duplicate keys,
+  then ``msgspec.convert`` into the typed model. It accepts every valid file and writes every
+  error message.
+- **fast** (:func:`_read_fast`): ``msgspec`` decodes the bytes straight into the typed model
+  (about 10x faster). It accepts a file only when it can prove the exact reader gives the same
+  columns, and otherwise hands the file to the exact reader:
+
+  1. msgspec is a strict RFC 8259 parser: any text it decodes, Python's ``json`` decodes to the
+     same values (Python only accepts more: NaN, Infinity, lone surrogates, huge numbers);
+  2. the file holds no backslash, so every string's bytes are its characters (no escapes) and a
+     ``:`` byte is either inside a decoded string or follows a key;
+  3. unknown fields are refused (the exact reader ignores them), so every string and key of the
+     file is decoded somewhere we can see;
+  4. the ``:`` bytes of the file equal the keys decoded plus the ``:`` inside decoded strings.
+     A key given twice loses one key (and what its value held) in the decoded objects, so the
+     count would fall short: equality proves no key was given twice;
+  5. ``NaN`` (which msgspec does not read) is rewritten to ``null`` only in a file without
+     ``null``; velocities admit null, and the count of nulls decoded in velocities must equal
+     the count of ``NaN`` rewritten (a ``NaN`` inside a string makes no null, so it fails), with
+     no null elsewhere.
+
+  tests/runs/test_submission_property.py checks the claim with random byte edits of valid files.
+"""
+
+from __future__ import annotations
+
+import gc
+import itertools
+import json
+import logging
+import math
+from operator import attrgetter
+from pathlib import Path
+from typing import Any, Final, Literal
+
+import msgspec
+import numpy as np
+
+from fsbench.errors import DataError
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
+from fsbench.timing import stopwatch
+
+log = logging.getLogger(__name__)
+
+BOX_FIELDS: Final[tuple[str, ...]] = ("sample_token", "translation", "size", "rotation", "velocity",
+                                      "detection_name", "detection_score", "attribute_name")
+_CLASS_INDEX: Final[dict[str, int]] = {c: i for i, c in enumerate(DETECTION_CLASSES)}
+_ATTR_INDEX: Final[dict[str, int]] = {"": NO_ATTRIBUTE, **{a: i for i, a in enumerate(ATTRIBUTES)}}
+_UNKNOWN: Final[int] = -99
+_INT64: Final[int] = 1 << 63
+_UNSET = msgspec.UNSET
+_Unset = msgspec.UnsetType
+
+
+class _Box(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """One box as the fast reader decodes it (velocity null = a rewritten NaN)."""
+
+    sample_token: str
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    velocity: tuple[float | None, float | None]
+    detection_name: Literal[DETECTION_CLASSES]  # type: ignore[valid-type]
+    detection_score: float
+    attribute_name: Literal[("", *ATTRIBUTES)]  # type: ignore[valid-type]
+    num_pts: int | _Unset = _UNSET
+    trajs: list[list[tuple[float, float]]] | _Unset = _UNSET
+    trajs_prob: list[float] | _Unset = _UNSET
+
+
+class _LooseBox(msgspec.Struct, gc=False):
+    """One box as the exact reader converts it: other fields are ignored (as the devkit does)."""
+
+    sample_token: str
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    velocity: tuple[float, float]
+    detection_name: str
+    detection_score: float
+    attribute_name: str
+    num_pts: int | _Unset = _UNSET
+    trajs: list[list[tuple[float, float]]] | _Unset = _UNSET
+    trajs_prob: list[float] | _Unset = _UNSET
+
+
+class _Submission(msgspec.Struct, forbid_unknown_fields=True):
+    meta: dict[str, Any]
+    results: dict[str, list[_Box]]
+
+
+_FAST: Final = msgspec.json.Decoder(_Submission)
+
+
+def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
+    """Read and check a nuScenes detection submission JSON (see the module docstring)."""
+    path = Path(path)
+    try:
+        buf = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the submission: {exc.strerror or exc}") from None
+    gc.disable()  # millions of small objects: the collector would walk them again and again
+    try:
+        with stopwatch(log, "submission: fast read"):
+            parsed = _read_fast(buf)
+        if parsed is None:
+            with stopwatch(log, "submission: exact read"):
+                parsed = _read_exact(path, buf)
+        del buf
+        with stopwatch(log, "submission: columns and checks"):
+            return _columns(path, *parsed, max_boxes_per_sample)
+    finally:
+        gc.enable()
+
+
+# ---------------------------------------------------------------------------- fast
+def _read_fast(buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]] | None:
+    """(meta, results) when the fast reader proves it reads ``buf`` as the exact one does; else None."""
+    if b"\\" in buf:
+        return None
+    nans = buf.count(b"NaN")
+    if nans:
+        if b"null" in buf:
+            return None
+        buf = buf.replace(b"NaN", b"null")
+    try:
+        sub = _FAST.decode(buf)
+    except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+        return None
+    meta_keys, meta_colons, meta_nulls = _walk(sub.meta)
+    if meta_nulls and nans:
+        return None
+    boxes = list(itertools.chain.from_iterable(sub.results.values()))
+    present = _count_set(boxes, "num_pts") + _count_set(boxes, "trajs") + _count_set(boxes, "trajs_prob")
+    token_colons = sum(t.count(":") * (1 + len(v)) for t, v in sub.results.items() if ":" in t)
+    keys = 2 + meta_keys + len(sub.results) + len(BOX_FIELDS) * len(boxes) + present
+    if buf.count(b":") != keys + meta_colons + token_colons:
+        return None  # a key given twice (or a ':' in a name, which the checks refuse anyway)
+    if nans and sum(1 for b in boxes for v in b.velocity if v is None) != nans:
+        return None
+    return sub.meta, sub.results
+
+
+def _count_set(boxes: list[Any], field: str) -> int:
+    """How many boxes give the optional ``field``."""
+    return len(boxes) - list(map(attrgetter(field), boxes)).count(_UNSET)
+
+
+def _walk(value: Any) -> tuple[int, int, int]:
+    """(keys, ':' inside strings, nulls) of a decoded JSON value, iteratively."""
+    keys = colons = nulls = 0
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, dict):
+            keys += len(v)
+            colons += sum(k.count(":") for k in v)
+            stack.extend(v.values())
+        elif isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, str):
+            colons += v.count(":")
+        elif v is None:
+            nulls += 1
+    return keys, colons, nulls
+
+
+# ---------------------------------------------------------------------------- exact
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        key = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        raise _DuplicateKey(key)
+    return out
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """(meta, results) by Python's json and msgspec.convert; DataError names what is wrong."""
+    try:
+        data = json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
+    except _DuplicateKey as exc:
+        raise DataError(f"{path}: the key {str(exc)!r} is given twice in one object (a JSON reader keeps only "
+                        "one of them); remove the duplicate") from None
+    except RecursionError:
+        raise DataError(f"{path}: nested too deeply to be a submission (arrays or objects inside each other "
+                        "beyond the parser's recursion limit)") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not UTF-8 text at byte {exc.start} (JSON files are UTF-8)") from None
+    except ValueError as exc:  # JSONDecodeError, or an integer of over 4300 digits
+        raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: a submission is a JSON object with 'meta' and 'results', found a "
+                        f"{type(data).__name__}")
+    for key in ("meta", "results"):
+        if key not in data:
+            raise DataError(f"{path}: no '{key}' field (a nuScenes submission has 'meta' and 'results')")
+    meta, results = data["meta"], data["results"]
+    if not isinstance(meta, dict):
+        raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
+    if not isinstance(results, dict):
+        raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
+                        f"{type(results).__name__}")
+    out: dict[str, list[Any]] = {}
+    for token, boxes in results.items():
+        try:
+            out[token] = msgspec.convert(boxes, list[_LooseBox])
+        except msgspec.ValidationError as exc:
+            raise DataError(_where_error(path, token, str(exc))) from None
+    return meta, out
+
+
+def _where_error(path: Path, token: str, message: str) -> str:
+    """A msgspec message ("Expected ... - at `$[3].size[0]`") with the box's JSON path."""
+    text, _, at = message.rpartition(" - at `")
+    if not at:
+        return f"{path}: {_token_path(token)}: {message}"
+    return f"{path}: {_token_path(token)}{at.rstrip('`')[1:]}: {text}"
+
+
+def _token_path(token: str) -> str:
+    return f"$.results[{json.dumps(token)}]"
+
+
+# ---------------------------------------------------------------------------- columns
+def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], max_boxes: int) -> Predictions:
+    """The Predictions of decoded boxes, every value checked."""
+    tokens = list(results)
+    counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
+    if len(counts) and counts.max() > max_boxes:
+        s = int(np.argmax(counts > max_boxes))
+        raise DataError(f"{path}: {_token_path(tokens[s])} has {counts[s]} boxes; at most {max_boxes} per sample "
+                        "are allowed (the nuScenes rule): keep the highest-scoring ones")
+    boxes = list(itertools.chain.from_iterable(results.values()))
+    n = len(boxes)
+    sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+
+    def where(row: int, field: str | None = None) -> str:
+        s = int(sample[row])
+        return f"{path}: {_token_path(tokens[s])}[{row - starts[s]}]" + (f".{field}" if field else "")
+
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
+    listed = list(map(attrgetter("sample_token"), boxes))
+    if listed != expected:
+        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
+        raise DataError(f"{where(row, 'sample_token')} is {listed[row]!r}, not the sample it is listed under")
+
+    def vectors(field: str, width: int) -> np.ndarray:
+        values = itertools.chain.from_iterable(map(attrgetter(field), boxes))
+        try:
+            return np.fromiter(values, np.float64, n * width).reshape(n, width)
+        except TypeError:  # a velocity None: a NaN that the fast reader rewrote
+            values = itertools.chain.from_iterable(map(attrgetter(field), boxes))
+            return np.fromiter((math.nan if v is None else v for v in values), np.float64, n * width).reshape(n, width)
+
+    cols = {f: vectors(f, w) for f, w in (("translation", 3), ("size", 3), ("rotation", 4), ("velocity", 2))}
+    score = np.fromiter(map(attrgetter("detection_score"), boxes), np.float64, n)
+    names: dict[str, np.ndarray] = {}
+    for field, index in (("detection_name", _CLASS_INDEX), ("attribute_name", _ATTR_INDEX)):
+        values = list(map(attrgetter(field), boxes))
+        names[field] = np.fromiter(map(index.get, values, itertools.repeat(_UNKNOWN)), np.int64, n)
+        if n and names[field].min() == _UNKNOWN:
+            row = int(np.argmax(names[field] == _UNKNOWN))
+            known = ", ".join(DETECTION_CLASSES) if field == "detection_name" else "'' (none), " + ", ".join(ATTRIBUTES)
+            raise DataError(f"{where(row, field)} = {values[row]!r} is not a "
+                            f"{'detection class' if field == 'detection_name' else 'nuScenes attribute'}; known: {known}")
+    num_pts = _num_pts(boxes, where)
+    trajs, prob = _forecasts(boxes, where)
+    pred = Predictions(sample_tokens=tokens, sample=sample, detection_class=names["detection_name"], score=score,
+                       attribute=names["attribute_name"], num_pts=num_pts, meta=meta, trajs=trajs, trajs_prob=prob,
+                       **cols)
+    check_values(pred, where)
+    return pred
+
+
+def _num_pts(boxes: list[Any], where: Any) -> np.ndarray:
+    values = list(map(attrgetter("num_pts"), boxes))
+    if values.count(_UNSET) == len(values):
+        return np.full(len(boxes), NO_NUM_PTS, np.int64)
+    for row, v in enumerate(values):
+        if v is not _UNSET and not -_INT64 <= v < _INT64:
+            raise DataError(f"{where(row, 'num_pts')} = {v} does not fit a 64-bit integer")
+    return np.fromiter((NO_NUM_PTS if v is _UNSET else v for v in values), np.int64, len(values))
+
+
+def _forecasts(boxes: list[Any], where: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """trajs (P, M, T, 2) and trajs_prob (P, M), or (None, None) when no box has forecasts."""
+    if _count_set(boxes, "trajs") + _count_set(boxes, "trajs_prob") == 0:
+        return None, None
+    has_t = [b.trajs is not _UNSET for b in boxes]
+    has_p = [b.trajs_prob is not _UNSET for b in boxes]
+    for row, (t, p) in enumerate(zip(has_t, has_p)):
+        if t != p:
+            have, lack = ("trajs", "trajs_prob") if t else ("trajs_prob", "trajs")
+            raise DataError(f"{where(row, lack)} is missing: the box has '{have}'; forecasts need both 'trajs' "
+                            "and 'trajs_prob'")
+    if not all(has_t):
+        row = has_t.index(not has_t[0])
+        state, other = ("has no", "has them") if has_t[0] else ("has", "has none")
+        raise DataError(f"{where(row, 'trajs')}: the box {state} forecasts but the first box {other}; either "
+                        "every box has 'trajs' and 'trajs_prob' or none has")
+    first = boxes[0].trajs
+    m, t = len(first), len(first[0]) if first else 0
+    for row, b in enumerate(boxes):
+        if len(b.trajs) != m or not m or any(len(mode) != t for mode in b.trajs) or not t:
+            shape = f"{len(b.trajs)} x {len(b.trajs[0]) if b.trajs else 0}"
+            raise DataError(f"{where(row, 'trajs')} has M x T = {shape} (modes x steps, some modes may differ); "
+                            f"the first box has {m} x {t}: every box needs the same M >= 1 and T >= 1")
+        if len(b.trajs_prob) != m:
+            raise DataError(f"{where(row, 'trajs_prob')} must be a list of M = {m} numbers (one per mode of "
+                            f"'trajs'), found {len(b.trajs_prob)}")
+    trajs = np.array([b.trajs for b in boxes], dtype=np.float64).reshape(len(boxes), m, t, 2)
+    prob = np.array([b.trajs_prob for b in boxes], dtype=np.float64).reshape(len(boxes), m)
+    return trajs, prob

@@ -1,0 +1,190 @@
+"""``Workspace(work)``: every path of a WORK directory, its lock, and the run names.
+
+```
+WORK/.fsbench.lock               held by the command that uses WORK (flock; freed when it exits)
+WORK/gt/                         build-gt: samples.parquet, boxes.parquet, meta.json
+WORK/anchors/                    anchors: anchors.parquet, meta.json
+WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
+WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
+WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
+WORK/models/NAME/                train: weights and losses
+```
+
+Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
+a dot is never a run (crash leftovers and versions are hidden that way).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import errno
+import fcntl
+import functools
+import json
+import os
+import re
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Final
+
+from fsbench.errors import ConfigError, DataError
+
+GT_DIR: Final[str] = "gt"
+ANCHORS_DIR: Final[str] = "anchors"
+RUNS_DIR: Final[str] = "runs"
+SCORES_DIR: Final[str] = "scores"
+MODELS_DIR: Final[str] = "models"
+LOCK_FILE: Final[str] = ".fsbench.lock"
+MAX_NAME_CHARS: Final[int] = 100
+_NAME: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def check_name(name: str, what: str = "run name") -> str:
+    """``name`` when it is a valid run (or profile) name, else ConfigError saying what is allowed."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name) or len(name) > MAX_NAME_CHARS:
+        raise ConfigError(f"{what} {name!r}: use at most {MAX_NAME_CHARS} letters, digits, '_', '-' and '.', "
+                          "starting with a letter or digit")
+    return name
+
+
+@dataclasses.dataclass(frozen=True)
+class Workspace:
+    """The paths of one WORK directory (nothing is created until a command writes)."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    # ---------------------------------------------------------------- paths
+    @property
+    def gt(self) -> Path:
+        return self.root / GT_DIR
+
+    @property
+    def gt_samples(self) -> Path:
+        return self.gt / "samples.parquet"
+
+    @property
+    def gt_boxes(self) -> Path:
+        return self.gt / "boxes.parquet"
+
+    @property
+    def anchors(self) -> Path:
+        return self.root / ANCHORS_DIR
+
+    @property
+    def anchors_file(self) -> Path:
+        return self.anchors / "anchors.parquet"
+
+    @property
+    def runs(self) -> Path:
+        return self.root / RUNS_DIR
+
+    def run(self, name: str) -> Path:
+        return self.runs / check_name(name)
+
+    def scores(self, profile: str) -> Path:
+        """WORK/scores/PROFILE/: the scores of every run under one profile, and its comparison."""
+        return self.root / SCORES_DIR / check_name(profile, "profile name")
+
+    def score(self, name: str, profile: str) -> Path:
+        return self.scores(profile) / check_name(name)
+
+    def models(self, name: str) -> Path:
+        return self.root / MODELS_DIR / check_name(name, "model name")
+
+    # ---------------------------------------------------------------- contents
+    @functools.cached_property
+    def gt_meta(self) -> dict[str, Any]:
+        """WORK/gt/meta.json, read once; DataError when it is missing or not a JSON object."""
+        return read_json_object(self.gt / "meta.json", f"run `fsbench build-gt --work {self.root}` first")
+
+    def require_gt(self) -> None:
+        """DataError unless WORK/gt is there (checked before anything is written)."""
+        if not (self.gt / "meta.json").is_file() or not self.gt_samples.is_file():
+            raise DataError(f"{self.gt} does not exist or is incomplete: run `fsbench build-gt --work {self.root}` "
+                            "first")
+        self.gt_meta  # noqa: B018 - reads and checks it
+
+    def run_names(self) -> list[str]:
+        """The complete runs under WORK/runs (sorted; hidden leftovers and incomplete folders skipped)."""
+        if not self.runs.is_dir():
+            return []
+        return sorted(p.name for p in self.runs.iterdir()
+                      if not p.name.startswith(".") and _NAME.fullmatch(p.name) and (p / "meta.json").is_file())
+
+    def run_meta(self, name: str) -> tuple[Path, dict[str, Any]]:
+        """The run's folder (resolved once: its files are read from one version) and meta.json."""
+        link = self.run(name)
+        if not link.is_dir():
+            known = self.run_names()
+            raise DataError(f"{link} does not exist; runs under {self.runs}: {', '.join(known) if known else 'none'} "
+                            "(import one with --pred FILE --name NAME)")
+        folder = link.resolve()
+        return folder, read_json_object(folder / "meta.json", "re-import or re-run it")
+
+    # ---------------------------------------------------------------- lock
+    @contextlib.contextmanager
+    def lock(self, command: str, *, create: bool = False) -> Iterator[None]:
+        """Hold WORK's lock for one command: a second command on the same WORK fails at once with
+        a message naming the holder. ``create`` makes WORK when it does not exist (build-gt, demo)."""
+        if create:
+            make_dirs(self.root, "--work")
+        elif not self.root.is_dir():
+            raise DataError(f"{self.root} does not exist: run `fsbench build-gt --work {self.root}` first")
+        path = self.root / LOCK_FILE
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise DataError(f"{self.root}: cannot write there ({exc.strerror}); choose a --work you can write to") \
+                from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                    raise
+                holder = os.pread(fd, 512, 0).decode("utf-8", "replace").strip() or "another fsbench command"
+                raise DataError(f"{self.root} is in use by {holder}; wait for it to finish or use another --work") \
+                    from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} ({command}, since {time.strftime('%H:%M:%S')})".encode(), 0)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+
+def read_json_object(path: Path, hint: str) -> dict[str, Any]:
+    """A JSON file that must hold an object; DataError naming the file otherwise."""
+    try:
+        data = json.loads(Path(path).read_bytes())
+    except FileNotFoundError:
+        raise DataError(f"{path} does not exist; {hint}") from None
+    except (OSError, ValueError, RecursionError) as exc:
+        raise DataError(f"{path}: not readable as JSON ({exc}); {hint}") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object, found a {type(data).__name__}; {hint}")
+    return data
+
+
+def make_dirs(path: Path, option: str) -> None:
+    """``mkdir -p`` with a one-line DataError (a file in the way, no permission)."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise DataError(f"{option} {path}: a file is in the way of that directory") from None
+    except OSError as exc:
+        raise DataError(f"{option} {path}: cannot create it ({exc.strerror})") from None
+
+
+def command_line() -> str:
+    return " ".join(["fsbench", *sys.argv[1:]])[:200]
+
+
+def workspace(work: Path | Workspace) -> Workspace:
+    """``work`` as a :class:`Workspace` (library functions accept either)."""
+    return work if isinstance(work, Workspace) else Workspace(Path(work))
