@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from measure import timed  # noqa: E402
 
 from fsbench.eval.detection.evaluate import load_ground_truth  # noqa: E402
-from fsbench.eval.detection.submission import Predictions  # noqa: E402
+from fsbench.runs import Predictions  # noqa: E402
 from fsbench.eval.forecast.evaluate import load_forecast_ground_truth  # noqa: E402
 from fsbench.eval.score import RUNS_DIR, TRAJS_ROW_GROUP_ROWS, predictions_table  # noqa: E402
 from fsbench.io.parquet import write_table  # noqa: E402

@@ -226,7 +226,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
     Everything is read and scored before anything is written: a failed command leaves every
     earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import GroundTruthLoader, ScoreOptions, score_run, write_scores
+    from fsbench.eval.score import GroundTruthLoader, ScoreOptions, compute_scores, write_scores
     from fsbench.runs import StagedRun, Workspace, check_name, imported_meta, read_predictions, read_run
 
     options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
@@ -259,7 +259,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
                                        "--compare BASELINE")
             if baseline and baseline not in [t[0] for t in todo]:
                 todo.insert(0, (baseline, *read_run(ws, baseline)))
-            scored = [score_run(ws, run, pred, meta, options, gt=gt.result()) for run, pred, meta in todo]
+            scored = [compute_scores(ws, run, pred, meta, options, gt=gt.result()) for run, pred, meta in todo]
             if staged is not None:
                 staged.publish()
         finally:

@@ -29,7 +29,7 @@ from fsbench.compare import compare, terminal_table
 from fsbench.errors import DataError
 from fsbench.eval.detection.evaluate import load_ground_truth
 from fsbench.eval.profiles import DEFAULT_PROFILE, load_profile
-from fsbench.eval.score import ScoreOptions, score_run, write_scores
+from fsbench.eval.score import ScoreOptions, score_run
 from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.predict.runner import run_predict
@@ -141,7 +141,7 @@ def _run_demo(ws: Workspace, world: SynthConfig | None, workers: int | None, pro
     for name, _ in DEMO_RUNS:
         t0 = time.perf_counter()
         pred, run_meta = read_run(ws, name)
-        write_scores(ws, score_run(ws, name, pred, run_meta, options, gt=eval_gt), options, eval_gt)
+        score_run(ws, name, pred, run_meta, options, gt=eval_gt)
         stage(f"score {name}", t0)
     t0 = time.perf_counter()
     table = compare(ws, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], options.profile.name, n_resamples=resamples)

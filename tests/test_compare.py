@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from fsbench.compare import compare, terminal_table
-from fsbench.errors import ConfigError
-from fsbench.eval.detection.submission import read_submission
+from fsbench.errors import ConfigError, DataError
+from fsbench.runs.submission import read_submission
 from fsbench.eval.profiles import load_profile
 from fsbench.eval.score import ScoreOptions, score_run
 from fsbench.gt.build import build_gt
@@ -57,7 +57,7 @@ def _row(table, run, metric, unit="all"):
 def test_noise_contains_zero_clear_difference_does_not(scored: Path) -> None:
     # golden seeds: with forecast-noise seeds 1 (baseline) and 13 (noise) every interval of the
     # noise run contains 0 (over 8 other noise seeds, 15 of 16 minADE intervals did)
-    table = compare(scored, ["baseline", "noise", "stationary"], "baseline", n_resamples=300, seed=0)
+    table = compare(scored, ["baseline", "noise", "stationary"], "baseline", "foresight", n_resamples=300, seed=0)
     for metric in ("min_ade", "min_fde", "epa", "mAP", "NDS"):
         r = _row(table, "noise", metric)
         assert r["ci_low"] <= 0 <= r["ci_high"], r
@@ -70,20 +70,20 @@ def test_noise_contains_zero_clear_difference_does_not(scored: Path) -> None:
     assert _row(table, "stationary", "mAP")["delta"] == 0.0
     base = _row(table, "baseline", "min_ade")
     assert base["delta"] == 0 and base["ci_low"] == 0 == base["ci_high"]
-    report = (scored / "scores" / "report.md").read_text()
+    report = (scored / "scores" / "foresight" / "report.md").read_text()
     assert "| run | mAP ↑ | NDS ↑ | EPA ↑" in report and "minADE ↓" in report
-    assert (scored / "scores" / "horizons.png").read_bytes()[:4] == b"\x89PNG"
+    assert (scored / "scores" / "foresight" / "horizons.png").read_bytes()[:4] == b"\x89PNG"
     text = terminal_table(table, load_profile("foresight"))
     assert text.splitlines()[2].startswith("baseline")
 
 
 def test_bootstrap_is_deterministic(scored: Path) -> None:
-    out = scored / "scores" / "comparison.parquet"
-    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=3)
+    out = scored / "scores" / "foresight" / "comparison.parquet"
+    compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=50, seed=3)
     first = out.read_bytes()
-    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=3)
+    compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=50, seed=3)
     assert out.read_bytes() == first
-    compare(scored, ["baseline", "noise"], "baseline", n_resamples=50, seed=4)
+    compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=50, seed=4)
     assert out.read_bytes() != first
 
 
@@ -91,8 +91,13 @@ def test_different_profiles_are_never_compared(scored: Path, tmp_path: Path) -> 
     pred = with_forecasts(read_submission(next((scored.parent / "world" / "detections").glob("weak_val.json"))),
                           1.0, 0.05, 9)
     score_run(scored, "other", pred, {"forecast_frame": "global"}, ScoreOptions(profile=load_profile("uniad")))
+    assert (scored / "scores" / "uniad" / "other" / "meta.json").is_file()  # kept apart from foresight's
+    with pytest.raises(DataError, match="score run other under profile foresight first"):
+        compare(scored, ["baseline", "other"], "baseline", "foresight", n_resamples=10)
+    (scored / "scores" / "foresight" / "other").symlink_to((scored / "scores" / "uniad" / "other").resolve())
     with pytest.raises(ConfigError, match="different profiles are never compared"):
-        compare(scored, ["baseline", "other"], "baseline", n_resamples=10)
+        compare(scored, ["baseline", "other"], "baseline", "foresight", n_resamples=10)
+    (scored / "scores" / "foresight" / "other").unlink()
 
 
 def test_tp_curve_and_forecast_ap_intervals(scored: Path) -> None:
@@ -101,7 +106,7 @@ def test_tp_curve_and_forecast_ap_intervals(scored: Path) -> None:
     for name, p in {"u_base": with_forecasts(pred, 1.0, 0.05, 1), "u_noise": with_forecasts(pred, 1.0, 0.05, 13),
                     "u_stat": with_forecasts(pred, 0.0, 0.05, 3)}.items():
         score_run(scored, name, p, {"forecast_frame": "global"}, opts)
-    table = compare(scored, ["u_base", "u_noise", "u_stat"], "u_base", n_resamples=200, seed=0)
+    table = compare(scored, ["u_base", "u_noise", "u_stat"], "u_base", "uniad", n_resamples=200, seed=0)
     for metric, unit in (("min_ade", "car"), ("min_fde", "car"), ("miss_rate", "car"), ("forecast_map", "all"),
                          ("forecast_ap", "car"), ("epa", "car")):
         r = _row(table, "u_noise", metric, unit)

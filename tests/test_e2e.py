@@ -42,7 +42,7 @@ def test_every_command(tmp_path: Path) -> None:
     for name in ("baseline", "stationary", "anchors"):
         assert f"\n{name} " in table
     assert "minADE" in table and "EPA" in table
-    assert (work / "scores" / "comparison.parquet").is_file()
+    assert (work / "scores" / "foresight" / "comparison.parquet").is_file()
 
     # predict's errors: one line, exit status 1, no run left
     res = runner.invoke(main, ["predict", "--work", str(work), "--detections", det, "--model", "kalman", "--name", "x"])
@@ -80,8 +80,8 @@ def test_demo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
                  "minADE (m) of matched moving vehicles by motion label"):
         assert line in out
     for name in ("baseline", "stationary", "anchors"):
-        assert (tmp_path / "demo" / "scores" / name / "forecast_pairs.parquet").is_file()
-    assert (tmp_path / "demo" / "scores" / "report.md").is_file()
+        assert (tmp_path / "demo" / "scores" / "foresight" / name / "forecast_pairs.parquet").is_file()
+    assert (tmp_path / "demo" / "scores" / "foresight" / "report.md").is_file()
 
 
 def test_help_has_examples() -> None:

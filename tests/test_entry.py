@@ -26,7 +26,7 @@ def test_success_prints_and_exits_zero(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("args", "code", "message"), [
-    (["score", "--work", "nowhere", "--runs", "x"], 1, "Error: nowhere/runs/x does not exist"),
+    (["score", "--work", "nowhere", "--runs", "x"], 1, "Error: nowhere/gt does not exist or is incomplete"),
     (["no-such-command"], 2, "No such command 'no-such-command'"),
     (["score", "--pred", "x.json"], 2, "--pred needs --name NAME"),
 ])

@@ -1,7 +1,7 @@
 """``fsbench score``: score runs under a protocol profile and write WORK/scores/PROFILE/NAME/.
 
 Scoring is two steps, so that a failure leaves every earlier output as it was:
-:func:`score_run` computes everything (and raises for anything wrong with the run),
+:func:`compute_scores` computes everything (and raises for anything wrong with the run),
 :func:`write_scores` writes metrics_summary.json and metrics_details.json (the devkit's layout),
 detection.parquet, breakdown.parquet, matches.parquet, the forecast tables, pr_curves.png and
 meta.json into a stage that it publishes in one rename. Runs are read and written by
@@ -169,6 +169,16 @@ class GroundTruthLoader:
 
 def score_run(work: Path | Workspace, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions,
               gt: EvalGroundTruth | None = None) -> RunScores:
+    """:func:`compute_scores`, then :func:`write_scores`: score the run NAME and write
+    WORK/scores/PROFILE/NAME/."""
+    gt = gt if gt is not None else load_ground_truth(work)
+    scores = compute_scores(work, name, pred, run_meta, options, gt)
+    write_scores(work, scores, options, gt)
+    return scores
+
+
+def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_meta: dict[str, Any],
+                   options: ScoreOptions, gt: EvalGroundTruth | None = None) -> RunScores:
     """Score ``pred`` (the run NAME) against WORK/gt (``gt``: as :func:`load_ground_truth` reads
     it, when already loaded) under the options' profile; writes nothing (see :func:`write_scores`)."""
     ws = workspace(work)

@@ -28,7 +28,7 @@ from fsbench.runs.tables import (
     read_predictions_parquet,
     read_run_table,
 )
-from fsbench.runs.workspace import Workspace
+from fsbench.runs.workspace import Workspace, check_name, workspace
 from fsbench.threads import Task
 from fsbench.timing import stopwatch
 
@@ -99,9 +99,20 @@ def write_meta(folder: Path, meta: dict[str, Any]) -> None:
     atomic_write_bytes(Path(folder) / "meta.json", orjson.dumps(meta, option=META_OPTIONS))
 
 
-def read_run(ws: Workspace, name: str) -> tuple[Predictions, dict[str, Any]]:
+def import_run(work: Path | Workspace, name: str, source: Path, max_boxes_per_sample: int = 500) -> Predictions:
+    """Read a results file (a submission JSON or a ``.parquet`` predictions table) and write it
+    as WORK/runs/NAME/ (published atomically) before returning its predictions."""
+    ws = workspace(work)
+    check_name(name)
+    pred, sha256 = read_predictions(source, max_boxes_per_sample)
+    with StagedRun(ws, name, pred, imported_meta(name, source, sha256, pred)) as staged:
+        staged.publish()
+    return pred
+
+
+def read_run(work: Path | Workspace, name: str) -> tuple[Predictions, dict[str, Any]]:
     """The predictions of WORK/runs/NAME/ and its meta.json."""
-    folder, meta = ws.run_meta(name)
+    folder, meta = workspace(work).run_meta(name)
     tokens = meta.get("sample_tokens")
     submission_meta = meta.get("submission_meta", {})
     if tokens is not None and not (isinstance(tokens, list) and all(isinstance(t, str) for t in tokens)):

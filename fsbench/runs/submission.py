@@ -259,9 +259,12 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
     sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
     starts = np.concatenate([[0], np.cumsum(counts)])
 
-    def where(row: int, field: str | None = None) -> str:
+    def json_path(row: int, field: str | None = None) -> str:
         s = int(sample[row])
-        return f"{path}: {_token_path(tokens[s])}[{row - starts[s]}]" + (f".{field}" if field else "")
+        return f"{_token_path(tokens[s])}[{row - starts[s]}]" + (f".{field}" if field else "")
+
+    def where(row: int, field: str | None = None) -> str:
+        return f"{path}: {json_path(row, field)}"
 
     expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
     listed = list(map(attrgetter("sample_token"), boxes))
@@ -289,7 +292,7 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
             raise DataError(f"{where(row, field)} = {values[row]!r} is not a "
                             f"{'detection class' if field == 'detection_name' else 'nuScenes attribute'}; known: {known}")
     num_pts = _num_pts(boxes, where)
-    trajs, prob = _forecasts(boxes, where)
+    trajs, prob = _forecasts(boxes, where, json_path(0) if n else "")
     pred = Predictions(sample_tokens=tokens, sample=sample, detection_class=names["detection_name"], score=score,
                        attribute=names["attribute_name"], num_pts=num_pts, meta=meta, trajs=trajs, trajs_prob=prob,
                        **cols)
@@ -307,7 +310,7 @@ def _num_pts(boxes: list[Any], where: Any) -> np.ndarray:
     return np.fromiter((NO_NUM_PTS if v is _UNSET else v for v in values), np.int64, len(values))
 
 
-def _forecasts(boxes: list[Any], where: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _forecasts(boxes: list[Any], where: Any, first_box: str) -> tuple[np.ndarray | None, np.ndarray | None]:
     """trajs (P, M, T, 2) and trajs_prob (P, M), or (None, None) when no box has forecasts."""
     if _count_set(boxes, "trajs") + _count_set(boxes, "trajs_prob") == 0:
         return None, None
@@ -321,7 +324,7 @@ def _forecasts(boxes: list[Any], where: Any) -> tuple[np.ndarray | None, np.ndar
     if not all(has_t):
         row = has_t.index(not has_t[0])
         state, other = ("has no", "has them") if has_t[0] else ("has", "has none")
-        raise DataError(f"{where(row, 'trajs')}: the box {state} forecasts but the first box {other}; either "
+        raise DataError(f"{where(row, 'trajs')}: the box {state} forecasts but the first box ({first_box}) {other}; either "
                         "every box has 'trajs' and 'trajs_prob' or none has")
     first = boxes[0].trajs
     m, t = len(first), len(first[0]) if first else 0
@@ -329,7 +332,7 @@ def _forecasts(boxes: list[Any], where: Any) -> tuple[np.ndarray | None, np.ndar
         if len(b.trajs) != m or not m or any(len(mode) != t for mode in b.trajs) or not t:
             shape = f"{len(b.trajs)} x {len(b.trajs[0]) if b.trajs else 0}"
             raise DataError(f"{where(row, 'trajs')} has M x T = {shape} (modes x steps, some modes may differ); "
-                            f"the first box has {m} x {t}: every box needs the same M >= 1 and T >= 1")
+                            f"the first box ({first_box}) has {m} x {t}: every box needs the same M >= 1 and T >= 1")
         if len(b.trajs_prob) != m:
             raise DataError(f"{where(row, 'trajs_prob')} must be a list of M = {m} numbers (one per mode of "
                             f"'trajs'), found {len(b.trajs_prob)}")

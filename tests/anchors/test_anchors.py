@@ -86,10 +86,10 @@ def test_bad_config() -> None:
 
 
 def test_work_without_gt(tmp_path: Path) -> None:
-    with pytest.raises(DataError, match="gt does not exist: run fsbench build-gt"):
+    with pytest.raises(DataError, match="gt does not exist or is incomplete: run `fsbench build-gt"):
         run_anchors(tmp_path, AnchorConfig())
     result = CliRunner().invoke(main, ["anchors", "--work", str(tmp_path)])
-    assert result.exit_code == 1 and "run fsbench build-gt" in result.output
+    assert result.exit_code == 1 and "run `fsbench build-gt" in result.output
     assert not (tmp_path / "anchors").exists()
 
 

@@ -69,12 +69,12 @@ def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
         code, out = _score(["--work", str(work), "--pred", str(path), "--name", frame.value, "--profile", "foresight"])
         assert code == 0, out
         assert "forecast (foresight) all: EPA" in out
-        t = pq.read_table(work / "scores" / frame.value / "forecast.parquet").to_pandas()
+        t = pq.read_table(work / "scores" / "foresight" / frame.value / "forecast.parquet").to_pandas()
         values[frame] = t.set_index(["class", "metric"])["value"]
         for f in ("forecast_pairs.parquet", "forecast_scenes.parquet", "forecast_breakdown.parquet",
                   "forecast_summary.json", "metrics_summary.json"):
-            assert (work / "scores" / frame.value / f).is_file()
-        meta = json.loads((work / "scores" / frame.value / "meta.json").read_text())
+            assert (work / "scores" / "foresight" / frame.value / f).is_file()
+        meta = json.loads((work / "scores" / "foresight" / frame.value / "meta.json").read_text())
         assert meta["resolved_profile"]["name"] == "foresight" and meta["forecast_scored"]
     for frame in (ForecastFrame.LIDAR, ForecastFrame.LIDAR_OFFSETS):
         np.testing.assert_allclose(values[frame].to_numpy(), values[ForecastFrame.GLOBAL].to_numpy(),
@@ -94,7 +94,7 @@ def test_compare_prints_the_ablation_table(world, tmp_path: Path) -> None:
     header = next(i for i, line in enumerate(lines) if line.startswith("run "))
     assert "minADE ↓" in lines[header] and "EPA ↑" in lines[header]
     assert lines[header + 2].startswith("baseline") and lines[header + 3].startswith("stationary")
-    assert (work / "scores" / "report.md").is_file() and (work / "scores" / "comparison.parquet").is_file()
+    assert (work / "scores" / "foresight" / "report.md").is_file() and (work / "scores" / "foresight" / "comparison.parquet").is_file()
 
 
 def test_undeclared_frame_and_unknown_profile(world, tmp_path: Path) -> None:
@@ -105,7 +105,7 @@ def test_undeclared_frame_and_unknown_profile(world, tmp_path: Path) -> None:
     path.write_text(json.dumps(data))
     code, out = _score(["--work", str(work), "--pred", str(path), "--name", "noframe"])
     assert code == 1 and "does not declare their frame" in out and "forecast_frame" in out
-    assert not (work / "scores" / "noframe").exists()
+    assert not (work / "scores" / "foresight" / "noframe").exists()
     code, out = _score(["--work", str(work), "--pred", str(path), "--name", "x", "--profile", "unaid"])
     assert code == 1 and "unknown profile 'unaid'; known: foresight, nuscenes-detection, sparsedrive, uniad, vip3d" in out
 
@@ -115,13 +115,13 @@ def test_detection_only_run_under_a_forecast_profile(world) -> None:
     code, out = _score(["--work", str(work), "--pred", str(root / "detections" / "weak_val.json"), "--name", "det"])
     assert code == 0, out
     assert "no forecasts in run det" in out
-    assert not (work / "scores" / "det" / "forecast.parquet").exists()
+    assert not (work / "scores" / "foresight" / "det" / "forecast.parquet").exists()
 
 
 def test_parquet_predictions_declare_their_frame(world, tmp_path: Path) -> None:
     """A Parquet predictions table declares its forecast frame in the schema metadata."""
-    from fsbench.eval.detection.submission import read_submission
-    from fsbench.eval.score import FORECAST_FRAME_KEY, predictions_table
+    from fsbench.runs.submission import read_submission
+    from fsbench.runs.tables import FORECAST_FRAME_KEY, predictions_table
 
     _, work, sub = world
     path = tmp_path / "lidar.json"
@@ -136,8 +136,8 @@ def test_parquet_predictions_declare_their_frame(world, tmp_path: Path) -> None:
     pq.write_table(table.replace_schema_metadata(meta), declared)
     code, out = _score(["--work", str(work), "--pred", str(declared), "--name", "pq_lidar"])
     assert code == 0, out
-    a = pq.read_table(work / "scores" / "pq_lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
-    if not (work / "scores" / "lidar").exists():
+    a = pq.read_table(work / "scores" / "foresight" / "pq_lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
+    if not (work / "scores" / "foresight" / "lidar").exists():
         assert _score(["--work", str(work), "--pred", str(path), "--name", "lidar"])[0] == 0
-    b = pq.read_table(work / "scores" / "lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
+    b = pq.read_table(work / "scores" / "foresight" / "lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
     np.testing.assert_allclose(a["value"].to_numpy(), b["value"].to_numpy(), rtol=0, atol=1e-12, equal_nan=True)

@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from fsbench.eval.detection.evaluate import EvalGroundTruth
-from fsbench.eval.detection.submission import Predictions
+from fsbench.runs import Predictions
 from fsbench.eval.forecast.evaluate import ForecastGroundTruth
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 

@@ -15,7 +15,8 @@ import torch
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.eval.score import ScoreOptions, import_run, read_run, score_run
+from fsbench.eval.score import ScoreOptions, score_run
+from fsbench.runs import import_run, read_run
 from fsbench.gt.build import build_gt
 from fsbench.predict import run_predict
 from fsbench.synth.config import SynthConfig
@@ -197,15 +198,15 @@ def test_bad_detections(fresh: tuple[Path, Path], tmp_path: Path) -> None:
     del sub["results"]["not-a-sample"]
     sub["results"][token][0]["size"] = [1.0, -2.0, 1.0]
     bad.write_text(json.dumps(sub))
-    with pytest.raises(DataError, match=rf"sample {token} box 0 field 'size' must be > 0"):
+    with pytest.raises(DataError, match=rf'\$\.results\["{token}"\]\[0\]\.size must be > 0'):
         run_predict(work, bad, "cv", "bad", progress=False)
     with pytest.raises(DataError, match=r"missing\.json does not exist"):
         run_predict(work, tmp_path / "missing.json", "cv", "bad", progress=False)
     with pytest.raises(ConfigError, match="run name"):
         run_predict(work, det, "cv", "../escape", progress=False)
     _no_run_left(work, "bad")
-    shutil.rmtree(work / "gt")
-    with pytest.raises(DataError, match=r"samples\.parquet does not exist; run `fsbench build-gt --work"):
+    shutil.rmtree((work / "gt").resolve())
+    with pytest.raises(DataError, match=r"gt does not exist or is incomplete: run `fsbench build-gt --work"):
         run_predict(work, det, "cv", "bad", progress=False)
     _no_run_left(work, "bad")
 

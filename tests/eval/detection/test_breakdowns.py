@@ -15,7 +15,7 @@ from fsbench.eval.detection.evaluate import (
     evaluate,
     recall_breakdowns,
 )
-from fsbench.eval.detection.submission import Predictions
+from fsbench.runs import Predictions
 
 CAR = 0
 

@@ -1,5 +1,5 @@
-"""Reading submissions (fast path = exact path), bad inputs with clear errors and nothing written
-under WORK/scores/NAME, and ``fsbench score`` end to end with CliRunner."""
+"""Reading submissions (fast reader = exact reader), bad inputs with clear errors and nothing written
+under WORK/runs/NAME or WORK/scores/PROFILE/NAME, and ``fsbench score`` end to end with CliRunner."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.errors import DataError
-from fsbench.eval.detection import submission as sb
+from fsbench.runs import submission as sb
 from fsbench.gt.build import build_gt
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
@@ -33,23 +33,25 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
     return root, base / "work", sub
 
 
-def test_fast_path_equals_exact_path(world, tmp_path: Path) -> None:
+def test_fast_reader_equals_exact_reader(world, tmp_path: Path) -> None:
     root, _, sub = world
     path = root / "detections" / "weak_val.json"
     buf = path.read_bytes()
-    fast = sb._parse_fast(path, buf, 500)
-    exact = sb._parse_exact(path, json.loads(buf), 500)
+    fast = sb._read_fast(buf)
     assert fast is not None
+    a = sb._columns(path, *fast, 500)
+    b = sb._columns(path, *sb._read_exact(path, buf), 500)
     for field in ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score",
                   "attribute", "num_pts"):
-        np.testing.assert_array_equal(getattr(fast, field), getattr(exact, field))
-    assert fast.sample_tokens == exact.sample_tokens and fast.meta == exact.meta
-    # NaN literals (Python's json.dump) take the exact path and keep NaN velocities
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert a.sample_tokens == b.sample_tokens and a.meta == b.meta
+    # NaN literals (Python's json.dump) keep NaN velocities
     sub2 = copy.deepcopy(sub)
     first = next(t for t, b in sub2["results"].items() if b)
     sub2["results"][first][0]["velocity"] = [float("nan"), 1.0]
     p = tmp_path / "nan.json"
     p.write_text(json.dumps(sub2))
+    assert sb._read_fast(p.read_bytes()) is not None
     pred = sb.read_submission(p)
     assert np.isnan(pred.velocity[0, 0]) and pred.velocity[0, 1] == 1.0
 
@@ -67,12 +69,12 @@ def _first(sub: dict) -> tuple[str, list]:
 
 CASES = {
     "too many boxes": (lambda s: _first(s)[1].extend([_first(s)[1][0]] * 501), r"has \d+ boxes; at most 500"),
-    "nan score": (lambda s: _first(s)[1][0].update(detection_score=float("nan")), r"box 0 field 'detection_score' must be a number"),
-    "negative score": (lambda s: _first(s)[1][0].update(detection_score=-0.5), r"box 0 field 'detection_score' = -0.5.*crashes on negative"),
-    "unknown class": (lambda s: _first(s)[1][0].update(detection_name="tram"), r"'detection_name' = 'tram' is not a detection class; known: car"),
-    "unknown attribute": (lambda s: _first(s)[1][0].update(attribute_name="x.y"), r"'attribute_name' = 'x.y' is not a nuScenes attribute"),
-    "wrong length": (lambda s: _first(s)[1][0].update(translation=[1.0, 2.0]), r"field 'translation' must be a list of 3 numbers"),
-    "missing field": (lambda s: _first(s)[1][0].pop("velocity"), r"box 0 has no field 'velocity'"),
+    "nan score": (lambda s: _first(s)[1][0].update(detection_score=float("nan")), r"\]\[0\]\.detection_score must be a number, found nan"),
+    "negative score": (lambda s: _first(s)[1][0].update(detection_score=-0.5), r"\]\[0\]\.detection_score must be finite and >= 0.*crashes on negative.*found -0.5"),
+    "unknown class": (lambda s: _first(s)[1][0].update(detection_name="tram"), r"\.detection_name = 'tram' is not a detection class; known: car"),
+    "unknown attribute": (lambda s: _first(s)[1][0].update(attribute_name="x.y"), r"\.attribute_name = 'x.y' is not a nuScenes attribute"),
+    "wrong length": (lambda s: _first(s)[1][0].update(translation=[1.0, 2.0]), r"\$\.results\[\"[0-9a-f]+\"\]\[0\]\.translation: Expected `array` of length 3, got 2"),
+    "missing field": (lambda s: _first(s)[1][0].pop("velocity"), r"\$\.results\[\"[0-9a-f]+\"\]\[0\]: Object missing required field `velocity`"),
     "token not in split": (lambda s: s["results"].update({"f" * 32: []}), r"1 sample tokens are not samples of the ground truth's split"),
     "missing sample": (lambda s: s["results"].pop(next(iter(s["results"]))), r"1 samples of the split have no entry in the submission"),
 }
@@ -89,7 +91,7 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(world, tmp_path: Path, ca
     assert str(path) in result.output or case in ("token not in split", "missing sample")
     import re
     assert re.search(message, result.output), result.output
-    assert not (work / "scores" / "bad").exists()
+    assert not (work / "scores" / "foresight" / "bad").exists() and not (work / "runs" / "bad").exists()
 
 
 def test_malformed_json(world, tmp_path: Path) -> None:
@@ -118,7 +120,7 @@ def test_score_pred_then_runs(world, tmp_path: Path) -> None:
                                "--name", "weak"])
     assert res.exit_code == 0, res.output
     assert "weak: mAP" in res.output and "NDS" in res.output
-    out = work / "scores" / "weak"
+    out = work / "scores" / "foresight" / "weak"
     summary = json.loads((out / "metrics_summary.json").read_text())
     assert set(summary) == {"label_aps", "mean_dist_aps", "mean_ap", "label_tp_errors", "tp_errors", "tp_scores",
                             "nd_score", "eval_time", "cfg", "meta"}
@@ -154,36 +156,15 @@ def test_parquet_predictions_score_like_the_json(world, tmp_path: Path) -> None:
     pq.write_table(table, path)
     res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(path), "--name", "pq"])
     assert res.exit_code == 0, res.output
-    a = json.loads((work / "scores" / "json" / "metrics_summary.json").read_text())
-    b = json.loads((work / "scores" / "pq" / "metrics_summary.json").read_text())
+    a = json.loads((work / "scores" / "foresight" / "json" / "metrics_summary.json").read_text())
+    b = json.loads((work / "scores" / "foresight" / "pq" / "metrics_summary.json").read_text())
     assert a["label_aps"] == b["label_aps"] and a["nd_score"] == b["nd_score"]
     bad = table.set_column(table.column_names.index("detection_name"), "detection_name",
                            pa.array(["tram"] * table.num_rows))
     pq.write_table(bad, tmp_path / "bad.parquet")
     res = runner.invoke(main, ["score", "--work", str(work), "--pred", str(tmp_path / "bad.parquet"), "--name", "pqbad"])
     assert res.exit_code == 1 and "detection_name 'tram' is not a detection class" in res.output
-    assert not (work / "scores" / "pqbad").exists()
-
-
-def test_start_import_writes_the_same_run_in_a_thread(world, tmp_path: Path) -> None:
-    """``start_import`` returns before the run is on disk; once its future is done the run is
-    the one ``import_run`` writes (same table, same meta)."""
-    from fsbench.eval.score import import_run, start_import
-
-    root, _, _ = world
-    sub = root / "detections" / "weak_val.json"
-    a, b = tmp_path / "a", tmp_path / "b"
-    pred = import_run(a, "x", sub)
-    pred2, meta, written = start_import(b, "x", sub)
-    written.result()
-    assert pq.read_table(a / "runs" / "x" / "predictions.parquet").equals(
-        pq.read_table(b / "runs" / "x" / "predictions.parquet"))
-    assert json.loads((b / "runs" / "x" / "meta.json").read_text()) == meta
-    assert json.loads((a / "runs" / "x" / "meta.json").read_text()) == meta
-    np.testing.assert_array_equal(pred.score, pred2.score)
-    with pytest.raises(DataError):
-        start_import(tmp_path / "c", "y", tmp_path / "missing.json")
-    assert not (tmp_path / "c" / "runs" / "y").exists()
+    assert not (work / "scores" / "foresight" / "pqbad").exists() and not (work / "runs" / "pqbad").exists()
 
 
 def test_ground_truth_loader_loads_once(world, tmp_path: Path) -> None:

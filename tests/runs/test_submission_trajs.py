@@ -1,5 +1,5 @@
 """Forecast fields in submissions (``trajs`` M x T x 2, ``trajs_prob`` M): read by the fast
-(CSV) and the exact path alike, clear errors naming file, sample, box and field, and the run
+and the exact reader alike, clear errors naming the file and the JSON path of the field, and the run
 table round trip (trajs as FixedSizeBinary of float64, trajs_prob a FixedSizeList, M and T in the
 schema metadata and meta.json; a FixedSizeList trajs column is read too)."""
 
@@ -16,8 +16,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from fsbench.errors import DataError
-from fsbench.eval import score as sc
-from fsbench.eval.detection import submission as sb
+from fsbench.runs import store as sc
+from fsbench.runs import tables as tb
+from fsbench.runs import submission as sb
 
 TOKENS = ["a" * 32, "b" * 32, "c" * 32]
 FIELDS = ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score", "attribute",
@@ -47,8 +48,9 @@ def _write(tmp_path: Path, sub: dict, name: str = "sub.json", compact: bool = Tr
 
 
 def _both(path: Path) -> tuple[sb.Predictions | None, sb.Predictions]:
-    data = path.read_bytes()  # (the fast path may leave the buffer it parsed edited)
-    return sb._parse_fast(path, bytearray(data), 500), sb._parse_exact(path, json.loads(data), 500)
+    data = path.read_bytes()
+    fast = sb._read_fast(data)
+    return (None if fast is None else sb._columns(path, *fast, 500)), sb._columns(path, *sb._read_exact(path, data), 500)
 
 
 def _assert_same(a: sb.Predictions, b: sb.Predictions) -> None:
@@ -67,8 +69,6 @@ def test_valid_forecasts_fast_equals_exact(tmp_path: Path, compact: bool) -> Non
     path = _write(tmp_path, _submission(), compact=compact)
     fast, exact = _both(path)
     assert fast is not None
-    buf = bytearray(path.read_bytes())
-    assert sb._parse_csv(path, buf, sb._skeleton(buf, 500)) is not None  # the CSV path, not the JSON stream
     _assert_same(fast, exact)
     assert fast.trajs.shape == (5, 2, 3, 2) and fast.trajs.dtype == np.float64
     assert fast.trajs_prob.shape == (5, 2)
@@ -85,15 +85,17 @@ def test_no_forecasts_gives_none(tmp_path: Path) -> None:
     _assert_same(fast, exact)
 
 
-def test_nan_velocity_literals_take_the_csv_path(tmp_path: Path) -> None:
+def test_nan_velocity_literals_take_the_fast_reader(tmp_path: Path) -> None:
     sub = _submission(forecast=False)
-    sub["results"][TOKENS[0]][1]["velocity"] = [float("nan"), float("inf")]
-    path = _write(tmp_path, sub, compact=False)  # Python's json writes NaN and Infinity
-    buf = bytearray(path.read_bytes())
-    fast = sb._parse_csv(path, buf, sb._skeleton(buf, 500))
+    sub["results"][TOKENS[0]][1]["velocity"] = [float("nan"), 2.0]
+    path = _write(tmp_path, sub, compact=False)  # Python's json writes NaN
+    fast, exact = _both(path)
     assert fast is not None
-    _assert_same(fast, sb._parse_exact(path, json.loads(buf), 500))
-    assert np.isnan(fast.velocity[1, 0]) and np.isinf(fast.velocity[1, 1])
+    _assert_same(fast, exact)
+    assert np.isnan(fast.velocity[1, 0]) and fast.velocity[1, 1] == 2.0
+    sub["results"][TOKENS[0]][1]["velocity"] = [float("nan"), float("inf")]  # infinity is not a velocity
+    with pytest.raises(DataError, match=r'\$\.results\["a+"\]\[1\]\.velocity is infinite'):
+        sb.read_submission(_write(tmp_path, sub, name="inf.json", compact=False))
 
 
 def _edit(sub: dict, sample: int, box: int, **fields) -> dict:
@@ -114,30 +116,30 @@ BAD = {
                            r"is missing: the box has 'trajs'"),
     "prob without trajs": (_edit(_submission(), 2, 0, trajs=_DROP), 2, 0, "trajs", r"is missing: the box has 'trajs_prob'"),
     "later box without": (_edit(_submission(), 2, 1, trajs=_DROP, trajs_prob=_DROP), 2, 1, "trajs",
-                          r"the box has no forecasts but the first box \(sample a+ box 0\) has them"),
+                          r"the box has no forecasts but the first box \(\$\.results\[\"a+\"\]\[0\]\) has them"),
     "later box with": (_edit(_NO_FORECAST, 0, 2, trajs=[[[1.0, 2.0]]], trajs_prob=[1.0]), 0, 2, "trajs",
-                       r"the box has forecasts but the first box \(sample a+ box 0\) has none"),
+                       r"the box has forecasts but the first box \(\$\.results\[\"a+\"\]\[0\]\) has none"),
     "ragged modes": (_edit(_submission(), 0, 1, trajs=[[[1.0, 2.0], [1.0, 2.0], [3.0, 4.0]], [[1.0, 2.0]]]), 0, 1,
-                     "trajs", r"must be an M x T x 2 nested list of numbers"),
+                     "trajs", r"has M x T = 2 x 3 \(modes x steps, some modes may differ\)"),
     "three coordinates": (_edit(_submission(), 2, 0, trajs=[[[1.0, 2.0, 3.0]] * 3] * 2), 2, 0, "trajs",
-                          r"must be an M x T x 2 nested list"),
+                          r"\.trajs\[0\]\[0\]: Expected `array` of length 2, got 3"),
     "not numbers": (_edit(_submission(), 0, 0, trajs=[[[1.0, "x"]] * 3] * 2), 0, 0, "trajs",
-                    r"must be an M x T x 2 nested list"),
-    "boolean": (_edit(_submission(), 0, 2, trajs=[[[1.0, True]] * 3] * 2), 0, 2, "trajs", r"nested list of numbers"),
-    "empty": (_edit(_submission(), 0, 1, trajs=[], trajs_prob=[]), 0, 1, "trajs", r"M >= 1 modes"),
+                    r"\.trajs\[0\]\[0\]\[1\]: Expected `float`, got `str`"),
+    "boolean": (_edit(_submission(), 0, 2, trajs=[[[1.0, True]] * 3] * 2), 0, 2, "trajs", r"Expected `float`, got `bool`"),
+    "empty": (_edit(_submission(), 0, 1, trajs=[], trajs_prob=[]), 0, 1, "trajs", r"every box needs the same M >= 1 and T >= 1"),
     "other shape": (_edit(_submission(), 2, 1, trajs=[[[1.0, 2.0]] * 4] * 2), 2, 1, "trajs",
-                    r"has M x T = 2 x 4 \(modes x steps\); the first box \(sample a+ box 0\) has 2 x 3"),
+                    r"has M x T = 2 x 4 \(modes x steps, some modes may differ\); the first box \(\$\.results\[\"a+\"\]\[0\]\) has 2 x 3"),
     "nan position": (_edit(_submission(), 0, 1, trajs=[[[1.0, float("nan")]] * 3] * 2), 0, 1, "trajs",
                      r"holds a NaN or infinite value"),
     "infinite position": (_edit(_submission(), 2, 0, trajs=[[[float("inf"), 1.0]] * 3] * 2), 2, 0, "trajs",
                           r"holds a NaN or infinite value"),
     "negative prob": (_edit(_submission(), 0, 1, trajs_prob=[0.5, -0.1]), 0, 1, "trajs_prob",
-                      r"= \[0.5, -0.1\]: probabilities must be finite and >= 0"),
+                      r"holds a probability that is not finite and >= 0, found \[0.5, -0.1\]"),
     "nan prob": (_edit(_submission(), 2, 1, trajs_prob=[float("nan"), 0.5]), 2, 1, "trajs_prob",
-                 r"probabilities must be finite and >= 0"),
+                 r"holds a probability that is not finite and >= 0"),
     "prob length": (_edit(_submission(), 0, 2, trajs_prob=[1.0]), 0, 2, "trajs_prob",
                     r"must be a list of M = 2 numbers \(one per mode of 'trajs'\)"),
-    "prob not a list": (_edit(_submission(), 0, 0, trajs_prob=0.5), 0, 0, "trajs_prob", r"must be a list of M = 2"),
+    "prob not a list": (_edit(_submission(), 0, 0, trajs_prob=0.5), 0, 0, "trajs_prob", r"Expected `array`, got `float`"),
 }
 
 
@@ -145,12 +147,10 @@ BAD = {
 def test_bad_forecasts_are_clear_errors(tmp_path: Path, case: str) -> None:
     sub, sample, box, field, message = BAD[case]
     path = _write(tmp_path, sub, name=case.replace(" ", "_") + ".json")
-    buf = bytearray(path.read_bytes())
-    assert sb._parse_fast(path, buf, 500) is None  # no fast path takes a bad file
     with pytest.raises(DataError) as err:
         sb.read_submission(path)
     text = str(err.value)
-    assert text.startswith(f"{path}: sample {TOKENS[sample]} box {box} field '{field}'"), text
+    assert text.startswith(f'{path}: $.results["{TOKENS[sample]}"][{box}].{field}'), text
     assert re.search(message, text), text
 
 
@@ -163,17 +163,17 @@ def test_run_round_trip(tmp_path: Path) -> None:
     assert meta["forecast_frame"] == {"kind": "global"}
     table = pq.read_table(work / "runs" / "fc" / "predictions.parquet")
     assert table.schema.field("trajs").type.byte_width == 12 * 8 and table.schema.field("trajs_prob").type.list_size == 2
-    assert json.loads(table.schema.metadata[sc.FORECAST_SHAPE_KEY.encode()]) == {"modes": 2, "steps": 3}
+    assert json.loads(table.schema.metadata[tb.FORECAST_SHAPE_KEY.encode()]) == {"modes": 2, "steps": 3}
     back, run_meta = sc.read_run(work, "fc")
     _assert_same(pred, back)
     assert back.trajs.shape == (5, 2, 3, 2) and back.trajs.flags.c_contiguous
     # a table without the metadata key: M and T from the list sizes
-    bare = sc.predictions_from_table(table.replace_schema_metadata(None), path, pred.sample_tokens, pred.meta)
+    bare = tb.predictions_from_table(table.replace_schema_metadata(None), path, pred.sample_tokens, pred.meta)
     _assert_same(pred, bare)
     # a FixedSizeList<double> trajs column (another tool's table) reads to the same arrays
     i = table.column_names.index("trajs")
     listed = table.set_column(i, "trajs", pa.FixedSizeListArray.from_arrays(pa.array(pred.trajs.reshape(-1)), 12))
-    _assert_same(pred, sc.predictions_from_table(listed, path, pred.sample_tokens, pred.meta))
+    _assert_same(pred, tb.predictions_from_table(listed, path, pred.sample_tokens, pred.meta))
 
 
 def test_run_without_forecasts_has_no_columns(tmp_path: Path) -> None:
@@ -181,7 +181,7 @@ def test_run_without_forecasts_has_no_columns(tmp_path: Path) -> None:
     work = tmp_path / "work"
     sc.import_run(work, "plain", path)
     table = pq.read_table(work / "runs" / "plain" / "predictions.parquet")
-    assert "trajs" not in table.column_names and sc.FORECAST_SHAPE_KEY.encode() not in (table.schema.metadata or {})
+    assert "trajs" not in table.column_names and tb.FORECAST_SHAPE_KEY.encode() not in (table.schema.metadata or {})
     assert "forecast" not in json.loads((work / "runs" / "plain" / "meta.json").read_text())
     back, _ = sc.read_run(work, "plain")
     assert back.trajs is None and back.trajs_prob is None
@@ -190,51 +190,47 @@ def test_run_without_forecasts_has_no_columns(tmp_path: Path) -> None:
 def test_bad_run_table_forecasts(tmp_path: Path) -> None:
     path = _write(tmp_path, _submission())
     pred = sb.read_submission(path)
-    table = sc.predictions_table(pred)
+    table = tb.predictions_table(pred)
     with pytest.raises(DataError, match="column trajs without trajs_prob"):
-        sc.predictions_from_table(table.drop_columns(["trajs_prob"]), path, None, {})
+        tb.predictions_from_table(table.drop_columns(["trajs_prob"]), path, None, {})
     bad = sb.Predictions(**{**{f: getattr(pred, f) for f in FIELDS}, "sample_tokens": pred.sample_tokens,
                             "meta": {}, "trajs": pred.trajs.copy(), "trajs_prob": pred.trajs_prob.copy()})
     bad.trajs_prob[3, 1] = -1.0
-    with pytest.raises(DataError, match=r"row 3 trajs_prob = \[0.5, -1.0\]: probabilities must be finite and >= 0"):
-        sc.predictions_from_table(sc.predictions_table(bad), path, None, {})
+    with pytest.raises(DataError, match=r"row 3 trajs_prob holds a probability that is not finite and >= 0, found \[0.5, -1.0\]"):
+        tb.predictions_from_table(tb.predictions_table(bad), path, None, {})
     bad.trajs[2, 0, 1, 0] = np.nan
     with pytest.raises(DataError, match="row 2 trajs holds a NaN"):
-        sc.predictions_from_table(sc.predictions_table(bad), path, None, {})
+        tb.predictions_from_table(tb.predictions_table(bad), path, None, {})
 
 
-def test_pretty_printed_takes_the_csv_path(tmp_path: Path) -> None:
+def test_pretty_printed_takes_the_fast_reader(tmp_path: Path) -> None:
     path = tmp_path / "indent.json"
     path.write_text(json.dumps(_submission(), indent=2))
-    buf = bytearray(path.read_bytes())
-    fast = sb._parse_csv(path, buf, sb._skeleton(buf, 500))
+    fast, exact = _both(path)
     assert fast is not None
-    _assert_same(fast, sb._parse_exact(path, json.loads(buf), 500))
+    _assert_same(fast, exact)
 
 
-def test_the_structure_check_rejects_what_json_rejects(tmp_path: Path) -> None:
+def test_what_json_rejects_is_refused(tmp_path: Path) -> None:
     text = json.dumps(_submission(), separators=(",", ":"))
-    # a quoted number parses as CSV but is a string in JSON: the exact path's error
     quoted = tmp_path / "quoted.json"
     quoted.write_text(text.replace('"detection_score":0.88', '"detection_score":"0.88"', 1))
-    assert sb._parse_fast(quoted, bytearray(quoted.read_bytes()), 500) is None
-    with pytest.raises(DataError, match=r"box 2 field 'detection_score' must be a number, found '0.88'"):
+    assert sb._read_fast(quoted.read_bytes()) is None
+    with pytest.raises(DataError, match=r'\]\[2\]\.detection_score: Expected `float`, got `str`'):
         sb.read_submission(quoted)
-    # ',' for ':' (or '[' for ',') gives the same CSV fields but is not JSON
     for old, new in (('"size":[', '"size",['), ('[1.9,4.5', '[1.9[4.5')):
         broken = tmp_path / "broken.json"
         broken.write_text(text.replace(old, new, 1))
-        assert sb._parse_fast(broken, bytearray(broken.read_bytes()), 500) is None
+        assert sb._read_fast(broken.read_bytes()) is None
         with pytest.raises(DataError, match="not valid JSON"):
             sb.read_submission(broken)
-    # a box whose keys come in another order: no CSV path, the JSON stream path or the exact one reads it
+    # keys in another order are JSON all the same
     sub = _submission(forecast=False)
     box = sub["results"][TOKENS[2]][0]
     sub["results"][TOKENS[2]][0] = {"size": box.pop("size"), **box}
-    path = _write(tmp_path, sub, name="order.json")
-    buf = bytearray(path.read_bytes())
-    assert sb._parse_csv(path, buf, sb._skeleton(buf, 500)) is None
-    _assert_same(sb.read_submission(path), sb._parse_exact(path, json.loads(buf), 500))
+    fast, exact = _both(_write(tmp_path, sub, name="order.json"))
+    assert fast is not None
+    _assert_same(fast, exact)
 
 
 @pytest.mark.parametrize("token", ["d" * 32, "a" * 31, "a" * 33])
@@ -242,8 +238,7 @@ def test_box_listed_under_another_sample(tmp_path: Path, token: str) -> None:
     sub = _submission(forecast=False)
     sub["results"][TOKENS[2]][1]["sample_token"] = token
     path = _write(tmp_path, sub)
-    assert sb._parse_fast(path, bytearray(path.read_bytes()), 500) is None
-    with pytest.raises(DataError, match=rf"sample {TOKENS[2]} box 1 field 'sample_token' is '{token}', not the sample"):
+    with pytest.raises(DataError, match=rf'\$\.results\["{TOKENS[2]}"\]\[1\]\.sample_token is \'{token}\', not the sample'):
         sb.read_submission(path)
 
 
@@ -258,30 +253,28 @@ def test_unicode_sample_tokens(tmp_path: Path) -> None:
     _assert_same(fast, exact)
 
 
-def test_num_pts_on_every_path(tmp_path: Path) -> None:
+def test_num_pts(tmp_path: Path) -> None:
     sub = _submission()
     for k, box in enumerate(b for boxes in sub["results"].values() for b in boxes):
         box["num_pts"] = k * 3
-    path = _write(tmp_path, sub, name="pts.json")
-    buf = bytearray(path.read_bytes())
-    fast = sb._parse_csv(path, buf, sb._skeleton(buf, 500))
+    fast, exact = _both(_write(tmp_path, sub, name="pts.json"))
     assert fast is not None and list(fast.num_pts) == [0, 3, 6, 9, 12]
-    _assert_same(fast, sb._parse_exact(path, json.loads(buf), 500))
-    # num_pts on some boxes only: not the canonical layout; the other paths give -1 where it is missing
+    _assert_same(fast, exact)
+    # num_pts on some boxes only: -1 where it is missing
     sub = _submission(forecast=False)
     sub["results"][TOKENS[0]][1]["num_pts"] = 7
-    path = _write(tmp_path, sub, name="some_pts.json")
-    buf = bytearray(path.read_bytes())
-    assert sb._parse_csv(path, buf, sb._skeleton(buf, 500)) is None
-    pred = sb.read_submission(path)
-    assert list(pred.num_pts) == [-1, 7, -1, -1, -1]
-    _assert_same(pred, sb._parse_exact(path, json.loads(buf), 500))
+    fast, exact = _both(_write(tmp_path, sub, name="some_pts.json"))
+    assert fast is not None and list(fast.num_pts) == [-1, 7, -1, -1, -1]
+    _assert_same(fast, exact)
+    sub["results"][TOKENS[0]][1]["num_pts"] = 1 << 64
+    with pytest.raises(DataError, match=r"\[1\]\.num_pts = 18446744073709551616 does not fit a 64-bit integer"):
+        sb.read_submission(_write(tmp_path, sub, name="big_pts.json"))
 
 
 @pytest.mark.parametrize(("box", "field", "value", "message"), [
-    (0, "detection_name", "car ", r"'detection_name' = 'car ' is not a detection class"),
-    (1, "detection_name", "car ", r"'detection_name' = 'car ' is not a detection class"),
-    (2, "attribute_name", "vehicle. moving", r"'attribute_name' = 'vehicle. moving' is not a nuScenes attribute"),
+    (0, "detection_name", "car ", r"\.detection_name = 'car ' is not a detection class"),
+    (1, "detection_name", "car ", r"\.detection_name = 'car ' is not a detection class"),
+    (2, "attribute_name", "vehicle. moving", r"\.attribute_name = 'vehicle. moving' is not a nuScenes attribute"),
     (1, "attribute_name", "vehicle.\tmoving", r"not valid JSON"),  # a raw tab in a string
 ])
 def test_whitespace_inside_strings_is_kept(tmp_path: Path, box: int, field: str, value: str, message: str) -> None:
@@ -290,6 +283,5 @@ def test_whitespace_inside_strings_is_kept(tmp_path: Path, box: int, field: str,
     text = json.dumps(sub, separators=(",", ":")).replace("\\t", "\t")
     path = tmp_path / "ws.json"
     path.write_text(text)
-    assert sb._parse_fast(path, bytearray(path.read_bytes()), 500) is None
     with pytest.raises(DataError, match=message):
         sb.read_submission(path)
