@@ -1,0 +1,119 @@
+"""Property test of the submission reader: a valid submission in three layouts (compact,
+``json.dump``'s default, indented) with random byte edits is either refused with a DataError or
+read exactly as Python's ``json`` reads it (same samples, boxes, values), whichever reader
+(fast or exact) takes it."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fsbench.errors import DataError
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.runs import submission as sb
+
+TOKENS = ["0a1b" * 8, "c2d3" * 8, "e4f5" * 8]
+
+
+def _submission() -> dict[str, Any]:
+    rng = np.random.default_rng(7)
+    results: dict[str, list[dict[str, Any]]] = {}
+    for s, token in enumerate(TOKENS):
+        boxes = []
+        for k in range(3 if s != 1 else 0):
+            boxes.append({
+                "sample_token": token, "translation": [round(float(x), 6) for x in rng.uniform(-500, 500, 3)],
+                "size": [1.9, 4.5, 1.6], "rotation": [0.9, 0.0, 0.0, 0.43],
+                "velocity": [float("nan"), 1.5] if k == 1 else [0.25, -12],
+                "detection_name": DETECTION_CLASSES[k], "detection_score": 0.9 - 0.1 * k,
+                "attribute_name": "" if k == 2 else "vehicle.moving", **({"num_pts": 12} if k == 0 else {})})
+        results[token] = boxes
+    return {"meta": {"use_camera": True, "note": "a:b"}, "results": results}
+
+
+LAYOUTS = {
+    "compact": lambda d: json.dumps(d, separators=(",", ":")),
+    "json.dump": json.dumps,
+    "indented": lambda d: json.dumps(d, indent=2),
+}
+PIECES = [b"0", b"1", b"9", b".", b"-", b"+", b"e", b"E", b" ", b"\n", b"\t", b'"', b",", b":", b"[", b"]", b"{",
+          b"}", b"\\", b"x", b"NaN", b"null", b"Infinity", b"1e400", b"01", b"true", b"\xff", b"\\u003a", b'"a":1,',
+          b'"size":[1,1,1],', b'"num_pts":3,']
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        raise ValueError("duplicate key")
+    return out
+
+
+def _python_reading(buf: bytes) -> dict[str, Any] | None:
+    """What Python's json makes of the bytes (None where it refuses them or a key repeats)."""
+    try:
+        return json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
+    except (ValueError, RecursionError):
+        return None
+
+
+def _assert_read_as_python_reads(pred: sb.Predictions, data: dict[str, Any]) -> None:
+    results = data["results"]
+    assert pred.sample_tokens == list(results)
+    boxes = [b for v in results.values() for b in v]
+    assert len(pred) == len(boxes)
+    for i, b in enumerate(boxes):
+        assert pred.sample_tokens[pred.sample[i]] == b["sample_token"]
+        for field in ("translation", "size", "rotation", "velocity"):
+            want = np.array([float(x) for x in b[field]])
+            np.testing.assert_array_equal(getattr(pred, field)[i], want)  # NaN == NaN here
+        assert DETECTION_CLASSES[pred.detection_class[i]] == b["detection_name"]
+        assert pred.score[i] == float(b["detection_score"])
+        attr = pred.attribute[i]
+        assert (ATTRIBUTES[attr] if attr >= 0 else "") == b["attribute_name"]
+        assert pred.num_pts[i] == b.get("num_pts", -1)
+    assert pred.meta == data["meta"]
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_edited_files_are_refused_or_read_as_python_reads_them(tmp_path: Path, layout: str, data: st.DataObject) -> None:
+    buf = bytearray(LAYOUTS[layout](_submission()).encode())
+    for _ in range(data.draw(st.integers(1, 3), label="edits")):
+        at = data.draw(st.integers(0, len(buf)), label="at")
+        kind = data.draw(st.sampled_from(["insert", "replace", "delete"]), label="kind")
+        piece = data.draw(st.sampled_from(PIECES), label="piece")
+        if kind == "insert":
+            buf[at:at] = piece
+        elif kind == "replace":
+            buf[at:at + len(piece)] = piece
+        else:
+            del buf[at:at + data.draw(st.integers(1, 4), label="width")]
+    path = tmp_path / "edited.json"
+    path.write_bytes(bytes(buf))
+    try:
+        pred = sb.read_submission(path)
+    except DataError as exc:
+        assert str(exc).startswith(str(path)), exc  # refused, with a message naming the file
+        return
+    python = _python_reading(bytes(buf))
+    assert python is not None, "accepted a file that Python's json refuses (or with a key given twice)"
+    _assert_read_as_python_reads(pred, python)
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_unedited_files_take_the_fast_reader(layout: str, tmp_path: Path) -> None:
+    buf = LAYOUTS[layout](_submission()).encode()
+    assert sb._read_fast(buf) is not None
+    path = tmp_path / "ok.json"
+    path.write_bytes(buf)
+    pred = sb.read_submission(path)
+    _assert_read_as_python_reads(pred, json.loads(buf))
+    assert math.isnan(pred.velocity[1, 0])

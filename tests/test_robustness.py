@@ -1,0 +1,320 @@
+"""fsbench as a hostile or careless user meets it (issue 12's nine findings, one test each):
+nothing lost, no crash, no wrong number, one-line errors, a lock per WORK."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from cli.main import main
+from fsbench.errors import ConfigError, DataError
+from fsbench.gt.build import build_gt
+from fsbench.io.atomic import atomic_directory
+from fsbench.runs import Workspace, check_name
+from fsbench.runs.submission import read_submission
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+
+WORLD = SynthConfig(scenes=2, seed=5, samples_per_scene=8, detector_presets=("strong",))
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("robust")
+    write_world(WORLD, base / "world", progress=False, workers=1)
+    build_gt(base / "world", WORLD.version, "val", base / "gt-work")
+    return base / "world", base / "gt-work"
+
+
+@pytest.fixture()
+def work(world: tuple[Path, Path], tmp_path: Path) -> Path:
+    """A fresh WORK with the world's ground truth."""
+    dst = tmp_path / "work"
+    shutil.copytree(world[1] / "gt", dst / "gt")
+    return dst
+
+
+def _sub(world: tuple[Path, Path]) -> dict:
+    return json.loads((world[0] / "detections" / "strong_val.json").read_text())
+
+
+def _score(*args: str) -> tuple[int, str]:
+    res = CliRunner().invoke(main, ["score", *args])
+    return res.exit_code, res.output
+
+
+def _one_line_error(code: int, out: str) -> str:
+    assert code == 1, out
+    lines = out.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in out, out
+    return lines[0]
+
+
+# 1 --------------------------------------------------------------------------------------------
+def test_failed_score_keeps_the_earlier_run(world, work: Path, tmp_path: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(work), "--pred", str(good), "--name", "mine")[0] == 0
+    before = (work / "runs" / "mine" / "predictions.parquet").read_bytes()
+    sub = _sub(world)
+    sub["results"]["f" * 32] = []
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(sub))
+    line = _one_line_error(*_score("--work", str(work), "--pred", str(bad), "--name", "mine"))
+    assert "not samples of the ground truth's split" in line
+    assert (work / "runs" / "mine" / "predictions.parquet").read_bytes() == before
+    assert [p.name for p in (work / "runs").iterdir()] == ["mine", os.readlink(work / "runs" / "mine")]
+    assert _score("--work", str(work), "--runs", "mine")[0] == 0
+
+
+def test_score_without_ground_truth_creates_nothing(world, tmp_path: Path) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    line = _one_line_error(*_score("--work", str(empty), "--pred", str(world[0] / "detections" / "strong_val.json"),
+                                   "--name", "x"))
+    assert "gt does not exist" in line and list(empty.iterdir()) == []
+
+
+# 2 --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("where", ["box", "meta", "top"])
+def test_deep_nesting_is_an_error_not_a_crash(world, work: Path, tmp_path: Path, where: str) -> None:
+    text = (world[0] / "detections" / "strong_val.json").read_text()
+    deep = "[" * 100_000 + "]" * 100_000
+    if where == "box":
+        text = text.replace('"sample_token"', f'"junk": {deep}, "sample_token"', 1)
+    elif where == "meta":
+        text = text.replace('"meta":{', f'"meta":{{"junk": {deep}, ', 1)
+    else:
+        text = deep
+    path = tmp_path / "deep.json"
+    path.write_text(text)
+    # in a child process: a stack overflow would kill it (rc 139) instead of failing a test
+    code = ("import sys; from cli.main import main; "
+            "sys.exit(main(['score', '--work', sys.argv[1], '--pred', sys.argv[2], '--name', 'deep'], "
+            "standalone_mode=True))")
+    out = subprocess.run([sys.executable, "-c", code, str(work), str(path)], capture_output=True, text=True,
+                         cwd=ROOT, timeout=120)
+    assert out.returncode == 1, (out.returncode, out.stderr[-500:])
+    assert "Error: " in out.stderr and "Traceback" not in out.stderr
+    assert ("nested too deeply" in out.stderr) if where != "box" else ("deep.json" in out.stderr)
+
+
+# 3 --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("indent", "old", "new"), [
+    (2, '"translation": [\n          ', '"translation": [\n     5    '),  # a stray digit in the indentation
+    (None, ', 1.6]', ', 1 1.6]'),  # a space inside a number
+    (None, '"detection_score": 0', '"detection_score": .0'),
+    (2, '"detection_score": 0', '"detection_score": 00'),
+    (None, '"detection_score": 0', '"detection_score": +0'),
+])
+def test_malformed_numbers_are_refused(world, tmp_path: Path, indent: int | None, old: str, new: str) -> None:
+    sub = _sub(world)
+    token = next(t for t, b in sub["results"].items() if b)
+    sub["results"][token][0]["size"] = [1.9, 4.5, 1.6]
+    text = json.dumps(sub, indent=indent)
+    assert old in text
+    path = tmp_path / "num.json"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(DataError, match="not valid JSON"):
+        read_submission(path)
+
+
+# 4 --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("column", "value", "message"), [
+    ("translation_x", float("nan"), "translation holds a NaN or infinite value"),
+    ("translation_y", None, "column translation_y is null"),
+    ("size_w", 0.0, r"size must be > 0"),
+    ("velocity_x", float("inf"), "velocity is infinite"),
+    ("rotation_w", "zero", "rotation is the zero quaternion"),
+    ("detection_score", "text", "column detection_score must hold numbers, found string"),
+    ("sample_token", None, "column sample_token is null"),
+])
+def test_parquet_submissions_get_the_json_checks(world, work: Path, tmp_path: Path, column: str, value: object,
+                                                 message: str) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(work), "--pred", str(good), "--name", "ref")[0] == 0
+    table = pq.read_table(work / "runs" / "ref" / "predictions.parquet")
+    if value == "zero":
+        for c in ("rotation_w", "rotation_x", "rotation_y", "rotation_z"):
+            col = table.column(c).to_numpy().copy()
+            col[3] = 0.0
+            table = table.set_column(table.column_names.index(c), c, pa.array(col))
+    else:
+        values = table.column(column).to_pylist()
+        values[3] = value
+        typ = pa.string() if isinstance(value, str) else table.schema.field(column).type
+        table = table.set_column(table.column_names.index(column), column,
+                                 pa.array([str(v) for v in values] if isinstance(value, str) else values, typ))
+    path = tmp_path / "bad.parquet"
+    pq.write_table(table, path)
+    line = _one_line_error(*_score("--work", str(work), "--pred", str(path), "--name", "pq"))
+    assert "bad.parquet" in line and __import__("re").search(message, line), line
+    assert not (work / "runs" / "pq").exists()
+
+
+# 5 --------------------------------------------------------------------------------------------
+def test_leftovers_of_crashed_writes_are_ignored_and_cleaned(world, work: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(work), "--pred", str(good), "--name", "baseline")[0] == 0
+    runs = work / "runs"
+    for junk in (".baseline.abcd1234.tmp", ".baseline.old", f".baseline.v{'0' * 32}", f".other.v{'1' * 32}"):
+        (runs / junk).mkdir()
+        (runs / junk / "meta.json").write_text("{}")
+    assert Workspace(work).run_names() == ["baseline"]
+    code, out = _score("--work", str(work), "--compare", "baseline", "--bootstrap", "10")
+    assert code == 0, out
+    assert _score("--work", str(work), "--pred", str(good), "--name", "baseline")[0] == 0
+    left = sorted(p.name for p in runs.iterdir())
+    assert left == sorted(["baseline", os.readlink(runs / "baseline"), f".other.v{'1' * 32}"])  # other's are its own
+
+
+def test_a_published_directory_is_always_complete(tmp_path: Path) -> None:
+    target = tmp_path / "out"
+    with atomic_directory(target) as tmp:
+        (tmp / "a").write_text("1")
+    assert target.is_symlink() and (target / "a").read_text() == "1"
+    with pytest.raises(RuntimeError), atomic_directory(target, overwrite=True) as tmp:
+        (tmp / "a").write_text("2")
+        raise RuntimeError("crash while writing")
+    assert (target / "a").read_text() == "1" and len(list(tmp_path.iterdir())) == 2
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "a").write_text("old")
+    with atomic_directory(legacy, overwrite=True) as tmp:  # a plain directory of an older fsbench
+        (tmp / "a").write_text("new")
+    assert (legacy / "a").read_text() == "new" and len(list(tmp_path.iterdir())) == 4
+
+
+# 6 --------------------------------------------------------------------------------------------
+def test_a_second_command_on_the_same_work_fails_clearly(world, work: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    with Workspace(work).lock("fsbench score (test)"):
+        line = _one_line_error(*_score("--work", str(work), "--pred", str(good), "--name", "x"))
+    assert f"{work} is in use by pid {os.getpid()} (fsbench score (test)" in line and "wait for it" in line
+    assert not (work / "runs").exists()
+    assert _score("--work", str(work), "--pred", str(good), "--name", "x")[0] == 0  # freed
+
+
+# 7 --------------------------------------------------------------------------------------------
+def test_one_line_errors(world, work: Path, tmp_path: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    sub = _sub(world)
+    token = next(t for t, b in sub["results"].items() if b)
+    sub["results"][token][0]["detection_score"] = 10 ** 400
+    huge = tmp_path / "huge.json"
+    huge.write_text(json.dumps(sub))
+    assert "detection_score: Number out of range" in _one_line_error(
+        *_score("--work", str(work), "--pred", str(huge), "--name", "x"))
+    assert "use at most 100 letters" in _one_line_error(
+        *_score("--work", str(work), "--pred", str(good), "--name", "n" * 300))
+    (work / "gt" / "meta.json").resolve().write_text("[1, 2]")
+    assert "expected a JSON object, found a list" in _one_line_error(
+        *_score("--work", str(work), "--pred", str(good), "--name", "x"))
+
+
+def test_build_gt_into_a_file_is_one_line(world, tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    res = CliRunner().invoke(main, ["build-gt", "--dataroot", str(world[0]), "--work", str(blocker / "sub")])
+    assert "a file is in the way" in _one_line_error(res.exit_code, res.output)
+
+
+def test_wrong_run_meta_type_and_null_token(world, work: Path, tmp_path: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(work), "--pred", str(good), "--name", "r")[0] == 0
+    meta = (work / "runs" / "r" / "meta.json").resolve()
+    saved = meta.read_text()
+    meta.write_text('"a string"')
+    assert "expected a JSON object, found a str" in _one_line_error(*_score("--work", str(work), "--runs", "r"))
+    meta.write_text(saved)
+    table = pq.read_table(work / "runs" / "r" / "predictions.parquet")
+    tokens = table.column("sample_token").to_pylist()
+    tokens[0] = None
+    table = table.set_column(0, "sample_token", pa.array(tokens, pa.string()))
+    path = tmp_path / "null.parquet"
+    pq.write_table(table, path)
+    assert "row 0 column sample_token is null" in _one_line_error(
+        *_score("--work", str(work), "--pred", str(path), "--name", "n"))
+
+
+def test_plugin_that_raises_at_import(world, work: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "broken_plugin.py").write_text("raise RuntimeError('bad plug-in')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    res = CliRunner().invoke(main, ["predict", "--work", str(work), "--detections",
+                                    str(world[0] / "detections" / "strong_val.json"), "--model",
+                                    "broken_plugin:factory", "--name", "p", "--no-progress"])
+    assert "importing module 'broken_plugin' raised RuntimeError: bad plug-in" in _one_line_error(
+        res.exit_code, res.output)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_read_only_work(world, work: Path) -> None:
+    work.chmod(0o555)
+    try:
+        line = _one_line_error(*_score("--work", str(work), "--pred", str(world[0] / "detections" / "strong_val.json"),
+                                       "--name", "x"))
+        assert "cannot write there" in line
+    finally:
+        work.chmod(0o755)
+
+
+# 8 --------------------------------------------------------------------------------------------
+def test_duplicate_keys_are_refused(world, tmp_path: Path) -> None:
+    text = (world[0] / "detections" / "strong_val.json").read_text()
+    token = next(t for t, b in _sub(world)["results"].items() if b)
+    twice = tmp_path / "twice.json"
+    twice.write_text(text.replace('"results":{', f'"results":{{"{token}":[],', 1))
+    with pytest.raises(DataError, match=f"the key '{token}' is given twice in one object"):
+        read_submission(twice)
+    inner = tmp_path / "inner.json"
+    inner.write_text(text.replace('"detection_score":', '"detection_score":0.99,"detection_score":', 1))
+    with pytest.raises(DataError, match="the key 'detection_score' is given twice"):
+        read_submission(inner)
+
+
+def test_demo_refuses_a_work_dir_it_did_not_make(work: Path) -> None:
+    res = CliRunner().invoke(main, ["demo", "--work", str(work), "--no-progress"])
+    assert "holds files the demo did not make" in _one_line_error(res.exit_code, res.output)
+    assert sorted(p.name for p in work.iterdir()) == ["gt"]
+    assert main.commands["demo"].params[0].default == Path("fsbench-demo")
+
+
+def test_names_with_a_newline_are_refused() -> None:
+    with pytest.raises(ConfigError):
+        check_name("run\n")
+    with pytest.raises(ConfigError):
+        check_name("x" * 101)
+    assert check_name("a.b-c_1") == "a.b-c_1"
+
+
+def test_outputs_follow_the_umask(world, work: Path) -> None:
+    assert _score("--work", str(work), "--pred", str(world[0] / "detections" / "strong_val.json"), "--name", "u")[0] == 0
+    umask = os.umask(0)
+    os.umask(umask)
+    folder = (work / "runs" / "u").resolve()
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o777 & ~umask
+    assert stat.S_IMODE((folder / "meta.json").stat().st_mode) == 0o666 & ~umask
+
+
+# 9 --------------------------------------------------------------------------------------------
+def test_scores_are_kept_per_profile(world, work: Path) -> None:
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(work), "--pred", str(good), "--name", "d", "--profile", "foresight")[0] == 0
+    assert _score("--work", str(work), "--runs", "d", "--profile", "nuscenes-detection")[0] == 0
+    for profile in ("foresight", "nuscenes-detection"):
+        meta = json.loads((work / "scores" / profile / "d" / "meta.json").read_text())
+        assert meta["profile"] == profile
+    a = json.loads((work / "scores" / "foresight" / "d" / "metrics_summary.json").read_text())
+    b = json.loads((work / "scores" / "nuscenes-detection" / "d" / "metrics_summary.json").read_text())
+    assert np.isclose(a["mean_ap"], b["mean_ap"])
