@@ -16,7 +16,6 @@ phases it logs (the forecast metrics phase is what the issue's 15 s target is ab
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import subprocess
 import sys
@@ -33,10 +32,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from measure import timed  # noqa: E402
 
 from fsbench.eval.detection.evaluate import load_ground_truth  # noqa: E402
-from fsbench.runs import Predictions  # noqa: E402
 from fsbench.eval.forecast.evaluate import load_forecast_ground_truth  # noqa: E402
-from fsbench.eval.score import RUNS_DIR, TRAJS_ROW_GROUP_ROWS, predictions_table  # noqa: E402
-from fsbench.io.parquet import write_table  # noqa: E402
+from fsbench.runs import Predictions, StagedRun, Workspace  # noqa: E402
 
 
 def make_run(work: Path, per_sample: int, seed: int = 0) -> int:
@@ -72,14 +69,10 @@ def make_run(work: Path, per_sample: int, seed: int = 0) -> int:
         velocity=vel, detection_class=cls, score=rng.uniform(0, 1, n),
         attribute=np.full(n, -1), num_pts=np.full(n, -1), meta={"forecast_frame": "global"},
         trajs=trajs, trajs_prob=rng.dirichlet(np.ones(6), n))
-    folder = work / RUNS_DIR / "bench"
-    folder.mkdir(parents=True, exist_ok=True)
-    write_table(predictions_table(pred), folder / "predictions.parquet",
-                dictionary=["sample_token", "detection_name", "attribute_name"], row_group_rows=TRAJS_ROW_GROUP_ROWS)
     meta = {"name": "bench", "kind": "benchmark", "source": {"path": "benchmarks/bench_forecast.py"},
             "forecast_frame": "global", "forecast": {"modes": 6, "steps": steps},
             "sample_tokens": pred.sample_tokens, "submission_meta": {}}
-    (folder / "meta.json").write_text(json.dumps(meta))
+    StagedRun(Workspace(work), "bench", pred, meta).publish()
     return n
 
 
@@ -102,7 +95,7 @@ def main() -> None:
         if not (work / "gt" / "boxes.parquet").is_file():
             subprocess.run(fsb + ["build-gt", "--dataroot", str(args.dataroot), "--split", "val", "--work", str(work)],
                            check=True, capture_output=True)
-        if not (work / RUNS_DIR / "bench" / "predictions.parquet").is_file():
+        if not (Workspace(work).run("bench") / "predictions.parquet").is_file():
             # in a child process: a child forked from this one would count its pages in its peak RSS
             subprocess.run([sys.executable, __file__, str(args.dataroot), "--keep", str(work), "--make-run-only",
                             "--boxes-per-sample", str(args.boxes_per_sample)], check=True)

@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/bench_score.py DATAROOT [--preset weak] [--no-devkit] [--repeat 3] [--gt WORK]
+    python benchmarks/bench_score.py DATAROOT [--preset weak] [--file SUB] [--no-devkit] [--repeat 3] [--gt WORK]
+                                      [--baseline-repo DIR]
 
 DATAROOT is a synth world (``fsbench synth --out W --scenes 150``: 6000 val samples, about 1.2M
 predicted boxes per preset). Builds the val ground truth in a temporary WORK (or copies the gt/
@@ -11,7 +12,10 @@ of ``--gt WORK``), then times in subprocesses (wall time, and peak RSS of that p
 the imported run), each ``--repeat`` times (the minimum and every run are printed, with the
 phases of the fastest from ``fsbench -vv``), and, unless --no-devkit, the devkit's
 DetectionEval with the oracle interpreter (tests/helpers/devkit_oracle.py). Prints the ratio and
-checks that mAP and NDS agree.
+checks that mAP and NDS agree. ``--file`` times another layout of the same submission (e.g. a
+``json.dump`` or indented copy, or a Parquet table); ``--baseline-repo DIR`` also times
+``score --pred`` of another checkout (e.g. a git worktree of an older commit), alternating
+with this one, in the same run.
 """
 
 from __future__ import annotations
@@ -51,8 +55,10 @@ def main() -> None:
     parser.add_argument("--no-devkit", action="store_true")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--gt", type=Path, help="a WORK whose gt/ (of the val split) to copy instead of building it")
+    parser.add_argument("--file", type=Path, help="the submission to score (default: DATAROOT/detections/PRESET_val.json)")
+    parser.add_argument("--baseline-repo", type=Path, help="another checkout whose score --pred to time alternately")
     args = parser.parse_args()
-    sub = args.dataroot / "detections" / f"{args.preset}_val.json"
+    sub = args.file or args.dataroot / "detections" / f"{args.preset}_val.json"
     fsb = [sys.executable, "-m", "cli.main"]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) / "work"
@@ -61,11 +67,25 @@ def main() -> None:
         else:
             subprocess.run(fsb + ["build-gt", "--dataroot", str(args.dataroot), "--split", "val", "--work", str(work)],
                            check=True, capture_output=True)
-        wall = best_of(fsb + ["-vv", "score", "--work", str(work), "--pred", str(sub), "--name", "bench"], args.repeat,
-                       "fsbench score --pred (import + score)")
+        pred_cmd = fsb + ["-vv", "score", "--work", str(work), "--pred", str(sub), "--name", "bench"]
+        if args.baseline_repo:
+            old_work = Path(tmp) / "old"
+            shutil.copytree(work / "gt", old_work / "gt")
+            old_cmd = fsb + ["score", "--work", str(old_work), "--pred", str(sub), "--name", "bench"]
+            new_runs, old_runs = [], []
+            for _ in range(args.repeat):
+                new_runs.append(timed(pred_cmd)[:2])
+                old_runs.append(timed(old_cmd, cwd=args.baseline_repo)[:2])
+            for label, runs in (("this checkout", new_runs), (f"{args.baseline_repo}", old_runs)):
+                walls = [r[0] for r in runs]
+                print(f"score --pred, {label}: min {min(walls):.2f} s, median {statistics.median(walls):.2f} s "
+                      f"(all: {', '.join(f'{w:.2f}' for w in walls)}), {max(r[1] for r in runs):.2f} GiB peak")
+            print(f"ratio of medians this / baseline: "
+                  f"{statistics.median(r[0] for r in new_runs) / statistics.median(r[0] for r in old_runs):.2f}")
+        wall = best_of(pred_cmd, args.repeat, "fsbench score --pred (import + score)")
         wall_r = best_of(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench"], args.repeat,
                          "fsbench score --runs (score the imported run)")
-        ours = json.loads((work / "scores" / "bench" / "metrics_summary.json").read_text())
+        ours = json.loads((work / "scores" / "foresight" / "bench" / "metrics_summary.json").read_text())
         print(f"fsbench: mAP {ours['mean_ap']:.6f} NDS {ours['nd_score']:.6f}")
         if args.no_devkit:
             return

@@ -6,15 +6,16 @@ import os
 import subprocess
 import tempfile
 import time
+from pathlib import Path
 
 
-def timed(cmd: list[str]) -> tuple[float, float, str]:
-    """Run ``cmd``; its wall seconds, its own peak RSS in GiB (``wait4``, so neither this
+def timed(cmd: list[str], cwd: Path | None = None) -> tuple[float, float, str]:
+    """Run ``cmd`` (in ``cwd``); its wall seconds, its own peak RSS in GiB (``wait4``, so neither this
     process nor earlier children count) and its stdout + stderr. SystemExit with the output
     when it fails."""
     start = time.perf_counter()
     with tempfile.TemporaryFile() as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=cwd)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - start
         out.seek(0)

@@ -226,8 +226,20 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
     Everything is read and scored before anything is written: a failed command leaves every
     earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import GroundTruthLoader, ScoreOptions, compute_scores, write_scores
-    from fsbench.runs import StagedRun, Workspace, check_name, imported_meta, read_predictions, read_run
+    from fsbench.eval.score import (
+        GroundTruthLoader,
+        ScoreOptions,
+        compute_scores,
+        write_scores,
+    )
+    from fsbench.runs import (
+        StagedRun,
+        Workspace,
+        check_name,
+        imported_meta,
+        read_predictions,
+        read_run,
+    )
 
     options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
                            breakdowns=breakdowns, strict=strict)

@@ -27,7 +27,7 @@ class Task(Generic[T]):
     def _run(self, fn: Callable[..., T], args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
         try:
             self._result = fn(*args, **kwargs)
-        except BaseException as exc:  # re-raised by result()
+        except BaseException as exc:  # noqa: BLE001 - re-raised by result()
             self._error = exc
 
     def result(self) -> T:

@@ -11,10 +11,10 @@ import pytest
 
 from fsbench.compare import compare, terminal_table
 from fsbench.errors import ConfigError, DataError
-from fsbench.runs.submission import read_submission
 from fsbench.eval.profiles import load_profile
 from fsbench.eval.score import ScoreOptions, score_run
 from fsbench.gt.build import build_gt
+from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 

@@ -74,7 +74,7 @@ def test_failed_score_keeps_the_earlier_run(world, work: Path, tmp_path: Path) -
     line = _one_line_error(*_score("--work", str(work), "--pred", str(bad), "--name", "mine"))
     assert "not samples of the ground truth's split" in line
     assert (work / "runs" / "mine" / "predictions.parquet").read_bytes() == before
-    assert [p.name for p in (work / "runs").iterdir()] == ["mine", os.readlink(work / "runs" / "mine")]
+    assert sorted(p.name for p in (work / "runs").iterdir()) == sorted(["mine", os.readlink(work / "runs" / "mine")])
     assert _score("--work", str(work), "--runs", "mine")[0] == 0
 
 

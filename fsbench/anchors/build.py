@@ -21,7 +21,6 @@ import torch
 import fsbench
 from fsbench.anchors.config import AnchorConfig
 from fsbench.anchors.kmeans import kmeans
-from fsbench.errors import DataError
 from fsbench.geometry import rotate_2d
 from fsbench.gt.build import fixed_list
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes

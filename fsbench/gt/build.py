@@ -7,7 +7,6 @@ tables documented in docs/formats.md.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
 import logging
@@ -38,6 +37,7 @@ from fsbench.nuscenes.jsonio import TableReader
 from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
 from fsbench.runs.workspace import Workspace, workspace
+from fsbench.threads import Task
 from fsbench.timing import stopwatch
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
@@ -99,8 +99,7 @@ class BoxColumns:
         nxt, prv = tables.lookups("sample_annotation", ("next", "prev"), "sample_annotation", optional=True)
         # chains over every annotation (a chain never leaves its scene), -1 outside the mask; the
         # future ones in a worker thread while this one does the rest (numpy releases the GIL)
-        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-chains") as worker:
-            future = worker.submit(_masked_chain, nxt, ts, config.future_steps, config.future_horizon_s, config)
+        with Task("chains", _masked_chain, nxt, ts, config.future_steps, config.future_horizon_s, config) as future:
             past_rows, past_mask = _masked_chain(prv, ts, config.past_steps, config.past_horizon_s, config)
             columns = cls._rest(tables, ann, keyframes, samples, rows, config, ts, xyz, nxt, prv)
             fut_rows, fut_mask = future.result()

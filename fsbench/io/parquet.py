@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import concurrent.futures
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import pyarrow.parquet as pq
 
 from fsbench.errors import DataError
 from fsbench.io.atomic import atomic_open
+from fsbench.threads import Task
 
 
 def write_table(table: pa.Table, path: Path, *, dictionary: list[str] | None = None,
@@ -35,17 +35,15 @@ def write_batches(batches: Iterable[pa.RecordBatch], path: Path, *, dictionary: 
     producing and writing overlap (both release the GIL for most of their work).
     """
     it = iter(batches)
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsbench-batches") as ahead:
-        pending = ahead.submit(next, it, None)
-        first = pending.result()
-        if first is None:
-            raise ValueError(f"{path}: no record batches to write")
-        with atomic_open(path, "wb") as fh, pq.ParquetWriter(
-                fh, first.schema, compression="snappy", use_dictionary=dictionary or False,
-                write_statistics=False) as writer:
-            batch: pa.RecordBatch | None = first
-            while batch is not None:
-                pending = ahead.submit(next, it, None)
+    first = next(it, None)
+    if first is None:
+        raise ValueError(f"{path}: no record batches to write")
+    with atomic_open(path, "wb") as fh, pq.ParquetWriter(
+            fh, first.schema, compression="snappy", use_dictionary=dictionary or False,
+            write_statistics=False) as writer:
+        batch: pa.RecordBatch | None = first
+        while batch is not None:
+            with Task("batches", next, it, None) as pending:
                 writer.write_batch(batch, row_group_size=max(batch.num_rows, 1))
                 batch = pending.result()
 

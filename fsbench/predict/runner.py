@@ -32,13 +32,12 @@ from fsbench.io.atomic import StagedDirectory
 from fsbench.io.parquet import read_table, write_batches
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.predict.models import LoadedModel, ModelContext, load_model
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
 from fsbench.runs import Predictions, Workspace, check_name, read_predictions
 from fsbench.runs.store import write_meta
 from fsbench.runs.tables import DICTIONARY_COLUMNS, predictions_table
 from fsbench.runs.workspace import workspace
-from fsbench.predict.models import LoadedModel, ModelContext, load_model
-from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
-from fsbench.timing import stopwatch
 
 log = logging.getLogger(__name__)
 

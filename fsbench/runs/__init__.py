@@ -11,7 +11,13 @@ predict, eval, compare and demo import these; none of them spells a WORK path.
 """
 
 from fsbench.runs.predictions import NO_ATTRIBUTE, Predictions
-from fsbench.runs.store import StagedRun, import_run, imported_meta, read_predictions, read_run
+from fsbench.runs.store import (
+           StagedRun,
+           import_run,
+           imported_meta,
+           read_predictions,
+           read_run,
+)
 from fsbench.runs.workspace import Workspace, check_name
 
 __all__ = ["NO_ATTRIBUTE", "Predictions", "StagedRun", "Workspace", "check_name", "import_run", "imported_meta",

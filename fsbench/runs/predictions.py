@@ -22,8 +22,6 @@ NO_ATTRIBUTE: Final[int] = -1
 """The attribute index of a box without one (``attribute_name`` '')."""
 NO_NUM_PTS: Final[int] = -1
 """The ``num_pts`` of a box whose input gives none."""
-VECTOR_SIZES: Final[dict[str, int]] = {"translation": 3, "size": 3, "rotation": 4, "velocity": 2}
-FORECAST_FIELDS: Final[tuple[str, str]] = ("trajs", "trajs_prob")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,13 +46,6 @@ class Predictions:
         return len(self.score)
 
 
-def empty_predictions(sample_tokens: list[str], meta: dict[str, Any]) -> Predictions:
-    """Predictions without boxes."""
-    z = np.zeros
-    return Predictions(sample_tokens, z(0, np.int64), z((0, 3)), z((0, 3)), z((0, 4)), z((0, 2)), z(0, np.int64),
-                       z(0), z(0, np.int64), z(0, np.int64), meta)
-
-
 def check_values(pred: Predictions, where: Callable[[int, str], str]) -> None:
     """Raise DataError for the first box whose values the format does not allow.
 
@@ -70,8 +61,8 @@ def check_values(pred: Predictions, where: Callable[[int, str], str]) -> None:
          "is infinite (NaN is allowed for an unknown velocity, infinity is not)"),
         ("detection_score", np.isnan(pred.score), "must be a number"),
         ("detection_score", (pred.score < 0) | np.isinf(pred.score),
-         "must be finite and >= 0 (the official devkit crashes on negative scores: its interpolated confidence "
-         "ends at 0, above them, and fails its 'descending' check); rescale the scores, e.g. with a sigmoid"),
+         ("must be finite and >= 0 (the official devkit crashes on negative scores: its interpolated confidence "
+          "ends at 0, above them, and fails its 'descending' check); rescale the scores, e.g. with a sigmoid")),
         ("detection_name", (pred.detection_class < 0) | (pred.detection_class >= len(DETECTION_CLASSES)),
          f"is not a detection class; known: {', '.join(DETECTION_CLASSES)}"),
         ("attribute_name", (pred.attribute < NO_ATTRIBUTE) | (pred.attribute >= len(ATTRIBUTES)),

@@ -24,7 +24,6 @@ import functools
 import json
 import os
 import re
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -108,7 +107,7 @@ class Workspace:
         if not (self.gt / "meta.json").is_file() or not self.gt_samples.is_file():
             raise DataError(f"{self.gt} does not exist or is incomplete: run `fsbench build-gt --work {self.root}` "
                             "first")
-        self.gt_meta  # noqa: B018 - reads and checks it
+        _ = self.gt_meta  # read and checked once
 
     def run_names(self) -> list[str]:
         """The complete runs under WORK/runs (sorted; hidden leftovers and incomplete folders skipped)."""
@@ -179,10 +178,6 @@ def make_dirs(path: Path, option: str) -> None:
         raise DataError(f"{option} {path}: a file is in the way of that directory") from None
     except OSError as exc:
         raise DataError(f"{option} {path}: cannot create it ({exc.strerror})") from None
-
-
-def command_line() -> str:
-    return " ".join(["fsbench", *sys.argv[1:]])[:200]
 
 
 def workspace(work: Path | Workspace) -> Workspace:

@@ -324,7 +324,7 @@ class _JsonStream:
     ``tail``; hashed (sha256) as it is written. A context manager that closes the file."""
 
     def __init__(self, path: Path, head: bytes, sep: bytes, tail: bytes) -> None:
-        self._fh = open(path, "wb")  # noqa: SIM115 - closed by close() / __exit__
+        self._fh = open(path, "wb")
         self._sha = hashlib.sha256()
         self._sep, self._tail, self._empty = sep, tail, True
         self._write(head)

@@ -14,9 +14,9 @@ import numpy as np
 import pyarrow as pa
 
 from fsbench.eval.detection.evaluate import EvalGroundTruth
-from fsbench.runs import Predictions
 from fsbench.eval.forecast.evaluate import ForecastGroundTruth
 from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.runs import Predictions
 
 STEPS = 12
 

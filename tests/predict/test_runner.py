@@ -16,9 +16,9 @@ from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.score import ScoreOptions, score_run
-from fsbench.runs import import_run, read_run
 from fsbench.gt.build import build_gt
 from fsbench.predict import run_predict
+from fsbench.runs import import_run, read_run
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 from tests.predict import plugin_model

@@ -17,8 +17,8 @@ import pytest
 
 from fsbench.errors import DataError
 from fsbench.runs import store as sc
-from fsbench.runs import tables as tb
 from fsbench.runs import submission as sb
+from fsbench.runs import tables as tb
 
 TOKENS = ["a" * 32, "b" * 32, "c" * 32]
 FIELDS = ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score", "attribute",

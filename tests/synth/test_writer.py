@@ -4,8 +4,8 @@ determinism, and the command line."""
 from __future__ import annotations
 
 import hashlib
-import os
 import json
+import os
 from pathlib import Path
 
 import pytest

@@ -26,13 +26,13 @@ from fsbench.eval.detection.config import (
 )
 from fsbench.geometry import points_in_group_boxes
 from fsbench.io.parquet import read_table
-from fsbench.runs.predictions import NO_ATTRIBUTE, Predictions
-from fsbench.runs.workspace import Workspace, workspace
 from fsbench.nuscenes.categories import (
     ATTRIBUTES,
     BICYCLE_RACK_CATEGORY,
     DETECTION_CLASSES,
 )
+from fsbench.runs.predictions import NO_ATTRIBUTE, Predictions
+from fsbench.runs.workspace import Workspace, workspace
 from fsbench.timing import stopwatch
 
 log = logging.getLogger(__name__)

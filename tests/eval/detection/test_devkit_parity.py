@@ -14,8 +14,8 @@ import pytest
 
 from fsbench.eval.detection.config import TP_METRICS, DetectionConfig
 from fsbench.eval.detection.evaluate import evaluate, load_ground_truth
-from fsbench.runs.submission import read_submission
 from fsbench.gt.build import build_gt
+from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 from tests.helpers.devkit_oracle import run_oracle

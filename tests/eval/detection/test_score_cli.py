@@ -15,8 +15,8 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.errors import DataError
-from fsbench.runs import submission as sb
 from fsbench.gt.build import build_gt
+from fsbench.runs import submission as sb
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 
