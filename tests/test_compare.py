@@ -116,3 +116,20 @@ def test_tp_curve_and_forecast_ap_intervals(scored: Path) -> None:
     assert r["ci_low"] > 0, r
     r = _row(table, "u_stat", "forecast_map")
     assert r["ci_high"] < 0 or r["ci_low"] > 0, r
+
+
+def test_few_scenes_warn(scored: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    import fsbench.compare
+
+    with caplog.at_level("WARNING"):
+        compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=10, seed=0)
+    assert not any("bootstrap intervals" in r.getMessage() for r in caplog.records)  # this world has enough
+    monkeypatch.setattr(fsbench.compare, "MIN_SCENES_FOR_INTERVALS", 10_000)
+    with caplog.at_level("WARNING"):
+        compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=10, seed=0)
+    assert any("bootstrap intervals rest on" in r.getMessage() and "fewer than 10000" in r.getMessage()
+               for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=0)
+    assert not any("bootstrap intervals" in r.getMessage() for r in caplog.records)

@@ -141,3 +141,28 @@ def test_parquet_predictions_declare_their_frame(world, tmp_path: Path) -> None:
         assert _score(["--work", str(work), "--pred", str(path), "--name", "lidar"])[0] == 0
     b = pq.read_table(work / "scores" / "foresight" / "lidar" / "forecast.parquet").to_pandas().set_index(["class", "metric"])
     np.testing.assert_allclose(a["value"].to_numpy(), b["value"].to_numpy(), rtol=0, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize(("written", "declared"), [(ForecastFrame.LIDAR, ForecastFrame.GLOBAL),
+                                                   (ForecastFrame.LIDAR_OFFSETS, ForecastFrame.LIDAR)])
+def test_forecasts_in_the_wrong_frame_warn_and_strict_refuses(world, tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                                              written: ForecastFrame, declared: ForecastFrame) -> None:
+    _, work, sub = world
+    wrong = with_trajs(sub, written, work)
+    wrong["meta"]["forecast_frame"] = declared.value  # e.g. lidar positions declared global
+    path = tmp_path / "wrong.json"
+    path.write_text(json.dumps(wrong))
+    with caplog.at_level("WARNING"):
+        code, out = _score(["--work", str(work), "--pred", str(path), "--name", "wrong"])
+    assert code == 0, out
+    assert any("first step lies a median" in r.getMessage() and "Likely causes: a wrong forecast_frame" in r.getMessage()
+               for r in caplog.records)
+    code, out = _score(["--work", str(work), "--pred", str(path), "--name", "wrong2", "--strict"])
+    assert code == 1 and "first step lies a median" in out and "score without --strict" in out
+    assert not (work / "runs" / "wrong2").exists()
+    right = tmp_path / "right.json"
+    right.write_text(json.dumps(with_trajs(sub, written, work)))
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        assert _score(["--work", str(work), "--pred", str(right), "--name", "right", "--strict"])[0] == 0
+    assert not any("first step lies" in r.getMessage() for r in caplog.records)
