@@ -1,5 +1,5 @@
 """The ``fsbench`` console script (``cli.main:entry``): exit codes and messages as click gives
-them, output flushed before the fast exit."""
+them."""
 
 from __future__ import annotations
 
