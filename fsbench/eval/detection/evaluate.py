@@ -25,7 +25,14 @@ from fsbench.eval.detection.config import (
     DetectionConfig,
 )
 from fsbench.eval.detection.submission import NO_ATTRIBUTE, Predictions
-from fsbench.geometry import points_in_group_boxes
+from fsbench.eval.filters import (
+    DISTANCE_BINS_M,
+    VISIBILITY_BINS,
+    distance_bin_label,
+    in_class_range,
+    outside_bike_racks,
+    relabel,
+)
 from fsbench.gt.config import GT_DIR
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import (
@@ -37,10 +44,6 @@ from fsbench.timing import stopwatch
 
 log = logging.getLogger(__name__)
 
-CYCLE_CLASSES: Final[tuple[int, ...]] = (DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle"))
-DISTANCE_BINS_M: Final[tuple[tuple[float, float], ...]] = ((0, 20), (20, 30), (30, 40), (40, 50))
-VISIBILITY_BINS: Final[dict[str, str]] = {"1": "0-40", "2": "40-60", "3": "60-80", "4": "80-100"}
-"""nuScenes visibility tokens and the share of the object visible in the camera images (%)."""
 GT_COLUMNS: Final[list[str]] = [
     "annotation_token", "sample_token", "category_name", "detection_class", "attribute_name", "num_attributes",
     "visibility_token", "num_lidar_pts", "num_radar_pts", "translation_x", "translation_y", "translation_z",
@@ -116,14 +119,6 @@ def load_ground_truth(work: Path) -> EvalGroundTruth:
 
 
 # ---------------------------------------------------------------------------- filters
-def in_bike_rack(sample: np.ndarray, xyz: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
-    """Whether each point (N, 3) of sample ``sample`` (N,) lies in a bicycle rack of that sample
-    (rule 6, the devkit's ``points_in_box``)."""
-    racks = np.flatnonzero(gt.is_rack)
-    return points_in_group_boxes(sample, xyz, gt.sample[racks], gt.translation[racks], gt.size[racks],
-                                 gt.rotation[racks])
-
-
 def gt_keep(gt: EvalGroundTruth, config: DetectionConfig) -> np.ndarray:
     """Ground truth that is evaluated (rules 1, 4, 5, 6): a detection class, within its range,
     with points, not a cycle in a bike rack."""
@@ -133,8 +128,7 @@ def gt_keep(gt: EvalGroundTruth, config: DetectionConfig) -> np.ndarray:
         raise DataError(f"{gt.checksum_source / 'boxes.parquet'}: annotation {gt.token[int(multi[0])].as_py()} has "
                         f"{gt.num_attributes[multi[0]]} attributes; the nuScenes evaluation allows at most one "
                         "per ground-truth box")
-    ranges = np.array([config.class_range_m[c] for c in DETECTION_CLASSES], dtype=np.float64)
-    return (cls >= 0) & (gt.ego_dist < ranges[np.maximum(cls, 0)]) & (gt.num_pts != 0) & ~gt.in_bike_rack
+    return (cls >= 0) & in_class_range(cls, gt.ego_dist, config.class_range_m) & (gt.num_pts != 0) & ~gt.in_bike_rack
 
 
 def pred_ego_dist(pred: Predictions, pred_sample: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
@@ -147,11 +141,8 @@ def pred_ego_dist(pred: Predictions, pred_sample: np.ndarray, gt: EvalGroundTrut
 def pred_keep(pred: Predictions, pred_sample: np.ndarray, ego_dist: np.ndarray, gt: EvalGroundTruth,
               config: DetectionConfig) -> np.ndarray:
     """Predictions that are evaluated (rules 4, 6, and 3 when the submission gives num_pts)."""
-    ranges = np.array([config.class_range_m[c] for c in DETECTION_CLASSES], dtype=np.float64)
-    keep = (ego_dist < ranges[pred.detection_class]) & (pred.num_pts != 0)
-    cyc = np.flatnonzero(keep & np.isin(pred.detection_class, CYCLE_CLASSES))
-    keep[cyc[in_bike_rack(pred_sample[cyc], pred.translation[cyc], gt)]] = False
-    return keep
+    keep = in_class_range(pred.detection_class, ego_dist, config.class_range_m) & (pred.num_pts != 0)
+    return outside_bike_racks(keep, pred.detection_class, pred_sample, pred.translation, gt)
 
 
 def sample_index(pred: Predictions, gt: EvalGroundTruth, source: str, allow_missing: bool) -> np.ndarray:
@@ -343,7 +334,7 @@ def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *,
 
 def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
     """AP per class (mean over thresholds) and recall per class and threshold with ground truth
-    and predictions restricted to each ego-distance bin (:data:`DISTANCE_BINS_M`)."""
+    and predictions restricted to each ego-distance bin (:data:`fsbench.eval.filters.DISTANCE_BINS_M`)."""
     pred, pk, p_sample, p_dist, gk = result.context
     config = result.config
     rows: list[dict[str, Any]] = []
@@ -361,7 +352,7 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
         if order is not None:  # a subset keeps the order of (score, index)
             sub_order = p_pos[order[p_in[order]]]
         sc = _score(pred, pb, p_sample, gt, gb, config, with_errors=False, cands=sub, order=sub_order)
-        label = f"{lo:g}-{hi:g}m"
+        label = distance_bin_label(lo, hi)
         pb_cls = pred.detection_class[pb]
         hits = np.stack([np.bincount(pb_cls[sc.match[t] >= 0], minlength=len(DETECTION_CLASSES))
                          for t in range(len(config.dist_ths_m))])
@@ -378,25 +369,13 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
     return rows
 
 
-def relabel(values: np.ndarray, mapping: dict[str, str], keep: bool = False) -> np.ndarray:
-    """Each label (N,) mapped through ``mapping`` as an object array: 'unknown' where the label
-    is null, '' or (without ``keep``) has no entry; with ``keep`` other labels stay as they are.
-    One lookup per distinct label (Arrow's dictionary encoding)."""
-    enc = pa.array(values, pa.string()).dictionary_encode()
-    names = enc.dictionary.to_pylist()
-    table = np.array([mapping.get(n, n if keep and n else "unknown") for n in names] + ["unknown"], dtype=object)
-    idx = enc.indices.fill_null(len(names)).to_numpy(zero_copy_only=False)
-    return table[idx]
-
-
 def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict[str, Any]]:
     """Recall of the evaluated ground truth per visibility bin and motion label, per class and
     threshold, and averaged over the thresholds (the ForeSight supplementary table)."""
     rows: list[dict[str, Any]] = []
     config = result.config
     ev = result.gt_evaluated
-    keys = {"visibility": relabel(gt.visibility, VISIBILITY_BINS),
-            "motion": relabel(gt.motion_label, {}, keep=True)}
+    keys = {"visibility": relabel(gt.visibility, VISIBILITY_BINS), "motion": relabel(gt.motion_label, {}, keep=True)}
     n_th, n_cls = len(config.dist_ths_m), len(DETECTION_CLASSES)
     cls = gt.detection_class
     for breakdown, labels in keys.items():

@@ -18,14 +18,16 @@ import pyarrow as pa
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection import algo as det
-from fsbench.eval.detection.evaluate import (
-    DISTANCE_BINS_M,
+from fsbench.eval.detection.evaluate import EvalGroundTruth
+from fsbench.eval.detection.submission import Predictions
+from fsbench.eval.filters import (
     VISIBILITY_BINS,
-    EvalGroundTruth,
-    in_bike_rack,
+    class_ranges,
+    distance_bins,
+    in_class_range,
+    outside_bike_racks,
     relabel,
 )
-from fsbench.eval.detection.submission import Predictions
 from fsbench.eval.forecast import algo
 from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
@@ -119,8 +121,7 @@ def _in_range(cls: IntArray, ego_dist: FloatArray, local_xy: FloatArray, cfg: Fo
     if cfg.range_filter is RangeFilter.SQUARE:
         return (np.abs(local_xy[:, 0]) < cfg.square_half_m) & (np.abs(local_xy[:, 1]) < cfg.square_half_m)
     if cfg.range_filter is RangeFilter.CLASS:
-        r = np.array([ranges[c] for c in DETECTION_CLASSES])
-        return ego_dist < r[cls]
+        return in_class_range(cls, ego_dist, ranges)
     gidx = _group_index(cfg)
     names = list(cfg.groups)
     r = np.array([ranges[names[g]] if g >= 0 else np.inf for g in gidx])
@@ -152,11 +153,9 @@ def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt
             local = np.zeros((len(pred), 2))
         ok &= _in_range(pred.detection_class, p_dist, local, cfg, ranges)
     if cfg.pred_writer_range:
-        ok &= p_dist <= np.array([ranges[c] for c in DETECTION_CLASSES])[pred.detection_class]
+        ok &= p_dist <= class_ranges(ranges)[pred.detection_class]
     if cfg.bike_rack_filter:
-        cyc = np.flatnonzero(ok & np.isin(pred.detection_class, [DETECTION_CLASSES.index("bicycle"),
-                                                                DETECTION_CLASSES.index("motorcycle")]))
-        ok[cyc[in_bike_rack(p_sample[cyc], pred.translation[cyc], gt)]] = False
+        ok = outside_bike_racks(ok, pred.detection_class, p_sample, pred.translation, gt)
     return np.flatnonzero(ok)
 
 
@@ -545,12 +544,6 @@ def interpolated_ap(is_tp: BoolArray, npos: int) -> float:
     return float(np.mean(np.interp(np.linspace(0, 1, 101), rec, prec, right=0)))
 
 
-def _bins(values: FloatArray, bins: tuple[tuple[float, float], ...]) -> np.ndarray:
-    labels = np.array([f"{lo:g}-{hi:g}m" for lo, hi in bins] + [f">={bins[-1][1]:g}m"], dtype=object)
-    edges = np.array([hi for _, hi in bins])
-    return labels[np.searchsorted(edges, values, side="right")]
-
-
 def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
                  fgt: ForecastGroundTruth, errs: dict[str, FloatArray], cfg: ForecastConfig) -> pa.Table:
     """One row per matched pair (prediction row, ground-truth row, scene, bins, errors)."""
@@ -565,7 +558,7 @@ def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample
         "group": pa.array(groups[gidx[gt.detection_class[g_rows]]], pa.string()),
         "score": pred.score[p_rows],
         "ego_dist": gt.ego_dist[g_rows],
-        "distance_bin": pa.array(_bins(gt.ego_dist[g_rows], DISTANCE_BINS_M), pa.string()),
+        "distance_bin": pa.array(distance_bins(gt.ego_dist[g_rows]), pa.string()),
         "motion_label": pa.array(relabel(gt.motion_label[g_rows], {}, keep=True), pa.string()),
         "visibility_bin": pa.array(relabel(gt.visibility[g_rows], VISIBILITY_BINS), pa.string()),
     }
