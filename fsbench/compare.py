@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import warnings
 from pathlib import Path
 from typing import Any, Final
 
@@ -22,9 +21,11 @@ import pyarrow.compute as pc
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
+from fsbench.eval.detection import algo as det
 from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
 from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
-from fsbench.eval.forecast.evaluate import ALL, report_units
+from fsbench.eval.forecast import algo as forecast_algo
+from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
 from fsbench.eval.profiles import Aggregation, Profile
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
@@ -105,7 +106,8 @@ class _DetectionBootstrap:
         self.cfg = cfg
 
     def stats(self, w_scene: np.ndarray) -> dict[str, np.ndarray]:
-        """(B,) mAP and NDS for scene weights (B, S)."""
+        """(B,) mAP and NDS for scene weights (B, S): the detection metrics of
+        :mod:`fsbench.eval.detection.algo` on the weighted curves."""
         cfg = self.cfg
         b = w_scene.shape[0]
         aps = np.zeros((b, len(cfg.class_names)))
@@ -116,28 +118,17 @@ class _DetectionBootstrap:
             sel = np.flatnonzero(self.cls == c)
             sel = sel[np.argsort(self.rank[sel], kind="stable")]
             npos = w_scene @ self.npos[:, c]
-            scene = self.scene[sel]
             for t in range(len(cfg.dist_ths_m)):
                 is_tp = self.is_tp[sel, t].astype(bool)
                 values = None
                 if t == t_tp:
                     values = {e: self.errors[e][sel][is_tp] for e in TP_METRICS if e not in FORCED_NAN.get(name, ())}
-                if not is_tp.any():
-                    if t == t_tp:
-                        for e in TP_METRICS:
-                            tp_err[e][:, k] = np.nan if e in FORCED_NAN.get(name, ()) else 1.0
-                    continue
-                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w_scene, scene, npos, values)
-                has = (npos > 0) & (w_scene[:, scene[is_tp]].sum(axis=1) > 0)
-                aps[:, k] += np.where(has, bs.weighted_ap(prec, cfg.min_recall, cfg.min_precision), 0.0)
-                if t == t_tp:
-                    for e in TP_METRICS:
-                        if e in FORCED_NAN.get(name, ()):
-                            continue
-                        tp_err[e][:, k] = np.where(has, bs.weighted_tp(conf, curves[e], cfg.min_recall), 1.0)
+                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w_scene, self.scene[sel], npos, values)
+                aps[:, k] += det.average_precision(prec, cfg.min_recall, cfg.min_precision)
+                for e, curve in curves.items():
+                    tp_err[e][:, k] = det.mean_tp_error(conf, curve, cfg.min_recall)
         mean_ap = (aps / len(cfg.dist_ths_m)).mean(axis=1)
-        errs = np.stack([np.nanmean(tp_err[e], axis=1) for e in TP_METRICS], axis=1)
-        nds = (cfg.mean_ap_weight * mean_ap + np.clip(1 - errs, 0, None).sum(axis=1)) / (cfg.mean_ap_weight + len(TP_METRICS))
+        nds = det.nd_score(mean_ap, {e: np.nanmean(tp_err[e], axis=1) for e in TP_METRICS}, cfg.mean_ap_weight)
         return {"mAP": mean_ap, "NDS": nds}
 
 
@@ -156,14 +147,7 @@ def _forecast_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -> dict
                 if col.endswith("_sum"):
                     m = col.removesuffix("_sum")
                     out[(m, str(unit))] = bs.ratio(w_scene, g[col].to_numpy(float), g[f"{m}_count"].to_numpy(float))
-        e = cfg.epa
-        h, f, n, tp = (w_scene @ g[c].to_numpy(float) for c in ("epa_hits", "epa_fp", "epa_gt", "epa_tp"))
-        if e.fp_zero_without_tp:
-            f = np.where(tp == 0, 0.0, f)
-        den = n + e.epsilon
-        with np.errstate(invalid="ignore", divide="ignore"):
-            v = np.where(den > 0, (h - e.fp_weight * f) / den, np.nan)
-        out[("epa", str(unit))] = np.maximum(v, 0.0) if e.clip_at_zero else v
+        out[("epa", str(unit))] = epa_of({c: g[c].to_numpy(float) for c in EPA_COUNTS}, cfg.epa, w_scene)
     return out
 
 
@@ -178,37 +162,26 @@ def _forecast_curve_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -
     n_scenes = w_scene.shape[1]
 
     def npos(ids: list[str], column: str) -> np.ndarray:
+        """The ground truth of the classes ``ids`` per scene (S,)."""
         sub = counts[counts["class"].isin(ids)].groupby("scene")[column].sum()
         per_scene = np.zeros(n_scenes)
         per_scene[sub.index.to_numpy()] = sub.to_numpy()
-        return w_scene @ per_scene
+        return per_scene
 
     ap = read_table(run.folder / "forecast_ap_preds.parquet")
     cls = ap.column("class").to_numpy(zero_copy_only=False).astype(object)
     scene = ap.column("scene").to_numpy().astype(np.int64)
-    score = ap.column("score").to_numpy()
     n_th = len(cfg.forecast_map_thresholds_m)
     flags = ap.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
     class_aps = []
     for c in cfg.classes:
         sel = np.flatnonzero(cls == c)
-        n_b = npos([c], "gt_with_future")
-        per_th = []
-        for t in range(n_th):
-            is_tp = flags[sel, t].astype(bool)
-            if not is_tp.any():
-                per_th.append(np.zeros(len(n_b)))
-                continue
-            prec, _, _ = bs.weighted_curves(is_tp, score[sel], w_scene, scene[sel], n_b)
-            has = w_scene[:, scene[sel][is_tp]].sum(axis=1) > 0
-            per_th.append(np.where(has, prec.mean(axis=1), 0.0))
-        v = np.where(n_b > 0, np.mean(per_th, axis=0), np.nan)
+        n_gt = npos([c], "gt_with_future")
+        v = np.mean([forecast_algo.forecast_ap(flags[sel, t].astype(bool), n_gt, scene=scene[sel], weights=w_scene)
+                     for t in range(n_th)], axis=0)
         out[("forecast_ap", c)] = v
         class_aps.append(v)
-    stacked = np.stack(class_aps, axis=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a resample without any class: NaN
-        out[("forecast_map", ALL)] = np.nanmean(stacked, axis=1)
+    out[("forecast_map", ALL)] = forecast_algo.forecast_map(np.stack(class_aps, axis=1))
     path = run.folder / "forecast_curve_preds.parquet"
     if cfg.aggregation is Aggregation.TP_CURVE and path.is_file():
         cur = read_table(path)
@@ -221,16 +194,11 @@ def _forecast_curve_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -
             names = [DETECTION_CLASSES[i] for i in ids]
             sel = np.flatnonzero(np.isin(c_cls, names))
             is_tp = c_tp[sel]
-            n_b = npos(names, "gt")
-            if not is_tp.any():
-                for m in metrics:
-                    out[(m, name)] = np.ones(len(n_b))
-                continue
             values = {m: cur.column(m).to_numpy()[sel][is_tp] for m in metrics}
-            _, conf, curves = bs.weighted_curves(is_tp, c_score[sel], w_scene, c_scene[sel], n_b, values)
-            has = (n_b > 0) & (w_scene[:, c_scene[sel][is_tp]].sum(axis=1) > 0)
+            _, conf, curves = bs.weighted_curves(is_tp, c_score[sel], w_scene, c_scene[sel],
+                                                 w_scene @ npos(names, "gt"), values)
             for m in metrics:
-                out[(m, name)] = np.where(has, bs.weighted_tp(conf, curves[m], cfg.min_recall), 1.0)
+                out[(m, name)] = det.mean_tp_error(conf, curves[m], cfg.min_recall)
     return out
 
 

@@ -3,8 +3,12 @@
 Matching never crosses a sample, so drawing scenes with replacement does not change any match:
 a scene drawn k times weighs k in every sum. Each statistic is therefore recomputed from the
 per-scene sums (plain means, EPA) or from the matched predictions with per-prediction weights
-(AP, the nuScenes TP errors and NDS, the TP-curve forecast metrics). The same draws are used for
-every run, which makes the intervals of the differences paired.
+(AP, the nuScenes TP errors and NDS, the TP-curve forecast metrics). This module weighs (the
+sums, the precision / confidence / TP-error curves of :func:`weighted_curves`); the metrics of
+those are the evaluation's own functions, called on the batch of resamples
+(:mod:`fsbench.eval.detection.algo`: AP, TP error, NDS; :mod:`fsbench.eval.forecast.algo`: EPA,
+forecasting AP). The same draws are used for every run, which makes the intervals of the
+differences paired.
 
 Shapes: B resamples, S scenes, P predictions of one class in score order.
 """
@@ -16,11 +20,13 @@ from typing import Final
 import numpy as np
 from scipy import sparse
 
+from fsbench.eval.detection import algo as det
+from fsbench.eval.detection.config import N_RECALL_POINTS
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
 DEFAULT_RESAMPLES: Final[int] = 1000
 DEFAULT_SEED: Final[int] = 0
-N_RECALL: Final[int] = 101
+N_RECALL: Final[int] = N_RECALL_POINTS
 
 
 def scene_weights(n_scenes: int, n_resamples: int, seed: int) -> FloatArray:
@@ -92,7 +98,10 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
     """The devkit's accumulate with weights: precision (B, 101), confidence (B, 101) and each TP
     value's cumulative-mean curve (B, 101), for predictions ``is_tp``/``score`` (P,) in score
     order in scenes ``scene`` (P,), with scene weights ``w_scene`` (B, S) and ground-truth counts
-    ``npos`` (B,). ``values`` map names to (n_tp,) values at the TPs (NaN skipped).
+    ``npos`` (B,). ``values`` map names to (n_tp,) values at the TPs (NaN skipped). Without
+    any TP, the devkit's curves of no prediction (precision and confidence 0, values 1); a
+    resample that draws no TP has precision 0 and a confidence 0 from recall 0.01 on, which
+    give the same AP (0) and TP errors (1).
 
     Only the points the interpolation can read are kept: every TP, the prediction just before a
     TP, and the last one (between them recall is flat). The weight of each run of false
@@ -102,7 +111,7 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
     """
     n = len(is_tp)
     n_b = w_scene.shape[0]
-    if n == 0:
+    if not is_tp.any():
         zeros = np.zeros((n_b, N_RECALL))
         return zeros, zeros.copy(), {k: np.ones((n_b, N_RECALL)) for k in (values or {})}
     keep = is_tp.copy()
@@ -152,23 +161,10 @@ def _curves(seg_w: FloatArray, seg_tp: FloatArray, score: FloatArray, is_tp: Boo
     return prec_i, conf_i, curves
 
 
-def weighted_ap(prec_i: FloatArray, min_recall: float, min_precision: float) -> FloatArray:
-    """(B,) the devkit's calc_ap on each resample's interpolated precision."""
-    p = prec_i[:, round(100 * min_recall) + 1:] - min_precision
-    return np.clip(p, 0, None).mean(axis=1) / (1.0 - min_precision)
-
-
-def weighted_tp(conf_i: FloatArray, curve: FloatArray, min_recall: float) -> FloatArray:
-    """(B,) the devkit's calc_tp: mean of the curve from min_recall to the last recall point
-    with a nonzero confidence, 1.0 when that point comes before min_recall."""
-    first = round(100 * min_recall) + 1
-    nz = conf_i > 0
-    last = np.where(nz.any(axis=1), N_RECALL - 1 - np.argmax(nz[:, ::-1], axis=1), 0)
-    idx = np.arange(N_RECALL)
-    sel = (idx[None, :] >= first) & (idx[None, :] <= last[:, None])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = (curve * sel).sum(axis=1) / sel.sum(axis=1)
-    return np.where(last < first, 1.0, mean)
+weighted_ap = det.average_precision
+"""(B,) the devkit's calc_ap of each resample's interpolated precision (B, 101)."""
+weighted_tp = det.mean_tp_error
+"""(B,) the devkit's calc_tp of each resample's confidence and TP-value curves (B, 101)."""
 
 
 def percentile_interval(samples: FloatArray, level: float = 0.95) -> tuple[float, float]:

@@ -5,7 +5,9 @@ box objects; here every step is vectorised over all boxes, and each numeric step
 floating-point operations in the same order, so that the metrics agree to the last bits. The
 rules (numbers refer to ``shared/docs/protocols.md`` section 1) are cited where they are applied.
 
-Shapes: P predictions, G ground-truth boxes, C candidate pairs, K = 101 recall points.
+Shapes: P predictions, G ground-truth boxes, C candidate pairs, K = 101 recall points. The
+metrics of the curves (AP, TP errors, NDS) also take a batch (B, K) of curves, one per bootstrap
+resample (:mod:`fsbench.eval.bootstrap`), and give (B,): one definition for both.
 """
 
 from __future__ import annotations
@@ -224,8 +226,7 @@ class MetricData:
     @property
     def max_recall_ind(self) -> int:
         """Index of the last recall point with a nonzero confidence (0 if none)."""
-        nonzero = np.nonzero(self.confidence)[0]
-        return int(nonzero[-1]) if len(nonzero) else 0
+        return int(max_recall_index(self.confidence))
 
     def serialize(self) -> dict[str, list[float]]:
         """The devkit's ``DetectionMetricData.serialize()`` layout."""
@@ -272,27 +273,63 @@ def accumulate(is_tp: BoolArray, score: FloatArray, npos: int, tp_errors: dict[s
     return MetricData(rec_interp, prec, conf, errors)
 
 
+def max_recall_index(confidence: FloatArray) -> IntArray:
+    """Index (...,) of the last recall point with a nonzero confidence in curves (..., K), 0
+    where none is."""
+    nz = confidence != 0
+    k = confidence.shape[-1]
+    return np.where(nz.any(axis=-1), k - 1 - np.argmax(nz[..., ::-1], axis=-1), 0)
+
+
+def average_precision(precision: FloatArray, min_recall: float, min_precision: float) -> FloatArray:
+    """AP (...,) of precision curves (..., K) on the recall grid r_k = k / 100 (rule 9):
+
+        AP = mean_{k > 100 min_recall} max(p_k - min_precision, 0) / (1 - min_precision)
+    """
+    prec = precision[..., round(100 * min_recall) + 1:] - min_precision
+    prec = np.where(prec < 0, 0.0, prec)
+    return np.mean(prec, axis=-1) / (1.0 - min_precision)
+
+
+def mean_tp_error(confidence: FloatArray, error: FloatArray, min_recall: float) -> FloatArray:
+    """Mean TP error (...,) of error curves (..., K) between min_recall and the highest recall
+    reached, the last point of nonzero ``confidence`` (rule 10):
+
+        err = mean_{100 min_recall < k <= k_max} e_k,   1.0 where k_max <= 100 min_recall
+
+    Curves that share k_max are averaged together (at most K slices), each as the one-curve mean."""
+    first = round(100 * min_recall) + 1
+    conf, err = np.atleast_2d(confidence), np.atleast_2d(error)
+    last = max_recall_index(conf)
+    out = np.ones(len(err))
+    for stop in np.unique(last[last >= first]):
+        rows = last == stop
+        out[rows] = np.mean(err[rows, first:stop + 1], axis=1)
+    return out.reshape(np.shape(confidence)[:-1])
+
+
 def calc_ap(md: MetricData, min_recall: float, min_precision: float) -> float:
-    """Average precision above ``min_recall``, precision floored at ``min_precision`` (rule 9)."""
-    prec = np.copy(md.precision)
-    prec = prec[round(100 * min_recall) + 1:]
-    prec -= min_precision
-    prec[prec < 0] = 0
-    return float(np.mean(prec)) / (1.0 - min_precision)
+    """Average precision above ``min_recall``, precision floored at ``min_precision`` (rule 9,
+    :func:`average_precision`)."""
+    return float(average_precision(md.precision, min_recall, min_precision))
 
 
 def calc_tp(md: MetricData, min_recall: float, metric_name: str) -> float:
-    """Mean TP error between ``min_recall`` and the highest recall reached (rule 10); 1.0 when
-    that recall is below ``min_recall``."""
-    first_ind = round(100 * min_recall) + 1
-    last_ind = md.max_recall_ind
-    if last_ind < first_ind:
-        return 1.0
-    return float(np.mean(md.errors[metric_name][first_ind:last_ind + 1]))
+    """Mean TP error between ``min_recall`` and the highest recall reached (rule 10,
+    :func:`mean_tp_error`); 1.0 when that recall is below ``min_recall``."""
+    return float(mean_tp_error(md.confidence, md.errors[metric_name], min_recall))
 
 
-def nd_score(mean_ap: float, tp_errors: dict[str, float], mean_ap_weight: int) -> float:
-    """NDS from mAP and the five mean TP errors (rule 12), as the devkit sums it."""
-    scores = [max(0.0, 1.0 - tp_errors[m]) for m in TP_METRICS]
-    total = float(mean_ap_weight * mean_ap + np.sum(scores))
-    return total / float(mean_ap_weight + len(scores))
+def nd_score(mean_ap: float | FloatArray, tp_errors: dict[str, float] | dict[str, FloatArray],
+             mean_ap_weight: int) -> float | FloatArray:
+    """NDS from mAP and the five mean TP errors (rule 12), as the devkit sums it:
+
+        NDS = (w mAP + sum_m max(0, 1 - err_m)) / (w + 5)
+
+    floats, or (B,) arrays (one per resample) that give (B,); a NaN error scores 0, as the
+    devkit's ``max(0, 1 - nan)``."""
+    score = 1.0 - np.stack([np.asarray(tp_errors[m], dtype=np.float64) for m in TP_METRICS], axis=-1)
+    score = np.where(score > 0.0, score, 0.0)
+    total = mean_ap_weight * mean_ap + np.sum(score, axis=-1)
+    nds = total / float(mean_ap_weight + len(TP_METRICS))
+    return float(nds) if np.ndim(nds) == 0 else nds

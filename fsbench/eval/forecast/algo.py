@@ -4,6 +4,11 @@ Shapes: P matched agents (prediction / ground-truth pairs), M modes, T future st
 kept. Ground-truth positions are NaN where a step is not valid; ``valid`` says which steps
 count. Every function is vectorised over agents; none loops over boxes.
 
+The aggregate metrics (EPA, forecasting AP and mAP) take per-scene counts or per-prediction
+flags, and optionally the scene weights (B, S) of B bootstrap resamples of S scenes (a scene
+drawn k times weighs k): one definition for the point value (no weights: every scene once) and
+for the paired bootstrap of ``--compare`` (:mod:`fsbench.eval.bootstrap`).
+
 The rules that differ between protocols are parameters (the profiles of
 :mod:`fsbench.eval.profiles` fix them): which step the endpoint is, whether a miss looks at the
 largest error of any valid step or at the endpoint, strict or inclusive thresholds.
@@ -11,8 +16,12 @@ largest error of any valid step or at the endpoint, strict or inclusive threshol
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from fsbench.eval import bootstrap as bs
+from fsbench.eval.detection import algo as det
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
 
@@ -103,3 +112,67 @@ def horizon_errors(err: FloatArray, valid: BoolArray, step: int) -> tuple[FloatA
     ade = nan_min_over_modes(ade_per_mode(err[:, :, :step + 1], sub_valid))
     fde = nan_min_over_modes(at_step(err, np.where(ok, step, -1)))
     return np.where(ok, ade, np.nan), np.where(ok, fde, np.nan)
+
+
+# ---------------------------------------------------------------------------- aggregate metrics
+def scene_total(x: FloatArray, weights: FloatArray | None = None) -> FloatArray:
+    """sum_s w_s x_s of per-scene values ``x`` (S,): the plain total () without ``weights``, one
+    per resample (B,) with scene weights (B, S)."""
+    return np.sum(x) if weights is None else weights @ x
+
+
+def epa(hits: FloatArray, fp: FloatArray, n_gt: FloatArray, n_tp: FloatArray, *, fp_weight: float,
+        epsilon: float = 0.0, clip_at_zero: bool = False, fp_zero_without_tp: bool = False,
+        weights: FloatArray | None = None) -> FloatArray:
+    """End-to-end prediction accuracy (UniAD, ViP3D) from per-scene counts (S,) (or totals):
+
+        H = sum_s w_s hits_s,   F = sum_s w_s fp_s,   N = sum_s w_s n_gt_s,   M = sum_s w_s n_tp_s
+        EPA = (H - fp_weight * F) / (N + epsilon)
+
+    ``hits``: predictions matched at t0 whose forecast endpoint lies within the threshold;
+    ``fp``: predictions matched to no ground truth; ``n_gt``: the ground truth of the
+    denominator; ``n_tp``: the plain t0 matches. With ``fp_zero_without_tp`` F = 0 where M = 0
+    (UniAD's ``accumulate`` returns early, EPA 0); with ``clip_at_zero`` max(EPA, 0). NaN where
+    N + epsilon = 0. Without ``weights`` every scene once, a () array; scene weights (B, S): (B,).
+    """
+    h, f, n, m = (scene_total(np.asarray(x), weights) for x in (hits, fp, n_gt, n_tp))
+    if fp_zero_without_tp:
+        f = np.where(m == 0, 0.0, f)
+    den = n + epsilon
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(den > 0, (h - fp_weight * f) / den, np.nan)
+    return np.maximum(v, 0.0) if clip_at_zero else v
+
+
+def forecast_ap(is_tp: BoolArray, npos: FloatArray, *, scene: IntArray | None = None,
+                weights: FloatArray | None = None) -> float | FloatArray:
+    """Forecasting AP of one class at one threshold (Argoverse 2's AP_F, FutureDet): predictions
+    ``is_tp`` (P,) in score order, true where matched at t0 with a forecast that ends within
+    the threshold; ``npos`` the ground truth per scene (S,) (or its total):
+
+        TP_i = sum_{j <= i} w_{s_j} tp_j,   FP_i = sum_{j <= i} w_{s_j} (1 - tp_j),   N = sum_s w_s npos_s
+        p_i = TP_i / (TP_i + FP_i),   r_i = TP_i / N
+        AP = (1 / 101) sum_{k=0}^{100} p(k / 100)
+
+    with p(r) the precision interpolated linearly in recall between the (r_i, p_i) (0 beyond
+    the highest recall reached; no min-recall cut, as in AV2). NaN where N = 0, 0 without a true
+    positive. Without ``weights`` every scene once (the devkit's accumulate,
+    :func:`det.accumulate`): a float; scene weights (B, S) with the ``scene`` (P,) of each
+    prediction (:func:`bs.weighted_curves`): (B,).
+    """
+    n = scene_total(npos, weights)
+    no_score = np.zeros(len(is_tp))  # AP reads the order, not the scores
+    if weights is None:
+        if n == 0:
+            return float("nan")
+        return float(np.mean(det.accumulate(is_tp, no_score, n, None).precision))
+    prec, _, _ = bs.weighted_curves(is_tp, no_score, weights, scene, n)
+    return np.where(n > 0, prec.mean(axis=1), np.nan)
+
+
+def forecast_map(class_ap: FloatArray) -> FloatArray:
+    """Forecasting mAP (...,): the mean of the class APs (..., C) over the classes with ground
+    truth (not NaN); NaN where no class has any."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no class with ground truth: NaN
+        return np.nanmean(class_ap, axis=-1)

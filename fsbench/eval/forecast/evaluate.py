@@ -33,6 +33,7 @@ from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
     Aggregation,
     Endpoint,
+    EpaConfig,
     EpaDenominator,
     ForecastConfig,
     FutureSteps,
@@ -451,8 +452,7 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
     for name, level, ids in units:
         c = counts_for(level, ids)
         counts[name] = c
-        rows.append({"class": name, "level": level, "metric": "epa",
-                     "value": epa_value(*(int(c[k].sum()) for k in ("epa_hits", "epa_fp", "epa_gt", "epa_tp")), cfg),
+        rows.append({"class": name, "level": level, "metric": "epa", "value": float(epa_of(c, e)),
                      "count": int(c["epa_gt"].sum())})
     return rows, counts
 
@@ -461,17 +461,16 @@ def _within(x: FloatArray, threshold: float, inclusive: bool) -> BoolArray:
     return (x <= threshold) if inclusive else (x < threshold)
 
 
-def epa_value(hits: float, fp: float, n_gt: float, n_tp: float, cfg: ForecastConfig) -> float:
-    """(hits - w * fp) / (n_gt + eps), clipped at 0 if the profile says so; NaN without ground
-    truth. UniAD's evaluator reports 0 for a class without any detection match."""
-    e = cfg.epa
-    if e.fp_zero_without_tp and n_tp == 0:
-        fp = 0
-    den = n_gt + e.epsilon
-    if den == 0:
-        return float("nan")
-    v = (hits - e.fp_weight * fp) / den
-    return max(0.0, v) if e.clip_at_zero else float(v)
+EPA_COUNTS: Final[tuple[str, ...]] = ("epa_hits", "epa_fp", "epa_gt", "epa_tp")
+"""The per-scene EPA counts of a unit (columns of forecast_scenes.parquet), in the order of
+:func:`algo.epa`'s arguments."""
+
+
+def epa_of(counts: dict[str, np.ndarray], e: EpaConfig, weights: FloatArray | None = None) -> float | FloatArray:
+    """:func:`algo.epa` of a unit's per-scene counts (S,) (:data:`EPA_COUNTS`) under the
+    profile's EPA rules; scene weights (B, S) give the (B,) resampled values."""
+    return algo.epa(*(counts[k] for k in EPA_COUNTS), fp_weight=e.fp_weight, epsilon=e.epsilon,
+                    clip_at_zero=e.clip_at_zero, fp_zero_without_tp=e.fp_zero_without_tp, weights=weights)
 
 
 def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
@@ -481,8 +480,8 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     without any valid future step is left out (AV2 drops it); predictions (all scores) are
     matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
     is a true positive when the best of its K modes ends within the same threshold of the
-    ground truth's last valid position (a pair that fails still takes its ground truth). AP is
-    the mean of the precision interpolated on 101 recall points (no min-recall cut, as AV2)."""
+    ground truth's last valid position (a pair that fails still takes its ground truth); AP:
+    :func:`algo.forecast_ap`, mAP: :func:`algo.forecast_map`."""
     has_future_all = g_valid.any(axis=1)
     gk, g_xy, g_valid = gk[has_future_all], g_xy[has_future_all], g_valid[has_future_all]
     n_keys = len(DETECTION_CLASSES)
@@ -510,17 +509,17 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
         for c in cfg.classes:
             ci = DETECTION_CLASSES.index(c)
             npos = int(np.count_nonzero(g_cls == ci))
-            ap = interpolated_ap(ok_sorted[p_cls_sorted == ci], npos)
+            ap = algo.forecast_ap(ok_sorted[p_cls_sorted == ci], npos)
             rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": npos})
     for c in cfg.classes:
         ci = DETECTION_CLASSES.index(c)
         npos = int(np.count_nonzero(g_cls == ci))
         vals = [r["value"] for r in rows if r["class"] == c and r["metric"].startswith("forecast_ap@")]
-        mean = float(np.mean(vals)) if npos else float("nan")
+        mean = float(np.mean(vals))  # NaN without ground truth
         rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": npos})
         aps.append(mean)
     rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
-                 "value": float(np.nanmean(aps)) if not np.isnan(aps).all() else float("nan"), "count": len(gk)})
+                 "value": float(algo.forecast_map(np.array(aps))), "count": len(gk)})
     tp_flags = np.stack([(fde_t < th)[order] for fde_t, th in zip(fdes, ths)], axis=1)
     preds = pa.table({"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[p_cls_sorted], pa.string()),
                       "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
@@ -528,20 +527,6 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
                       "is_tp": pa.FixedSizeListArray.from_arrays(pa.array(tp_flags.reshape(-1)), len(ths))},
                      metadata={"fsbench.thresholds_m": json.dumps(list(map(float, ths)))})
     return rows, preds, has_future_all
-
-
-def interpolated_ap(is_tp: BoolArray, npos: int) -> float:
-    """Mean precision (AV2's AP) on 101 recall points of predictions ``is_tp`` (P,) in score
-    order; NaN without ground truth, 0 without a true positive."""
-    if npos == 0:
-        return float("nan")
-    if not is_tp.any():
-        return 0.0
-    tp = np.cumsum(is_tp).astype(float)
-    fp = np.cumsum(~is_tp).astype(float)
-    prec = tp / (tp + fp)
-    rec = tp / npos
-    return float(np.mean(np.interp(np.linspace(0, 1, 101), rec, prec, right=0)))
 
 
 def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample: IntArray, gt: EvalGroundTruth,

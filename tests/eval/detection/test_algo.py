@@ -128,3 +128,31 @@ def test_candidate_pairs_in_strips_equal_all_pairs(seed: int) -> None:
         key_a = sorted(zip(a.pred.tolist(), a.gt.tolist(), a.dist.tolist()))
         key_b = sorted(zip(b.pred.tolist(), b.gt.tolist(), b.dist.tolist()))
         assert key_a == key_b
+
+
+def test_curve_metrics_of_a_batch_equal_those_of_each_curve() -> None:
+    # the bootstrap calls AP, TP error and NDS on (B, 101) curves: each row gives exactly the
+    # one-curve value (the same floating-point operations)
+    rng = np.random.default_rng(5)
+    mds = []
+    for b in range(40):
+        n = int(rng.integers(1, 200))
+        is_tp = rng.random(n) < rng.random()
+        errs = {"x": rng.random(int(is_tp.sum()))}
+        mds.append(algo.accumulate(is_tp, np.sort(rng.random(n))[::-1], int(rng.integers(1, 150)), errs))
+    mds = [md for md in mds if "x" in md.errors]
+    prec = np.stack([md.precision for md in mds])
+    conf = np.stack([md.confidence for md in mds])
+    err = np.stack([md.errors["x"] for md in mds])
+    ap = algo.average_precision(prec, 0.1, 0.1)
+    tp = algo.mean_tp_error(conf, err, 0.1)
+    assert len(set(algo.max_recall_index(conf).tolist())) > 5  # several cut-offs, 1.0 included
+    assert (tp == 1.0).any() and (tp != 1.0).any()
+    assert ap.tolist() == [algo.calc_ap(md, 0.1, 0.1) for md in mds]
+    assert tp.tolist() == [algo.calc_tp(md, 0.1, "x") for md in mds]
+    tp_errors = {m: rng.random(len(mds)) * 1.5 for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")}
+    tp_errors["attr_err"][0] = np.nan  # scores 0, as the devkit's max(0, 1 - nan)
+    nds = algo.nd_score(ap, tp_errors, 5)
+    assert nds.tolist() == [algo.nd_score(float(ap[i]), {m: float(v[i]) for m, v in tp_errors.items()}, 5)
+                            for i in range(len(mds))]
+    assert nds[0] == algo.nd_score(float(ap[0]), {m: float(v[0]) for m, v in tp_errors.items()} | {"attr_err": 1.0}, 5)
