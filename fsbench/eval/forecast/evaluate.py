@@ -18,11 +18,13 @@ import pyarrow as pa
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection import algo as det
-from fsbench.eval.detection.evaluate import (
-    DISTANCE_BINS_M,
+from fsbench.eval.detection.evaluate import EvalGroundTruth
+from fsbench.eval.filters import (
     VISIBILITY_BINS,
-    EvalGroundTruth,
-    in_bike_rack,
+    class_ranges,
+    distance_bins,
+    in_class_range,
+    outside_bike_racks,
     relabel,
 )
 from fsbench.eval.forecast import algo
@@ -30,6 +32,7 @@ from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
     Aggregation,
     Endpoint,
+    EpaConfig,
     EpaDenominator,
     ForecastConfig,
     FutureSteps,
@@ -120,8 +123,7 @@ def _in_range(cls: IntArray, ego_dist: FloatArray, local_xy: FloatArray, cfg: Fo
     if cfg.range_filter is RangeFilter.SQUARE:
         return (np.abs(local_xy[:, 0]) < cfg.square_half_m) & (np.abs(local_xy[:, 1]) < cfg.square_half_m)
     if cfg.range_filter is RangeFilter.CLASS:
-        r = np.array([ranges[c] for c in DETECTION_CLASSES])
-        return ego_dist < r[cls]
+        return in_class_range(cls, ego_dist, ranges)
     gidx = _group_index(cfg)
     names = list(cfg.groups)
     r = np.array([ranges[names[g]] if g >= 0 else np.inf for g in gidx])
@@ -153,11 +155,9 @@ def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt
             local = np.zeros((len(pred), 2))
         ok &= _in_range(pred.detection_class, p_dist, local, cfg, ranges)
     if cfg.pred_writer_range:
-        ok &= p_dist <= np.array([ranges[c] for c in DETECTION_CLASSES])[pred.detection_class]
+        ok &= p_dist <= class_ranges(ranges)[pred.detection_class]
     if cfg.bike_rack_filter:
-        cyc = np.flatnonzero(ok & np.isin(pred.detection_class, [DETECTION_CLASSES.index("bicycle"),
-                                                                DETECTION_CLASSES.index("motorcycle")]))
-        ok[cyc[in_bike_rack(p_sample[cyc], pred.translation[cyc], gt)]] = False
+        ok = outside_bike_racks(ok, pred.detection_class, p_sample, pred.translation, gt)
     return np.flatnonzero(ok)
 
 
@@ -453,8 +453,7 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
     for name, level, ids in units:
         c = counts_for(level, ids)
         counts[name] = c
-        rows.append({"class": name, "level": level, "metric": "epa",
-                     "value": epa_value(*(int(c[k].sum()) for k in ("epa_hits", "epa_fp", "epa_gt", "epa_tp")), cfg),
+        rows.append({"class": name, "level": level, "metric": "epa", "value": float(epa_of(c, e)),
                      "count": int(c["epa_gt"].sum())})
     return rows, counts
 
@@ -463,17 +462,16 @@ def _within(x: FloatArray, threshold: float, inclusive: bool) -> BoolArray:
     return (x <= threshold) if inclusive else (x < threshold)
 
 
-def epa_value(hits: float, fp: float, n_gt: float, n_tp: float, cfg: ForecastConfig) -> float:
-    """(hits - w * fp) / (n_gt + eps), clipped at 0 if the profile says so; NaN without ground
-    truth. UniAD's evaluator reports 0 for a class without any detection match."""
-    e = cfg.epa
-    if e.fp_zero_without_tp and n_tp == 0:
-        fp = 0
-    den = n_gt + e.epsilon
-    if den == 0:
-        return float("nan")
-    v = (hits - e.fp_weight * fp) / den
-    return max(0.0, v) if e.clip_at_zero else float(v)
+EPA_COUNTS: Final[tuple[str, ...]] = ("epa_hits", "epa_fp", "epa_gt", "epa_tp")
+"""The per-scene EPA counts of a unit (columns of forecast_scenes.parquet), in the order of
+:func:`algo.epa`'s arguments."""
+
+
+def epa_of(counts: dict[str, np.ndarray], e: EpaConfig, weights: FloatArray | None = None) -> float | FloatArray:
+    """:func:`algo.epa` of a unit's per-scene counts (S,) (:data:`EPA_COUNTS`) under the
+    profile's EPA rules; scene weights (B, S) give the (B,) resampled values."""
+    return algo.epa(*(counts[k] for k in EPA_COUNTS), fp_weight=e.fp_weight, epsilon=e.epsilon,
+                    clip_at_zero=e.clip_at_zero, fp_zero_without_tp=e.fp_zero_without_tp, weights=weights)
 
 
 def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
@@ -483,8 +481,8 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     without any valid future step is left out (AV2 drops it); predictions (all scores) are
     matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
     is a true positive when the best of its K modes ends within the same threshold of the
-    ground truth's last valid position (a pair that fails still takes its ground truth). AP is
-    the mean of the precision interpolated on 101 recall points (no min-recall cut, as AV2)."""
+    ground truth's last valid position (a pair that fails still takes its ground truth); AP:
+    :func:`algo.forecast_ap`, mAP: :func:`algo.forecast_map`."""
     has_future_all = g_valid.any(axis=1)
     gk, g_xy, g_valid = gk[has_future_all], g_xy[has_future_all], g_valid[has_future_all]
     n_keys = len(DETECTION_CLASSES)
@@ -512,17 +510,17 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
         for c in cfg.classes:
             ci = DETECTION_CLASSES.index(c)
             npos = int(np.count_nonzero(g_cls == ci))
-            ap = interpolated_ap(ok_sorted[p_cls_sorted == ci], npos)
+            ap = algo.forecast_ap(ok_sorted[p_cls_sorted == ci], npos)
             rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": npos})
     for c in cfg.classes:
         ci = DETECTION_CLASSES.index(c)
         npos = int(np.count_nonzero(g_cls == ci))
         vals = [r["value"] for r in rows if r["class"] == c and r["metric"].startswith("forecast_ap@")]
-        mean = float(np.mean(vals)) if npos else float("nan")
+        mean = float(np.mean(vals))  # NaN without ground truth
         rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": npos})
         aps.append(mean)
     rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
-                 "value": float(np.nanmean(aps)) if not np.isnan(aps).all() else float("nan"), "count": len(gk)})
+                 "value": float(algo.forecast_map(np.array(aps))), "count": len(gk)})
     tp_flags = np.stack([(fde_t < th)[order] for fde_t, th in zip(fdes, ths)], axis=1)
     preds = pa.table({"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[p_cls_sorted], pa.string()),
                       "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
@@ -530,26 +528,6 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
                       "is_tp": pa.FixedSizeListArray.from_arrays(pa.array(tp_flags.reshape(-1)), len(ths))},
                      metadata={"fsbench.thresholds_m": json.dumps(list(map(float, ths)))})
     return rows, preds, has_future_all
-
-
-def interpolated_ap(is_tp: BoolArray, npos: int) -> float:
-    """Mean precision (AV2's AP) on 101 recall points of predictions ``is_tp`` (P,) in score
-    order; NaN without ground truth, 0 without a true positive."""
-    if npos == 0:
-        return float("nan")
-    if not is_tp.any():
-        return 0.0
-    tp = np.cumsum(is_tp).astype(float)
-    fp = np.cumsum(~is_tp).astype(float)
-    prec = tp / (tp + fp)
-    rec = tp / npos
-    return float(np.mean(np.interp(np.linspace(0, 1, 101), rec, prec, right=0)))
-
-
-def _bins(values: FloatArray, bins: tuple[tuple[float, float], ...]) -> np.ndarray:
-    labels = np.array([f"{lo:g}-{hi:g}m" for lo, hi in bins] + [f">={bins[-1][1]:g}m"], dtype=object)
-    edges = np.array([hi for _, hi in bins])
-    return labels[np.searchsorted(edges, values, side="right")]
 
 
 def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
@@ -566,7 +544,7 @@ def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample
         "group": pa.array(groups[gidx[gt.detection_class[g_rows]]], pa.string()),
         "score": pred.score[p_rows],
         "ego_dist": gt.ego_dist[g_rows],
-        "distance_bin": pa.array(_bins(gt.ego_dist[g_rows], DISTANCE_BINS_M), pa.string()),
+        "distance_bin": pa.array(distance_bins(gt.ego_dist[g_rows]), pa.string()),
         "motion_label": pa.array(relabel(gt.motion_label[g_rows], {}, keep=True), pa.string()),
         "visibility_bin": pa.array(relabel(gt.visibility[g_rows], VISIBILITY_BINS), pa.string()),
     }
