@@ -20,7 +20,7 @@ Two readers, one typed model (:class:`_Box`, msgspec):
   then ``msgspec.convert`` into the typed model. It accepts every valid file and writes every
   error message.
 - **fast** (:func:`_read_fast`): ``msgspec`` decodes the bytes straight into the typed model
-  (about 10x faster). It accepts a file only when it can prove the exact reader gives the same
+  (5-7x faster on val-size files). It accepts a file only when it can prove the exact reader gives the same
   columns, and otherwise hands the file to the exact reader:
 
   1. msgspec is a strict RFC 8259 parser: any text it decodes, Python's ``json`` decodes to the
@@ -68,6 +68,7 @@ _ATTR_INDEX: Final[dict[str, int]] = {"": NO_ATTRIBUTE, **{a: i for i, a in enum
 _UNKNOWN: Final[int] = -99
 _INT64: Final[int] = 1 << 63
 _UNSET = msgspec.UNSET
+_OPTIONAL: Final[tuple[str, ...]] = ("num_pts", "trajs", "trajs_prob")
 _Unset = msgspec.UnsetType
 
 
@@ -137,32 +138,30 @@ def _read_fast(buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]] | None
     """(meta, results) when the fast reader proves it reads ``buf`` as the exact one does; else None."""
     if b"\\" in buf:
         return None
-    nans = buf.count(b"NaN")
-    if nans:
-        if b"null" in buf:
-            return None
-        buf = buf.replace(b"NaN", b"null")
+    nans = 0
     try:
         sub = _FAST.decode(buf)
     except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
-        return None
+        nans = buf.count(b"NaN")  # msgspec does not read NaN: retry with null, which velocities admit
+        if not nans or b"null" in buf:
+            return None
+        buf = buf.replace(b"NaN", b"null")
+        try:
+            sub = _FAST.decode(buf)
+        except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+            return None
     meta_keys, meta_colons, meta_nulls = _walk(sub.meta)
     if meta_nulls and nans:
         return None
     boxes = list(itertools.chain.from_iterable(sub.results.values()))
-    present = _count_set(boxes, "num_pts") + _count_set(boxes, "trajs") + _count_set(boxes, "trajs_prob")
+    present = sum(len(boxes) - list(map(attrgetter(f), boxes)).count(_UNSET) for f in _OPTIONAL)
     token_colons = sum(t.count(":") * (1 + len(v)) for t, v in sub.results.items() if ":" in t)
     keys = 2 + meta_keys + len(sub.results) + len(BOX_FIELDS) * len(boxes) + present
     if buf.count(b":") != keys + meta_colons + token_colons:
-        return None  # a key given twice (or a ':' in a name, which the checks refuse anyway)
+        return None  # a key given twice (or a box under another sample, which the exact reader refuses)
     if nans and sum(1 for b in boxes for v in b.velocity if v is None) != nans:
         return None
     return sub.meta, sub.results
-
-
-def _count_set(boxes: list[Any], field: str) -> int:
-    """How many boxes give the optional ``field``."""
-    return len(boxes) - list(map(attrgetter(field), boxes)).count(_UNSET)
 
 
 def _walk(value: Any) -> tuple[int, int, int]:
@@ -312,10 +311,11 @@ def _num_pts(boxes: list[Any], where: Any) -> np.ndarray:
 
 def _forecasts(boxes: list[Any], where: Any, first_box: str) -> tuple[np.ndarray | None, np.ndarray | None]:
     """trajs (P, M, T, 2) and trajs_prob (P, M), or (None, None) when no box has forecasts."""
-    if _count_set(boxes, "trajs") + _count_set(boxes, "trajs_prob") == 0:
+    trajs_values, prob_values = list(map(attrgetter("trajs"), boxes)), list(map(attrgetter("trajs_prob"), boxes))
+    if trajs_values.count(_UNSET) == prob_values.count(_UNSET) == len(boxes):
         return None, None
-    has_t = [b.trajs is not _UNSET for b in boxes]
-    has_p = [b.trajs_prob is not _UNSET for b in boxes]
+    has_t = [v is not _UNSET for v in trajs_values]
+    has_p = [v is not _UNSET for v in prob_values]
     for row, (t, p) in enumerate(zip(has_t, has_p)):
         if t != p:
             have, lack = ("trajs", "trajs_prob") if t else ("trajs_prob", "trajs")
