@@ -254,15 +254,13 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         if baseline and not runs and pred_file is None:
             runs = tuple(ws.run_names())
         todo = []
-        gt = GroundTruthLoader(ws)
-        if pred_file is None:
-            gt.start()  # while the runs are read
+        gt = GroundTruthLoader(ws, threads=pred_file is None)  # one core beside a parse (which needs the GIL)
+        gt.start()  # while the inputs are read
         staged = None
         try:
             if pred_file is not None:
                 check_name(name)
                 pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
-                gt.start()  # after the parse, which needs the GIL throughout: with the run's encoding
                 run_meta = imported_meta(name, pred_file, sha256, pred)
                 staged = StagedRun(ws, name, pred, run_meta)  # written meanwhile, published once scored
                 todo.append((name, pred, run_meta))

@@ -145,17 +145,19 @@ def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: Ev
 
 class GroundTruthLoader:
     """WORK/gt as :func:`load_ground_truth` reads it, loaded once in a thread that starts when
-    :meth:`start` is called (e.g. while a submission is parsed) or at the first :meth:`result`."""
+    :meth:`start` is called (e.g. while a submission is parsed) or at the first :meth:`result`.
+    Without ``threads`` it decodes on its own thread only (leaving the other core to the parse)."""
 
-    def __init__(self, work: Path | Workspace) -> None:
+    def __init__(self, work: Path | Workspace, *, threads: bool = True) -> None:
         self._ws = workspace(work)
+        self._threads = threads
         self._task: Task[EvalGroundTruth] | None = None
         self._lock = threading.Lock()
 
     def start(self) -> Task[EvalGroundTruth]:
         with self._lock:
             if self._task is None:
-                self._task = Task("gt", load_ground_truth, self._ws)
+                self._task = Task("gt", load_ground_truth, self._ws, threads=self._threads)
             return self._task
 
     def result(self) -> EvalGroundTruth:

@@ -48,10 +48,11 @@ def write_batches(batches: Iterable[pa.RecordBatch], path: Path, *, dictionary: 
                 batch = pending.result()
 
 
-def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None) -> pa.Table:
+def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None, threads: bool = True) -> pa.Table:
     """Read a Parquet table; DataError when it is missing or not a readable Parquet file.
 
-    ``hint`` says how to make the file (e.g. "run fsbench build-gt first").
+    ``hint`` says how to make the file (e.g. "run fsbench build-gt first"); ``threads``: decode
+    on pyarrow's threads (every core), else on the calling thread.
     """
     path = Path(path)
     if not path.is_file():
@@ -64,6 +65,6 @@ def read_table(path: Path, *, hint: str = "", columns: list[str] | None = None) 
                 missing = [c for c in columns if c not in pf.schema_arrow.names]
                 if missing:
                     raise DataError(f"{path} has no column {missing[0]!r}; it has {pf.schema_arrow.names}")
-            return pf.read(columns=columns)
+            return pf.read(columns=columns, use_threads=threads)
     except (pa.ArrowInvalid, OSError) as exc:
         raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None

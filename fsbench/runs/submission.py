@@ -43,10 +43,13 @@ Two readers, one typed model (:class:`_Box`, msgspec):
 from __future__ import annotations
 
 import gc
+import io
 import itertools
 import json
 import logging
 import math
+import os
+import signal
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -105,11 +108,20 @@ class _LooseBox(msgspec.Struct, gc=False):
 
 
 class _Submission(msgspec.Struct, forbid_unknown_fields=True):
+    """The top level as the fast reader decodes it: each sample's list of boxes kept as raw,
+    validated JSON, decoded later (in two processes for big files)."""
+
     meta: dict[str, Any]
-    results: dict[str, list[_Box]]
+    results: dict[str, msgspec.Raw]
 
 
-_FAST: Final = msgspec.json.Decoder(_Submission)
+_TOP: Final = msgspec.json.Decoder(_Submission)
+_BOXES: Final = msgspec.json.Decoder(list[_Box])
+_DECODE_ERRORS: Final = (msgspec.DecodeError, msgspec.ValidationError, RecursionError)
+SPLIT_MIN_BYTES: Final[int] = 64 << 20
+"""Files at least this big have the second half of their samples decoded by a forked process."""
+_PARTS: Final[tuple[str, ...]] = ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score",
+                                  "attribute", "num_pts", "trajs", "trajs_prob")
 
 
 def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
@@ -122,46 +134,134 @@ def read_submission(path: Path, max_boxes_per_sample: int = 500) -> Predictions:
     gc.disable()  # millions of small objects: the collector would walk them again and again
     try:
         with stopwatch(log, "submission: fast read"):
-            parsed = _read_fast(buf)
-        if parsed is None:
-            with stopwatch(log, "submission: exact read"):
-                parsed = _read_exact(path, buf)
+            pred = _read_fast(path, buf, max_boxes_per_sample)
+        if pred is not None:
+            return pred
+        with stopwatch(log, "submission: exact read"):
+            meta, results = _read_exact(path, buf)
         del buf
-        with stopwatch(log, "submission: columns and checks"):
-            return _columns(path, *parsed, max_boxes_per_sample)
+        return _columns(path, meta, results, max_boxes_per_sample)
     finally:
         gc.enable()
 
 
 # ---------------------------------------------------------------------------- fast
-def _read_fast(buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]] | None:
-    """(meta, results) when the fast reader proves it reads ``buf`` as the exact one does; else None."""
+def _read_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
+    """The predictions when the fast reader proves it reads ``buf`` as the exact one does; else
+    None. DataError for a bad value (the exact reader would read the same value)."""
     if b"\\" in buf:
         return None
     nans = 0
     try:
-        sub = _FAST.decode(buf)
-    except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+        with stopwatch(log, "submission: the top level (every byte validated)"):
+            top = _TOP.decode(buf)
+    except _DECODE_ERRORS:
         nans = buf.count(b"NaN")  # msgspec does not read NaN: retry with null, which velocities admit
         if not nans or b"null" in buf:
             return None
         buf = buf.replace(b"NaN", b"null")
         try:
-            sub = _FAST.decode(buf)
-        except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+            top = _TOP.decode(buf)
+        except _DECODE_ERRORS:
             return None
-    meta_keys, meta_colons, meta_nulls = _walk(sub.meta)
+    meta_keys, meta_colons, meta_nulls = _walk(top.meta)
     if meta_nulls and nans:
         return None
-    boxes = list(itertools.chain.from_iterable(sub.results.values()))
-    present = sum(len(boxes) - list(map(attrgetter(f), boxes)).count(_UNSET) for f in _OPTIONAL)
-    token_colons = sum(t.count(":") * (1 + len(v)) for t, v in sub.results.items() if ":" in t)
-    keys = 2 + meta_keys + len(sub.results) + len(BOX_FIELDS) * len(boxes) + present
-    if buf.count(b":") != keys + meta_colons + token_colons:
-        return None  # a key given twice (or a box under another sample, which the exact reader refuses)
-    if nans and sum(1 for b in boxes for v in b.velocity if v is None) != nans:
+    tokens, raws, meta = list(top.results), list(top.results.values()), top.meta
+    del top
+    split = len(tokens) // 2 if len(buf) >= SPLIT_MIN_BYTES and hasattr(os, "fork") else len(tokens)
+    try:
+        try:
+            cols, keys = _merged(_decoded_parts(path, tokens, raws, split, max_boxes), split)
+        except DataError:
+            if split == len(tokens):
+                raise
+            cols, keys = _merged(_decoded_parts(path, tokens, raws, len(tokens), max_boxes), len(tokens))  # the
+            # error again, in one process: named in the terms of the whole file (its first box, ...)
+    except _NotFast:
         return None
-    return sub.meta, sub.results
+    if buf.count(b":") != 2 + meta_keys + meta_colons + len(tokens) + keys:
+        return None  # a key given twice (or a box under another sample, which the exact reader refuses)
+    if np.count_nonzero(np.isnan(cols["velocity"])) != nans:
+        return None  # a null in the file, or a NaN inside a string
+    return Predictions(sample_tokens=tokens, meta=meta, **cols)
+
+
+def _merged(parts: tuple[tuple[Predictions, int], tuple[Predictions, int]], split: int
+            ) -> tuple[dict[str, np.ndarray], int]:
+    """The columns of both parts, and their key counts added up."""
+    (first, keys_a), (second, keys_b) = parts
+    nonempty = [(p, offset) for p, offset in ((first, 0), (second, split)) if len(p)] or [(first, 0)]
+    if len({None if p.trajs is None else p.trajs.shape[1:] for p, _ in nonempty}) > 1:
+        raise DataError("forecasts differ between the two parts")  # (read again in one process, it names the box)
+    cols = {f: np.concatenate([getattr(p, f) + (offset if f == "sample" else 0) for p, offset in nonempty])
+            for f in _PARTS if getattr(nonempty[0][0], f) is not None}
+    return cols, keys_a + keys_b
+
+
+def _decoded_parts(path: Path, tokens: list[str], raws: list[Any], split: int, max_boxes: int
+                   ) -> tuple[tuple[Predictions, int], tuple[Predictions, int]] | None:
+    """The columns and key counts of the samples before and after ``split``; those after it in
+    a forked process when there are any (it sends its arrays back through a pipe)."""
+    if split == len(tokens):
+        return _part(path, tokens, raws, max_boxes), _part(path, [], [], max_boxes)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: decode, send, exit without the parent's cleanup
+        try:
+            os.close(read)
+            pred, keys = _part(path, tokens[split:], raws[split:], max_boxes)
+            out = io.BytesIO()  # (np.save needs a seekable file)
+            for f in _PARTS:
+                np.save(out, np.zeros(0) if getattr(pred, f) is None else getattr(pred, f), allow_pickle=False)
+            np.save(out, np.array([keys, pred.trajs is None]), allow_pickle=False)
+            with os.fdopen(write, "wb") as pipe:
+                pipe.write(out.getbuffer())
+        finally:
+            os._exit(0)
+    os.close(write)
+    with os.fdopen(read, "rb") as inp:
+        try:
+            first = _part(path, tokens[:split], raws[:split], max_boxes)
+        except BaseException:
+            os.kill(pid, signal.SIGKILL)
+            raise
+        finally:
+            with stopwatch(log, "submission: the other half's columns (waited for and received)"):
+                received = _receive(inp)
+            os.waitpid(pid, 0)
+    if received is None:  # the child failed: decode that half here (for its error message)
+        return first, _part(path, tokens[split:], raws[split:], max_boxes)
+    arrays, (keys, no_trajs) = received[:-1], received[-1].tolist()
+    cols = dict(zip(_PARTS, arrays)) | ({"trajs": None, "trajs_prob": None} if no_trajs else {})
+    return first, (Predictions(sample_tokens=tokens[split:], meta={}, **cols), int(keys))
+
+
+def _receive(inp: Any) -> list[np.ndarray] | None:
+    """The child's arrays (None when it failed: it sent less)."""
+    data = io.BytesIO(inp.read())  # (np.load needs a seekable file)
+    try:
+        return [np.load(data, allow_pickle=False) for _ in range(len(_PARTS) + 1)]
+    except (ValueError, OSError, EOFError):
+        return None
+
+
+def _part(path: Path, tokens: list[str], raws: list[Any], max_boxes: int) -> tuple[Predictions, int]:
+    """The columns of some samples' boxes, and their keys plus the ':' in their tokens."""
+    try:
+        with stopwatch(log, f"submission: boxes of {len(tokens)} samples"):
+            results = {t: _BOXES.decode(r) for t, r in zip(tokens, raws)}
+    except _DECODE_ERRORS:
+        raise _NotFast() from None
+    boxes = list(itertools.chain.from_iterable(results.values()))
+    keys = len(BOX_FIELDS) * len(boxes) + sum(len(boxes) - list(map(attrgetter(f), boxes)).count(_UNSET)
+                                               for f in _OPTIONAL)
+    keys += sum(t.count(":") * (1 + len(v)) for t, v in results.items() if ":" in t)
+    return _columns(path, {}, results, max_boxes), keys
+
+
+class _NotFast(Exception):
+    """A part the fast reader cannot decode (the exact reader decides)."""
 
 
 def _walk(value: Any) -> tuple[int, int, int]:

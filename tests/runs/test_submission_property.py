@@ -81,10 +81,19 @@ def _assert_read_as_python_reads(pred: sb.Predictions, data: dict[str, Any]) -> 
     assert pred.meta == data["meta"]
 
 
+@pytest.fixture(params=["one process", "split"])
+def split(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Read in one process, or with the second half of the samples decoded by a forked one."""
+    if request.param == "split":
+        monkeypatch.setattr(sb, "SPLIT_MIN_BYTES", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
-def test_edited_files_are_refused_or_read_as_python_reads_them(tmp_path: Path, layout: str, data: st.DataObject) -> None:
+def test_edited_files_are_refused_or_read_as_python_reads_them(tmp_path: Path, layout: str, split: str,
+                                                               data: st.DataObject) -> None:
     buf = bytearray(LAYOUTS[layout](_submission()).encode())
     for _ in range(data.draw(st.integers(1, 3), label="edits")):
         at = data.draw(st.integers(0, len(buf)), label="at")
@@ -109,11 +118,28 @@ def test_edited_files_are_refused_or_read_as_python_reads_them(tmp_path: Path, l
 
 
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))
-def test_unedited_files_take_the_fast_reader(layout: str, tmp_path: Path) -> None:
+def test_unedited_files_take_the_fast_reader(layout: str, split: str, tmp_path: Path) -> None:
     buf = LAYOUTS[layout](_submission()).encode()
-    assert sb._read_fast(buf) is not None
     path = tmp_path / "ok.json"
     path.write_bytes(buf)
+    assert sb._read_fast(path, buf, 500) is not None
     pred = sb.read_submission(path)
     _assert_read_as_python_reads(pred, json.loads(buf))
     assert math.isnan(pred.velocity[1, 0])
+
+
+@pytest.mark.parametrize("where", [0, 2])  # the first half (this process) or the second (the forked one)
+def test_split_reading_names_the_bad_box(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: int) -> None:
+    monkeypatch.setattr(sb, "SPLIT_MIN_BYTES", 0)
+    sub = _submission()
+    sub["results"][TOKENS[where]][1]["size"] = [1.0, 0.0, 1.0]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(sub))
+    with pytest.raises(DataError, match=rf'\$\.results\["{TOKENS[where]}"\]\[1\]\.size must be > 0'):
+        sb.read_submission(path)
+    sub = _submission()
+    sub["results"][TOKENS[2]][0]["trajs"] = [[[1.0, 2.0]]]  # forecasts on one box of the second half only
+    sub["results"][TOKENS[2]][0]["trajs_prob"] = [1.0]
+    path.write_text(json.dumps(sub))
+    with pytest.raises(DataError, match="the box has forecasts but the first box"):
+        sb.read_submission(path)

@@ -49,8 +49,7 @@ def _write(tmp_path: Path, sub: dict, name: str = "sub.json", compact: bool = Tr
 
 def _both(path: Path) -> tuple[sb.Predictions | None, sb.Predictions]:
     data = path.read_bytes()
-    fast = sb._read_fast(data)
-    return (None if fast is None else sb._columns(path, *fast, 500)), sb._columns(path, *sb._read_exact(path, data), 500)
+    return sb._read_fast(path, data, 500), sb._columns(path, *sb._read_exact(path, data), 500)
 
 
 def _assert_same(a: sb.Predictions, b: sb.Predictions) -> None:
@@ -215,13 +214,13 @@ def test_what_json_rejects_is_refused(tmp_path: Path) -> None:
     text = json.dumps(_submission(), separators=(",", ":"))
     quoted = tmp_path / "quoted.json"
     quoted.write_text(text.replace('"detection_score":0.88', '"detection_score":"0.88"', 1))
-    assert sb._read_fast(quoted.read_bytes()) is None
+    assert sb._read_fast(quoted, quoted.read_bytes(), 500) is None
     with pytest.raises(DataError, match=r'\]\[2\]\.detection_score: Expected `float`, got `str`'):
         sb.read_submission(quoted)
     for old, new in (('"size":[', '"size",['), ('[1.9,4.5', '[1.9[4.5')):
         broken = tmp_path / "broken.json"
         broken.write_text(text.replace(old, new, 1))
-        assert sb._read_fast(broken.read_bytes()) is None
+        assert sb._read_fast(broken, broken.read_bytes(), 500) is None
         with pytest.raises(DataError, match="not valid JSON"):
             sb.read_submission(broken)
     # keys in another order are JSON all the same

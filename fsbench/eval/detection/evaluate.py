@@ -75,12 +75,13 @@ class EvalGroundTruth:
     checksum_source: Path
 
 
-def load_ground_truth(work: Path | Workspace) -> EvalGroundTruth:
-    """Read WORK/gt/{samples,boxes}.parquet for scoring."""
+def load_ground_truth(work: Path | Workspace, *, threads: bool = True) -> EvalGroundTruth:
+    """Read WORK/gt/{samples,boxes}.parquet for scoring (``threads``: pyarrow's, else one core)."""
     ws = workspace(work)
     hint = "run `fsbench build-gt` first"
-    samples = read_table(ws.gt_samples, hint=hint, columns=["sample_token", "ego_translation_x", "ego_translation_y"])
-    boxes = read_table(ws.gt_boxes, hint=hint, columns=GT_COLUMNS)
+    samples = read_table(ws.gt_samples, hint=hint, columns=["sample_token", "ego_translation_x", "ego_translation_y"],
+                         threads=threads)
+    boxes = read_table(ws.gt_boxes, hint=hint, columns=GT_COLUMNS, threads=threads)
     tokens = samples.column("sample_token").combine_chunks()
     s_idx = pa.compute.index_in(boxes.column("sample_token"), value_set=tokens)
     if s_idx.null_count:

@@ -37,9 +37,8 @@ def test_fast_reader_equals_exact_reader(world, tmp_path: Path) -> None:
     root, _, sub = world
     path = root / "detections" / "weak_val.json"
     buf = path.read_bytes()
-    fast = sb._read_fast(buf)
-    assert fast is not None
-    a = sb._columns(path, *fast, 500)
+    a = sb._read_fast(path, buf, 500)
+    assert a is not None
     b = sb._columns(path, *sb._read_exact(path, buf), 500)
     for field in ("sample", "translation", "size", "rotation", "velocity", "detection_class", "score",
                   "attribute", "num_pts"):
@@ -51,7 +50,7 @@ def test_fast_reader_equals_exact_reader(world, tmp_path: Path) -> None:
     sub2["results"][first][0]["velocity"] = [float("nan"), 1.0]
     p = tmp_path / "nan.json"
     p.write_text(json.dumps(sub2))
-    assert sb._read_fast(p.read_bytes()) is not None
+    assert sb._read_fast(p, p.read_bytes(), 500) is not None
     pred = sb.read_submission(p)
     assert np.isnan(pred.velocity[0, 0]) and pred.velocity[0, 1] == 1.0
 
