@@ -19,9 +19,12 @@ Two readers, one typed model (:class:`_Box`, msgspec):
 - **exact** (:func:`_read_exact`): Python's ``json`` with a hook that refuses duplicate keys,
   then ``msgspec.convert`` into the typed model. It accepts every valid file and writes every
   error message.
-- **fast** (:func:`_read_fast`): ``msgspec`` decodes the bytes straight into the typed model
-  (5-7x faster on val-size files). It accepts a file only when it can prove the exact reader gives the same
-  columns, and otherwise hands the file to the exact reader:
+- **fast** (:func:`_read_fast`): ``msgspec`` validates the whole file (every sample's list of
+  boxes kept as raw bytes), then decodes the boxes straight into the typed model, 5-7x faster
+  than the exact reader on val-size files; in files of :data:`SPLIT_MIN_BYTES` or more the
+  second half of the samples is decoded by a forked process, which sends its columns back
+  through a pipe (``.npy`` arrays). It accepts a file only when it can prove the exact reader
+  gives the same columns, and otherwise hands the file to the exact reader:
 
   1. msgspec is a strict RFC 8259 parser: any text it decodes, Python's ``json`` decodes to the
      same values (Python only accepts more: NaN, Infinity, lone surrogates, huge numbers);
@@ -35,7 +38,11 @@ Two readers, one typed model (:class:`_Box`, msgspec):
   5. ``NaN`` (which msgspec does not read) is rewritten to ``null`` only in a file without
      ``null``; velocities admit null, and the count of nulls decoded in velocities must equal
      the count of ``NaN`` rewritten (a ``NaN`` inside a string makes no null, so it fails), with
-     no null elsewhere.
+     no null elsewhere (and none at all in a file without ``NaN``).
+
+  A bad value found by the fast reader is reported by it (the exact reader would read the same
+  value); one found in a split read is found again in one process, so that the message names
+  the box in the whole file's terms.
 
   tests/runs/test_submission_property.py checks the claim with random byte edits of valid files.
 """
