@@ -133,7 +133,7 @@ def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
     anchors.meta["gt"] = {"path": str(boxes_path),
                           "sha256": hashlib.sha256(boxes_path.read_bytes()).hexdigest()}
     with atomic_directory(ws.anchors, overwrite=True) as tmp:
-        write_table(anchors.table, tmp / "anchors.parquet", dictionary=["group"])
+        write_table(anchors.table, tmp / ws.anchors_file.name, dictionary=["group"])
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(anchors.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
         atomic_write_bytes(tmp / "anchors.png", plot_anchor_groups(anchors.trajectories))
     log.info("anchors: %s", {g: m["trajectories"] for g, m in anchors.meta["groups"].items()})

@@ -369,10 +369,11 @@ LOW_CARDINALITY: Final[list[str]] = ["scene_token", "category_name", "detection_
 
 def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
     """Write ``WORK/gt/{samples,boxes}.parquet`` and ``meta.json`` as one atomic directory swap."""
-    target = workspace(work).gt
+    ws = workspace(work)
+    target = ws.gt
     with atomic_directory(target, overwrite=True) as tmp:
-        write_table(gt.samples, tmp / "samples.parquet")
-        write_batches(gt.columns.batches(), tmp / "boxes.parquet", dictionary=LOW_CARDINALITY)
+        write_table(gt.samples, tmp / ws.gt_samples.name)
+        write_batches(gt.columns.batches(), tmp / ws.gt_boxes.name, dictionary=LOW_CARDINALITY)
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(gt.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
     return target
 
