@@ -213,7 +213,8 @@ def _decoded_parts(path: Path, tokens: list[str], raws: list[Any], split: int, m
     if split == len(tokens):
         return _part(path, tokens, raws, max_boxes), _part(path, [], [], max_boxes)
     read, write = os.pipe()
-    pid = os.fork()
+    pid = os.fork()  # other threads (hashing, the ground truth) may be running: the child uses only
+    # msgspec, numpy and the pipe, never their locks, and leaves with os._exit
     if pid == 0:  # the child: decode, send, exit without the parent's cleanup
         try:
             os.close(read)
