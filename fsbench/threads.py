@@ -46,8 +46,3 @@ class Task(Generic[T]):
 
     def __exit__(self, *exc: object) -> None:
         self.join()
-
-
-def done(value: T) -> Task[T]:
-    """A finished task holding ``value`` (no thread)."""
-    return Task("done", lambda: value)

@@ -98,20 +98,12 @@ class _Box(msgspec.Struct, forbid_unknown_fields=True, gc=False):
     trajs_prob: list[float] | _Unset = _UNSET
 
 
-class _LooseBox(msgspec.Struct, gc=False):
-    """One box as the exact reader converts it: other fields are ignored (as the devkit does)."""
-
-    sample_token: str
-    translation: tuple[float, float, float]
-    size: tuple[float, float, float]
-    rotation: tuple[float, float, float, float]
-    velocity: tuple[float, float]
-    detection_name: str
-    detection_score: float
-    attribute_name: str
-    num_pts: int | _Unset = _UNSET
-    trajs: list[list[tuple[float, float]]] | _Unset = _UNSET
-    trajs_prob: list[float] | _Unset = _UNSET
+_LOOSE_TYPES: Final[dict[str, Any]] = {"velocity": tuple[float, float], "detection_name": str, "attribute_name": str}
+_LooseBox = msgspec.defstruct(
+    "_LooseBox", [(f.name, _LOOSE_TYPES.get(f.name, f.type), *(() if f.required else (f.default,)))
+                  for f in msgspec.structs.fields(_Box)], gc=False)
+"""One box as the exact reader converts it: :class:`_Box` with other fields ignored (as the devkit
+does), any string for the names (the checks name the bad one) and no null velocity."""
 
 
 class _Submission(msgspec.Struct, forbid_unknown_fields=True):
@@ -180,7 +172,7 @@ def _read_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
     try:
         try:
             cols, keys = _merged(_decoded_parts(path, tokens, raws, split, max_boxes), split)
-        except DataError:
+        except (DataError, _PartsDiffer):
             if split == len(tokens):
                 raise
             cols, keys = _merged(_decoded_parts(path, tokens, raws, len(tokens), max_boxes), len(tokens))  # the
@@ -200,14 +192,14 @@ def _merged(parts: tuple[tuple[Predictions, int], tuple[Predictions, int]], spli
     (first, keys_a), (second, keys_b) = parts
     nonempty = [(p, offset) for p, offset in ((first, 0), (second, split)) if len(p)] or [(first, 0)]
     if len({None if p.trajs is None else p.trajs.shape[1:] for p, _ in nonempty}) > 1:
-        raise DataError("forecasts differ between the two parts")  # (read again in one process, it names the box)
+        raise _PartsDiffer()
     cols = {f: np.concatenate([getattr(p, f) + (offset if f == "sample" else 0) for p, offset in nonempty])
             for f in _PARTS if getattr(nonempty[0][0], f) is not None}
     return cols, keys_a + keys_b
 
 
 def _decoded_parts(path: Path, tokens: list[str], raws: list[Any], split: int, max_boxes: int
-                   ) -> tuple[tuple[Predictions, int], tuple[Predictions, int]] | None:
+                   ) -> tuple[tuple[Predictions, int], tuple[Predictions, int]]:
     """The columns and key counts of the samples before and after ``split``; those after it in
     a forked process when there are any (it sends its arrays back through a pipe)."""
     if split == len(tokens):
@@ -270,6 +262,10 @@ def _part(path: Path, tokens: list[str], raws: list[Any], max_boxes: int) -> tup
 
 class _NotFast(Exception):
     """A part the fast reader cannot decode (the exact reader decides)."""
+
+
+class _PartsDiffer(Exception):
+    """The two parts' forecasts differ (presence or shape): read again in one process, which names the box."""
 
 
 def _walk(value: Any) -> tuple[int, int, int]:

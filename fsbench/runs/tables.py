@@ -145,7 +145,7 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
     JSON is; ``sample_tokens`` lists the samples (empty ones included), default: those with boxes."""
     _check_columns(table, path)
     tok_col = table.column("sample_token").cast(pa.string())
-    tokens = list(sample_tokens or dict.fromkeys(pc.unique(tok_col).to_pylist()))
+    tokens = list(sample_tokens or pc.unique(tok_col).to_pylist())  # (in the order of first appearance)
     s = pc.index_in(tok_col, value_set=pa.array(tokens, pa.string()))
     if s.null_count:
         row = int(np.argmax(s.is_null().to_numpy(zero_copy_only=False)))
