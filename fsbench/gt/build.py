@@ -33,7 +33,6 @@ from fsbench.gt.motion import motion_label_array, motion_label_codes
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_batches, write_table
 from fsbench.nuscenes.categories import BICYCLE_RACK_CATEGORY
-from fsbench.nuscenes.jsonio import TableReader
 from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
 from fsbench.runs.workspace import Workspace, workspace
@@ -256,19 +255,13 @@ def scene_selection(tables: NuScenesTables, split: str) -> pd.DataFrame:
 
 def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Forecasting ground truth of every annotation of the scenes of ``split``."""
-    # parsed by pyarrow on the other core while the key frames of sample_data are scanned; once
-    # that parse is over, the checksums use the core it leaves idle (the key-frame scan is single-threaded)
-    parse = tables.prefetch("sample_annotation")
-    if parse is not None:
-        parse.add_done_callback(lambda _: tables.reader.start_checksums())
     with stopwatch(log, "scenes and samples"):
         scenes = scene_selection(tables, split)
         samples = tables.samples()
     with stopwatch(log, "key frames and ego poses"):
         keyframes = tables.keyframes(config.sensor_channel)
-    with stopwatch(log, "annotations (waiting for the prefetch, then joins)"):
+    with stopwatch(log, "annotations"):
         ann = tables.annotations()
-    tables.reader.start_checksums()  # (already started when the prefetch is done)
     n_all = len(ann)
     in_split = ann["scene_token"].isin(scenes["token"]).to_numpy()
     if not in_split.any():
@@ -380,10 +373,8 @@ def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
 
 def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
     """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``."""
-    with TableReader(defer_checksums=True) as reader:
-        tables = NuScenesTables(dataroot, version, reader=reader)
-        gt = build_ground_truth(tables, split, config)
-        with stopwatch(log, "writing"):  # meta.json last: the checksums are hashed meanwhile
-            write_ground_truth(gt, work)
+    gt = build_ground_truth(NuScenesTables(dataroot, version), split, config)
+    with stopwatch(log, "writing"):
+        write_ground_truth(gt, work)
     log.info("build-gt: %d boxes of %d samples in %s", len(gt.columns.rows), gt.samples.num_rows, work)
     return gt

@@ -1,7 +1,7 @@
 """Read the JSON tables of a nuScenes dataroot/version into columnar pandas tables.
 
-Every table is parsed once (orjson) into one column per field; vector fields become one float64
-column per component (see :mod:`fsbench.nuscenes.schema`). Joins between tables go through
+Every table is parsed once (:mod:`fsbench.nuscenes.jsonio`) into one column per field; vector
+fields become one float64 column per component (see :mod:`fsbench.nuscenes.schema`). Joins between tables go through
 :meth:`NuScenesTables.lookup`, a vectorised token -> row index map that raises a
 :class:`~fsbench.errors.DataError` naming the table, the record and the field when a token points
 at nothing.
@@ -10,7 +10,6 @@ at nothing.
 from __future__ import annotations
 
 import logging
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Final
 
@@ -21,34 +20,17 @@ import pyarrow.compute as pc
 
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import CATEGORY_TO_DETECTION_CLASS
-from fsbench.nuscenes.jsonio import (
-    EVERYTHING,
-    Selection,
-    TableReader,
-    sha256_of,
-)
+from fsbench.nuscenes.jsonio import EVERYTHING, Selection, read_table, sha256_of
 from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, TableSchema
+from fsbench.threads import Task
 from fsbench.typing import IntArray
 
 log = logging.getLogger(__name__)
 
 
-INTEGER_FIELDS: Final[tuple[str, ...]] = (
-    "timestamp", "nbr_annotations", "nbr_samples", "num_lidar_pts", "num_radar_pts")
-
-
-def columns_to_frame(path: Path, schema: TableSchema, columns: dict[str, Any],
-             fields: tuple[str, ...] | None = None) -> pd.DataFrame:
-    """DataFrame of parsed columns, in schema order, integer fields as int64."""
-    names = [c for c in schema.columns() if c in columns]
-    df = pd.DataFrame(columns, columns=names)
-    for field in INTEGER_FIELDS:
-        if field in df.columns:
-            try:
-                df[field] = df[field].astype(np.int64)
-            except (TypeError, ValueError):
-                raise DataError(f"{path}: field '{field}' must be an integer in every record") from None
-    return df
+def columns_to_frame(schema: TableSchema, columns: dict[str, Any]) -> pd.DataFrame:
+    """DataFrame of parsed columns, in schema order."""
+    return pd.DataFrame(columns, columns=[c for c in schema.columns() if c in columns])
 
 
 def available_versions(dataroot: Path) -> list[str]:
@@ -65,9 +47,8 @@ class NuScenesTables:
     >>> tables.annotations().head()                                     # doctest: +SKIP
     """
 
-    def __init__(self, dataroot: Path, version: str, reader: TableReader | None = None) -> None:
+    def __init__(self, dataroot: Path, version: str) -> None:
         self.dataroot = Path(dataroot)
-        self.reader = reader if reader is not None else TableReader()
         self.version = version
         if not self.dataroot.is_dir():
             raise DataError(f"dataroot {self.dataroot} does not exist or is not a directory")
@@ -80,10 +61,8 @@ class NuScenesTables:
                 f"pass --version with one of the folders present"
             )
         self._tables: dict[Any, pd.DataFrame] = {}
-        self._checksums: dict[str, Future[str]] = {}
+        self._checksums: dict[str, Task[str]] = {}
         self._indexes: dict[str, pa.Array] = {}
-        self._pending: dict[Any, Future[tuple[dict[str, Any], Future[str]]]] = {}
-        self._prefetcher = ThreadPoolExecutor(1, thread_name_prefix="fsbench-prefetch")
 
     # ------------------------------------------------------------------ raw tables
     def path(self, name: str) -> Path:
@@ -98,11 +77,6 @@ class NuScenesTables:
         if name not in SCHEMAS:
             raise KeyError(f"unknown nuScenes table {name!r}; known: {', '.join(TABLE_NAMES)}")
         key = name if selection.is_everything else (name, selection)
-        for pending in (key, name):  # a prefetch of exactly this, or of the whole table
-            if key not in self._tables and pending in self._pending:
-                columns, digest = self._pending.pop(pending).result()
-                self._checksums.setdefault(name, digest)
-                self._tables[pending] = columns_to_frame(self.path(name), SCHEMAS[name], columns)
         if key not in self._tables:
             if name in self._tables:  # the whole table is already there
                 self._tables[key] = _select(self._tables[name], selection)
@@ -110,31 +84,16 @@ class NuScenesTables:
             path = self.path(name)
             if not path.is_file():
                 raise DataError(f"{path}: table '{name}' is missing from {self.table_root}")
-            columns, digest = self.reader.read(path, SCHEMAS[name], selection)
-            self._checksums.setdefault(name, digest)
-            self._tables[key] = columns_to_frame(path, SCHEMAS[name], columns)
+            if name not in self._checksums:  # hashed in a thread (hashlib releases the GIL)
+                self._checksums[name] = Task("sha256", sha256_of, path)
+            self._tables[key] = columns_to_frame(SCHEMAS[name], read_table(path, SCHEMAS[name], selection))
             log.debug("read %s: %d records kept", path, len(self._tables[key]))
         return self._tables[key]
 
-    def prefetch(self, name: str, selection: Selection = EVERYTHING
-                 ) -> Future[tuple[dict[str, Any], Future[str]]] | None:
-        """Start reading table ``name`` in a background thread (pyarrow parses without holding
-        the GIL), so that it overlaps with other reading; :meth:`subset` picks it up. Returns
-        the read's future (None when there is nothing to read), e.g. to act when it is done."""
-        path = self.path(name)
-        key = name if selection.is_everything else (name, selection)
-        if key in self._tables or key in self._pending or not path.is_file():
-            return None
-        self._pending[key] = self._prefetcher.submit(self.reader.read, path, SCHEMAS[name], selection)
-        return self._pending[key]
-
     @property
     def checksums(self) -> dict[str, str]:
-        """sha256 of every table read so far, by table name (hashed here when the reader was
-        closed before it got to a file)."""
-        self.reader.start_checksums()
-        return {name: sha256_of(self.path(name)) if digest.cancelled() else digest.result()
-                for name, digest in sorted(self._checksums.items())}
+        """sha256 of every table read so far, by table name."""
+        return {name: digest.result() for name, digest in sorted(self._checksums.items())}
 
     def index(self, name: str) -> pa.Array:
         """Tokens of table ``name`` as an Arrow array; raises DataError on duplicate tokens."""

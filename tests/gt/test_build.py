@@ -147,18 +147,12 @@ def test_cli_build_gt(tmp_path: Path) -> None:
     assert "Example:" in CliRunner().invoke(main, ["build-gt", "--help"]).output
 
 
-def test_meta_checksums_after_the_reader_is_closed(tmp_path: Path) -> None:
-    """build_gt writes meta.json last (hashing overlaps the writing); the meta data of a ground
-    truth built with a reader closed early still carries every checksum, and the same ones."""
-    from fsbench.gt.build import build_ground_truth
-    from fsbench.nuscenes.jsonio import TableReader, sha256_of
-    from fsbench.nuscenes.tables import NuScenesTables
+def test_meta_checksums(tmp_path: Path) -> None:
+    """meta.json carries the sha256 of every table read (hashed in threads while the ground truth
+    is built), the same in memory and on disk."""
+    from fsbench.nuscenes.jsonio import sha256_of
 
     root = with_rack(tmp_path)
     written = build_gt(root, VERSION, "mini_val", tmp_path / "work").meta["table_checksums_sha256"]
-    with TableReader(defer_checksums=True) as reader:
-        gt = build_ground_truth(NuScenesTables(root, VERSION, reader=reader), "mini_val")
-    checksums = gt.meta["table_checksums_sha256"]
-    assert checksums == written
-    assert checksums["sample_annotation"] == sha256_of(root / VERSION / "sample_annotation.json")
+    assert written["sample_annotation"] == sha256_of(root / VERSION / "sample_annotation.json")
     assert json.loads((tmp_path / "work" / "gt" / "meta.json").read_text())["table_checksums_sha256"] == written

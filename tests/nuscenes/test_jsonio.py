@@ -1,5 +1,5 @@
-"""The fast table-reading paths (pyarrow stream, key-frame scan, token scan) give exactly what
-the exact orjson path gives, and fall back to it on anything unusual."""
+"""The table reader reads exactly what Python's json reads, or refuses with a message that names
+the record and the field; selections equal filtering the whole table."""
 
 from __future__ import annotations
 
@@ -7,188 +7,140 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fsbench.errors import DataError
-from fsbench.nuscenes import jsonio
-from fsbench.nuscenes.jsonio import Selection, TableReader
-from fsbench.nuscenes.schema import SCHEMAS
-from fsbench.nuscenes.tables import NuScenesTables
-from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
+from fsbench.nuscenes.jsonio import Selection, read_table
+from fsbench.nuscenes.schema import SCHEMAS, VECTOR_COMPONENTS
 from tests.helpers.tiny_world import tiny_tables, write_tiny_dataroot
+
+VERSION = "v1.0-mini"
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("jsonio") / "world"
-    write_world(SynthConfig(scenes=2, samples_per_scene=8, dense_sensors=True), root, progress=False)
-    return root
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_tiny_dataroot(tmp_path_factory.mktemp("jsonio") / "d")
 
 
-def frames_equal(a: pd.DataFrame, b: pd.DataFrame) -> None:
-    assert list(a.columns) == list(b.columns)
-    for col in a.columns:
-        x, y = a[col].to_numpy(), b[col].to_numpy()
-        if x.dtype.kind == "f":
-            np.testing.assert_array_equal(x, y)
+def expected_columns(records: list[dict], table: str) -> dict[str, list]:
+    """The columns as Python's json reads them."""
+    schema = SCHEMAS[table]
+    out: dict[str, list] = {}
+    for field in schema.fields:
+        if field in schema.vectors:
+            for j, comp in enumerate(VECTOR_COMPONENTS[field]):
+                out[f"{field}_{comp}"] = [float(r[field][j]) for r in records]
         else:
-            assert [str(v) for v in x] == [str(v) for v in y], col
+            out[field] = [r[field] for r in records]
+    return out
 
 
-def test_fast_paths_equal_the_exact_path(world: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    exact = NuScenesTables(world, "v1.0-trainval")
-    ann_exact, kf_exact = exact.annotations(), exact.keyframes()
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    fast = NuScenesTables(world, "v1.0-trainval")
-    frames_equal(fast.annotations().drop(columns=["attribute_tokens"]),
-                 ann_exact.drop(columns=["attribute_tokens"]))
-    assert fast.annotations()["attribute_tokens"].map(list).tolist() == ann_exact["attribute_tokens"].map(list).tolist()
-    frames_equal(fast.keyframes(), kf_exact)
-    assert fast.checksums == exact.checksums
+def as_lists(columns: dict) -> dict[str, list]:
+    return {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else list(v) for k, v in columns.items()}
 
 
-def test_arrow_stream_falls_back_when_a_string_holds_a_brace(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    t = tiny_tables()
-    t["sample_data"][0]["filename"] = "samples/odd},name.pcd"
-    root = write_tiny_dataroot(tmp_path / "d", tables=t)
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"])
-    assert cols["filename"][0] == "samples/odd},name.pcd"
-    sel = Selection(fields=("token", "is_key_frame"), flag="is_key_frame")
-    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
-    assert list(cols["token"]) == ["sd-0", "sd-1", "sd-2"]
+@pytest.mark.parametrize("table", ["sample_annotation", "sample_data", "ego_pose", "calibrated_sensor", "scene"])
+def test_columns_equal_pythons_json(root: Path, table: str) -> None:
+    path = root / VERSION / f"{table}.json"
+    assert as_lists(read_table(path, SCHEMAS[table])) == expected_columns(json.loads(path.read_text()), table)
 
 
-def test_fast_path_errors_are_the_exact_ones(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    t = tiny_tables()
-    del t["sample_annotation"][4]["size"]
-    root = write_tiny_dataroot(tmp_path / "d", tables=t)
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    with pytest.raises(DataError, match=r"record 4 \(token ann-ped-1\) has no field 'size'"):
-        NuScenesTables(root, "v1.0-mini").table("sample_annotation")
-    (root / "v1.0-mini" / "ego_pose.json").write_text(json.dumps(t["ego_pose"])[:-5])
-    with pytest.raises(DataError, match="ego_pose.json: not valid JSON"):
-        NuScenesTables(root, "v1.0-mini").keyframes()
+def test_selections_equal_filtering_the_whole_table(tmp_path: Path) -> None:
+    tables = tiny_tables()
+    more = [dict(r, token=f"{r['token']}-cam", calibrated_sensor_token="cs-cam") for r in tables["sample_data"]]
+    tables["sample_data"] += more
+    tables["sample_data"][1]["is_key_frame"] = False
+    path = write_tiny_dataroot(tmp_path / "d", tables=tables) / VERSION / "sample_data.json"
+    records = json.loads(path.read_text())
+    sensors = frozenset({"cs-lidar"})
+    fields = ("token", "is_key_frame", "timestamp")
+    got = read_table(path, SCHEMAS["sample_data"], Selection(fields=fields, flag="is_key_frame",
+                                                             value_in=("calibrated_sensor_token", sensors)))
+    kept = [r for r in records if r["is_key_frame"] and r["calibrated_sensor_token"] in sensors]
+    assert 0 < len(kept) < len(records)
+    assert as_lists(got) == {f: [r[f] for r in kept] for f in fields}
+    tokens = frozenset(r["token"] for r in records[1::3])
+    got = read_table(path, SCHEMAS["sample_data"], Selection(fields=("token",), token_in=tokens))
+    assert got["token"] == [r["token"] for r in records if r["token"] in tokens]
 
 
-def _write_raw(path: Path, records: list[dict], layouts: dict[int, str]) -> None:
-    """A JSON array written with indent 0, except records given a raw text in ``layouts``."""
-    parts = [layouts.get(i, json.dumps(r, indent=0)) for i, r in enumerate(records)]
-    path.write_text("[\n" + ",\n".join(parts) + "\n]")
+def test_extra_fields_are_skipped_and_a_repeated_key_keeps_the_last_as_json_does(tmp_path: Path) -> None:
+    path = tmp_path / "ego_pose.json"
+    path.write_text('[{"token": "e0", "timestamp": 1, "timestamp": 5, "extra": {"deep": [[1]]},'
+                    ' "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]')
+    got = as_lists(read_table(path, SCHEMAS["ego_pose"]))
+    assert got == expected_columns(json.loads(path.read_text()), "ego_pose") and got["timestamp"] == [5]
 
 
-def test_token_scan_reads_records_laid_out_differently(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    t = tiny_tables()
-    root = write_tiny_dataroot(tmp_path / "d", tables=t)
-    poses = t["ego_pose"]
-    # token last, odd spacing, and an escaped token: the template, RE2 and the exact path all meet
-    def reordered(rec: dict) -> str:
-        return json.dumps({k: rec[k] for k in reversed(list(rec))}, separators=(" ,", " : "))
-
-    escaped = json.dumps(poses[2]).replace(poses[2]["token"], poses[2]["token"].replace("-", "\\u002d"))
-    _write_raw(root / "v1.0-mini" / "ego_pose.json", poses, {1: reordered(poses[1]), 2: escaped})
-    exact = NuScenesTables(root, "v1.0-mini").keyframes()
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    frames_equal(NuScenesTables(root, "v1.0-mini").keyframes(), exact)
-    # the second record is the template: the gather reads it, RE2 reads the moved third one
-    _write_raw(root / "v1.0-mini" / "ego_pose.json", poses, {2: reordered(poses[2])})
-    buf = (root / "v1.0-mini" / "ego_pose.json").read_bytes()
-    tokens, known = jsonio._leading_tokens(jsonio._locate_records(buf))
-    assert known.tolist() == [False, True, False] and tokens[1].as_py() == poses[1]["token"].encode()
-    text = jsonio._records_with_tokens(buf, frozenset(p["token"] for p in poses))
-    assert jsonio._parse_stream(text).column("token").to_pylist() == [p["token"] for p in poses]
-
-
-def test_flag_scan_odd_spacing_and_no_match(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    t = tiny_tables()
-    root = write_tiny_dataroot(tmp_path / "d", tables=t)
-    sd = t["sample_data"]
-    odd = json.dumps(sd[1], separators=(",", " :  ")).replace("true", "true ")
-    _write_raw(root / "v1.0-mini" / "sample_data.json", sd, {1: odd})
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    sel = Selection(fields=("token", "is_key_frame"), flag="is_key_frame")
-    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
-    assert list(cols["token"]) == [r["token"] for r in sd if r["is_key_frame"]]
-    for r in sd:
-        r["is_key_frame"] = False
-    _write_raw(root / "v1.0-mini" / "sample_data.json", sd, {})
-    cols, _ = TableReader().read(root / "v1.0-mini" / "sample_data.json", SCHEMAS["sample_data"], sel)
-    assert len(cols["token"]) == 0
-    with pytest.raises(DataError, match="has no key-frame LIDAR_TOP record"):
-        NuScenesTables(root, "v1.0-mini").keyframes()
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[{"token": "e0", "timestamp": 1, "translation": [1, 2, 3], "rotation": [1, 0, 0, NaN]}]',
+         "not valid JSON"),
+        ('[{"token": "e0", "timestamp": 1e3, "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]',
+         "record 0 (token e0) field 'timestamp': expected `int`, got `float`, found 1000.0"),
+        ('[{"token": "e0", "timestamp": 99999999999999999999, "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]',
+         "record 0 (token e0) field 'timestamp'"),
+        ('[{"token": "e0", "timestamp": 1, "translation": [1, 2, 3], "rotation": [1, 0, 0]}]',
+         "record 0 (token e0) field 'rotation' must be a list of 4 numbers, found [1, 0, 0]"),
+        ('[{"token": 7, "timestamp": 1, "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]',
+         "record 0 field 'token': expected `str`, got `int`, found 7"),
+        ('[{"token": "e0", "timestamp": 1, "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}, 5]',
+         "record 1: Expected `object`, got `int`"),
+        ('[{"token": "e0", "timestamp": 1, "translation": [1, 2, 3], "rotation": [1, 0, 0, 0]},]',
+         "not valid JSON"),
+        ('[{"token": "e0", "timestamp": 1, "translation": ' + "[" * 100_000 + "]" * 100_000 + "}]",
+         "nested too deeply"),
+    ],
+)
+def test_refusals_name_the_record_and_the_field(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "ego_pose.json"
+    path.write_text(text)
+    with pytest.raises(DataError) as err:
+        read_table(path, SCHEMAS["ego_pose"])
+    assert str(err.value).startswith(f"{path}: ") and message in str(err.value)
 
 
-def test_deferred_checksums_start_when_asked(tmp_path: Path) -> None:
-    root = write_tiny_dataroot(tmp_path / "d")
-    with TableReader(defer_checksums=True) as reader:
-        tables = NuScenesTables(root, "v1.0-mini", reader=reader)
-        tables.table("scene")
-        assert set(tables.checksums) == {"scene"}  # starts them instead of waiting forever
+def test_deep_nesting_is_a_one_line_error_of_build_gt(tmp_path: Path) -> None:
+    """(It crashed pyarrow's JSON reader with SIGSEGV once: that reader is no longer used.)"""
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    tables = tiny_tables()
+    tables["sample_annotation"][0]["junk"] = []
+    dataroot = write_tiny_dataroot(tmp_path / "d", tables=tables)
+    path = dataroot / VERSION / "sample_annotation.json"
+    path.write_text(path.read_text().replace('"junk": []', '"junk": ' + "[" * 100_000 + "]" * 100_000, 1))
+    result = CliRunner().invoke(main, ["build-gt", "--dataroot", str(dataroot), "--version", VERSION,
+                                       "--split", "mini_val", "--work", str(tmp_path / "w")])
+    assert result.exit_code == 1 and "nested too deeply" in result.output and not (tmp_path / "w" / "gt").exists()
 
 
-def test_template_flags_and_values_equal_re2(tmp_path: Path) -> None:
-    """The key-frame flag and the calibrated sensor read at the template's offset agree with the
-    RE2 searches, records laid out differently (moved, spaced, longer values) included."""
-    base = tiny_tables()["sample_data"][1]
-    sd = [dict(base, token=f"sd-{i}", is_key_frame=i % 3 != 1) for i in range(8)]
-    sd[3]["calibrated_sensor_token"] += "-longer"
-    moved = {k: sd[2][k] for k in reversed(list(sd[2]))}
-    odd = json.dumps(sd[4], separators=(",", " :  ")).replace("true", "true ").replace("false", "false ")
-    layouts = {2: json.dumps(moved), 4: odd, 7: json.dumps(sd[7], indent=0).replace("false", "falsey")}
-    path = tmp_path / "sample_data.json"
-    _write_raw(path, sd, layouts)
-    records = jsonio._locate_records(path.read_bytes())
-    pattern = r'"is_key_frame"\s*:\s*true\b'
-    expected = jsonio.pc.match_substring_regex(records.array, pattern).to_numpy(zero_copy_only=False)
-    flags = jsonio._flags(records, "is_key_frame")
-    np.testing.assert_array_equal(flags, expected)
-    assert flags.tolist() == [bool(r["is_key_frame"]) for r in sd]
-    _, known = jsonio._template_values(records, np.arange(len(sd)), "is_key_frame", 6)
-    # record 0 follows '[', record 2 is moved, record 3 has a longer value before the flag, record
-    # 4 is spaced; record 7 has the key in place but neither true nor false after it (RE2 reads it)
-    assert known.tolist() == [False, True, False, False, False, True, True, True]
-    assert not flags[1] and not flags[7] and flags[6]
-    rows = np.arange(len(sd))
-    values = jsonio._string_values(records, rows, "calibrated_sensor_token")
-    assert values.to_pylist() == [r["calibrated_sensor_token"].encode() for r in sd]
-    assert values.equals(jsonio._string_value(records.array, "calibrated_sensor_token"))
-    assert jsonio._string_values(records, rows[:0], "calibrated_sensor_token").to_pylist() == []
-
-
-def test_typed_parse_falls_back_on_another_json_type(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Fields parsed with their known Arrow types (arrow_types): a value of another JSON type makes
-    pyarrow refuse the file and the exact path read it, with the same columns as ever."""
-    t = tiny_tables()
-    t["sample_annotation"][2]["num_lidar_pts"] = 7.0  # a float count: the exact path makes it 7
-    t["sample_annotation"][3]["translation"] = [1, 2, 3]  # integers in a vector: float64 all the same
-    root = write_tiny_dataroot(tmp_path / "d", tables=t)
-    path = root / "v1.0-mini" / "sample_annotation.json"
-    assert "num_lidar_pts" in jsonio.arrow_types(SCHEMAS["sample_annotation"]).names
-    exact = NuScenesTables(root, "v1.0-mini").table("sample_annotation")
-    monkeypatch.setattr(jsonio, "ARROW_MIN_BYTES", 0)
-    buf = jsonio._read_into_memory(path)
-    assert jsonio._as_object_stream(buf)
-    assert jsonio._parse_stream(buf, jsonio.arrow_types(SCHEMAS["sample_annotation"])) is None
-    fast = NuScenesTables(root, "v1.0-mini").table("sample_annotation")
-    frames_equal(fast.drop(columns=["attribute_tokens"]), exact.drop(columns=["attribute_tokens"]))
-    assert fast["num_lidar_pts"].iloc[2] == 7 and fast["translation_x"].iloc[3] == 1.0
-    del t["sample_annotation"][2]["num_lidar_pts"]
-    t["sample_annotation"][2]["num_lidar_pts"] = 7
-    root = write_tiny_dataroot(tmp_path / "e", tables=t)
-    buf = jsonio._read_into_memory(root / "v1.0-mini" / "sample_annotation.json")
-    assert jsonio._as_object_stream(buf)
-    table = jsonio._parse_stream(buf, jsonio.arrow_types(SCHEMAS["sample_annotation"]))
-    assert table is not None and table.schema.field("translation").type.value_type == jsonio.pa.float64()
-
-
-@pytest.mark.parametrize("values", [(ord("{"),), (ord("{"), ord("}")), (0, 255, ord("a"))])
-@pytest.mark.parametrize("size", [0, 1, jsonio._POSITION_CHUNK - 1, jsonio._POSITION_CHUNK, 2 * jsonio._POSITION_CHUNK + 7])
-def test_byte_positions_equal_a_full_search(values: tuple[int, ...], size: int) -> None:
-    rng = np.random.default_rng(size)
-    arr = rng.integers(0, 256, size=size).astype(np.uint8)
-    arr[-1:] = values[0]  # a hit in the last byte of the last chunk
-    got = jsonio.byte_positions(arr, *values)
-    assert got.dtype == np.int64
-    np.testing.assert_array_equal(got, np.flatnonzero(np.isin(arr, values)))
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_edited_tables_are_refused_or_read_as_json_reads_them(root: Path, tmp_path: Path, data: st.DataObject) -> None:
+    original = (root / VERSION / "sample_annotation.json").read_bytes()
+    edits = data.draw(st.lists(st.tuples(st.integers(0, len(original) - 1), st.sampled_from(["replace", "insert", "delete"]),
+                                         st.sampled_from(list(b'0123456789 ,.:[]{}"-+eE\nnulltrfaseN\\x'))),
+                               min_size=1, max_size=3))
+    edited = bytearray(original)
+    for pos, kind, byte in edits:
+        pos = min(pos, len(edited) - 1)
+        if kind == "replace":
+            edited[pos] = byte
+        elif kind == "insert":
+            edited.insert(pos, byte)
+        else:
+            del edited[pos]
+    path = tmp_path / "sample_annotation.json"
+    path.write_bytes(bytes(edited))
+    try:
+        got = read_table(path, SCHEMAS["sample_annotation"])
+    except DataError as exc:
+        assert str(exc).startswith(f"{path}: ")
+        return
+    records = json.loads(bytes(edited))  # what was read must be valid JSON, and read as json reads it
+    assert as_lists(got) == expected_columns(records, "sample_annotation")

@@ -165,7 +165,7 @@ def test_vector_of_the_wrong_length(tmp_path: Path) -> None:
 def test_not_an_array(tmp_path: Path) -> None:
     root = write_tiny_dataroot(tmp_path / "bad")
     (root / VERSION / "scene.json").write_text(json.dumps({"token": "x"}))
-    with pytest.raises(DataError, match="scene.json: expected a JSON array of records, found a dict"):
+    with pytest.raises(DataError, match=r"scene.json: expected a JSON array of records \(Expected `array`, got `object`\)"):
         NuScenesTables(root, VERSION).table("scene")
 
 
@@ -183,7 +183,7 @@ def test_sample_without_lidar_keyframe(tmp_path: Path) -> None:
 
 def test_non_integer_timestamp(tmp_path: Path) -> None:
     root = write_with(tmp_path, "sample", 0, timestamp="soon")
-    with pytest.raises(DataError, match="sample.json: field 'timestamp' must be an integer"):
+    with pytest.raises(DataError, match=r"sample.json: record 0 \(token sample-0\) field 'timestamp': expected `int`, got `str`, found 'soon'"):
         NuScenesTables(root, VERSION).table("sample")
 
 
