@@ -20,7 +20,7 @@ import itertools
 import mmap
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from operator import attrgetter
 from pathlib import Path
 from typing import Annotated, Any, Final
@@ -51,6 +51,24 @@ class Selection:
     @property
     def is_everything(self) -> bool:
         return self.fields is None and self.flag is None and self.token_in is None and self.value_in is None
+
+    @property
+    def filters(self) -> tuple[tuple[str, frozenset[str]], ...]:
+        """(string field, the values kept) of ``token_in`` and ``value_in``."""
+        return ((("token", self.token_in),) if self.token_in is not None else ()) + (
+            (self.value_in,) if self.value_in is not None else ())
+
+    def mask(self, column: Callable[[str], Any], n: int) -> np.ndarray:
+        """(n,) bool: the records this selection keeps, given ``column(field)``, the n values of a
+        field (a list, or a pandas column)."""
+        keep = np.ones(n, dtype=bool)
+        if self.flag is not None:
+            keep &= np.fromiter(column(self.flag), dtype=bool, count=n)
+        for field, values in self.filters:
+            found = pc.is_in(pa.array(column(field), pa.string(), from_pandas=True),
+                             value_set=pa.array(sorted(values), pa.string()))
+            keep &= found.to_numpy(zero_copy_only=False)
+        return keep
 
 
 EVERYTHING: Final[Selection] = Selection()
@@ -91,20 +109,14 @@ def read_table(path: Path, schema: TableSchema, selection: Selection = EVERYTHIN
     is not an object or lacks a field, or a field of the wrong type or length.
     """
     fields = schema.fields if selection.fields is None else selection.fields
-    filters = ((("token", selection.token_in),) if selection.token_in is not None else ()) + (
-        (selection.value_in,) if selection.value_in is not None else ())
-    wanted = tuple(dict.fromkeys(fields + ((selection.flag,) if selection.flag else ()) + tuple(f for f, _ in filters)))
+    wanted = tuple(dict.fromkeys(fields + ((selection.flag,) if selection.flag else ())
+                                 + tuple(f for f, _ in selection.filters)))
     with _mapped(path) as data, _no_gc():
         try:
             records = _decoder(schema, wanted).decode(data)
         except (msgspec.DecodeError, RecursionError) as exc:
             raise _refusal(path, data, exc) from None
-    keep = np.ones(len(records), dtype=bool)
-    if selection.flag is not None:
-        keep &= np.fromiter(map(attrgetter(selection.flag), records), dtype=bool, count=len(records))
-    for field, values in filters:
-        column = pa.array(list(map(attrgetter(field), records)), pa.string())
-        keep &= pc.is_in(column, value_set=pa.array(sorted(values), pa.string())).to_numpy(zero_copy_only=False)
+    keep = selection.mask(lambda field: list(map(attrgetter(field), records)), len(records))
     if not keep.all():
         records = [records[i] for i in np.flatnonzero(keep).tolist()]
     columns: dict[str, Any] = {}

@@ -331,14 +331,7 @@ KEYFRAME_FIELDS: Final[tuple[str, ...]] = (
 
 
 def _select(frame: pd.DataFrame, selection: Selection) -> pd.DataFrame:
-    keep = np.ones(len(frame), dtype=bool)
-    if selection.flag is not None:
-        keep &= frame[selection.flag].to_numpy(dtype=bool)
-    if selection.token_in is not None:
-        keep &= frame["token"].isin(selection.token_in).to_numpy()
-    if selection.value_in is not None:
-        keep &= frame[selection.value_in[0]].isin(selection.value_in[1]).to_numpy()
-    out = frame[keep].reset_index(drop=True)
+    out = frame[selection.mask(frame.__getitem__, len(frame))].reset_index(drop=True)
     if selection.fields is not None:
         schema_cols = [c for c in out.columns if c in selection.fields or c.rsplit("_", 1)[0] in selection.fields]
         out = out[schema_cols]
