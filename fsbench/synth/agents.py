@@ -2,7 +2,7 @@
 driver model with traffic lights, pedestrians on sidewalks and crossings, parked vehicles and
 static objects.
 
-Everything is simulated on one time grid per scene (``dt`` = 0.1 s, starting ``burn_in_s``
+Everything is simulated on one time grid per scene (``dt`` = 0.2 s, starting ``burn_in_s``
 before the first sample so that queues have formed) and vectorised over agents; only the set-up
 of an agent (its route, its size) is done once per agent.
 """
@@ -98,25 +98,6 @@ class SceneTimes:
         return -self.burn_in_s + self.dt * np.arange(n)
 
 
-@dataclasses.dataclass
-class Agents:
-    """All objects of a scene and their states on the query times.
-
-    ``xy`` (A, Q, 2), ``yaw`` (A, Q), ``speed`` (A, Q) at the query times; ``size`` (A, 3) as
-    (w, l, h); ``attribute`` (A, Q) names ('' for none). Agent 0 is the ego vehicle.
-    """
-
-    category: np.ndarray
-    size: np.ndarray
-    xy: np.ndarray
-    yaw: np.ndarray
-    speed: np.ndarray
-    attribute: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.category)
-
-
 def pick(rng: np.random.Generator, mix: tuple[tuple[str, float], ...], n: int) -> np.ndarray:
     names = np.array([m[0] for m in mix], dtype=object)
     p = np.array([m[1] for m in mix])
@@ -164,8 +145,7 @@ def spawn_traffic(network: RoadNetwork, rng: np.random.Generator, region: np.nda
         keep = d < radius_m
         if lane.id == ego_lane:
             keep &= np.abs(pos - ego_frac * length) > 18.0
-        for f in frac[keep]:
-            spawn.append((lane.id, float(f)))
+        spawn += [(lane.id, float(f)) for f in frac[keep]]
     cats += list(pick(rng, TRAFFIC_MIX, len(spawn) - 1))
     category = np.array(cats, dtype=object)
     size = sample_sizes(rng, category)
@@ -231,6 +211,14 @@ CANDIDATES: Final[int] = 6
 CANDIDATE_RANGE_M: Final[float] = 70.0
 
 
+def _offsets(other: np.ndarray, pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Longitudinal and absolute lateral offsets (V, K) of points ``other`` (V or 1, K, 2) from
+    vehicles at ``pos`` (V, 2) with heading cosines/sines (V,)."""
+    dx = other[..., 0] - pos[:, None, 0]
+    dy = other[..., 1] - pos[:, None, 1]
+    return dx * cos_h[:, None] + dy * sin_h[:, None], np.abs(-dx * sin_h[:, None] + dy * cos_h[:, None])
+
+
 def _candidates(pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray, other: np.ndarray,
                 other_heading: np.ndarray | None, *, exclude_self: bool) -> np.ndarray:
     """Indices (V, K) of the K nearest objects ahead of each vehicle within a corridor (-1 pads).
@@ -238,10 +226,7 @@ def _candidates(pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray, other: np
     ``pos`` (V, 2) with heading cosines/sines (V,); ``other`` (O, 2) positions; when
     ``other_heading`` (O,) is given, only objects heading the same way (within 60 degrees) count.
     """
-    dx = other[None, :, 0] - pos[:, None, 0]
-    dy = other[None, :, 1] - pos[:, None, 1]
-    lon = dx * cos_h[:, None] + dy * sin_h[:, None]
-    lat = np.abs(-dx * sin_h[:, None] + dy * cos_h[:, None])
+    lon, lat = _offsets(other[None], pos, cos_h, sin_h)
     ok = (lon > -3.0) & (lon < CANDIDATE_RANGE_M) & (lat < 4.5)
     if other_heading is not None:
         ok &= (cos_h[:, None] * np.cos(other_heading)[None] + sin_h[:, None] * np.sin(other_heading)[None]) > 0.4
@@ -284,7 +269,7 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
     out_v = np.empty((v_count, len(grid)))
     half_len = 0.5 * length
     n_pts = xy.shape[1]
-    rows = np.arange(v_count)[:, None]
+    rows = np.arange(v_count)
     n_ped = obstacles_xy.shape[0]
     for g, t in enumerate(grid):
         pos, hdg = along_paths(xy, heading, s, ds)
@@ -296,17 +281,14 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
             ped_cand = (_candidates(pos, cos_h, sin_h, np.nan_to_num(obstacles_xy[:, g], nan=1e9), None,
                                     exclude_self=False) if n_ped else None)
         j = veh_cand
-        dx = pos[j, 0] - pos[:, None, 0]
-        dy = pos[j, 1] - pos[:, None, 1]
-        lon = dx * cos_h[:, None] + dy * sin_h[:, None]
-        lat = np.abs(-dx * sin_h[:, None] + dy * cos_h[:, None])
+        lon, lat = _offsets(pos[j], pos, cos_h, sin_h)
         cos_dh = np.cos(hdg[j] - hdg[:, None])
         cand = (lon > 0) & (lat < 0.5 * (width[:, None] + width[j]) + 0.4) & (cos_dh > 0.5) & (j >= 0)
         gap = np.where(cand, lon - 0.5 * (length[:, None] + length[j]), np.inf)
         best = np.argmin(gap, axis=1)
-        lead_gap = gap[rows[:, 0], best]
-        lead_j = j[rows[:, 0], best]
-        lead_v = np.where(np.isfinite(lead_gap), v[lead_j] * cos_dh[rows[:, 0], best], 0.0)
+        lead_gap = gap[rows, best]
+        lead_j = j[rows, best]
+        lead_v = np.where(np.isfinite(lead_gap), v[lead_j] * cos_dh[rows, best], 0.0)
         # red lights: a virtual stopped vehicle at the stop line, if we can still stop for it
         front = s + half_len
         to_stop = stop_s - front[:, None]
@@ -315,11 +297,7 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
         stop_gap = np.where((to_stop > -0.5) & red & stoppable, to_stop, np.inf).min(axis=1)
         # pedestrians on the road ahead
         if ped_cand is not None:
-            ped = obstacles_xy[:, g][ped_cand]  # (V, K, 2)
-            pdx = ped[..., 0] - pos[:, None, 0]
-            pdy = ped[..., 1] - pos[:, None, 1]
-            plon = pdx * cos_h[:, None] + pdy * sin_h[:, None]
-            plat = np.abs(-pdx * sin_h[:, None] + pdy * cos_h[:, None])
+            plon, plat = _offsets(obstacles_xy[:, g][ped_cand], pos, cos_h, sin_h)
             hit = (plon > 0) & (plat < 0.5 * width[:, None] + 0.8) & (plon < 40.0) & (ped_cand >= 0)
             ped_gap = np.where(hit, plon - half_len[:, None] - 0.5, np.inf).min(axis=1)
         else:
@@ -328,7 +306,7 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
         gap_eff = np.where(use_stop, np.minimum(stop_gap, ped_gap), lead_gap)
         dv = v - np.where(use_stop, 0.0, lead_v)
         idx = np.clip((s / ds).astype(np.int64), 0, n_pts - 1)
-        v0 = np.maximum(np.minimum(traffic.v_desired, cap_ahead[rows[:, 0], idx]), 0.5)
+        v0 = np.maximum(np.minimum(traffic.v_desired, cap_ahead[rows, idx]), 0.5)
         s_star = gap0 + np.maximum(0.0, v * headway + v * dv / (2 * np.sqrt(a_max * b_comf)))
         interaction = np.where(np.isfinite(gap_eff), (s_star / np.maximum(gap_eff, 0.1)) ** 2, 0.0)
         acc = a_max * (1 - (v / v0) ** 4 - interaction)
@@ -342,9 +320,8 @@ def simulate_traffic(network: RoadNetwork, traffic: LaneTraffic, times: SceneTim
 
 
 # ---------------------------------------------------------------------------- pedestrians
-def _sidewalk_point(network: RoadNetwork, rng: np.random.Generator, region: np.ndarray,
-                    radius_m: float, n: int, extra_m: float = SIDEWALK_OFFSET_M):
-    """``n`` random points on sidewalks (or other curb-parallel strips) near ``region``.
+def _sidewalk_point(network: RoadNetwork, rng: np.random.Generator, region: np.ndarray, radius_m: float, n: int):
+    """``n`` random points on sidewalk centrelines near ``region``.
 
     Returns points (n, 2), the along-road unit direction (n, 2), the towards-curb unit normal
     (n, 2) and the directed road index (n,).
@@ -359,7 +336,7 @@ def _sidewalk_point(network: RoadNetwork, rng: np.random.Generator, region: np.n
     for k, r in enumerate(roads):
         road = network.roads[r]
         f = rng.uniform(0.05, 0.95)
-        pts[k] = road.start + (road.end - road.start) * f + road.curb_offset(extra_m)
+        pts[k] = road.start + (road.end - road.start) * f + road.curb_offset(SIDEWALK_OFFSET_M)
         dirs[k] = road.direction
         curb[k] = road.right
     return pts, dirs, curb, roads
@@ -444,6 +421,7 @@ def static_objects(network: RoadNetwork, rng: np.random.Generator, region: np.nd
     for r in near:
         road = network.roads[r]
         length = float(np.linalg.norm(road.end - road.start))
+        heading = float(np.arctan2(road.direction[1], road.direction[0]))
         if rng.random() < 0.45 * density:
             a, b = sorted(rng.uniform(0.0, length, 2))
             x = a
@@ -453,10 +431,8 @@ def static_objects(network: RoadNetwork, rng: np.random.Generator, region: np.nd
                 x += size[1] * 0.5
                 if x > b:
                     break
-                pos = road.start + road.direction * x + road.curb_offset(PARKING_OFFSET_M - 0.2)
-                yaw = float(np.arctan2(road.direction[1], road.direction[0]))
-                if rng.random() < 0.06:
-                    yaw += np.pi
+                pos = road.curb_point(x, PARKING_OFFSET_M - 0.2)
+                yaw = heading + np.pi if rng.random() < 0.06 else heading
                 attr = "cycle.without_rider" if cat == "vehicle.motorcycle" else "vehicle.parked"
                 objs.add(cat, pos + rng.normal(0, 0.15, 2), yaw + rng.normal(0, 0.03), size, attr)
                 x += size[1] * 0.5 + rng.uniform(0.8, 4.0)
@@ -464,61 +440,54 @@ def static_objects(network: RoadNetwork, rng: np.random.Generator, region: np.nd
         if rng.random() < 0.08 * density:
             a = rng.uniform(0.0, max(length - 40.0, 1.0))
             zone = rng.uniform(15.0, 40.0)
-            yaw_perp = float(np.arctan2(road.direction[1], road.direction[0])) + np.pi / 2
             x = a
             while x < a + zone:
-                p = road.start + road.direction * x + road.curb_offset(PARKING_OFFSET_M - 0.3)
-                objs.add("movable_object.barrier", p + rng.normal(0, 0.05, 2), yaw_perp + rng.normal(0, 0.05),
-                         size_of("movable_object.barrier"))
+                p = road.curb_point(x, PARKING_OFFSET_M - 0.3)
+                objs.add("movable_object.barrier", p + rng.normal(0, 0.05, 2),
+                         heading + np.pi / 2 + rng.normal(0, 0.05), size_of("movable_object.barrier"))
                 x += rng.uniform(2.55, 2.9)
             for x in np.arange(a - 6.0, a + zone + 6.0, rng.uniform(2.5, 4.0)):
-                p = road.start + road.direction * x + road.curb_offset(0.2)
-                objs.add("movable_object.trafficcone", p + rng.normal(0, 0.1, 2), rng.uniform(-np.pi, np.pi),
-                         size_of("movable_object.trafficcone"))
+                objs.add("movable_object.trafficcone", road.curb_point(x, 0.2) + rng.normal(0, 0.1, 2),
+                         rng.uniform(-np.pi, np.pi), size_of("movable_object.trafficcone"))
             for _ in range(int(rng.integers(0, 3))):
-                cat = "vehicle.construction"
-                p = road.start + road.direction * rng.uniform(a, a + zone) + road.curb_offset(PARKING_OFFSET_M + 2.0)
-                objs.add(cat, p, float(np.arctan2(road.direction[1], road.direction[0])) + rng.normal(0, 0.3),
-                         size_of(cat), "vehicle.parked")
+                p = road.curb_point(rng.uniform(a, a + zone), PARKING_OFFSET_M + 2.0)
+                objs.add("vehicle.construction", p, heading + rng.normal(0, 0.3), size_of("vehicle.construction"),
+                         "vehicle.parked")
             for _ in range(int(rng.integers(1, 4))):
                 cat = "human.pedestrian.construction_worker"
-                p = road.start + road.direction * rng.uniform(a, a + zone) + road.curb_offset(PARKING_OFFSET_M + 1.0)
-                attr = "pedestrian.standing"
-                objs.add(cat, p, rng.uniform(-np.pi, np.pi), size_of(cat), attr)
+                p = road.curb_point(rng.uniform(a, a + zone), PARKING_OFFSET_M + 1.0)
+                objs.add(cat, p, rng.uniform(-np.pi, np.pi), size_of(cat), "pedestrian.standing")
         # median barriers on some arterials (written once, on one of the two directions)
         if road.n_lanes == 2 and road.a < road.b and rng.random() < 0.12 * density:
             a, b = sorted(rng.uniform(0.0, length, 2))
-            yaw_perp = float(np.arctan2(road.direction[1], road.direction[0])) + np.pi / 2
             for x in np.arange(a, b, 2.6):
                 p = road.start + road.direction * x
-                objs.add("movable_object.barrier", p + rng.normal(0, 0.03, 2), yaw_perp,
+                objs.add("movable_object.barrier", p + rng.normal(0, 0.03, 2), heading + np.pi / 2,
                          size_of("movable_object.barrier"))
         # bicycle rack on the sidewalk
         if rng.random() < 0.05 * density:
             x = rng.uniform(5.0, max(length - 5.0, 6.0))
             rack_len = rng.uniform(3.0, 9.0)
             rack = np.array([1.6, rack_len, 1.2])
-            yaw = float(np.arctan2(road.direction[1], road.direction[0]))
-            center = road.start + road.direction * x + road.curb_offset(SIDEWALK_OFFSET_M + 1.8)
-            objs.add("static_object.bicycle_rack", center, yaw, rack)
+            center = road.curb_point(x, SIDEWALK_OFFSET_M + 1.8)
+            objs.add("static_object.bicycle_rack", center, heading, rack)
             for k in np.arange(-rack_len / 2 + 0.4, rack_len / 2 - 0.3, 0.75):
                 if rng.random() < 0.55:
                     cat = "vehicle.bicycle" if rng.random() < 0.9 else "vehicle.motorcycle"
                     size = size_of(cat)
                     size[2] = min(size[2], 1.15)
                     objs.add(cat, center + road.direction * k + rng.normal(0, 0.08, 2),
-                             yaw + np.pi / 2 + rng.normal(0, 0.08), size, "cycle.without_rider")
+                             heading + np.pi / 2 + rng.normal(0, 0.08), size, "cycle.without_rider")
         # bins, loose bicycles, debris
         for _ in range(rng.poisson(0.4 * density)):
-            p = road.start + road.direction * rng.uniform(0, length) + road.curb_offset(SIDEWALK_OFFSET_M + 1.5)
+            p = road.curb_point(rng.uniform(0, length), SIDEWALK_OFFSET_M + 1.5)
             objs.add("movable_object.pushable_pullable", p, rng.uniform(-np.pi, np.pi),
                      size_of("movable_object.pushable_pullable"))
         if rng.random() < 0.05 * density:
-            p = road.start + road.direction * rng.uniform(0, length) + road.curb_offset(SIDEWALK_OFFSET_M + 1.0)
-            objs.add("vehicle.bicycle", p, float(np.arctan2(road.direction[1], road.direction[0])) + np.pi / 2,
-                     size_of("vehicle.bicycle"), "cycle.without_rider")
+            p = road.curb_point(rng.uniform(0, length), SIDEWALK_OFFSET_M + 1.0)
+            objs.add("vehicle.bicycle", p, heading + np.pi / 2, size_of("vehicle.bicycle"), "cycle.without_rider")
         if rng.random() < 0.04:
-            p = road.start + road.direction * rng.uniform(0, length) + road.curb_offset(-LANE_WIDTH_M * 0.3)
+            p = road.curb_point(rng.uniform(0, length), -LANE_WIDTH_M * 0.3)
             objs.add("movable_object.debris", p, rng.uniform(-np.pi, np.pi), size_of("movable_object.debris"))
     # loose cones near intersections
     d_nodes = np.min(np.linalg.norm(network.nodes[:, None] - region[None], axis=2), axis=1)

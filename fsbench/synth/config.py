@@ -113,9 +113,7 @@ class DetectorPreset:
     max_boxes_per_sample: int = 500
 
     def __post_init__(self) -> None:
-        probs = ("max_recall", "yaw_flip_prob", "class_confusion_prob", "attribute_error_prob",
-                 "duplicate_prob")
-        for f in probs:
+        for f in ("max_recall", "yaw_flip_prob", "class_confusion_prob", "attribute_error_prob", "duplicate_prob"):
             v = getattr(self, f)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"detector preset {self.name!r}: {f} must be a probability in [0, 1], got {v}")

@@ -142,16 +142,13 @@ def _draws(seed: int, preset: str, scene: int, counts: np.ndarray, fp_rate: floa
     false-positive and background counts per sample, and uniforms (F, 8) / normals (F, 12) for
     the F = sum of those counts random boxes (sample order, false positives first).
     """
-    u, z, fu, fz, n_fp, n_bg = [], [], [], [], [], []
+    blocks = []
     for k, n in enumerate(counts):
         rng = np.random.default_rng(stream_seed(seed, "detector", preset, scene, k))
-        u.append(rng.random((n, N_UNIFORM)))
-        z.append(rng.standard_normal((n, N_NORMAL)))
+        u, z = rng.random((n, N_UNIFORM)), rng.standard_normal((n, N_NORMAL))
         a, b = int(rng.poisson(fp_rate)), int(rng.poisson(bg_rate))
-        n_fp.append(a)
-        n_bg.append(b)
-        fu.append(rng.random((a + b, N_UNIFORM)))
-        fz.append(rng.standard_normal((a + b, N_NORMAL)))
+        blocks.append((u, z, a, b, rng.random((a + b, N_UNIFORM)), rng.standard_normal((a + b, N_NORMAL))))
+    u, z, n_fp, n_bg, fu, fz = zip(*blocks)
     return (np.concatenate(u), np.concatenate(z), np.array(n_fp), np.array(n_bg),
             np.concatenate(fu), np.concatenate(fz))
 
@@ -216,7 +213,8 @@ def detect_scene(scene: SceneData, preset: DetectorPreset, seed: int) -> Detecti
     d_score = score[dup] * (0.2 + 0.5 * U[dup, 7])
     # false positives (plausible scores) and background boxes (very low scores), per sample
     fk = np.repeat(np.arange(n_samples), n_fp + n_bg)
-    is_bg = np.concatenate([np.repeat([False, True], [a, b]) for a, b in zip(n_fp, n_bg)]) if len(fk) else np.zeros(0, bool)
+    # per sample: its false positives, then its background boxes
+    is_bg = np.repeat(np.tile([False, True], n_samples), np.column_stack([n_fp, n_bg]).ravel())
     fcls = np.minimum(np.searchsorted(_CLASS_CDF, FU[:, 0], side="right"), len(DETECTION_CLASSES) - 1)
     r = FP_RANGE_M * np.sqrt(FU[:, 1])
     ang = np.pi * (2 * FU[:, 2] - 1)

@@ -66,6 +66,10 @@ class DirectedRoad:
         """Offset vector from the centre line to ``extra_m`` beyond this direction's curb."""
         return self.right * (self.half_width + extra_m)
 
+    def curb_point(self, x_m: float, extra_m: float) -> np.ndarray:
+        """The point ``x_m`` along this direction from ``start``, ``extra_m`` beyond its curb."""
+        return self.start + self.direction * x_m + self.curb_offset(extra_m)
+
 
 @dataclasses.dataclass
 class RoadNetwork:
@@ -205,11 +209,7 @@ def build_network(rng: np.random.Generator, location: str, left_hand: bool, *,
             dots = [float(np.dot(rin.direction, r.direction)) for r in outs]
             has_straight = any(d > 0.7 for d in dots)
             for rout, dot in zip(outs, dots):
-                cross = _cross(rin.direction, rout.direction)
-                if dot > 0.7:
-                    turn = "straight"
-                else:
-                    turn = "left" if cross > 0 else "right"
+                turn = "straight" if dot > 0.7 else "left" if _cross(rin.direction, rout.direction) > 0 else "right"
                 curb_turn = (turn == "left") if left_hand else (turn == "right")
                 pairs: list[tuple[int, int]]
                 if turn == "straight" or not has_straight:
@@ -250,14 +250,14 @@ class Path:
     ds: float
 
 
-def resample(points: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Resample a polyline (K, 2) every ``ds`` metres; returns (L, 2) points and their arc length."""
+def resample(points: np.ndarray, ds: float) -> np.ndarray:
+    """Resample a polyline (K, 2) every ``ds`` metres; returns (L, 2) points."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-6])
     points = points[keep]
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     s = np.arange(0.0, cum[-1], ds)
-    return np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], 1), s
+    return np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], 1)
 
 
 def route(network: RoadNetwork, rng: np.random.Generator, start_lane: int, start_frac: float,
@@ -266,26 +266,23 @@ def route(network: RoadNetwork, rng: np.random.Generator, start_lane: int, start
     """A random route from ``start_frac`` along ``start_lane``, turning at intersections by
     :data:`TURN_WEIGHTS`, at least ``min_length_m`` long."""
     lanes = network.lanes
-    pieces = []
-    stops: list[tuple[float, int, int]] = []
     lane = lanes[start_lane]
     pts = lane.points
     first = pts[0] + (pts[-1] - pts[0]) * start_frac
-    pieces.append(np.stack([first, pts[-1]]))
+    pieces = [np.stack([first, pts[-1]])]
     length = float(np.linalg.norm(pts[-1] - first))
-    stops.append((length, lane.node, network.roads[lane.road].axis))
+    stops = [(length, lane.node, network.roads[lane.road].axis)]  # (arc length, intersection, axis)
     while length < min_length_m:
         options = lane.successors
         turns = np.array([TURN_WEIGHTS[lanes[c].turn] for c in options])
         con = lanes[options[int(rng.choice(len(options), p=turns / turns.sum()))]]
         nxt = lanes[con.successors[0]]
-        pieces.append(con.points[1:])
-        pieces.append(nxt.points)
+        pieces += [con.points[1:], nxt.points]
         length += con.length + nxt.length
         stops.append((length, nxt.node, network.roads[nxt.road].axis))
         lane = nxt
     poly = np.concatenate(pieces)
-    xy, s = resample(poly, ds)
+    xy = resample(poly, ds)
     tangent = np.gradient(xy, axis=0)
     heading = np.arctan2(tangent[:, 1], tangent[:, 0])
     if lateral_offset_m:

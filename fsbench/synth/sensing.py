@@ -1,9 +1,9 @@
 """Visibility and lidar/radar point counts from distance and bird's-eye-view occlusion.
 
 For each annotated box, ``RAYS`` rays from the lidar sweep its angular extent; along a ray, a
-nearer box hides the part of the box below the line from the sensor over the nearer box's top. The visible fraction drives the lidar point
-count (proportional to the apparent area over distance), the radar count (metal objects only) and
-the camera visibility bin.
+nearer box hides the part of the box below the line from the sensor over the nearer box's top.
+The visible fraction drives the lidar point count (proportional to the apparent area over
+distance), the radar count (metal objects only) and the camera visibility bin.
 """
 
 from __future__ import annotations

@@ -129,8 +129,8 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     # ---------------------------------------------------------------- states at the samples
     xy_paths, heading_paths, *_ = stack_paths(traffic.paths)
     ds = traffic.paths[0].ds
-    s_q = _interp_grid(grid, s_grid[:, :, None], sample_t)[..., 0]  # (V, S)
-    v_q = _interp_grid(grid, v_grid[:, :, None], sample_t)[..., 0]
+    s_q = _interp_grid(grid, s_grid, sample_t)  # (V, S)
+    v_q = _interp_grid(grid, v_grid, sample_t)
     length = traffic.size[:, 1]
     has_trailer = traffic.trailer_length > 0
     truck_len = np.where(has_trailer, length - traffic.trailer_length - 0.5, length)
@@ -138,27 +138,19 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
     veh_xy, veh_yaw = along_paths(xy_paths, heading_paths, s_front, ds)
     veh_size = traffic.size.copy()
     veh_size[:, 1] = truck_len
-    cats = [traffic.category]
-    sizes = [veh_size]
-    xys = [veh_xy]
-    yaws = [veh_yaw]
-    speeds = [v_q]
     moving_attr = np.where(v_q > MOVING_SPEED_MPS, "vehicle.moving", "vehicle.stopped").astype(object)
     cycles = np.isin(traffic.category, ["vehicle.bicycle", "vehicle.motorcycle"])
     moving_attr[cycles] = "cycle.with_rider"
-    attrs = [moving_attr]
+    # (category, size, xy, yaw, speed, attribute) of each kind of agent, concatenated below
+    parts = [(traffic.category, veh_size, veh_xy, veh_yaw, v_q, moving_attr)]
     if has_trailer.any():
         rows = np.flatnonzero(has_trailer)
         s_tr = s_q[rows] - (0.5 * (length[rows] - traffic.trailer_length[rows]))[:, None]
         tr_xy, tr_yaw = along_paths(xy_paths[rows], heading_paths[rows], s_tr, ds)
-        tr_size = sample_sizes(rng, np.array(["vehicle.trailer"] * len(rows), dtype=object))
+        tr_cat = np.array(["vehicle.trailer"] * len(rows), dtype=object)
+        tr_size = sample_sizes(rng, tr_cat)
         tr_size[:, 1] = traffic.trailer_length[rows]
-        cats.append(np.array(["vehicle.trailer"] * len(rows), dtype=object))
-        sizes.append(tr_size)
-        xys.append(tr_xy)
-        yaws.append(tr_yaw)
-        speeds.append(v_q[rows])
-        attrs.append(moving_attr[rows])
+        parts.append((tr_cat, tr_size, tr_xy, tr_yaw, v_q[rows], moving_attr[rows]))
     if n_walkers:
         ped_cat = pick(rng, PEDESTRIAN_MIX, n_walkers)
         p_xy = _interp_grid(grid, ped_xy, sample_t)
@@ -166,39 +158,27 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
         p_v = ped_speed[:, nearest]
         p_attr = np.where(p_v > WALKING_SPEED_MPS, "pedestrian.moving", "pedestrian.standing").astype(object)
         p_attr[~np.isin(ped_cat, list(PEDESTRIAN_ATTRIBUTE_CATEGORIES))] = ""
-        cats.append(ped_cat)
-        sizes.append(sample_sizes(rng, ped_cat))
-        xys.append(p_xy)
-        yaws.append(ped_heading[:, nearest])
-        speeds.append(p_v)
-        attrs.append(p_attr)
+        parts.append((ped_cat, sample_sizes(rng, ped_cat), p_xy, ped_heading[:, nearest], p_v, p_attr))
     if statics.category:
         n_st = len(statics.category)
-        st_xy = np.stack(statics.xy)[:, None, :] + np.zeros((1, n_samples, 1))
         # standing pedestrians shuffle a little and turn around now and then
         is_ped = np.array([c.startswith("human") for c in statics.category])
         jitter = np.cumsum(rng.normal(0.0, 0.04, (n_st, n_samples, 2)), axis=1) * is_ped[:, None, None]
+        st_xy = np.stack(statics.xy)[:, None, :] + jitter
         st_yaw = np.array(statics.yaw)[:, None] + np.cumsum(
             rng.normal(0.0, 0.15, (n_st, n_samples)), axis=1) * is_ped[:, None]
-        cats.append(np.array(statics.category, dtype=object))
-        sizes.append(np.stack(statics.size))
-        xys.append(st_xy + jitter)
-        yaws.append(st_yaw)
-        speeds.append(np.zeros((n_st, n_samples)))
-        attrs.append(np.repeat(np.array(statics.attribute, dtype=object)[:, None], n_samples, axis=1))
-    category = np.concatenate(cats)
-    size = np.concatenate(sizes)
-    xy = np.concatenate(xys)
-    yaw = np.angle(np.exp(1j * np.concatenate(yaws)))
-    speed = np.concatenate(speeds)
-    attribute = np.concatenate(attrs)
+        st_attr = np.repeat(np.array(statics.attribute, dtype=object)[:, None], n_samples, axis=1)
+        parts.append((np.array(statics.category, dtype=object), np.stack(statics.size), st_xy, st_yaw,
+                      np.zeros((n_st, n_samples)), st_attr))
+    category, size, xy, yaw, speed, attribute = (np.concatenate(column) for column in zip(*parts))
+    yaw = np.angle(np.exp(1j * yaw))
 
     ego_xy, ego_yaw = xy[0], yaw[0]  # (S, 2), (S,)
     ego_grid_xy, ego_grid_yaw = along_paths(xy_paths[:1], heading_paths[:1], s_grid[:1], ds)
 
     # ---------------------------------------------------------------- annotations per sample
     lidar_xy = ego_xy + np.stack([np.cos(ego_yaw), np.sin(ego_yaw)], 1) * LIDAR_OFFSET_M[0]
-    rows_agent, rows_sample, vis_cam, vis_tok, n_lidar, n_radar = [], [], [], [], [], []
+    per_sample = []  # (agent, sample, camera visible, visibility token, lidar points, radar points)
     is_vehicle = np.array([c.startswith("vehicle") for c in category])
     opacity = np.where(is_vehicle, VEHICLE_OPACITY, 1.0)
     for k in range(n_samples):
@@ -208,14 +188,8 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
         vis, dist, half = visible_fraction(lidar_xy[k], xy[sel, k], size[sel], yaw[sel, k], opacity[sel])
         lid, rad = point_counts(rng, vis, dist, half, size[sel, 2], is_vehicle[sel], speed[sel, k])
         cam, tok = camera_visibility(rng, vis)
-        rows_agent.append(sel)
-        rows_sample.append(np.full(len(sel), k))
-        vis_cam.append(cam)
-        vis_tok.append(tok)
-        n_lidar.append(lid)
-        n_radar.append(rad)
-    agent = np.concatenate(rows_agent)
-    sample = np.concatenate(rows_sample)
+        per_sample.append((sel, np.full(len(sel), k), cam, tok, lid, rad))
+    agent, sample, cam, tok, n_lidar, n_radar = (np.concatenate(column) for column in zip(*per_sample))
     order = np.lexsort((sample, agent))
     agent, sample = agent[order], sample[order]
     z = size[agent, 2] * 0.5
@@ -231,8 +205,6 @@ def generate_scene(config: SynthConfig, index: int, network: RoadNetwork) -> Sce
         ego_xy=ego_xy, ego_yaw=ego_yaw, ego_grid_t=grid, ego_grid_xy=ego_grid_xy[0],
         ego_grid_yaw=ego_grid_yaw[0], agent=agent, sample=sample, category=category[agent],
         translation=translation, size=size[agent], yaw=yaw[agent, sample],
-        attribute=attribute[agent, sample],
-        visibility_token=np.concatenate(vis_tok)[order], camera_visible=np.concatenate(vis_cam)[order],
-        num_lidar_pts=np.concatenate(n_lidar)[order], num_radar_pts=np.concatenate(n_radar)[order],
-        description=description,
+        attribute=attribute[agent, sample], visibility_token=tok[order], camera_visible=cam[order],
+        num_lidar_pts=n_lidar[order], num_radar_pts=n_radar[order], description=description,
     )

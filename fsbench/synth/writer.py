@@ -126,13 +126,11 @@ class _Columns:
 def _chain(tokens: list[str], group: np.ndarray) -> tuple[list[str], list[str]]:
     """prev/next tokens of records sorted by ``group`` (consecutive records of a group link)."""
     n = len(tokens)
-    arr = np.array(tokens + [""], dtype=object)
-    same_prev = np.zeros(n, dtype=bool)
-    same_prev[1:] = group[1:] == group[:-1]
-    prev_idx = np.where(same_prev, np.arange(n) - 1, n)
-    same_next = np.zeros(n, dtype=bool)
-    same_next[:-1] = group[:-1] == group[1:]
-    next_idx = np.where(same_next, np.arange(n) + 1, n)
+    arr = np.array(tokens + [""], dtype=object)  # index n: no neighbour
+    linked = np.zeros(n + 1, dtype=bool)  # linked[i]: records i - 1 and i are of one group
+    linked[1:n] = group[1:] == group[:-1]
+    prev_idx = np.where(linked[:-1], np.arange(n) - 1, n)
+    next_idx = np.where(linked[1:], np.arange(n) + 1, n)
     return arr[prev_idx].tolist(), arr[next_idx].tolist()
 
 
@@ -319,7 +317,7 @@ def _body(data: bytes) -> bytes:
     return data.strip()[1:-1].strip(b"\n")
 
 
-class _JsonStream:
+class _JsonStream(contextlib.AbstractContextManager):
     """A JSON file written piece by piece: ``head``, the non-empty bodies joined by ``sep``,
     ``tail``; hashed (sha256) as it is written. A context manager that closes the file."""
 
@@ -347,9 +345,6 @@ class _JsonStream:
             self._fh.close()
         return self._sha.hexdigest()
 
-    def __enter__(self) -> _JsonStream:
-        return self
-
     def __exit__(self, *exc: object) -> None:
         self._fh.close()
 
@@ -370,10 +365,9 @@ def network(seed: int, location_index: int) -> RoadNetwork:
     return build_network(np.random.default_rng(stream_seed(seed, "map", location_index)), loc, left_hand)
 
 
-def _simulate(job: tuple[SynthConfig, int]) -> _SceneOutput:
+def _simulate(config: SynthConfig, k: int) -> _SceneOutput:
     """Simulate scene ``k``, run every detector preset on it and serialise its records (runs in a
     worker process; the result depends only on the config and ``k``)."""
-    config, k = job
     writer = WorldWriter(config)
     scene = generate_scene(config, k, network(config.seed, writer.location_of_scene(k)))
     tokens = writer.add_scene(scene)
@@ -409,7 +403,6 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
     presets = {name: load_preset(name) for name in config.detector_presets}
     split_of_scene = split_of_scenes(config.version, config.scenes)
     splits_present = sorted(set(split_of_scene))
-    jobs = [(config, k) for k in range(config.scenes)]
     workers = max(1, min(workers, config.scenes))
     counts: dict[str, int] = {}
     files: dict[str, str] = {}
@@ -439,10 +432,10 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
                         _JsonStream(staging / f"{name}_{split}.json", head, b",", b"}}"))
             if workers > 1:
                 pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
-                outputs = pool.map(_simulate, jobs, chunksize=1)
+                outputs = pool.map(functools.partial(_simulate, config), range(config.scenes), chunksize=1)
             else:
-                outputs = map(_simulate, jobs)
-            for k, output in enumerate(tqdm(outputs, total=len(jobs), desc="synth scenes", unit="scene",
+                outputs = map(functools.partial(_simulate, config), range(config.scenes))
+            for k, output in enumerate(tqdm(outputs, total=config.scenes, desc="synth scenes", unit="scene",
                                             disable=not progress)):
                 for name, body in output.tables.items():
                     tables[name].add(body)
