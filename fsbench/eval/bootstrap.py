@@ -20,13 +20,11 @@ from typing import Final
 import numpy as np
 from scipy import sparse
 
-from fsbench.eval.detection import algo as det
 from fsbench.eval.detection.config import N_RECALL_POINTS
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
 DEFAULT_RESAMPLES: Final[int] = 1000
 DEFAULT_SEED: Final[int] = 0
-N_RECALL: Final[int] = N_RECALL_POINTS
 
 
 def scene_weights(n_scenes: int, n_resamples: int, seed: int) -> FloatArray:
@@ -112,8 +110,8 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
     n = len(is_tp)
     n_b = w_scene.shape[0]
     if not is_tp.any():
-        zeros = np.zeros((n_b, N_RECALL))
-        return zeros, zeros.copy(), {k: np.ones((n_b, N_RECALL)) for k in (values or {})}
+        zeros = np.zeros((n_b, N_RECALL_POINTS))
+        return zeros, zeros.copy(), {k: np.ones((n_b, N_RECALL_POINTS)) for k in (values or {})}
     keep = is_tp.copy()
     keep[:-1] |= is_tp[1:]
     keep[-1] = True
@@ -124,11 +122,11 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
     scene_kept = scene[kept]
     step = max(1, CHUNK_VALUES // len(kept))
     parts = []
-    for lo, hi in chunks(n_b, step):
-        w = w_scene[lo:hi]
+    for lo in range(0, n_b, step):
+        w = w_scene[lo:lo + step]
         seg_w = np.asarray((counts @ w.T).T)  # (b, K) weight of each run
         seg_tp = w[:, scene_kept] * tp_kept  # (b, K) a TP closes its own run
-        parts.append(_curves(seg_w, seg_tp, score[kept], tp_kept, npos[lo:hi], values))
+        parts.append(_curves(seg_w, seg_tp, score[kept], tp_kept, npos[lo:lo + step], values))
     prec = np.concatenate([p[0] for p in parts])
     conf = np.concatenate([p[1] for p in parts])
     curves = {k: np.concatenate([p[2][k] for p in parts]) for k in (values or {})}
@@ -137,7 +135,7 @@ def weighted_curves(is_tp: BoolArray, score: FloatArray, w_scene: FloatArray, sc
 
 def _curves(seg_w: FloatArray, seg_tp: FloatArray, score: FloatArray, is_tp: BoolArray, npos: FloatArray,
             values: dict[str, FloatArray] | None) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
-    rec_pts = np.linspace(0, 1, N_RECALL)
+    rec_pts = np.linspace(0, 1, N_RECALL_POINTS)
     cum_w = np.cumsum(seg_w, axis=1)
     tp = np.cumsum(seg_tp, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -161,12 +159,6 @@ def _curves(seg_w: FloatArray, seg_tp: FloatArray, score: FloatArray, is_tp: Boo
     return prec_i, conf_i, curves
 
 
-weighted_ap = det.average_precision
-"""(B,) the devkit's calc_ap of each resample's interpolated precision (B, 101)."""
-weighted_tp = det.mean_tp_error
-"""(B,) the devkit's calc_tp of each resample's confidence and TP-value curves (B, 101)."""
-
-
 def percentile_interval(samples: FloatArray, level: float = 0.95) -> tuple[float, float]:
     """The percentile interval of the non-NaN resampled values (NaN, NaN without any)."""
     ok = samples[~np.isnan(samples)]
@@ -174,7 +166,3 @@ def percentile_interval(samples: FloatArray, level: float = 0.95) -> tuple[float
         return float("nan"), float("nan")
     lo, hi = np.quantile(ok, [(1 - level) / 2, 1 - (1 - level) / 2])
     return float(lo), float(hi)
-
-
-def chunks(n: int, size: int) -> list[tuple[int, int]]:
-    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]

@@ -39,21 +39,17 @@ def in_class_range(cls: IntArray, ego_dist: FloatArray, ranges: Mapping[str, flo
     return ego_dist < class_ranges(ranges)[np.maximum(cls, 0)]
 
 
-def in_bike_rack(sample: IntArray, xyz: FloatArray, gt: EvalGroundTruth) -> BoolArray:
-    """Whether each point (N, 3) of sample ``sample`` (N,) lies in a bicycle rack of that sample
-    (rule 6, the devkit's ``points_in_box``)."""
-    racks = np.flatnonzero(gt.is_rack)
-    return points_in_group_boxes(sample, xyz, gt.sample[racks], gt.translation[racks], gt.size[racks],
-                                 gt.rotation[racks])
-
-
 def outside_bike_racks(keep: BoolArray, cls: IntArray, sample: IntArray, xyz: FloatArray,
                        gt: EvalGroundTruth) -> BoolArray:
-    """``keep`` (N,) without the bicycles and motorcycles whose centre lies in a bike rack of
-    their sample (rule 6); only the kept cycles are tested."""
+    """``keep`` (N,) without the bicycles and motorcycles whose centre ``xyz`` (N, 3) lies in a
+    bike rack of their sample ``sample`` (N,) (rule 6, the devkit's ``points_in_box``); only the
+    kept cycles are tested."""
     out = keep.copy()
     cyc = np.flatnonzero(keep & np.isin(cls, CYCLE_CLASSES))
-    out[cyc[in_bike_rack(sample[cyc], xyz[cyc], gt)]] = False
+    racks = np.flatnonzero(gt.is_rack)
+    in_rack = points_in_group_boxes(sample[cyc], xyz[cyc], gt.sample[racks], gt.translation[racks], gt.size[racks],
+                                    gt.rotation[racks])
+    out[cyc[in_rack]] = False
     return out
 
 

@@ -66,10 +66,6 @@ class ScoreOptions:
     breakdowns: bool = True
     strict: bool = False
 
-    def __post_init__(self) -> None:
-        if isinstance(self.profile, str):
-            object.__setattr__(self, "profile", load_profile(self.profile))
-
     @property
     def detection(self) -> DetectionConfig:
         return self.profile.detection

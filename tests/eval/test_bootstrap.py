@@ -36,8 +36,8 @@ def test_unit_weights_give_the_devkit_curves() -> None:
     prec, conf, curves = bs.weighted_curves(is_tp, score, np.ones((2, 7)), scene, np.full(2, 150.0), {"x": errs})
     np.testing.assert_allclose(prec[0], md.precision, atol=1e-12)
     np.testing.assert_allclose(conf[1], md.confidence, atol=1e-12)
-    assert bs.weighted_ap(prec, 0.1, 0.1)[0] == pytest.approx(det.calc_ap(md, 0.1, 0.1), abs=1e-12)
-    assert bs.weighted_tp(conf, curves["x"], 0.1)[0] == pytest.approx(det.calc_tp(md, 0.1, "x"), abs=1e-12)
+    assert det.average_precision(prec, 0.1, 0.1)[0] == pytest.approx(det.calc_ap(md, 0.1, 0.1), abs=1e-12)
+    assert det.mean_tp_error(conf, curves["x"], 0.1)[0] == pytest.approx(det.calc_tp(md, 0.1, "x"), abs=1e-12)
 
 
 def test_scene_weights_are_seeded() -> None:

@@ -26,7 +26,7 @@ PAIR_CHUNK: Final[int] = 1 << 22
 
 # ---------------------------------------------------------------------------- geometry
 def center_distance(a_xy: FloatArray, b_xy: FloatArray) -> FloatArray:
-    """xy distance (N,) between box centres (N, 2): the devkit's ``center_distance``."""
+    """xy distance (...) between box centres (..., 2), broadcast: the devkit's ``center_distance``."""
     d = a_xy - b_xy
     return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
 
@@ -161,13 +161,7 @@ def greedy_match(rank: IntArray, pred_group: IntArray, candidates: Candidates, t
     match = np.full((n_th, n_pred), -1, dtype=np.int64)
     if len(candidates.pred) == 0 or n_pred == 0:
         return match
-    th_of, cand = [], []
-    for t, th in enumerate(thresholds):
-        sel = np.flatnonzero(candidates.dist < th)
-        th_of.append(np.full(len(sel), t, dtype=np.int64))
-        cand.append(sel)
-    ct = np.concatenate(th_of)
-    ci = np.concatenate(cand)
+    ct, ci = np.nonzero(candidates.dist[None, :] < thresholds[:, None])  # (threshold, candidate), by threshold
     cp, cg, cd = candidates.pred[ci], candidates.gt[ci], candidates.dist[ci]
     # candidates by threshold, group, rank, distance, ground-truth index
     srt = np.lexsort((cg, cd, rank[cp], pred_group[cp], ct))
@@ -222,11 +216,6 @@ class MetricData:
     def no_predictions(cls) -> MetricData:
         k = N_RECALL_POINTS
         return cls(np.linspace(0, 1, k), np.zeros(k), np.zeros(k), {m: np.ones(k) for m in TP_METRICS})
-
-    @property
-    def max_recall_ind(self) -> int:
-        """Index of the last recall point with a nonzero confidence (0 if none)."""
-        return int(max_recall_index(self.confidence))
 
     def serialize(self) -> dict[str, list[float]]:
         """The devkit's ``DetectionMetricData.serialize()`` layout."""

@@ -80,10 +80,9 @@ class DetectionConfig:
                 "max_boxes_per_sample": self.max_boxes_per_sample, "mean_ap_weight": self.mean_ap_weight}
 
     def devkit_cfg(self) -> dict[str, Any]:
-        """The devkit's ``DetectionConfig.serialize()`` layout (the ``cfg`` of metrics_summary.json)."""
-        return {"class_range": dict(self.class_range_m), "dist_fcn": self.dist_fcn, "dist_ths": list(self.dist_ths_m),
-                "dist_th_tp": self.dist_th_tp_m, "min_recall": self.min_recall, "min_precision": self.min_precision,
-                "max_boxes_per_sample": self.max_boxes_per_sample, "mean_ap_weight": self.mean_ap_weight}
+        """The devkit's ``DetectionConfig.serialize()`` layout (the ``cfg`` of metrics_summary.json):
+        :meth:`to_json` without name and source, and without the units in the names."""
+        return {k.removesuffix("_m"): v for k, v in self.to_json().items() if k not in ("name", "source")}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> DetectionConfig:

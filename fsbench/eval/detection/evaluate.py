@@ -133,9 +133,7 @@ def gt_keep(gt: EvalGroundTruth, config: DetectionConfig) -> np.ndarray:
 
 def pred_ego_dist(pred: Predictions, pred_sample: np.ndarray, gt: EvalGroundTruth) -> np.ndarray:
     """2-D distance of each box to its sample's LIDAR_TOP ego pose (rule 4)."""
-    dx = pred.translation[:, 0] - gt.ego_xy[pred_sample, 0]
-    dy = pred.translation[:, 1] - gt.ego_xy[pred_sample, 1]
-    return np.sqrt(dx * dx + dy * dy)
+    return algo.center_distance(pred.translation[:, :2], gt.ego_xy[pred_sample])
 
 
 def pred_keep(pred: Predictions, pred_sample: np.ndarray, ego_dist: np.ndarray, gt: EvalGroundTruth,
@@ -184,10 +182,10 @@ class DetectionResult:
     context: tuple[Predictions, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     """(predictions, evaluated prediction rows, sample of every prediction, ego distance of every
     prediction, evaluated GT rows): what the breakdowns re-score."""
-    candidates: algo.Candidates | None = None
+    candidates: algo.Candidates
     """The candidate pairs of the matching (positions in the evaluated prediction and GT rows):
     those of any subset of both rows are the pairs with both ends in it."""
-    score_order: np.ndarray | None = None
+    score_order: np.ndarray
     """Positions in the evaluated prediction rows, best first (:func:`algo.score_order`)."""
 
     @property
@@ -315,12 +313,9 @@ def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *,
         sc = _score(pred, pk, p_sample, gt, gk, config)
     label_tp: dict[str, dict[str, float]] = {}
     for name in config.class_names:
-        label_tp[name] = {}
-        for m in TP_METRICS:
-            if m in FORCED_NAN.get(name, ()):
-                label_tp[name][m] = float("nan")
-            else:
-                label_tp[name][m] = algo.calc_tp(sc.mds[(name, config.dist_th_tp_m)], config.min_recall, m)
+        md = sc.mds[(name, config.dist_th_tp_m)]
+        label_tp[name] = {m: float("nan") if m in FORCED_NAN.get(name, ()) else algo.calc_tp(md, config.min_recall, m)
+                          for m in TP_METRICS}
     gt_matched = np.zeros((len(config.dist_ths_m), len(gt.sample)), dtype=bool)
     for t in range(len(config.dist_ths_m)):
         gt_matched[t, gk[sc.match[t][sc.match[t] >= 0]]] = True
@@ -343,14 +338,10 @@ def distance_breakdown(result: DetectionResult, gt: EvalGroundTruth) -> list[dic
         p_in = (p_dist[pk] >= lo) & (p_dist[pk] < hi)
         g_in = (gt.ego_dist[gk] >= lo) & (gt.ego_dist[gk] < hi)
         pb, gb = pk[p_in], gk[g_in]
-        p_pos = np.cumsum(p_in) - 1
-        sub = sub_order = None
-        if cands is not None:  # the bin's pairs: those with both ends in it, renumbered
-            both = p_in[cands.pred] & g_in[cands.gt]
-            g_pos = np.cumsum(g_in) - 1
-            sub = algo.Candidates(p_pos[cands.pred[both]], g_pos[cands.gt[both]], cands.dist[both])
-        if order is not None:  # a subset keeps the order of (score, index)
-            sub_order = p_pos[order[p_in[order]]]
+        p_pos, g_pos = np.cumsum(p_in) - 1, np.cumsum(g_in) - 1
+        both = p_in[cands.pred] & g_in[cands.gt]  # the bin's pairs: those with both ends in it, renumbered
+        sub = algo.Candidates(p_pos[cands.pred[both]], g_pos[cands.gt[both]], cands.dist[both])
+        sub_order = p_pos[order[p_in[order]]]  # a subset keeps the order of (score, index)
         sc = _score(pred, pb, p_sample, gt, gb, config, with_errors=False, cands=sub, order=sub_order)
         label = distance_bin_label(lo, hi)
         pb_cls = pred.detection_class[pb]
@@ -379,15 +370,11 @@ def recall_breakdowns(result: DetectionResult, gt: EvalGroundTruth) -> list[dict
     n_th, n_cls = len(config.dist_ths_m), len(DETECTION_CLASSES)
     cls = gt.detection_class
     for breakdown, labels in keys.items():
-        names = sorted({v for v in labels[ev]})
+        names, code = np.unique(labels[ev], return_inverse=True)  # the sorted labels of the evaluated boxes
         # one count per (label, class) and per (threshold, label, class): group sizes and hits
-        code = np.full(len(labels), -1, dtype=np.int64)
-        for j, label in enumerate(names):
-            code[labels == label] = j
-        sel = ev & (code >= 0) & (cls >= 0)
-        group = code[sel] * n_cls + cls[sel]
+        group = code * n_cls + cls[ev]
         counts = np.bincount(group, minlength=len(names) * n_cls)
-        hits = np.stack([np.bincount(group[result.gt_matched[t, sel]], minlength=len(names) * n_cls)
+        hits = np.stack([np.bincount(group[result.gt_matched[t, ev]], minlength=len(names) * n_cls)
                          for t in range(n_th)])
         for j, label in enumerate(names):
             for c, name in enumerate(DETECTION_CLASSES):

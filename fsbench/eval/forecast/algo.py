@@ -27,8 +27,7 @@ from fsbench.typing import BoolArray, FloatArray, IntArray
 
 def displacement_errors(trajs: FloatArray, gt_xy: FloatArray) -> FloatArray:
     """xy L2 error (P, M, T) of every mode (P, M, T, 2) against the ground truth (P, T, 2)."""
-    d = trajs - gt_xy[:, None, :, :]
-    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    return det.center_distance(trajs, gt_xy[:, None, :, :])
 
 
 def top_k_modes(prob: FloatArray, k: int) -> IntArray:

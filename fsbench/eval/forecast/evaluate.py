@@ -249,8 +249,7 @@ def endpoint_error(trajs: FloatArray, rows: IntArray, prob: FloatArray, gt_xy: F
     n = len(rows)
     step = endpoint_steps(valid, rule)
     s = np.maximum(step, 0)
-    d = trajs[rows, :, s, :] - gt_xy[np.arange(n), s][:, None, :]  # (n, M, 2)
-    err = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    err = det.center_distance(trajs[rows, :, s, :], gt_xy[np.arange(n), s][:, None, :])  # (n, M)
     if k < trajs.shape[1]:
         keep = np.zeros(err.shape, dtype=bool)
         np.put_along_axis(keep, algo.top_k_modes(prob[rows], k), True, axis=1)
@@ -282,13 +281,6 @@ def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
     return out
 
 
-def _match(pred: Predictions, pk: IntArray, p_sample: IntArray, gt: EvalGroundTruth, gk: IntArray,
-           cfg: ForecastConfig, match_cfg: Any, accept: Any = None) -> IntArray:
-    """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) under ``match_cfg``."""
-    return _match_keyed(pred, pk, pool_key(pred.detection_class[pk], cfg, match_cfg.pooling), p_sample, gt, gk,
-                        pool_key(gt.detection_class[gk], cfg, match_cfg.pooling), match_cfg, accept)
-
-
 def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
                       gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
                       ranges: dict[str, float]) -> ForecastResult:
@@ -303,7 +295,8 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
     pk = pk_all[passes_gate(pred.score[pk_all], cfg)]
     g_xy_all, g_valid_all = gt_future(fgt, gk, gt.detection_class[gk], cfg)
-    match = _match(pred, pk, p_sample, gt, gk, cfg, cfg.match)
+    match = _match_keyed(pred, pk, pool_key(pred.detection_class[pk], cfg, cfg.match.pooling), p_sample, gt, gk,
+                         pool_key(gt.detection_class[gk], cfg, cfg.match.pooling), cfg.match)
     tp = np.flatnonzero(match >= 0)
     p_rows, g_pos = pk[tp], match[tp]
     errs = pair_errors(trajs[p_rows], prob[p_rows], g_xy_all[g_pos], g_valid_all[g_pos], cfg)
@@ -399,7 +392,6 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
     """
     e = cfg.epa
     g_cls, p_cls = gt.detection_class[gk], pred.detection_class[pk]
-    gidx = _group_index(cfg)
     n_scenes = len(fgt.scene_tokens)
     has_endpoint = g_valid[:, -1] if e.denominator is EpaDenominator.GT_WITH_ENDPOINT else np.ones(len(gk), bool)
     p_scene = fgt.sample_scene[p_sample[pk]]
@@ -421,26 +413,23 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
             hit_s[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
         fp_s = plain_s < 0
         if e.skip_samples_without_gt:
-            has_gt = np.zeros(len(fgt.sample_scene) * (len(DETECTION_CLASSES) + 1), dtype=bool)
             n_keys = len(DETECTION_CLASSES) + 1
+            has_gt = np.zeros(len(fgt.sample_scene) * n_keys, dtype=bool)
             has_gt[gt.sample[gk[gs]] * n_keys + g_key[gs]] = True
             fp_s &= has_gt[p_sample[pk[ps]] * n_keys + p_key[ps]]
         hit, fp, tp = (np.zeros(len(pk), dtype=bool) for _ in range(3))
         hit[ps], fp[ps], tp[ps] = hit_s, fp_s, plain_s >= 0
         return hit, fp, tp
 
-    pooling = e.match.pooling
-    keys = {"class": (p_cls, g_cls), "group": (gidx[p_cls], gidx[g_cls]),
-            "all": (np.zeros(len(pk), np.int64), np.zeros(len(gk), np.int64))}
-    pool_level = {Pooling.CLASS: "class", Pooling.GROUP: "group", Pooling.AGNOSTIC: "all"}[pooling]
-    order = ["class", "group", "all"]
-    runs: dict[str, tuple[BoolArray, BoolArray, BoolArray]] = {}
+    level_pooling = {"class": Pooling.CLASS, "group": Pooling.GROUP, "all": Pooling.AGNOSTIC}
+    finest_first = list(Pooling)  # class, group, agnostic
+    runs: dict[Pooling, tuple[BoolArray, BoolArray, BoolArray]] = {}
 
     def counts_for(level: str, ids: list[int]) -> dict[str, IntArray]:
         # a unit at least as coarse as the pool sums the pool's counts; a finer one is matched alone
-        source = pool_level if order.index(level) >= order.index(pool_level) else level
+        source = min(level_pooling[level], e.match.pooling, key=finest_first.index)
         if source not in runs:
-            runs[source] = run(*keys[source])
+            runs[source] = run(pool_key(p_cls, cfg, source), pool_key(g_cls, cfg, source))
         hit, fp, tp = runs[source]
         in_p, in_g = np.isin(p_cls, ids), np.isin(g_cls, ids)
         return {"epa_hits": np.bincount(p_scene[hit & in_p], minlength=n_scenes),
@@ -496,32 +485,27 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     cands = det.candidate_pairs_in_strips(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
     match = det.greedy_match(rank, p_pool, cands, ths, len(gk))  # (T, len(pk))
     rows: list[dict[str, Any]] = []
-    aps: list[float] = []
     p_cls_sorted = pred.detection_class[pk[order]]
     g_cls = gt.detection_class[gk]
-    fdes = []
+    npos = {c: int(np.count_nonzero(g_cls == DETECTION_CLASSES.index(c))) for c in cfg.classes}
+    class_aps: dict[str, list[float]] = {c: [] for c in cfg.classes}
+    ok_sorted = []  # per threshold (P,): a true positive, in score order
     for t, th in enumerate(ths):
         m = np.flatnonzero(match[t] >= 0)
         gi = match[t, m]
         fde = np.full(len(pk), np.inf)
         fde[m] = endpoint_error(trajs, pk[m], prob, g_xy[gi], g_valid[gi], Endpoint.LAST_VALID, cfg.modes)
-        fdes.append(fde)
-        ok_sorted = (fde < th)[order]
+        ok_sorted.append((fde < th)[order])
         for c in cfg.classes:
-            ci = DETECTION_CLASSES.index(c)
-            npos = int(np.count_nonzero(g_cls == ci))
-            ap = algo.forecast_ap(ok_sorted[p_cls_sorted == ci], npos)
-            rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": npos})
-    for c in cfg.classes:
-        ci = DETECTION_CLASSES.index(c)
-        npos = int(np.count_nonzero(g_cls == ci))
-        vals = [r["value"] for r in rows if r["class"] == c and r["metric"].startswith("forecast_ap@")]
-        mean = float(np.mean(vals))  # NaN without ground truth
-        rows.append({"class": c, "level": "class", "metric": "forecast_ap", "value": mean, "count": npos})
-        aps.append(mean)
+            ap = algo.forecast_ap(ok_sorted[t][p_cls_sorted == DETECTION_CLASSES.index(c)], npos[c])
+            class_aps[c].append(ap)
+            rows.append({"class": c, "level": "class", "metric": f"forecast_ap@{th:g}m", "value": ap, "count": npos[c]})
+    aps = [float(np.mean(class_aps[c])) for c in cfg.classes]  # NaN without ground truth
+    rows += [{"class": c, "level": "class", "metric": "forecast_ap", "value": ap, "count": npos[c]}
+             for c, ap in zip(cfg.classes, aps)]
     rows.append({"class": ALL, "level": "all", "metric": "forecast_map",
                  "value": float(algo.forecast_map(np.array(aps))), "count": len(gk)})
-    tp_flags = np.stack([(fde_t < th)[order] for fde_t, th in zip(fdes, ths)], axis=1)
+    tp_flags = np.stack(ok_sorted, axis=1)
     preds = pa.table({"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[p_cls_sorted], pa.string()),
                       "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
                       "score": pred.score[pk[order]],
@@ -559,23 +543,19 @@ def _scene_stats(pairs: pa.Table, epa: dict[str, dict[str, IntArray]], fgt: Fore
     EPA counts; what the paired bootstrap of ``--compare`` resamples."""
     n_scenes = len(fgt.scene_tokens)
     scene = pairs.column("scene").to_numpy().astype(np.int64)
-    out: dict[str, list[Any]] = {"unit": [], "scene": []}
     cols: dict[str, list[np.ndarray]] = {}
     cls = pairs.column("class").to_numpy(zero_copy_only=False).astype(object)
     grp = pairs.column("group").to_numpy(zero_copy_only=False).astype(object)
-    for unit in epa:
+    for unit, counts in epa.items():
         sel = (cls == unit) | (grp == unit) | (unit == ALL)
-        out["unit"].extend([unit] * n_scenes)
-        out["scene"].extend(range(n_scenes))
         for m in metrics:
             x = pairs.column(m).to_numpy()[sel]
             ok = ~np.isnan(x)
             cols.setdefault(f"{m}_sum", []).append(np.bincount(scene[sel][ok], weights=x[ok], minlength=n_scenes))
             cols.setdefault(f"{m}_count", []).append(np.bincount(scene[sel][ok], minlength=n_scenes))
-        for k, v in epa[unit].items():
+        for k, v in counts.items():
             cols.setdefault(k, []).append(v)
-    table = {"unit": pa.array(out["unit"], pa.string()), "scene": pa.array(out["scene"], pa.int32()),
-             "scene_token": pa.array([fgt.scene_tokens[s] for s in out["scene"]], pa.string())}
-    for k, parts in cols.items():
-        table[k] = np.concatenate(parts) if parts else np.zeros(0)
-    return pa.table(table)
+    table = {"unit": pa.array([unit for unit in epa for _ in range(n_scenes)], pa.string()),
+             "scene": pa.array(np.tile(np.arange(n_scenes), len(epa)), pa.int32()),
+             "scene_token": pa.array(fgt.scene_tokens * len(epa), pa.string())}
+    return pa.table(table | {k: np.concatenate(parts) for k, parts in cols.items()})

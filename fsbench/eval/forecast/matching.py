@@ -78,8 +78,7 @@ def hungarian(pred_pool: IntArray, pred_xy: FloatArray, gt_pool: IntArray, gt_xy
     g_hi = np.searchsorted(gt_pool[g_order], pools, "right")
     for a, b, c, d in zip(p_lo.tolist(), p_hi.tolist(), g_lo.tolist(), g_hi.tolist()):
         pi, gi = p_order[a:b], g_order[c:d]
-        diff = pred_xy[pi][:, None, :] - gt_xy[gi][None, :, :]
-        cost = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+        cost = det.center_distance(pred_xy[pi][:, None, :], gt_xy[gi][None, :, :])
         far = cost > threshold_m if inclusive else cost >= threshold_m
         cost[far] = FAR_COST
         rows, cols = linear_sum_assignment(cost)

@@ -106,6 +106,24 @@ def _enum(kind: type[enum.Enum], value: Any, field: str) -> Any:
         raise ConfigError(f"{field}: {value!r} is not one of {', '.join(m.value for m in kind)}") from None
 
 
+def _to_json(config: Any) -> dict[str, Any]:
+    """A config dataclass in its preset form: fields in order, enums as their values, nested
+    configs as theirs, tuples and the groups' tuples as lists."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if isinstance(v, enum.Enum):
+            v = v.value
+        elif isinstance(v, (MatchConfig, EpaConfig)):
+            v = v.to_json()
+        elif isinstance(v, Mapping):
+            v = {k: list(m) for k, m in v.items()}
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[f.name] = v
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class MatchConfig:
     """Pairing predictions with ground truth at t0 by xy centre distance."""
@@ -123,9 +141,7 @@ class MatchConfig:
             raise ConfigError(f"match.threshold_m must be > 0 m (the published protocols use 1 or 2), "
                               f"got {self.threshold_m}")
 
-    def to_json(self) -> dict[str, Any]:
-        return {"method": self.method.value, "pooling": self.pooling.value, "threshold_m": self.threshold_m,
-                "inclusive": self.inclusive}
+    to_json = _to_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,13 +178,7 @@ class EpaConfig:
         if self.epsilon < 0:
             raise ConfigError(f"epa.epsilon must be >= 0 (UniAD adds 1e-5), got {self.epsilon}")
 
-    def to_json(self) -> dict[str, Any]:
-        return {"match": self.match.to_json(), "endpoint_threshold_m": self.endpoint_threshold_m,
-                "endpoint_inclusive": self.endpoint_inclusive,
-                "endpoint": self.endpoint.value, "fp_weight": self.fp_weight, "denominator": self.denominator.value,
-                "epsilon": self.epsilon, "clip_at_zero": self.clip_at_zero,
-                "skip_samples_without_gt": self.skip_samples_without_gt,
-                "rejected_pair_frees_gt": self.rejected_pair_frees_gt, "fp_zero_without_tp": self.fp_zero_without_tp}
+    to_json = _to_json
 
 
 _VEHICLE_GROUP: Final[tuple[str, ...]] = ("car", "truck", "bus", "trailer", "construction_vehicle",
@@ -237,9 +247,8 @@ class ForecastConfig:
         if unknown or not self.classes:
             raise ConfigError(f"forecast.classes: {unknown or 'empty'}; use detection classes: {', '.join(DETECTION_CLASSES)}")
         for g, members in self.groups.items():
-            if g in DETECTION_CLASSES and members != (g,):
-                if self.range_filter is not RangeFilter.GROUP:
-                    raise ConfigError(f"forecast.groups: group {g!r} is named like a detection class; rename it")
+            if g in DETECTION_CLASSES and members != (g,) and self.range_filter is not RangeFilter.GROUP:
+                raise ConfigError(f"forecast.groups: group {g!r} is named like a detection class; rename it")
             outside = set(members) - set(self.classes)
             if outside or not members:
                 raise ConfigError(f"forecast.groups[{g!r}]: {sorted(outside) or 'empty'}; a group's classes must be "
@@ -271,7 +280,7 @@ class ForecastConfig:
             raise ConfigError(f"forecast.miss_threshold_m must be > 0 m (2 in every protocol), got {self.miss_threshold_m}")
         if not 0 <= self.min_recall < 1:
             raise ConfigError(f"forecast.min_recall must be in [0, 1) (the nuScenes value is 0.1), got {self.min_recall}")
-        horizon = self.future_steps * self.step_s
+        horizon = self.horizon_s
         bad_h = [h for h in self.horizons_s if not (0 < h <= horizon + 1e-9 and abs(h / self.step_s - round(h / self.step_s)) < 1e-9)]
         if bad_h:
             raise ConfigError(f"forecast.horizons_s {bad_h}: each must be a multiple of step_s ({self.step_s} s) "
@@ -283,23 +292,7 @@ class ForecastConfig:
     def horizon_s(self) -> float:
         return self.future_steps * self.step_s
 
-    def group_of(self, cls: str) -> str | None:
-        return next((g for g, m in self.groups.items() if cls in m), None)
-
-    def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, enum.Enum):
-                v = v.value
-            elif isinstance(v, (MatchConfig, EpaConfig)):
-                v = v.to_json()
-            elif isinstance(v, Mapping):
-                v = {k: list(m) for k, m in v.items()}
-            elif isinstance(v, tuple):
-                v = list(v)
-            out[f.name] = v
-        return out
+    to_json = _to_json
 
 
 @dataclasses.dataclass(frozen=True)

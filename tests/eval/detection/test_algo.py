@@ -82,12 +82,12 @@ def test_calc_tp_cut_off() -> None:
     # one TP out of 20 GT: recall 0.05 < min_recall 0.1, so every TP error is 1
     md = algo.accumulate(np.array([True]), np.array([0.9]), 20, {m: np.array([0.3]) for m in
                                                                  ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")})
-    assert md.max_recall_ind == 5
+    assert algo.max_recall_index(md.confidence) == 5
     assert algo.calc_tp(md, 0.1, "trans_err") == 1.0
     # with 5 GT the recall reaches 0.2: mean of points 11..20
     md = algo.accumulate(np.array([True]), np.array([0.9]), 5, {m: np.array([0.3]) for m in
                                                                 ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")})
-    assert md.max_recall_ind == 20 and algo.calc_tp(md, 0.1, "trans_err") == pytest.approx(0.3)
+    assert algo.max_recall_index(md.confidence) == 20 and algo.calc_tp(md, 0.1, "trans_err") == pytest.approx(0.3)
 
 
 def test_angle_and_scale_and_yaw() -> None:
