@@ -34,19 +34,17 @@ def _mode(directory: bool) -> int:
 
 
 @contextlib.contextmanager
-def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
-    """Open ``path`` for writing through a temporary sibling that replaces it on success.
+def atomic_open(path: Path) -> Iterator[IO[bytes]]:
+    """Open ``path`` for writing (binary) through a temporary sibling that replaces it on success.
 
     On any exception the temporary file is removed and ``path`` keeps its previous content.
     """
-    if mode not in ("w", "wb"):
-        raise ValueError(f"atomic_open supports mode 'w' or 'wb', not {mode!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, _mode(False))
-        with os.fdopen(fd, mode, **({"encoding": "utf-8"} if mode == "w" else {})) as fh:
+        with os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
@@ -59,7 +57,7 @@ def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_open(path, "wb") as fh:
+    with atomic_open(path) as fh:
         fh.write(data)
 
 
@@ -121,8 +119,6 @@ def clean_leftovers(path: Path) -> None:
     """Remove what crashed writes of ``path`` left beside it (never the version it points to)."""
     path = Path(path)
     parent = path.parent
-    if not parent.is_dir():
-        return
     current = os.readlink(path) if path.is_symlink() else None
     for entry in os.scandir(parent):
         m = _LEFTOVER.match(entry.name)

@@ -21,7 +21,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from fsbench.errors import DataError
-from fsbench.io.parquet import read_table
+from fsbench.io.parquet import open_parquet, read_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
 
@@ -32,9 +32,10 @@ FORECAST_SHAPE_KEY: Final[str] = "fsbench.forecast_shape"
 """Parquet schema metadata key of a run table with forecasts: ``{"modes": M, "steps": T}``."""
 TRAJS_ROW_GROUP_ROWS: Final[int] = 1 << 17
 """Rows per row group of a run table with forecasts (read group by group into one array)."""
-NUMBER_COLUMNS: Final[tuple[str, ...]] = (
-    "translation_x", "translation_y", "translation_z", "size_w", "size_l", "size_h",
-    "rotation_w", "rotation_x", "rotation_y", "rotation_z", "velocity_x", "velocity_y", "detection_score")
+VECTORS: Final[tuple[tuple[str, str], ...]] = (("translation", "xyz"), ("size", "wlh"), ("rotation", "wxyz"),
+                                               ("velocity", "xy"))
+"""The vector fields of :class:`Predictions` and the components of their columns (``size_w``, ...)."""
+NUMBER_COLUMNS: Final[tuple[str, ...]] = (*(f"{f}_{c}" for f, comps in VECTORS for c in comps), "detection_score")
 STRING_COLUMNS: Final[tuple[str, ...]] = ("sample_token", "detection_name", "attribute_name")
 PREDICTION_COLUMNS: Final[tuple[str, ...]] = ("sample_token", *NUMBER_COLUMNS[:-1], "detection_name",
                                               "detection_score", "attribute_name")
@@ -44,7 +45,7 @@ DICTIONARY_COLUMNS: Final[list[str]] = ["sample_token", "detection_name", "attri
 def predictions_table(pred: Predictions) -> pa.Table:
     """The predictions as the run table (one row per box, input order)."""
     cols: dict[str, Any] = {"sample_token": pa.array(pred.sample_tokens, pa.string()).take(pa.array(pred.sample))}
-    for field, comps in (("translation", "xyz"), ("size", "wlh"), ("rotation", "wxyz"), ("velocity", "xy")):
+    for field, comps in VECTORS:
         for i, c in enumerate(comps):
             cols[f"{field}_{c}"] = getattr(pred, field)[:, i]
     cols["detection_name"] = pa.array(DETECTION_CLASSES).take(pa.array(pred.detection_class))
@@ -70,53 +71,42 @@ def read_predictions_parquet(path: Path) -> Predictions:
     return predictions_from_table(table, Path(path), None, {} if frame is None else {"forecast_frame": frame.decode()})
 
 
-def read_schema(path: Path, hint: str = "") -> pa.Schema:
-    """The Arrow schema of a Parquet file; DataError when it is missing or unreadable."""
-    if not Path(path).is_file():
-        raise DataError(f"{path} does not exist" + (f"; {hint}" if hint else ""))
-    try:
-        return pq.read_schema(path)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
-
-
 def read_run_table(path: Path, sample_tokens: list[str] | None, meta: dict[str, Any], hint: str = "") -> Predictions:
     """The predictions of a run table (``trajs`` stored as FixedSizeBinary read group by group)."""
-    schema = read_schema(path, hint=hint)
-    trajs = None
-    if "trajs" in schema.names and pa.types.is_fixed_size_binary(schema.field("trajs").type):
-        trajs = read_binary_trajs(path)
-        table = read_table(path, hint=hint, columns=[c for c in schema.names if c != "trajs"])
-        table = table.replace_schema_metadata(schema.metadata)
-    else:
-        table = read_table(path, hint=hint)
+    with open_parquet(path, hint) as pf:
+        schema, trajs = pf.schema_arrow, None
+        if "trajs" in schema.names and pa.types.is_fixed_size_binary(schema.field("trajs").type):
+            trajs = read_binary_trajs(pf, path)
+            table = pf.read(columns=[c for c in schema.names if c != "trajs"]).replace_schema_metadata(schema.metadata)
+        else:
+            table = pf.read()
     return predictions_from_table(table, path, sample_tokens, meta, trajs_values=trajs)
 
 
-def read_binary_trajs(path: Path) -> np.ndarray:
+def read_binary_trajs(pf: pq.ParquetFile, path: Path) -> np.ndarray:
     """The ``trajs`` column of a run table (FixedSizeBinary of little-endian float64, 2 M T
     values per row) as one (rows, 2 M T) array, read row group by row group: one copy, and never
     the whole column as an Arrow table next to it."""
-    try:
-        pf = pq.ParquetFile(path)
-        width = pf.schema_arrow.field("trajs").type.byte_width
-        if width % 8:
-            raise DataError(f"{path}: column trajs holds {width} bytes per row, not float64 values")
-        per_row = width // 8
-        out = np.empty((pf.metadata.num_rows, per_row), dtype=np.float64)
-        lo = 0
-        for g in range(pf.num_row_groups):
-            col = pf.read_row_group(g, columns=["trajs"]).column(0)
-            if col.null_count:
-                raise DataError(f"{path}: column trajs has {col.null_count} null rows")
-            for chunk in col.chunks:
-                k = len(chunk)
-                buf = np.frombuffer(chunk.buffers()[1], dtype="<f8", count=(chunk.offset + k) * per_row)
-                out[lo:lo + k] = buf.reshape(-1, per_row)[chunk.offset:]
-                lo += k
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise DataError(f"{path} is not a readable Parquet file (corrupt or truncated?): {exc}") from None
+    width = pf.schema_arrow.field("trajs").type.byte_width
+    if width % 8:
+        raise DataError(f"{path}: column trajs holds {width} bytes per row, not float64 values")
+    out = np.empty((pf.metadata.num_rows, width // 8), dtype=np.float64)
+    lo = 0
+    for g in range(pf.num_row_groups):
+        col = pf.read_row_group(g, columns=["trajs"]).column(0)
+        if col.null_count:
+            raise DataError(f"{path}: column trajs has {col.null_count} null rows")
+        for chunk in col.chunks:
+            out[lo:lo + len(chunk)] = _binary_rows(chunk)
+            lo += len(chunk)
     return out
+
+
+def _binary_rows(arr: pa.FixedSizeBinaryArray) -> np.ndarray:
+    """(rows, byte width / 8) float64: the values of a FixedSizeBinary array of little-endian float64."""
+    per_row = arr.type.byte_width // 8
+    values = np.frombuffer(arr.buffers()[1], dtype="<f8", count=(arr.offset + len(arr)) * per_row)
+    return values.reshape(-1, per_row)[arr.offset:]
 
 
 def _check_columns(table: pa.Table, path: Path) -> None:
@@ -168,10 +158,7 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
     num_pts = col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, NO_NUM_PTS)
     pred = Predictions(
         sample_tokens=tokens, sample=s.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
-        translation=np.stack([col(f"translation_{c}") for c in "xyz"], 1).astype(np.float64),
-        size=np.stack([col(f"size_{c}") for c in "wlh"], 1).astype(np.float64),
-        rotation=np.stack([col(f"rotation_{c}") for c in "wxyz"], 1).astype(np.float64),
-        velocity=np.stack([col("velocity_x"), col("velocity_y")], 1).astype(np.float64),
+        **{f: np.stack([col(f"{f}_{c}") for c in comps], 1).astype(np.float64) for f, comps in VECTORS},
         detection_class=cls.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         score=col("detection_score").astype(np.float64),
         attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
@@ -193,10 +180,7 @@ def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarr
     if pa.types.is_fixed_size_binary(col.type) and col.type.byte_width % 8 == 0:  # a run's trajs
         if col.null_count:
             raise DataError(f"{path}: column {name} has {col.null_count} null rows")
-        per_row = col.type.byte_width // 8
-        arr = col.combine_chunks()
-        values = np.frombuffer(arr.buffers()[1], dtype="<f8", count=(arr.offset + len(arr)) * per_row)
-        return values[arr.offset * per_row:].astype(np.float64), per_row
+        return _binary_rows(col.combine_chunks()).reshape(-1).astype(np.float64), col.type.byte_width // 8
     if not pa.types.is_fixed_size_list(col.type) or not (
             pa.types.is_floating(col.type.value_type) or pa.types.is_integer(col.type.value_type)):
         raise DataError(f"{path}: column {name} must be a FixedSizeList<double>, found {col.type}")
