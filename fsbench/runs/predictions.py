@@ -3,8 +3,8 @@
 A submission JSON and a Parquet predictions table are read into the same columns and then
 checked by the same vectorised :func:`check_values`, so both inputs accept exactly the same
 boxes: finite positions, sizes > 0, a non-zero quaternion, velocities finite or NaN (NaN is how
-the devkit writes an unknown velocity), scores finite and >= 0, known classes and attributes,
-forecasts finite with probabilities finite and >= 0.
+the devkit writes an unknown velocity), scores finite and >= 0, forecasts finite with
+probabilities finite and >= 0 (known class and attribute names: each reader, as it maps them to indices).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from typing import Any, Final
 import numpy as np
 
 from fsbench.errors import DataError
-from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 
 NO_ATTRIBUTE: Final[int] = -1
 """The attribute index of a box without one (``attribute_name`` '')."""
@@ -63,10 +62,6 @@ def check_values(pred: Predictions, where: Callable[[int, str], str]) -> None:
         ("detection_score", (pred.score < 0) | np.isinf(pred.score),
          ("must be finite and >= 0 (the official devkit crashes on negative scores: its interpolated confidence "
           "ends at 0, above them, and fails its 'descending' check); rescale the scores, e.g. with a sigmoid")),
-        ("detection_name", (pred.detection_class < 0) | (pred.detection_class >= len(DETECTION_CLASSES)),
-         f"is not a detection class; known: {', '.join(DETECTION_CLASSES)}"),
-        ("attribute_name", (pred.attribute < NO_ATTRIBUTE) | (pred.attribute >= len(ATTRIBUTES)),
-         f"is not a nuScenes attribute; known: '' (none), {', '.join(ATTRIBUTES)}"),
     ]
     if pred.trajs is not None and pred.trajs_prob is not None:
         checks += [("trajs", ~np.isfinite(pred.trajs).all(axis=(1, 2, 3)), "holds a NaN or infinite value"),
@@ -79,7 +74,6 @@ def check_values(pred: Predictions, where: Callable[[int, str], str]) -> None:
 
 
 def _value(pred: Predictions, row: int, field: str) -> str:
-    names = {"detection_score": "score", "detection_name": "detection_class", "attribute_name": "attribute"}
-    value = getattr(pred, names.get(field, field))[row]
+    value = getattr(pred, "score" if field == "detection_score" else field)[row]
     text = repr(value.tolist() if isinstance(value, np.ndarray) else value.item())
     return text if len(text) <= 120 else text[:120] + "..."

@@ -64,34 +64,27 @@ def imported_meta(name: str, source: Path, sha256: str, pred: Predictions) -> di
     return meta
 
 
-class StagedRun:
+class StagedRun(StagedDirectory):
     """A run being written into a hidden folder beside WORK/runs/NAME (see the module docstring)."""
 
     def __init__(self, ws: Workspace, name: str, pred: Predictions, meta: dict[str, Any]) -> None:
-        self.folder = ws.run(name)
-        self._stage = StagedDirectory(self.folder, overwrite=True)
+        super().__init__(ws.run(name), overwrite=True)
         self._written = Task("run-write", self._write, pred, meta)
 
     def _write(self, pred: Predictions, meta: dict[str, Any]) -> None:
         with stopwatch(log, "writing the run"):
-            write_table(predictions_table(pred), self._stage.tmp / "predictions.parquet",
+            write_table(predictions_table(pred), self.tmp / "predictions.parquet",
                         dictionary=DICTIONARY_COLUMNS, row_group_rows=TRAJS_ROW_GROUP_ROWS)
-            write_meta(self._stage.tmp, meta)
+            write_meta(self.tmp, meta)
 
     def publish(self) -> Path:
         """Wait for the write, then make the run WORK/runs/NAME in one rename."""
         self._written.result()
-        return self._stage.publish()
+        return super().publish()
 
     def discard(self) -> None:
         self._written.join()
-        self._stage.discard()
-
-    def __enter__(self) -> StagedRun:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.discard()
+        super().discard()
 
 
 def write_meta(folder: Path, meta: dict[str, Any]) -> None:

@@ -7,7 +7,6 @@ WORK/anchors/                    anchors: anchors.parquet, meta.json
 WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
 WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
-WORK/models/NAME/                train: weights and losses
 ```
 
 Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
@@ -31,12 +30,6 @@ from typing import Any, Final
 
 from fsbench.errors import ConfigError, DataError
 
-GT_DIR: Final[str] = "gt"
-ANCHORS_DIR: Final[str] = "anchors"
-RUNS_DIR: Final[str] = "runs"
-SCORES_DIR: Final[str] = "scores"
-MODELS_DIR: Final[str] = "models"
-LOCK_FILE: Final[str] = ".fsbench.lock"
 MAX_NAME_CHARS: Final[int] = 100
 _NAME: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -61,7 +54,7 @@ class Workspace:
     # ---------------------------------------------------------------- paths
     @property
     def gt(self) -> Path:
-        return self.root / GT_DIR
+        return self.root / "gt"
 
     @property
     def gt_samples(self) -> Path:
@@ -73,7 +66,7 @@ class Workspace:
 
     @property
     def anchors(self) -> Path:
-        return self.root / ANCHORS_DIR
+        return self.root / "anchors"
 
     @property
     def anchors_file(self) -> Path:
@@ -81,20 +74,17 @@ class Workspace:
 
     @property
     def runs(self) -> Path:
-        return self.root / RUNS_DIR
+        return self.root / "runs"
 
     def run(self, name: str) -> Path:
         return self.runs / check_name(name)
 
     def scores(self, profile: str) -> Path:
         """WORK/scores/PROFILE/: the scores of every run under one profile, and its comparison."""
-        return self.root / SCORES_DIR / check_name(profile, "profile name")
+        return self.root / "scores" / check_name(profile, "profile name")
 
     def score(self, name: str, profile: str) -> Path:
         return self.scores(profile) / check_name(name)
-
-    def models(self, name: str) -> Path:
-        return self.root / MODELS_DIR / check_name(name, "model name")
 
     # ---------------------------------------------------------------- contents
     @functools.cached_property
@@ -114,7 +104,7 @@ class Workspace:
         if not self.runs.is_dir():
             return []
         return sorted(p.name for p in self.runs.iterdir()
-                      if not p.name.startswith(".") and _NAME.fullmatch(p.name) and (p / "meta.json").is_file())
+                      if _NAME.fullmatch(p.name) and (p / "meta.json").is_file())  # (leftovers start with a dot)
 
     def run_meta(self, name: str) -> tuple[Path, dict[str, Any]]:
         """The run's folder (resolved once: its files are read from one version) and meta.json."""
@@ -135,7 +125,7 @@ class Workspace:
             make_dirs(self.root, "--work")
         elif not self.root.is_dir():
             raise DataError(f"{self.root} does not exist: run `fsbench build-gt --work {self.root}` first")
-        path = self.root / LOCK_FILE
+        path = self.root / ".fsbench.lock"
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         except OSError as exc:
