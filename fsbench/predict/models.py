@@ -48,18 +48,12 @@ from fsbench.runs.workspace import Workspace
 log = logging.getLogger(__name__)
 
 
-
 @dataclasses.dataclass(frozen=True)
 class ModelContext:
     """What a built-in may need besides its configuration."""
 
     work: Path
     steps: int  # the ground truth's future steps (default of ``steps``)
-    step_s: float = STEP_S
-
-
-def _times(steps: int, step_s: float) -> np.ndarray:
-    return step_s * np.arange(1, steps + 1, dtype=np.float64)
 
 
 class ConstantVelocity:
@@ -69,7 +63,7 @@ class ConstantVelocity:
 
     def __init__(self, steps: int, step_s: float = STEP_S) -> None:
         self.steps, self.step_s = steps, step_s
-        self._t = _times(steps, step_s)
+        self._t = step_s * np.arange(1, steps + 1, dtype=np.float64)  # (T,) seconds after the sample
 
     def reset(self, scene_token: str) -> None:
         pass
@@ -106,7 +100,7 @@ class AnchorForecaster:
     """
 
     def __init__(self, anchors: np.ndarray, probs: np.ndarray, class_group: np.ndarray, *,
-                 speed_scale: bool = False, min_speed_mps: float = 1.0, step_s: float = STEP_S) -> None:
+                 speed_scale: bool = False, min_speed_mps: float = 1.0) -> None:
         g, self.modes, self.steps = anchors.shape[:3]
         # one extra group: the stationary path, probability 1 on mode 0
         self._anchors = np.concatenate([anchors, np.zeros((1, self.modes, self.steps, 2))])
@@ -115,7 +109,7 @@ class AnchorForecaster:
         self._probs = np.concatenate([probs, still])
         self._group = np.where(class_group < 0, g, class_group).astype(np.int64)
         self.speed_scale, self.min_speed = speed_scale, min_speed_mps
-        horizon = self.steps * step_s
+        horizon = self.steps * STEP_S
         # mean speed of each anchor: its path length over the horizon
         seg = np.diff(self._anchors, axis=2, prepend=0.0)
         self._speed = np.hypot(seg[..., 0], seg[..., 1]).sum(axis=2) / horizon  # (G + 1, M)
@@ -162,7 +156,7 @@ def _positive_float(name: str, key: str, v: Any) -> float:
 
 
 def _cv(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
-    o = _options("cv", config, {"steps": ctx.steps, "step_s": ctx.step_s})
+    o = _options("cv", config, {"steps": ctx.steps, "step_s": STEP_S})
     o = {"steps": _positive_int("cv", "steps", o["steps"]), "step_s": _positive_float("cv", "step_s", o["step_s"])}
     return ConstantVelocity(o["steps"], o["step_s"]), o, {}
 
@@ -201,8 +195,7 @@ def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int
     probs = np.zeros((len(names), m))
     anchors[g_idx, mode] = traj
     probs[g_idx, mode] = freq
-    empty = probs.sum(axis=1) <= 0
-    probs[empty] = 1.0 / m  # a group without trajectories: uniform
+    probs[probs.sum(axis=1) <= 0] = 1.0 / m  # a group without trajectories: uniform
     return anchors, probs, {n: i for i, n in enumerate(names)}
 
 
@@ -226,8 +219,7 @@ def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dic
     for group, classes in groups.items():
         if group in group_index:
             class_group[[DETECTION_CLASSES.index(c) for c in classes]] = group_index[group]
-    model = AnchorForecaster(anchors, probs, class_group, speed_scale=o["speed_scale"], min_speed_mps=min_speed,
-                             step_s=ctx.step_s)
+    model = AnchorForecaster(anchors, probs, class_group, speed_scale=o["speed_scale"], min_speed_mps=min_speed)
     resolved = {"anchors": str(path), "speed_scale": o["speed_scale"], "min_speed_mps": min_speed,
                 "groups": {g: c for g, c in groups.items() if g in group_index},
                 "modes": model.modes, "steps": model.steps}

@@ -64,7 +64,6 @@ class PredictResult:
 # ---------------------------------------------------------------------------- inputs
 @dataclasses.dataclass(frozen=True)
 class _Samples:
-    table: pa.Table
     tokens: list[str]
     scene: np.ndarray  # (S,) scene index
     scene_tokens: list[str]
@@ -79,18 +78,15 @@ class _Samples:
 
 def _read_samples(ws: Workspace) -> _Samples:
     t = read_table(ws.gt_samples, hint=f"run `fsbench build-gt --work {ws.root}` first")
-    tokens = t.column("sample_token").to_pylist()
     scene_col = t.column("scene_token").to_pylist()
-    scene_tokens = list(dict.fromkeys(scene_col))
-    idx = {s: i for i, s in enumerate(scene_tokens)}
-    names_col = t.column("scene_name").to_pylist()
-    names = {s: n for s, n in zip(scene_col, names_col)}
+    names = dict(zip(scene_col, t.column("scene_name").to_pylist()))  # (in the order of first appearance)
+    idx = {s: i for i, s in enumerate(names)}
 
     def cols(prefix: str, comps: str) -> np.ndarray:
         return np.stack([t.column(f"{prefix}_{c}").to_numpy() for c in comps], axis=1).astype(np.float64)
 
-    return _Samples(t, tokens, np.array([idx[s] for s in scene_col], np.int64), scene_tokens,
-                    [names[s] for s in scene_tokens], t.column("index_in_scene").to_numpy().astype(np.int64),
+    return _Samples(t.column("sample_token").to_pylist(), np.array([idx[s] for s in scene_col], np.int64), list(names),
+                    list(names.values()), t.column("index_in_scene").to_numpy().astype(np.int64),
                     t.column("timestamp").to_numpy().astype(np.int64), cols("ego_translation", "xyz"),
                     cols("ego_rotation", "wxyz"), cols("sensor_translation", "xyz"), cols("sensor_rotation", "wxyz"))
 
@@ -112,12 +108,8 @@ class _LaneMaps:
     """The lane file of each location, read on first use (None where there is none)."""
 
     def __init__(self, ws: Workspace) -> None:
-        self.locations = _scene_locations(ws)
-        self.root: Path | None = None
-        try:
-            self.root = Path(ws.gt_meta["dataroot"]) / "maps" / "fsbench"
-        except (DataError, KeyError, TypeError):
-            pass
+        self.locations = _scene_locations(ws)  # (empty unless the dataroot of WORK/gt/meta.json is readable)
+        self.root = Path(ws.gt_meta["dataroot"]) / "maps" / "fsbench" if self.locations else None
         self.cache: dict[str, LaneMap | None] = {}
 
     def for_scene(self, scene_token: str) -> LaneMap | None:
@@ -316,25 +308,17 @@ class _Run:
 
     def _batch(self, pending: list[tuple[int, Boxes, np.ndarray, np.ndarray]]) -> pa.RecordBatch:
         m, t = self.checker.modes, self.checker.steps
-
-        def cat(f: str, width: tuple[int, ...], dtype: Any) -> np.ndarray:
-            parts = [getattr(b, f) for _, b, _, _ in pending]
-            return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros((0, *width), dtype)
-
-        sample = np.concatenate([np.full(len(b), r, np.int64) for r, b, _, _ in pending]) if pending \
-            else np.zeros(0, np.int64)
+        empty = Boxes(**{f: c[:0] for f, c in self.cols.items()})  # 0 boxes: widths and dtypes when none is pending
+        boxes = [empty, *(b for _, b, _, _ in pending)]
         pred = Predictions(
-            sample_tokens=self.samples.tokens, sample=sample, translation=cat("translation", (3,), np.float64),
-            size=cat("size", (3,), np.float64), rotation=cat("rotation", (4,), np.float64),
-            velocity=cat("velocity", (2,), np.float64), detection_class=cat("detection_class", (), np.int64),
-            score=cat("score", (), np.float64), attribute=cat("attribute", (), np.int64),
-            num_pts=cat("num_pts", (), np.int64), meta={},
-            trajs=np.concatenate([x for _, _, x, _ in pending]) if pending else np.zeros((0, m, t, 2)),
-            trajs_prob=np.concatenate([p for _, _, _, p in pending]) if pending else np.zeros((0, m)))
+            sample_tokens=self.samples.tokens, meta={},
+            sample=np.concatenate([np.zeros(0, np.int64), *(np.full(len(b), r, np.int64) for r, b, _, _ in pending)]),
+            trajs=np.concatenate([np.zeros((0, m, t, 2)), *(x for _, _, x, _ in pending)]),
+            trajs_prob=np.concatenate([np.zeros((0, m)), *(p for _, _, _, p in pending)]),
+            **{f: np.concatenate([getattr(b, f) for b in boxes]) for f in BOX_FIELDS})
         self.n_boxes += len(pred)
         table = predictions_table(pred)
-        return table.combine_chunks().to_batches(max_chunksize=max(len(pred), 1))[0] if len(pred) else \
-            pa.RecordBatch.from_arrays([pa.array([], type=f.type) for f in table.schema], schema=table.schema)
+        return pa.RecordBatch.from_arrays([c.combine_chunks() for c in table.columns], schema=table.schema)
 
 
 def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
@@ -356,7 +340,7 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
                         f"ground truth's split ({gt_meta.get('split', '?')}, {ws.gt}; first: {missing[0]}); "
                         "run build-gt for the split the detections were made for")
     pos = np.array([gt_index[t] for t in pred.sample_tokens], np.int64)
-    det_gt = pos[pred.sample] if len(pred) else np.zeros(0, np.int64)
+    det_gt = pos[pred.sample]
     absent = len(samples.tokens) - len(set(pos.tolist()))
     if absent and detections.suffix != ".parquet":
         log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
