@@ -89,51 +89,44 @@ class _Scenes:
         return self.sample_scene[pos.fill_null(0).to_numpy(zero_copy_only=False)]
 
 
-class _DetectionBootstrap:
-    """mAP and NDS of one run under scene weights, from its matches.parquet."""
-
-    def __init__(self, gt: EvalGroundTruth, run: RunData, profile: Profile, scenes: _Scenes):
-        cfg = profile.detection
-        gk = np.flatnonzero(gt_keep(gt, cfg))
-        sample_scene = scenes.of_tokens(gt.sample_tokens)
-        self.npos = np.zeros((scenes.count, len(DETECTION_CLASSES)))
-        np.add.at(self.npos, (sample_scene[gt.sample[gk]], gt.detection_class[gk]), 1)
-        m = read_table(run.folder / "matches.parquet")
-        cls = pc.index_in(m.column("detection_class"), value_set=pa.array(DETECTION_CLASSES))
-        self.cls = cls.to_numpy(zero_copy_only=False).astype(np.int64)
-        self.scene = scenes.of_tokens(m.column("sample_token"))
-        self.rank = m.column("rank").to_numpy()
-        self.score = m.column("score").to_numpy()
-        n_th = len(cfg.dist_ths_m)
-        self.is_tp = m.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
-        self.errors = {e: m.column(e).to_numpy() for e in TP_METRICS}
-        self.cfg = cfg
-
-    def stats(self, w_scene: np.ndarray) -> dict[str, np.ndarray]:
-        """(B,) mAP and NDS for scene weights (B, S): the detection metrics of
-        :mod:`fsbench.eval.detection.algo` on the weighted curves."""
-        cfg = self.cfg
-        b = w_scene.shape[0]
-        aps = np.zeros((b, len(cfg.class_names)))
-        tp_err = {e: np.full((b, len(cfg.class_names)), np.nan) for e in TP_METRICS}
-        t_tp = list(cfg.dist_ths_m).index(cfg.dist_th_tp_m)
-        for k, name in enumerate(cfg.class_names):
-            c = DETECTION_CLASSES.index(name)
-            sel = np.flatnonzero(self.cls == c)
-            sel = sel[np.argsort(self.rank[sel], kind="stable")]
-            npos = w_scene @ self.npos[:, c]
-            for t in range(len(cfg.dist_ths_m)):
-                is_tp = self.is_tp[sel, t].astype(bool)
-                values = None
-                if t == t_tp:
-                    values = {e: self.errors[e][sel][is_tp] for e in TP_METRICS if e not in FORCED_NAN.get(name, ())}
-                prec, conf, curves = bs.weighted_curves(is_tp, self.score[sel], w_scene, self.scene[sel], npos, values)
-                aps[:, k] += det.average_precision(prec, cfg.min_recall, cfg.min_precision)
-                for e, curve in curves.items():
-                    tp_err[e][:, k] = det.mean_tp_error(conf, curve, cfg.min_recall)
-        mean_ap = (aps / len(cfg.dist_ths_m)).mean(axis=1)
-        nds = det.nd_score(mean_ap, {e: np.nanmean(tp_err[e], axis=1) for e in TP_METRICS}, cfg.mean_ap_weight)
-        return {"mAP": mean_ap, "NDS": nds}
+def _detection_stats(gt: EvalGroundTruth, run: RunData, profile: Profile, scenes: _Scenes,
+                     w_scene: np.ndarray) -> dict[str, np.ndarray]:
+    """(B,) mAP and NDS of one run for scene weights (B, S), from its matches.parquet: the
+    detection metrics of :mod:`fsbench.eval.detection.algo` on the weighted curves."""
+    cfg = profile.detection
+    gk = np.flatnonzero(gt_keep(gt, cfg))
+    gt_npos = np.zeros((scenes.count, len(DETECTION_CLASSES)))
+    np.add.at(gt_npos, (scenes.of_tokens(gt.sample_tokens)[gt.sample[gk]], gt.detection_class[gk]), 1)
+    m = read_table(run.folder / "matches.parquet")
+    cls = pc.index_in(m.column("detection_class"), value_set=pa.array(DETECTION_CLASSES))
+    cls = cls.to_numpy(zero_copy_only=False).astype(np.int64)
+    scene = scenes.of_tokens(m.column("sample_token"))
+    rank = m.column("rank").to_numpy()
+    score = m.column("score").to_numpy()
+    n_th = len(cfg.dist_ths_m)
+    tp_flags = m.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
+    errors = {e: m.column(e).to_numpy() for e in TP_METRICS}
+    b = w_scene.shape[0]
+    aps = np.zeros((b, len(cfg.class_names)))
+    tp_err = {e: np.full((b, len(cfg.class_names)), np.nan) for e in TP_METRICS}
+    t_tp = list(cfg.dist_ths_m).index(cfg.dist_th_tp_m)
+    for k, name in enumerate(cfg.class_names):
+        c = DETECTION_CLASSES.index(name)
+        sel = np.flatnonzero(cls == c)
+        sel = sel[np.argsort(rank[sel], kind="stable")]
+        npos = w_scene @ gt_npos[:, c]
+        for t in range(n_th):
+            is_tp = tp_flags[sel, t].astype(bool)
+            values = None
+            if t == t_tp:
+                values = {e: errors[e][sel][is_tp] for e in TP_METRICS if e not in FORCED_NAN.get(name, ())}
+            prec, conf, curves = bs.weighted_curves(is_tp, score[sel], w_scene, scene[sel], npos, values)
+            aps[:, k] += det.average_precision(prec, cfg.min_recall, cfg.min_precision)
+            for e, curve in curves.items():
+                tp_err[e][:, k] = det.mean_tp_error(conf, curve, cfg.min_recall)
+    mean_ap = (aps / n_th).mean(axis=1)
+    nds = det.nd_score(mean_ap, {e: np.nanmean(tp_err[e], axis=1) for e in TP_METRICS}, cfg.mean_ap_weight)
+    return {"mAP": mean_ap, "NDS": nds}
 
 
 def _forecast_stats(run: RunData, profile: Profile, w_scene: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
@@ -246,7 +239,7 @@ def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name
             key = sha256_of(d.folder / "matches.parquet")
             if key not in by_matches:  # runs with the same detections (forecast ablations) share them
                 gt = gt if gt is not None else load_ground_truth(ws)
-                by_matches[key] = _DetectionBootstrap(gt, d, profile, scenes).stats(w)
+                by_matches[key] = _detection_stats(gt, d, profile, scenes, w)
             with_det = by_matches[key]
         resampled[d.name] = ({(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
                              | (_forecast_curve_stats(d, profile, w) if n_resamples else {}))

@@ -14,10 +14,11 @@ mechanics, not a held-out result.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Final
 
@@ -111,42 +112,39 @@ def _run_demo(ws: Workspace, world: SynthConfig | None, workers: int | None, pro
     seconds: dict[str, float] = {}
     started = time.perf_counter()
 
-    def stage(name: str, t0: float) -> None:
+    @contextlib.contextmanager
+    def stage(name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        yield
         seconds[name] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    meta = write_world(world, data, overwrite=True, progress=progress,
-                       workers=workers if workers is not None else default_workers())
-    stage("synth", t0)
+    with stage("synth"):
+        meta = write_world(world, data, overwrite=True, progress=progress,
+                           workers=workers if workers is not None else default_workers())
     echo(f"synth: {world.scenes} scenes x {world.samples_per_scene} samples, "
          f"{meta['table_counts']['sample_annotation']} annotations -> {data} ({seconds['synth']:.1f} s)")
-    t0 = time.perf_counter()
-    gt = build_gt(data, world.version, "val", ws)
-    stage("build-gt", t0)
+    with stage("build-gt"):
+        gt = build_gt(data, world.version, "val", ws)
     echo(f"build-gt: {gt.meta['counts']['boxes']} boxes of {gt.meta['counts']['samples']} samples -> {ws.gt} "
          f"({seconds['build-gt']:.1f} s)")
-    t0 = time.perf_counter()
-    anchors = run_anchors(ws, AnchorConfig())
-    stage("anchors", t0)
+    with stage("anchors"):
+        anchors = run_anchors(ws, AnchorConfig())
     echo("anchors: " + ", ".join(f"{g} {m['trajectories']} trajectories" for g, m in anchors.meta["groups"].items())
          + f" -> {ws.anchors} ({seconds['anchors']:.1f} s)")
     detections = data / "detections" / f"{world.detector_presets[0]}_val.json"
     options = ScoreOptions(profile=load_profile(DEFAULT_PROFILE))
     for name, model in DEMO_RUNS:
-        t0 = time.perf_counter()
-        res = run_predict(ws, detections, model, name, progress=progress)
-        stage(f"predict {name}", t0)
+        with stage(f"predict {name}"):
+            res = run_predict(ws, detections, model, name, progress=progress)
         echo(f"predict {model} -> run {name}: {res.boxes} boxes, {res.samples_per_s:.0f} samples/s")
     eval_gt = load_ground_truth(ws)
     for name, _ in DEMO_RUNS:
-        t0 = time.perf_counter()
-        pred, run_meta = read_run(ws, name)
-        score_run(ws, name, pred, run_meta, options, gt=eval_gt)
-        stage(f"score {name}", t0)
-    t0 = time.perf_counter()
-    table = compare(ws, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], options.profile.name, n_resamples=resamples)
-    text = terminal_table(table, options.profile)
-    stage("compare", t0)
+        with stage(f"score {name}"):
+            pred, run_meta = read_run(ws, name)
+            score_run(ws, name, pred, run_meta, options, gt=eval_gt)
+    with stage("compare"):
+        table = compare(ws, [n for n, _ in DEMO_RUNS], DEMO_RUNS[0][0], options.profile.name, n_resamples=resamples)
+        text = terminal_table(table, options.profile)
     moving = {name: moving_vehicle_min_ade(work, name, profile=options.profile.name) for name, _ in DEMO_RUNS}
     seconds["total"] = time.perf_counter() - started
     return DemoResult(work, text, moving, seconds)

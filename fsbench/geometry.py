@@ -62,8 +62,6 @@ def box_corners_2d(center: FloatArray, length: FloatArray, width: FloatArray,
     return center[:, None, :] + rotate_2d(local, np.asarray(yaw)[:, None])
 
 
-
-
 def points_in_boxes(points: FloatArray, center: FloatArray, size: FloatArray,
                     rotation: FloatArray) -> np.ndarray:
     """Whether each 3-D point (N, 3) lies in its box (centre (N, 3), size (N, 3) as (w, l, h),

@@ -10,10 +10,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 """float64 array; positions and box parameters are always float64."""
-Float32Array = npt.NDArray[np.float32]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 StrArray = npt.NDArray[np.object_]
 """object array of Python ``str`` (tokens, names)."""
 
-__all__ = ["FloatArray", "Float32Array", "IntArray", "BoolArray", "StrArray"]
+__all__ = ["FloatArray", "IntArray", "BoolArray", "StrArray"]

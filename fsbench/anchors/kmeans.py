@@ -58,15 +58,11 @@ def kmeans(x: torch.Tensor, k: int, *, seed: int, n_init: int = 4, max_iter: int
     """
     if x.shape[0] < k:
         raise ValueError(f"k-means needs at least k={k} points, got {x.shape[0]}")
-    gen = torch.Generator(device="cpu").manual_seed(seed)
-    best: KMeansResult | None = None
-    for _ in range(n_init):
-        res = _lloyd(x, x[kmeans_plus_plus(x, k, gen).to(x.device)].clone(), max_iter, tol)
-        if best is None or res.inertia < best.inertia:
-            best = res
-    if best is None:  # n_init < 1
+    if n_init < 1:
         raise ValueError(f"n_init must be >= 1, got {n_init}")
-    return best
+    gen = torch.Generator(device="cpu").manual_seed(seed)
+    runs = (_lloyd(x, x[kmeans_plus_plus(x, k, gen).to(x.device)].clone(), max_iter, tol) for _ in range(n_init))
+    return min(runs, key=lambda res: res.inertia)  # the first of equal ones
 
 
 def _sq_distances(x: torch.Tensor, x_norm2: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:

@@ -126,19 +126,20 @@ class BoxColumns:
             ("visibility_token", "visibility_token"))}
         own_local = np.einsum("nij,nj->ni", to_sensor[smp_pos, :2], xyz - sensor_origin[smp_pos])
         n_pts = (ann["num_lidar_pts"].to_numpy() + ann["num_radar_pts"].to_numpy()).astype(np.int64)
+        size = ann[["size_w", "size_l", "size_h"]].to_numpy()
+        rot = ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy()
         nan_row = np.full((1, 2), np.nan)
         return dict(
             rows=rows, strings=strings,
             ints={c: ann[c].to_numpy() for c in ("num_attributes", "num_lidar_pts", "num_radar_pts")},
-            ts=np.append(ts, ts[:1]), xyz=xyz, xy=np.concatenate([xyz[:, :2], nan_row]),
-            size=ann[["size_w", "size_l", "size_h"]].to_numpy(),
-            rot=ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy(),
+            ts=np.append(ts, ts[:1]), xyz=xyz, xy=np.concatenate([xyz[:, :2], nan_row]), size=size, rot=rot,
             n_pts=np.append(n_pts, -1).astype(np.int32),  # the column's type
             velocity=chains.box_velocity(xyz, ts, prv, nxt, config.velocity_max_gap_s),
             pos_in_scene=np.append(samples["index_in_scene"].to_numpy()[smp_pos], 0).astype(np.int32),
             own_local=np.concatenate([own_local, nan_row]),
             ego_dist=np.sqrt(ego_dx * ego_dx + ego_dy * ego_dy),
-            in_rack=bike_rack_flags(ann, rows, smp_pos),
+            in_rack=bike_rack_flags(strings["detection_class"], strings["category_name"], rows, smp_pos,
+                                    xyz, size, rot),
         )
 
     def batch(self, lo: int, hi: int) -> pa.RecordBatch:
@@ -262,7 +263,6 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         keyframes = tables.keyframes(config.sensor_channel)
     with stopwatch(log, "annotations"):
         ann = tables.annotations()
-    n_all = len(ann)
     in_split = ann["scene_token"].isin(scenes["token"]).to_numpy()
     if not in_split.any():
         raise DataError(f"split '{split}' selects {len(scenes)} scenes of {tables.table_root} but none "
@@ -295,7 +295,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         "split": split,
         "scenes": int(len(scenes)),
         "counts": {"samples": samples_table.num_rows, "boxes": len(columns.rows),
-                   "annotations_read": n_all,
+                   "annotations_read": len(ann),
                    "with_full_future": int((n_future == config.future_steps).sum())},
         "frames": FRAMES,
         "rules": {
@@ -330,29 +330,21 @@ def sensor_frames(ego_t: np.ndarray, ego_q: np.ndarray, sen_t: np.ndarray,
     return np.transpose(r_total, (0, 2, 1)), origin
 
 
-def bike_rack_flags(ann: pd.DataFrame, rows: np.ndarray, sample_pos: np.ndarray | None = None) -> np.ndarray:
+def bike_rack_flags(detection_class: pa.Array, category: pa.Array, rows: IntArray, sample_pos: IntArray,
+                    xyz: FloatArray, size: FloatArray, rot: FloatArray) -> BoolArray:
     """For each annotation in ``rows``: a bicycle or motorcycle whose centre lies inside a bicycle
     rack annotated in the same sample (False for every other class).
 
-    ``sample_pos`` (one per annotation of ``ann``): an integer id of each annotation's sample
-    (its row in the sample table); by default the sample tokens are factorised.
+    The other arguments have one entry per annotation: its detection class and category name,
+    ``sample_pos`` an integer id of its sample (its row in the sample table), and its box.
     """
-    det = pa.array(ann["detection_class"], type=pa.string(), from_pandas=True)
-    is_cycle = pc.is_in(det, value_set=pa.array(["bicycle", "motorcycle"])).to_numpy(zero_copy_only=False)
+    is_cycle = pc.is_in(detection_class, value_set=pa.array(["bicycle", "motorcycle"])).to_numpy(zero_copy_only=False)
     cycles = np.flatnonzero(is_cycle[rows])
-    cat = pa.array(ann["category_name"], type=pa.string(), from_pandas=True)
-    racks = np.flatnonzero(pc.equal(cat, BICYCLE_RACK_CATEGORY).fill_null(False).to_numpy(zero_copy_only=False))
+    racks = np.flatnonzero(pc.equal(category, BICYCLE_RACK_CATEGORY).fill_null(False).to_numpy(zero_copy_only=False))
     out = np.zeros(len(rows), dtype=bool)
-    if len(cycles) == 0 or len(racks) == 0:
-        return out
-    cycle_rows = rows[cycles]
-    if sample_pos is None:
-        sample_pos, _ = pd.factorize(ann["sample_token"].to_numpy())
-    xyz = ann[["translation_x", "translation_y", "translation_z"]].to_numpy()
-    out[cycles] = points_in_group_boxes(
-        sample_pos[cycle_rows], xyz[cycle_rows], sample_pos[racks], xyz[racks],
-        ann[["size_w", "size_l", "size_h"]].to_numpy()[racks],
-        ann[["rotation_w", "rotation_x", "rotation_y", "rotation_z"]].to_numpy()[racks])
+    cycle_rows = rows[cycles]  # (no cycle or no rack: points_in_group_boxes returns all False at once)
+    out[cycles] = points_in_group_boxes(sample_pos[cycle_rows], xyz[cycle_rows], sample_pos[racks], xyz[racks],
+                                        size[racks], rot[racks])
     return out
 
 
@@ -363,12 +355,11 @@ LOW_CARDINALITY: Final[list[str]] = ["scene_token", "category_name", "detection_
 def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
     """Write ``WORK/gt/{samples,boxes}.parquet`` and ``meta.json`` as one atomic directory swap."""
     ws = workspace(work)
-    target = ws.gt
-    with atomic_directory(target, overwrite=True) as tmp:
+    with atomic_directory(ws.gt, overwrite=True) as tmp:
         write_table(gt.samples, tmp / ws.gt_samples.name)
         write_batches(gt.columns.batches(), tmp / ws.gt_boxes.name, dictionary=LOW_CARDINALITY)
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(gt.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
-    return target
+    return ws.gt
 
 
 def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:

@@ -9,7 +9,6 @@ never explains a future, so such a moving object is non-linear; no future at all
 
 from __future__ import annotations
 
-import enum
 from typing import Final
 
 import numpy as np
@@ -17,22 +16,18 @@ import pyarrow as pa
 
 from fsbench.typing import BoolArray, FloatArray
 
-
-class MotionLabel(str, enum.Enum):
-    STATIC = "static"
-    LINEAR = "linear"
-    NON_LINEAR = "non-linear"
-
-
-LABEL_ORDER: Final[tuple[str, ...]] = (MotionLabel.STATIC.value, MotionLabel.LINEAR.value,
-                                       MotionLabel.NON_LINEAR.value)
+LABEL_ORDER: Final[tuple[str, ...]] = ("static", "linear", "non-linear")
 """The labels in the order of the codes of :func:`motion_label_codes`."""
 
 
 def motion_label_codes(xy: FloatArray, velocity: FloatArray, future_xy: FloatArray, future_t: FloatArray,
                        future_valid: BoolArray, size: FloatArray) -> np.ndarray:
     """Labels (N,) as int8 codes into :data:`LABEL_ORDER` (0 static, 1 linear, 2 non-linear),
-    -1 where there is no future. Arguments as for :func:`motion_labels`."""
+    -1 where there is no future.
+
+    ``xy`` (N, 2) current centres, ``velocity`` (N, 2), ``future_xy`` (N, T, 2), ``future_t``
+    (N, T) elapsed seconds, ``future_valid`` (N, T), ``size`` (N, 3) as (w, l, h).
+    """
     n = len(xy)
     has = future_valid.any(axis=1)
     last = np.where(has, future_valid.shape[1] - 1 - np.argmax(future_valid[:, ::-1], axis=1), 0)
@@ -53,14 +48,3 @@ def motion_label_array(codes: np.ndarray) -> pa.StringArray:
     built without a Python object per box."""
     return pa.array(LABEL_ORDER, pa.string()).take(pa.array(codes, pa.int8(), mask=codes < 0))
 
-
-def motion_labels(xy: FloatArray, velocity: FloatArray, future_xy: FloatArray, future_t: FloatArray,
-                  future_valid: BoolArray, size: FloatArray) -> np.ndarray:
-    """Labels (N,) as object array of str or None.
-
-    ``xy`` (N, 2) current centres, ``velocity`` (N, 2), ``future_xy`` (N, T, 2), ``future_t``
-    (N, T) elapsed seconds, ``future_valid`` (N, T), ``size`` (N, 3) as (w, l, h).
-    """
-    codes = motion_label_codes(xy, velocity, future_xy, future_t, future_valid, size)
-    out = np.array(LABEL_ORDER + (None,), dtype=object)[codes]  # code -1 picks the None
-    return out

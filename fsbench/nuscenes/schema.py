@@ -11,9 +11,6 @@ import dataclasses
 from types import MappingProxyType
 from typing import Final, Mapping
 
-VERSIONS: Final[tuple[str, ...]] = ("v1.0-trainval", "v1.0-test", "v1.0-mini")
-"""The public nuScenes versions. Other names are accepted if their folder exists."""
-
 TABLE_NAMES: Final[tuple[str, ...]] = (
     "category",
     "attribute",
@@ -190,4 +187,4 @@ SCHEMAS: Final[Mapping[str, TableSchema]] = MappingProxyType(
 )
 """Schema of every table in :data:`TABLE_NAMES`."""
 
-__all__ = ["Reference", "SCHEMAS", "TABLE_NAMES", "TableSchema", "VECTOR_COMPONENTS", "VERSIONS"]
+__all__ = ["Reference", "SCHEMAS", "TABLE_NAMES", "TableSchema", "VECTOR_COMPONENTS"]

@@ -21,16 +21,11 @@ import pyarrow.compute as pc
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import CATEGORY_TO_DETECTION_CLASS
 from fsbench.nuscenes.jsonio import EVERYTHING, Selection, read_table, sha256_of
-from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, TableSchema
+from fsbench.nuscenes.schema import SCHEMAS, TABLE_NAMES, VECTOR_COMPONENTS
 from fsbench.threads import Task
 from fsbench.typing import IntArray
 
 log = logging.getLogger(__name__)
-
-
-def columns_to_frame(schema: TableSchema, columns: dict[str, Any]) -> pd.DataFrame:
-    """DataFrame of parsed columns, in schema order."""
-    return pd.DataFrame(columns, columns=[c for c in schema.columns() if c in columns])
 
 
 def available_versions(dataroot: Path) -> list[str]:
@@ -86,7 +81,9 @@ class NuScenesTables:
                 raise DataError(f"{path}: table '{name}' is missing from {self.table_root}")
             if name not in self._checksums:  # hashed in a thread (hashlib releases the GIL)
                 self._checksums[name] = Task("sha256", sha256_of, path)
-            self._tables[key] = columns_to_frame(SCHEMAS[name], read_table(path, SCHEMAS[name], selection))
+            columns = read_table(path, SCHEMAS[name], selection)
+            order = [c for c in SCHEMAS[name].columns() if c in columns]  # the columns in schema order
+            self._tables[key] = pd.DataFrame(columns, columns=order)
             log.debug("read %s: %d records kept", path, len(self._tables[key]))
         return self._tables[key]
 
@@ -145,10 +142,7 @@ class NuScenesTables:
         """:meth:`lookup` for the rows of ``frame`` (a table of ``source`` or a subset of it)
         against ``target_frame`` (default: the whole ``target`` table)."""
         col = frame[field]
-        if target_frame is None:
-            tokens = self.index(target)
-        else:
-            tokens = unique_tokens(self.path(target), target_frame["token"])
+        tokens = self.index(target) if target_frame is None else unique_tokens(self.path(target), target_frame["token"])
         pos = positions(tokens, col)
         bad = pos < 0
         if optional:
@@ -189,21 +183,18 @@ class NuScenesTables:
     # ------------------------------------------------------------------ joined views
     def scenes(self) -> pd.DataFrame:
         """scene table with the log's ``location`` and ``vehicle``."""
-        scene = self.table("scene")
+        out = self.table("scene").copy()
         logs = self.table("log")
         pos = self.lookup("scene", "log_token", "log")
-        out = scene.copy()
         out["location"] = logs["location"].to_numpy()[pos]
         out["vehicle"] = logs["vehicle"].to_numpy()[pos]
         return out
 
     def samples(self) -> pd.DataFrame:
         """sample table with scene name and the sample's index within its scene (time order)."""
-        sample = self.table("sample")
-        scene = self.table("scene")
         pos = self.lookup("sample", "scene_token", "scene")
-        out = sample.copy()
-        out["scene_name"] = scene["name"].to_numpy()[pos]
+        out = self.table("sample").copy()
+        out["scene_name"] = self.table("scene")["name"].to_numpy()[pos]
         out["index_in_scene"] = (
             out.groupby("scene_token", sort=False)["timestamp"].rank(method="first").astype(np.int64) - 1
         )
@@ -260,11 +251,10 @@ class NuScenesTables:
         sd = self.subset("sample_data", Selection(fields=KEYFRAME_FIELDS, flag="is_key_frame",
                                                   value_in=("calibrated_sensor_token", wanted)))
         cs_pos = self.resolve("sample_data", sd, "calibrated_sensor_token", "calibrated_sensor")
-        keep = np.arange(len(sd))
         sample = self.table("sample")
-        smp_pos = self.resolve("sample_data", sd, "sample_token", "sample")[keep]
+        smp_pos = self.resolve("sample_data", sd, "sample_token", "sample")
         order = np.full(len(sample), -1, dtype=np.int64)
-        order[smp_pos] = keep
+        order[smp_pos] = np.arange(len(sd))
         if (order < 0).any():
             i = int(np.flatnonzero(order < 0)[0])
             raise DataError(
@@ -274,22 +264,13 @@ class NuScenesTables:
         key_sd = sd.iloc[order].reset_index(drop=True)
         ego = self.subset("ego_pose", Selection(token_in=frozenset(key_sd["ego_pose_token"])))
         ego_pos = self.resolve("sample_data", key_sd, "ego_pose_token", "ego_pose", target_frame=ego)
-        out = pd.DataFrame(
-            {
-                "sample_token": sample["token"].to_numpy(),
-                "sample_data_token": key_sd["token"].to_numpy(),
-                "timestamp": sample["timestamp"].to_numpy(),
-            }
-        )
-        for comp in ("x", "y", "z"):
-            out[f"ego_translation_{comp}"] = ego[f"translation_{comp}"].to_numpy()[ego_pos]
-        for comp in ("w", "x", "y", "z"):
-            out[f"ego_rotation_{comp}"] = ego[f"rotation_{comp}"].to_numpy()[ego_pos]
-        for comp in ("x", "y", "z"):
-            out[f"sensor_translation_{comp}"] = cs[f"translation_{comp}"].to_numpy()[cs_pos[order]]
-        for comp in ("w", "x", "y", "z"):
-            out[f"sensor_rotation_{comp}"] = cs[f"rotation_{comp}"].to_numpy()[cs_pos[order]]
-        return out
+        out = {"sample_token": sample["token"].to_numpy(), "sample_data_token": key_sd["token"].to_numpy(),
+               "timestamp": sample["timestamp"].to_numpy()}
+        for prefix, frame, pos in (("ego", ego, ego_pos), ("sensor", cs, cs_pos[order])):
+            for field in ("translation", "rotation"):
+                for comp in VECTOR_COMPONENTS[field]:
+                    out[f"{prefix}_{field}_{comp}"] = frame[f"{field}_{comp}"].to_numpy()[pos]
+        return pd.DataFrame(out)
 
 
 def _pick(values: pd.Series, pos: IntArray, missing: str | None = None) -> pd.Series:
@@ -338,4 +319,4 @@ def _select(frame: pd.DataFrame, selection: Selection) -> pd.DataFrame:
     return out
 
 
-__all__ = ["NuScenesTables", "available_versions", "columns_to_frame"]
+__all__ = ["NuScenesTables", "available_versions"]

@@ -7,12 +7,7 @@ import pyarrow as pa
 import pytest
 
 from fsbench.gt.chains import box_velocity, elapsed_s, follow, predict_helper_mask
-from fsbench.gt.motion import (
-    LABEL_ORDER,
-    motion_label_array,
-    motion_label_codes,
-    motion_labels,
-)
+from fsbench.gt.motion import LABEL_ORDER, motion_label_array, motion_label_codes
 
 S = 1_000_000  # microseconds per second
 
@@ -119,15 +114,16 @@ def test_motion_labels(last_xy, velocity, expected) -> None:
     fut[0, 0] = (0.1, 0.0)
     valid[0, [0, 11]] = True
     t[0, 0], t[0, 11] = 0.5, 6.0
-    labels = motion_labels(np.zeros((1, 2)), np.array([velocity]), fut, t, valid,
-                           np.array([[1.9, 4.5, 1.7]]))
-    assert labels[0] == expected
+    codes = motion_label_codes(np.zeros((1, 2)), np.array([velocity]), fut, t, valid,
+                               np.array([[1.9, 4.5, 1.7]]))
+    assert motion_label_array(codes).to_pylist() == [expected]
 
 
 def test_no_future_no_label() -> None:
-    labels = motion_labels(np.zeros((1, 2)), np.zeros((1, 2)), np.full((1, 12, 2), np.nan),
-                           np.full((1, 12), np.nan), np.zeros((1, 12), dtype=bool), np.ones((1, 3)))
-    assert labels[0] is None
+    codes = motion_label_codes(np.zeros((1, 2)), np.zeros((1, 2)), np.full((1, 12, 2), np.nan),
+                               np.full((1, 12), np.nan), np.zeros((1, 12), dtype=bool), np.ones((1, 3)))
+    assert codes.tolist() == [-1]
+    assert motion_label_array(codes).to_pylist() == [None]
 
 
 def test_motion_label_codes_and_arrow_labels_agree() -> None:
@@ -140,9 +136,7 @@ def test_motion_label_codes_and_arrow_labels_agree() -> None:
     fut[::3] = xy[::3, None] + vel[::3, None] * t[::3, :, None]  # constant velocity: linear or static
     vel[::7] = np.nan
     args = (xy, vel, fut, t, valid, rng.uniform(0.5, 5, (n, 3)))
-    labels = motion_labels(*args)
     codes = motion_label_codes(*args)
     assert set(codes.tolist()) == {-1, 0, 1, 2}
-    assert motion_label_array(codes).to_pylist() == labels.tolist()
     assert motion_label_array(codes).type == pa.string()
-    assert [LABEL_ORDER[c] if c >= 0 else None for c in codes] == labels.tolist()
+    assert motion_label_array(codes).to_pylist() == [LABEL_ORDER[c] if c >= 0 else None for c in codes]
