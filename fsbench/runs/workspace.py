@@ -7,6 +7,7 @@ WORK/anchors/                    anchors: anchors.parquet, meta.json
 WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
 WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
+WORK/models/NAME/                train: weights and losses
 ```
 
 Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
@@ -85,6 +86,10 @@ class Workspace:
 
     def score(self, name: str, profile: str) -> Path:
         return self.scores(profile) / check_name(name)
+
+    def model(self, name: str) -> Path:
+        """WORK/models/NAME/: a trained model (weights, resolved config, losses)."""
+        return self.root / "models" / check_name(name, "model name")
 
     # ---------------------------------------------------------------- contents
     @functools.cached_property

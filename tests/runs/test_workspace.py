@@ -16,6 +16,7 @@ def test_paths(tmp_path: Path) -> None:
     assert ws.anchors_file == tmp_path / "anchors" / "anchors.parquet"
     assert ws.run("a") == tmp_path / "runs" / "a"
     assert ws.score("a", "uniad") == tmp_path / "scores" / "uniad" / "a"
+    assert ws.model("m") == tmp_path / "models" / "m"
     with pytest.raises(ConfigError, match="run name '../x'"):
         ws.run("../x")
     with pytest.raises(ConfigError, match="profile name"):
