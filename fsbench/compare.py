@@ -28,7 +28,6 @@ from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
 from fsbench.eval.profiles import Aggregation, Profile
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
-from fsbench.io.png import PALETTE, draw_polyline, encode_png
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.runs.workspace import Workspace, read_json_object, workspace
@@ -352,32 +351,17 @@ def terminal_table(table: pa.Table, profile: Profile) -> str:
     return "\n".join(lines)
 
 
-def horizon_png(data: list[RunData], profile: Profile, width_px: int = 640, height_px: int = 320) -> bytes:
+def horizon_png(data: list[RunData], profile: Profile) -> bytes:
     """minADE (left) and minFDE (right) of the unit 'all' against the horizon, one line per run
-    in palette order (the order of the comparison table)."""
-    image = np.full((height_px, width_px, 3), 255, dtype=np.uint8)
-    if profile.forecast is None:
-        return encode_png(image)
-    horizons = profile.forecast.horizons_s
-    panels = (("ade", 0), ("fde", width_px // 2))
+    in the order of the comparison table."""
+    from fsbench import plots
+
+    horizons = profile.forecast.horizons_s if profile.forecast is not None else ()
     series = {}
     for d in data:
         if d.forecast is None:
             continue
         vals = {(r["metric"], r["class"]): r["value"] for r in d.forecast.select(["metric", "class", "value"]).to_pylist()}
-        series[d.name] = {k: np.array([vals.get((f"{k}@{h:g}s", ALL), np.nan) for h in horizons]) for k, _ in panels}
-    top = max((np.nanmax(v[k]) for v in series.values() for k, _ in panels if np.isfinite(v[k]).any()), default=1.0)
-    margin, inner_w, inner_h = 30, width_px // 2 - 60, height_px - 60
-    grey = np.array([160, 160, 160], dtype=np.uint8)
-    for key, ox in panels:
-        x0, y0 = ox + margin, margin
-        draw_polyline(image, np.array([[x0, y0], [x0, y0 + inner_h], [x0 + inner_w, y0 + inner_h]], float), grey, 1)
-        for i, (_, s) in enumerate(series.items()):
-            v = s[key]
-            ok = np.isfinite(v)
-            if ok.sum() < 2:
-                continue
-            xs = x0 + (np.array(horizons)[ok] / max(horizons)) * inner_w
-            ys = y0 + inner_h * (1 - v[ok] / top)
-            draw_polyline(image, np.stack([xs, ys], axis=1), PALETTE[i % len(PALETTE)], 2)
-    return encode_png(image)
+        series[d.name] = {k: np.array([vals.get((f"{k}@{h:g}s", ALL), np.nan) for h in horizons]) for k in ("ade", "fde")}
+    title = f"Forecast error against the horizon (profile {profile.name}, unit 'all', matched agents)"
+    return plots.png_bytes(plots.horizons_figure(horizons, series, title))

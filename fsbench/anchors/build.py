@@ -25,7 +25,6 @@ from fsbench.geometry import rotate_2d
 from fsbench.gt.build import fixed_list
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
-from fsbench.io.png import plot_anchor_groups
 from fsbench.runs.workspace import Workspace, workspace
 
 log = logging.getLogger(__name__)
@@ -121,6 +120,18 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
     return Anchors(table=table, meta=meta, trajectories=trajectories)
 
 
+def anchors_png(anchors: Anchors) -> bytes:
+    """anchors.png: every group's anchors in the agent frame, with the trajectories per mode."""
+    from fsbench import plots
+
+    t = anchors.table
+    group, count = t.column("group").to_pylist(), t.column("count").to_numpy()
+    counts = {g: count[np.array(group) == g] for g in anchors.trajectories}
+    k = anchors.meta["config"]
+    title = f"Forecast anchors: k-means of ground-truth futures per class group (seed {k.get('seed')})"
+    return plots.png_bytes(plots.anchors_figure(anchors.trajectories, counts, title))
+
+
 def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
     """Read WORK/gt/boxes.parquet, compute the anchors, write WORK/anchors/ atomically."""
     ws = workspace(work)
@@ -135,6 +146,6 @@ def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
     with atomic_directory(ws.anchors, overwrite=True) as tmp:
         write_table(anchors.table, tmp / ws.anchors_file.name, dictionary=["group"])
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(anchors.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
-        atomic_write_bytes(tmp / "anchors.png", plot_anchor_groups(anchors.trajectories))
+        atomic_write_bytes(tmp / "anchors.png", anchors_png(anchors))
     log.info("anchors: %s", {g: m["trajectories"] for g, m in anchors.meta["groups"].items()})
     return anchors

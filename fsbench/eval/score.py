@@ -3,8 +3,8 @@
 Scoring is two steps, so that a failure leaves every earlier output as it was:
 :func:`compute_scores` computes everything (and raises for anything wrong with the run),
 :func:`write_scores` writes metrics_summary.json and metrics_details.json (the devkit's layout),
-detection.parquet, breakdown.parquet, matches.parquet, the forecast tables, pr_curves.png and
-meta.json into a stage that it publishes in one rename. Runs are read and written by
+detection.parquet, breakdown.parquet, matches.parquet, the forecast tables, the figures
+(:mod:`fsbench.plots`) and meta.json into a stage that it publishes in one rename. Runs are read and written by
 :mod:`fsbench.runs`.
 """
 
@@ -33,7 +33,6 @@ from fsbench.eval.detection.evaluate import (
     load_ground_truth,
     recall_breakdowns,
 )
-from fsbench.eval.detection.render import pr_curves_png
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
 from fsbench.eval.profiles import DEFAULT_PROFILE, Profile, load_profile
 from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
@@ -222,12 +221,31 @@ def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOption
                             dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
             if fc is not None:
                 _write_forecast(tmp, fc, name, profile, options.breakdowns)
-            atomic_write_bytes(tmp / "pr_curves.png", pr_curves_png(result.metric_data, options.detection.class_names,
-                                                                    options.detection.dist_ths_m))
+            _write_figures(tmp, scores, options)
             atomic_write_bytes(tmp / "meta.json",
                                orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
             matches.result()
         return stage.publish()
+
+
+def _write_figures(tmp: Path, scores: RunScores, options: ScoreOptions) -> None:
+    """pr_curves.png (detection) and, with forecasts, forecast_pr_curves.png (forecasting AP)."""
+    from fsbench import plots
+
+    cfg, result, where = options.detection, scores.detection, f"run {scores.name}, profile {options.profile.name}"
+    curves = {k: (md.recall, md.precision) for k, md in result.metric_data.items()}
+    fig = plots.pr_curves_figure(curves, cfg.class_names, cfg.dist_ths_m, f"Detection precision-recall ({where})",
+                                 ap=result.mean_dist_aps)
+    atomic_write_bytes(tmp / "pr_curves.png", plots.png_bytes(fig))
+    if scores.forecast is not None and options.profile.forecast is not None:
+        from fsbench.eval.forecast.evaluate import forecast_pr_curves
+
+        fcfg = options.profile.forecast
+        curves, ap = forecast_pr_curves(scores.forecast, fcfg)
+        fig = plots.pr_curves_figure(curves, fcfg.classes, fcfg.forecast_map_thresholds_m,
+                                     f"Forecasting precision-recall: matched at t0, endpoint within the threshold "
+                                     f"({where})", ap=ap)
+        atomic_write_bytes(tmp / "forecast_pr_curves.png", plots.png_bytes(fig))
 
 
 def _write_forecast(tmp: Path, fc: ForecastResult, name: str, profile: Profile, breakdowns: bool) -> None:

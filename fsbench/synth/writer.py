@@ -16,6 +16,7 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
+import io
 import logging
 import multiprocessing as mp
 import os
@@ -32,7 +33,6 @@ from tqdm import tqdm
 import fsbench
 from fsbench.geometry import yaw_to_quaternion
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
-from fsbench.io.png import encode_png
 from fsbench.nuscenes.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
 from fsbench.synth.config import (
     LOCATIONS,
@@ -70,6 +70,15 @@ SENSORS: Final[tuple[tuple[str, str, float, tuple[float, float, float], float], 
 )
 CAMERA_INTRINSIC: Final[list[list[float]]] = [[1266.42, 0.0, 816.27], [0.0, 1266.42, 491.51], [0.0, 0.0, 1.0]]
 MAP_RESOLUTION_M: Final[float] = 1.0
+
+
+def grey_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an 8-bit grey image (H, W), as the devkit's MapMask reads it."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
 
 
 def drivable_raster(network: RoadNetwork) -> np.ndarray:
@@ -413,7 +422,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
 
     for m in sorted({writer.location_of_scene(k) for k in range(config.scenes)}):
         net = network(config.seed, m)
-        put(f"maps/{writer.map_tokens[m]}.png", encode_png(drivable_raster(net)))
+        put(f"maps/{writer.map_tokens[m]}.png", grey_png(drivable_raster(net)))
         put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
     (out / "detections").mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".detections.", suffix=".tmp", dir=out / "detections"))

@@ -514,6 +514,26 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     return rows, preds, has_future_all
 
 
+def forecast_pr_curves(result: ForecastResult, cfg: ForecastConfig
+                       ) -> tuple[dict[tuple[str, float], tuple[FloatArray, FloatArray]], dict[str, float]]:
+    """The interpolated (recall, precision) curves (101,) of forecasting AP per (class, threshold),
+    from the scored predictions the result keeps for the bootstrap, and the AP per class."""
+    preds, counts = result.resampling["forecast_ap_preds"], result.resampling["forecast_gt_counts"]
+    cls = preds.column("class").to_numpy(zero_copy_only=False).astype(object)
+    n_th = len(cfg.forecast_map_thresholds_m)
+    flags = preds.column("is_tp").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, n_th)
+    c_cls = counts.column("class").to_numpy(zero_copy_only=False).astype(object)
+    with_future = counts.column("gt_with_future").to_numpy()
+    curves: dict[tuple[str, float], tuple[FloatArray, FloatArray]] = {}
+    for c in cfg.classes:
+        sel, npos = cls == c, float(with_future[c_cls == c].sum())
+        for t, th in enumerate(cfg.forecast_map_thresholds_m):
+            md = det.accumulate(flags[sel, t].astype(bool), np.zeros(int(sel.sum())), npos, None)
+            curves[(c, th)] = (md.recall, md.precision)
+    ap = {r["class"]: r["value"] for r in result.rows if r["metric"] == "forecast_ap"}
+    return curves, ap
+
+
 def _pairs_table(pred: Predictions, p_rows: IntArray, g_rows: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
                  fgt: ForecastGroundTruth, errs: dict[str, FloatArray], cfg: ForecastConfig) -> pa.Table:
     """One row per matched pair (prediction row, ground-truth row, scene, bins, errors)."""
