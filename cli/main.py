@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 from collections.abc import Callable
@@ -12,6 +13,9 @@ import click
 
 import fsbench
 from fsbench.errors import FsbenchError
+from fsbench.timing import Phases
+
+log = logging.getLogger("fsbench.cli")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -144,16 +148,17 @@ Example:
               show_default=True, help="Working directory; writes WORK/gt/.")
 @click.option("--future-steps", type=int, default=12, show_default=True, help="Future steps at 2 Hz.")
 @click.option("--past-steps", type=int, default=4, show_default=True, help="Past steps at 2 Hz.")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="A progress bar over the phases.")
 @reports_errors
 def build_gt_command(dataroot: Path, version: str, split: str, work: Path, future_steps: int,
-                     past_steps: int) -> None:
+                     past_steps: int, progress: bool) -> None:
     """Build forecasting ground truth (futures, pasts, masks, filters) from track identities."""
     from fsbench.gt.build import build_gt
     from fsbench.gt.config import GtConfig
 
     config = GtConfig(future_steps=future_steps, past_steps=past_steps)
     with locked("fsbench build-gt", work, create=True):
-        gt = build_gt(dataroot, version, split, work, config)
+        gt = build_gt(dataroot, version, split, work, config, progress=progress)
     counts = gt.meta["counts"]
     click.echo(f"wrote {work}/gt: {counts['boxes']} boxes of {counts['samples']} samples "
                f"({gt.meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
@@ -171,15 +176,16 @@ Example:
 @click.option("--full-future/--any-future", default=True, show_default=True,
               help="Cluster only trajectories with a full future (default), or every trajectory "
                    "with at least one future step, padded with its last position.")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="A progress bar over the groups.")
 @reports_errors
-def anchors(work: Path, modes: int, seed: int, full_future: bool) -> None:
+def anchors(work: Path, modes: int, seed: int, full_future: bool, progress: bool) -> None:
     """k-means forecast anchors per class group (agent-centric), seeded and reproducible."""
     from fsbench.anchors.build import run_anchors
     from fsbench.anchors.config import AnchorConfig
 
     config = AnchorConfig(modes=modes, seed=seed, full_future_only=full_future)
     with locked("fsbench anchors", work):
-        result = run_anchors(work, config)
+        result = run_anchors(work, config, progress=progress)
     for group, meta in result.meta["groups"].items():
         note = " (fallback: fewer trajectories than modes)" if meta["fallback"] else ""
         click.echo(f"{group}: {meta['trajectories']} trajectories, mean squared error "
@@ -216,10 +222,12 @@ Example:
 @click.option("--strict/--no-strict", default=False, show_default=True,
               help="Forecasts that look like the wrong frame (first step a median > 10 m from the box) are an "
                    "error instead of a warning.")
+@click.option("--progress/--no-progress", default=True, show_default=True,
+              help="A progress bar over the runs' scoring, writing and the comparison.")
 @reports_errors
 def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], more_runs: tuple[str, ...],
           profile: str, baseline: str | None, resamples: int, seed: int, missing_samples_empty: bool,
-          breakdowns: bool, strict: bool) -> None:
+          breakdowns: bool, strict: bool, progress: bool) -> None:
     """Score runs under a protocol profile: nuScenes mAP / TP errors / NDS identical to the official
     devkit, and the profile's forecast metrics (EPA, minADE, minFDE, MR, ...).
 
@@ -249,7 +257,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         raise click.UsageError("--name goes with --pred FILE")
     ws = Workspace(work)
     ws.require_gt()  # before anything is written (or WORK/runs created)
-    with ws.lock("fsbench score"):
+    with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
         runs = tuple(dict.fromkeys(runs + more_runs))
         if baseline and not runs and pred_file is None:
             runs = tuple(ws.run_names())
@@ -271,21 +279,33 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
                                        "--compare BASELINE")
             if baseline and baseline not in [t[0] for t in todo]:
                 todo.insert(0, (baseline, *read_run(ws, baseline)))
-            scored = [compute_scores(ws, run, pred, meta, options, gt=gt.result()) for run, pred, meta in todo]
+            bar = stack.enter_context(Phases(log, "score", 2 * len(todo) + bool(baseline), enabled=progress))
+            scored = []
+            for run, pred, meta in todo:
+                with bar.phase(f"scoring {run}"):
+                    scored.append(compute_scores(ws, run, pred, meta, options, gt=gt.result()))
             if staged is not None:
                 staged.publish()
         finally:
             gt.join()
             if staged is not None:
                 staged.discard()
+        lines = []
         for scores in scored:
-            folder = write_scores(ws, scores, options, gt.result())
-            _echo_scores(scores, options, detail=not baseline)
-            click.echo(f"  wrote {folder}")
+            with bar.phase(f"writing {scores.name}"):
+                folder = write_scores(ws, scores, options, gt.result())
+            lines.append((scores, folder))
         if baseline:
             from fsbench.compare import compare, terminal_table
 
-            table = compare(ws, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples, seed=seed)
+            with bar.phase("comparing"):
+                table = compare(ws, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples,
+                                seed=seed)
+        stack.close()  # the bar ends before the results are printed
+        for scores, folder in lines:
+            _echo_scores(scores, options, detail=not baseline)
+            click.echo(f"  wrote {folder}")
+        if baseline:
             click.echo("")
             click.echo(terminal_table(table, options.profile))
             click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, report.md, horizons.png")

@@ -25,7 +25,7 @@ from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
 from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
 from fsbench.eval.forecast import algo as forecast_algo
 from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
-from fsbench.eval.profiles import Aggregation, Profile
+from fsbench.eval.profiles import Aggregation, ForecastConfig, Profile
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import DETECTION_CLASSES
@@ -325,7 +325,47 @@ def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
              "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(c) + " |" for c in cells]
+    if profile.forecast is not None:
+        lines += per_class_markdown(table, profile.forecast)
+    lines += ["", "## Figures", "", "![minADE and minFDE against the horizon, per run](horizons.png)", ""]
+    for run in dict.fromkeys(table.column("run").to_pylist()):
+        lines += [f"`{run}`: [detection PR curves]({run}/pr_curves.png)"
+                  + (f", [forecasting PR curves]({run}/forecast_pr_curves.png)" if profile.forecast else ""), ""]
     return "\n".join(lines) + "\n"
+
+
+PER_CLASS: Final[tuple[tuple[str, str], ...]] = (
+    ("epa", "EPA"), ("min_ade", "minADE (m)"), ("min_fde", "minFDE (m)"), ("miss_rate", "MR"),
+    ("forecast_ap", "forecasting AP"))
+"""The per-class forecast tables of report.md: (metric, title)."""
+
+
+def per_class_markdown(table: pa.Table, cfg: ForecastConfig) -> list[str]:
+    """report.md's per-class forecast tables: one per metric of :data:`PER_CLASS`, a row per
+    class and class group, a column per run (with the difference to the baseline and its
+    interval), '-' where the unit has no value."""
+    recs = table.to_pylist()
+    by = {(r["run"], r["metric"], r["class"]): r for r in recs}
+    runs = list(dict.fromkeys(r["run"] for r in recs))
+    # a group named like a class (pedestrian) is one unit of comparison.parquet: listed once
+    units = {c: c for c in cfg.classes} | {g: f"{g} (group)" for g in cfg.groups if g not in cfg.classes}
+    lines: list[str] = []
+    for metric, title in PER_CLASS:
+        rows = [u for u in units if any((r, metric, u) in by for r in runs)]
+        if not rows:
+            continue
+        lines += ["", f"### {title} per class {'↑' if metric in HIGHER_IS_BETTER or metric == 'forecast_ap' else '↓'}",
+                  "", "| class | " + " | ".join(runs) + " |", "|" + "---|" * (len(runs) + 1)]
+        for u in rows:
+            cells = []
+            for r in runs:
+                rec = by.get((r, metric, u))
+                if rec is None or np.isnan(rec["value"]):
+                    cells.append("-")
+                else:
+                    cells.append(f"{rec['value']:.4f}" + (f" ({_delta(rec)})" if r != rec["baseline"] else ""))
+            lines.append(f"| {units[u]} | " + " | ".join(cells) + " |")
+    return (["", "## Forecast metrics per class"] + lines) if lines else []
 
 
 def _aligned(header: list[str], cells: list[list[str]]) -> list[str]:

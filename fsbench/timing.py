@@ -1,4 +1,5 @@
-"""Phase timings in the debug log (``fsbench -vv ...``), for finding where the time goes."""
+"""Phase timings in the debug log (``fsbench -vv ...``), for finding where the time goes, and
+progress bars over the phases of the long steps."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Iterator
+from typing import Self
 
 
 @contextlib.contextmanager
@@ -17,3 +19,27 @@ def stopwatch(log: logging.Logger, what: str) -> Iterator[None]:
         yield
     finally:
         log.debug("%s: %.2f s (cpu %.2f s)", what, time.perf_counter() - start, time.process_time() - cpu)
+
+
+class Phases:
+    """A progress bar over the named phases of a long step (tqdm on stderr; nothing when not
+    ``enabled``), each phase also timed in the debug log as :func:`stopwatch` does."""
+
+    def __init__(self, log: logging.Logger, desc: str, total: int, *, enabled: bool = True) -> None:
+        from tqdm import tqdm
+
+        self._log = log
+        self._bar = tqdm(total=total, desc=desc, unit="phase", disable=not enabled, leave=False)
+
+    @contextlib.contextmanager
+    def phase(self, what: str) -> Iterator[None]:
+        self._bar.set_postfix_str(what, refresh=True)
+        with stopwatch(self._log, what):
+            yield
+        self._bar.update()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._bar.close()

@@ -73,6 +73,15 @@ def test_noise_contains_zero_clear_difference_does_not(scored: Path) -> None:
     report = (scored / "scores" / "foresight" / "report.md").read_text()
     assert "| run | mAP ↑ | NDS ↑ | EPA ↑" in report and "minADE ↓" in report
     assert (scored / "scores" / "foresight" / "horizons.png").read_bytes()[:4] == b"\x89PNG"
+    # per-class forecast tables: every class's row holds each run's value from comparison.parquet
+    section = report.split("### minADE (m) per class ↓", 1)[1].split("###", 1)[0]
+    car = next(line for line in section.splitlines() if line.startswith("| car |")).split(" | ")
+    assert car[1] == f"{_row(table, 'baseline', 'min_ade', 'car')['value']:.4f}"
+    noise = _row(table, "noise", "min_ade", "car")
+    assert car[2].startswith(f"{noise['value']:.4f} ({noise['delta']:+.4f} [{noise['ci_low']:+.4f}, ")
+    assert "| vehicle (group) |" in report and report.count("| pedestrian |") == 5  # a class and a group: once
+    assert "![minADE and minFDE against the horizon, per run](horizons.png)" in report
+    assert "[forecasting PR curves](noise/forecast_pr_curves.png)" in report
     text = terminal_table(table, load_profile("foresight"))
     assert text.splitlines()[2].startswith("baseline")
 

@@ -37,7 +37,7 @@ def test_pr_curves_figure() -> None:
 
 def test_png_bytes_deterministic() -> None:
     r = np.linspace(0, 1, 11)
-    make = lambda: plots.pr_curves_figure({("car", 2.0): (r, r)}, ("car",), (2.0,), "t")  # noqa: E731
+    make = lambda: plots.pr_curves_figure({("car", 2.0): (r, r)}, ("car",), (2.0,), "t")
     assert plots.png_bytes(make()) == plots.png_bytes(make())
 
 

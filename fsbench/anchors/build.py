@@ -17,6 +17,7 @@ import numpy as np
 import orjson
 import pyarrow as pa
 import torch
+from tqdm import tqdm
 
 import fsbench
 from fsbench.anchors.config import AnchorConfig
@@ -50,8 +51,10 @@ def agent_centric(future_xy: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> np.
     return rotate_2d(future_xy - xy[:, None, :], -yaw[:, None])
 
 
-def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device | None = None) -> Anchors:
-    """k-means anchors of every class group (in the config's group order) from a boxes table."""
+def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device | None = None, *,
+                    progress: bool = False) -> Anchors:
+    """k-means anchors of every class group (in the config's group order) from a boxes table
+    (a progress bar over the groups with ``progress``)."""
     device = device or torch.device("cuda" if torch.cuda.is_available() else "cpu")
     steps = boxes.schema.field("future_valid").type.list_size
     cls = boxes.column("detection_class").to_numpy(zero_copy_only=False)
@@ -60,7 +63,9 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
     rows_out: list[dict[str, Any]] = []
     trajectories: dict[str, np.ndarray] = {}
     group_meta: dict[str, Any] = {}
-    for g, (group, classes) in enumerate(config.groups.items()):
+    bar = tqdm(config.groups.items(), desc="anchors k-means", unit="group", disable=not progress, leave=False)
+    for g, (group, classes) in enumerate(bar):
+        bar.set_postfix_str(group)
         in_group = np.isin(cls, list(classes))
         keep = in_group & ((n_future == steps) if config.full_future_only else valid.any(axis=1))
         rows = np.flatnonzero(keep)
@@ -132,7 +137,7 @@ def anchors_png(anchors: Anchors) -> bytes:
     return plots.png_bytes(plots.anchors_figure(anchors.trajectories, counts, title))
 
 
-def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
+def run_anchors(work: Path | Workspace, config: AnchorConfig, *, progress: bool = True) -> Anchors:
     """Read WORK/gt/boxes.parquet, compute the anchors, write WORK/anchors/ atomically."""
     ws = workspace(work)
     ws.require_gt()
@@ -140,7 +145,7 @@ def run_anchors(work: Path | Workspace, config: AnchorConfig) -> Anchors:
     needed = ["detection_class", "num_future", "future_valid", "future_xy", "translation_x",
               "translation_y", "yaw"]
     boxes = read_table(boxes_path, hint=f"run fsbench build-gt --work {ws.root}", columns=needed)
-    anchors = compute_anchors(boxes, config)
+    anchors = compute_anchors(boxes, config, progress=progress)
     anchors.meta["gt"] = {"path": str(boxes_path),
                           "sha256": hashlib.sha256(boxes_path.read_bytes()).hexdigest()}
     with atomic_directory(ws.anchors, overwrite=True) as tmp:

@@ -37,7 +37,7 @@ from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
 from fsbench.runs.workspace import Workspace, workspace
 from fsbench.threads import Task
-from fsbench.timing import stopwatch
+from fsbench.timing import Phases
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
 log = logging.getLogger(__name__)
@@ -254,20 +254,27 @@ def scene_selection(tables: NuScenesTables, split: str) -> pd.DataFrame:
     return select_split(scenes, tables.version, tables.table_root, split)
 
 
-def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
-    """Forecasting ground truth of every annotation of the scenes of ``split``."""
-    with stopwatch(log, "scenes and samples"):
+BUILD_PHASES: Final[int] = 4
+"""The phases of :func:`build_ground_truth` (the progress bar's length; writing is one more)."""
+
+
+def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG,
+                       phases: Phases | None = None) -> GroundTruth:
+    """Forecasting ground truth of every annotation of the scenes of ``split`` (its four phases
+    shown on ``phases`` when given)."""
+    phases = phases or Phases(log, "build-gt", BUILD_PHASES, enabled=False)
+    with phases.phase("scenes and samples"):
         scenes = scene_selection(tables, split)
         samples = tables.samples()
-    with stopwatch(log, "key frames and ego poses"):
+    with phases.phase("key frames and ego poses"):
         keyframes = tables.keyframes(config.sensor_channel)
-    with stopwatch(log, "annotations"):
+    with phases.phase("annotations"):
         ann = tables.annotations()
     in_split = ann["scene_token"].isin(scenes["token"]).to_numpy()
     if not in_split.any():
         raise DataError(f"split '{split}' selects {len(scenes)} scenes of {tables.table_root} but none "
                         "of their samples has an annotation")
-    with stopwatch(log, "chains, masks, velocities and frames"):
+    with phases.phase("chains, masks, velocities and frames"):
         columns = BoxColumns.compute(tables, ann, keyframes, samples, np.flatnonzero(in_split), config)
     n_future = columns.fut_mask[columns.rows].sum(axis=1)
     keep_samples = samples["scene_token"].isin(scenes["token"]).to_numpy()
@@ -362,10 +369,13 @@ def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
     return ws.gt
 
 
-def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG) -> GroundTruth:
-    """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``."""
-    gt = build_ground_truth(NuScenesTables(dataroot, version), split, config)
-    with stopwatch(log, "writing"):
-        write_ground_truth(gt, work)
+def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG, *,
+             progress: bool = True) -> GroundTruth:
+    """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``
+    (a progress bar over the phases with ``progress``)."""
+    with Phases(log, "build-gt", BUILD_PHASES + 1, enabled=progress) as phases:
+        gt = build_ground_truth(NuScenesTables(dataroot, version), split, config, phases)
+        with phases.phase("writing"):
+            write_ground_truth(gt, work)
     log.info("build-gt: %d boxes of %d samples in %s", len(gt.columns.rows), gt.samples.num_rows, work)
     return gt
