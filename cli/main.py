@@ -205,7 +205,8 @@ Example:
 @click.option("--profile", default="foresight", show_default=True,
               help="Scoring profile: foresight, uniad, sparsedrive, vip3d, nuscenes-detection, or a profile .json.")
 @click.option("--compare", "baseline", metavar="BASELINE",
-              help="Compare the scored runs with run BASELINE: WORK/scores/comparison.parquet, report.md, horizons.png.")
+              help="Compare the scored runs with run BASELINE: WORK/scores/PROFILE/comparison.parquet, "
+                   "sample_deltas.parquet, report.md, horizons.png.")
 @click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
               help="Scene resamples for the comparison's confidence intervals (0: none).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the resampling.")
@@ -288,7 +289,8 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
             table = compare(ws, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples, seed=seed)
             click.echo("")
             click.echo(terminal_table(table, options.profile))
-            click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, report.md, horizons.png")
+            click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, sample_deltas.parquet, report.md, "
+                       "horizons.png")
 
 
 def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
@@ -366,8 +368,8 @@ def demo(work: Path, resamples: int, progress: bool) -> None:
     click.echo("")
     click.echo("minADE (m) of matched moving vehicles by motion label (agents):")
     click.echo(moving_table(result.moving_vehicles))
-    click.echo(f"\nwrote {work}/scores/{DEFAULT_PROFILE} (comparison.parquet, report.md, horizons.png) in "
-               f"{result.seconds['total']:.1f} s")
+    click.echo(f"\nwrote {work}/scores/{DEFAULT_PROFILE} (comparison.parquet, sample_deltas.parquet, report.md, "
+               f"horizons.png) in {result.seconds['total']:.1f} s")
 
 
 def entry() -> None:  # pragma: no cover - the installed ``fsbench`` script; tests call ``main``

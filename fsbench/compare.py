@@ -4,7 +4,9 @@ with paired bootstrap confidence intervals over scenes.
 Reads WORK/scores/PROFILE/NAME/ of every run (scored under one profile; runs scored under
 different profiles are never compared), writes WORK/scores/PROFILE/comparison.parquet (long form:
 run, metric, class, value, baseline value, delta, 95 % interval of the delta), report.md (the
-ablation table) and horizons.png (minADE / minFDE against the horizon per run) beside them.
+ablation table, then per run the samples where it loses most), sample_deltas.parquet (those
+samples, from each run's samples.parquet) and horizons.png (minADE / minFDE against the horizon
+per run) beside them.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_groun
 from fsbench.eval.forecast import algo as forecast_algo
 from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
 from fsbench.eval.profiles import Aggregation, Profile
+from fsbench.eval.samples import EPA_LOSS, LOSS_SCHEMA, sample_losses
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.io.png import PALETTE, draw_polyline, encode_png
@@ -259,9 +262,64 @@ def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name
     table = pa.Table.from_pylist(rows)
     folder = ws.scores(profile_name)
     write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
-    atomic_write_bytes(folder / "report.md", report_markdown(table, profile, baseline).encode())
+    deltas = sample_deltas(data, baseline, profile.name)
+    write_table(deltas, folder / "sample_deltas.parquet", dictionary=["run", "baseline", "profile", "measure"])
+    report = report_markdown(table, profile, baseline) + losses_markdown(deltas, [d.name for d in data], baseline)
+    atomic_write_bytes(folder / "report.md", report.encode())
     atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))
     return table
+
+
+def sample_deltas(data: list[RunData], baseline: str, profile: str) -> pa.Table:
+    """sample_deltas.parquet: per run other than the baseline, the samples where it loses most
+    against it (:func:`fsbench.eval.samples.sample_losses` of both samples.parquet tables)."""
+    tables: dict[str, pa.Table] = {}
+    for d in data:
+        path = d.folder / "samples.parquet"
+        if path.is_file():
+            tables[d.name] = read_table(path)
+        else:
+            log.warning("%s does not exist (scored by an older fsbench?): no per-sample comparison for run %s; "
+                        "score it again", path, d.name)
+    parts, run = [LOSS_SCHEMA.empty_table()], []
+    for d in data:
+        if d.name != baseline and d.name in tables and baseline in tables:
+            part = sample_losses(tables[d.name], tables[baseline], source=str(d.folder / "samples.parquet"))
+            parts.append(part)
+            run += [d.name] * part.num_rows
+    losses = pa.concat_tables(parts)
+    n = losses.num_rows
+    return losses.add_column(0, "profile", pa.array([profile] * n, pa.string())).add_column(
+        0, "baseline", pa.array([baseline] * n, pa.string())).add_column(0, "run", pa.array(run, pa.string()))
+
+
+def losses_markdown(deltas: pa.Table, runs: list[str], baseline: str) -> str:
+    """report.md's sections "Where RUN loses most": one per run other than the baseline, a table of
+    its rows of sample_deltas.parquet."""
+    recs = deltas.to_pylist()
+    lines: list[str] = []
+    for run in runs:
+        if run == baseline:
+            continue
+        mine = [r for r in recs if r["run"] == run]
+        lines += ["", f"## Where `{run}` loses most against `{baseline}`", ""]
+        if not mine:
+            lines.append(f"No sample where `{run}` loses against `{baseline}` (or no samples.parquet to compare).")
+            continue
+        epa = mine[0]["measure"] == EPA_LOSS
+        what = ("drop of the sample's EPA contribution (its share of EPA[all])" if epa
+                else "rise of the sample's missed ground truth + false positives")
+        lines += [f"The {len(mine)} samples with the largest {what}, worst first.", ""]
+        title = "EPA contribution" if epa else "missed GT + FP"
+        lines += [f"| # | sample | scene | {title} `{run}` | `{baseline}` | delta | missed GT `{run}` | `{baseline}` |",
+                  "|---|---|---|---|---|---|---|---|"]
+        digits = ".3g" if epa else "g"
+        for r in mine:
+            scene = r["scene_name"] or r["scene_token"]
+            lines.append(f"| {r['rank']} | `{r['sample_token']}` | {scene} | {r['value']:{digits}} | "
+                         f"{r['baseline_value']:{digits}} | {r['delta']:+{digits}} | {r['missed_gt']} | "
+                         f"{r['baseline_missed_gt']} |")
+    return "\n".join(lines) + ("\n" if lines else "")
 
 
 def _columns(profile: Profile, table: pa.Table) -> list[tuple[str, str, str]]:

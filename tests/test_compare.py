@@ -133,3 +133,38 @@ def test_few_scenes_warn(scored: Path, caplog: pytest.LogCaptureFixture, monkeyp
     with caplog.at_level("WARNING"):
         compare(scored, ["baseline", "noise"], "baseline", "foresight", n_resamples=0)
     assert not any("bootstrap intervals" in r.getMessage() for r in caplog.records)
+
+
+def test_sample_deltas_find_the_worse_sample(scored: Path) -> None:
+    import pyarrow.parquet as pq
+
+    # "worse" has the baseline's forecasts except on the sample where the baseline has the most EPA
+    # hits, where every forecast is moved 30 m away: it loses exactly those hits there, nowhere else
+    folder = scored / "scores" / "foresight"
+    base = pq.read_table(folder / "baseline" / "samples.parquet").to_pandas()
+    target = base.loc[base["epa_hits"].idxmax()]
+    assert target["epa_hits"] >= 2
+    pred = with_forecasts(read_submission(scored.parent / "world" / "detections" / "strong_val.json"), 1.0, 0.05, 1)
+    trajs = pred.trajs.copy()
+    trajs[np.asarray(pred.sample_tokens)[pred.sample] == target["sample_token"]] += 30.0
+    score_run(scored, "worse", dataclasses.replace(pred, trajs=trajs), {"forecast_frame": "global"},
+              ScoreOptions(profile=load_profile("foresight")))
+    compare(scored, ["baseline", "noise", "worse"], "baseline", "foresight", n_resamples=0)
+    deltas = pq.read_table(folder / "sample_deltas.parquet").to_pandas()
+    worse = deltas[deltas["run"] == "worse"]
+    den = base["epa_gt"].sum()
+    assert len(worse) == 1
+    row = worse.iloc[0]
+    assert (row["rank"], row["sample_token"], row["scene_token"], row["measure"]) == (
+        1, target["sample_token"], target["scene_token"], "epa_contribution")
+    assert row["loss"] == pytest.approx(target["epa_hits"] / den, abs=1e-12)
+    assert row["baseline_value"] == target["epa_contribution"]
+    assert row["value"] == pytest.approx(target["epa_contribution"] - target["epa_hits"] / den, abs=1e-12)
+    assert row["missed_gt"] == row["baseline_missed_gt"] == target["missed_gt"]
+    noise = deltas[deltas["run"] == "noise"]
+    assert 1 <= len(noise) <= 10 and (noise["loss"] > 0).all() and noise["loss"].is_monotonic_decreasing
+    assert set(deltas["baseline"]) == {"baseline"} and "baseline" not in set(deltas["run"])
+    report = (folder / "report.md").read_text()
+    section = report.split("## Where `worse` loses most against `baseline`")[1]
+    assert f"| 1 | `{target['sample_token']}` | {target['scene_name']} |" in section
+    assert "## Where `noise` loses most against `baseline`" in report

@@ -18,6 +18,7 @@ from fsbench.typing import BoolArray, FloatArray, IntArray, StrArray
 
 if TYPE_CHECKING:
     from fsbench.eval.detection.evaluate import EvalGroundTruth
+    from fsbench.eval.profiles import ForecastConfig
 
 CYCLE_CLASSES: Final[tuple[int, ...]] = (DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle"))
 """The detection classes the bike-rack filter applies to (rule 6)."""
@@ -51,6 +52,13 @@ def outside_bike_racks(keep: BoolArray, cls: IntArray, sample: IntArray, xyz: Fl
                                     gt.rotation[racks])
     out[cyc[in_rack]] = False
     return out
+
+
+def passes_gate(score: FloatArray, cfg: ForecastConfig) -> BoolArray:
+    """A forecast profile's score gate (N,): ``score >= score_gate`` (``>`` unless
+    ``score_gate_inclusive``); what the forecast metrics, EPA and the per-sample false positives
+    see."""
+    return (score >= cfg.score_gate) if cfg.score_gate_inclusive else (score > cfg.score_gate)
 
 
 # ---------------------------------------------------------------------------- bins

@@ -3,8 +3,8 @@
 Scoring is two steps, so that a failure leaves every earlier output as it was:
 :func:`compute_scores` computes everything (and raises for anything wrong with the run),
 :func:`write_scores` writes metrics_summary.json and metrics_details.json (the devkit's layout),
-detection.parquet, breakdown.parquet, matches.parquet, the forecast tables, pr_curves.png and
-meta.json into a stage that it publishes in one rename. Runs are read and written by
+detection.parquet, breakdown.parquet, matches.parquet, samples.parquet, the forecast tables,
+pr_curves.png and meta.json into a stage that it publishes in one rename. Runs are read and written by
 :mod:`fsbench.runs`.
 """
 
@@ -81,6 +81,7 @@ class RunScores:
     forecast: ForecastResult | None
     submission_meta: dict[str, Any]
     meta: dict[str, Any]  # the scores' meta.json
+    samples: pa.Table | None = None  # samples.parquet (fsbench.eval.samples.sample_table)
 
 
 def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
@@ -199,7 +200,16 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
                 "matches_thresholds_m": list(options.detection.dist_ths_m),
                 "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",
                            "forecasts": "global (converted from the run's declared forecast_frame)"}}
-    return RunScores(name, result, fc, pred.meta, meta)
+    return RunScores(name, result, fc, pred.meta, meta, _samples(ws, gt, result, fc, profile))
+
+
+def _samples(ws: Workspace, gt: EvalGroundTruth, result: DetectionResult, fc: ForecastResult | None,
+             profile: Profile) -> pa.Table:
+    """samples.parquet of the run: one row per sample, its counts and badness rank."""
+    from fsbench.eval.samples import read_sample_info, sample_table
+
+    with stopwatch(log, "per-sample table"):
+        return sample_table(read_sample_info(ws.gt_samples, gt.sample_tokens), gt, result, fc, profile)
 
 
 def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOptions, gt: EvalGroundTruth) -> Path:
@@ -222,6 +232,8 @@ def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOption
                             dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
             if fc is not None:
                 _write_forecast(tmp, fc, name, profile, options.breakdowns)
+            if scores.samples is not None:
+                write_table(scores.samples, tmp / "samples.parquet")
             atomic_write_bytes(tmp / "pr_curves.png", pr_curves_png(result.metric_data, options.detection.class_names,
                                                                     options.detection.dist_ths_m))
             atomic_write_bytes(tmp / "meta.json",

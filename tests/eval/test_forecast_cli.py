@@ -72,8 +72,11 @@ def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
         t = pq.read_table(work / "scores" / "foresight" / frame.value / "forecast.parquet").to_pandas()
         values[frame] = t.set_index(["class", "metric"])["value"]
         for f in ("forecast_pairs.parquet", "forecast_scenes.parquet", "forecast_breakdown.parquet",
-                  "forecast_summary.json", "metrics_summary.json"):
+                  "forecast_summary.json", "metrics_summary.json", "samples.parquet"):
             assert (work / "scores" / "foresight" / frame.value / f).is_file()
+        samples = pq.read_table(work / "scores" / "foresight" / frame.value / "samples.parquet")
+        epa = values[frame][("all", "epa")]
+        assert epa > 0 and samples.column("epa_contribution").to_numpy().sum() == pytest.approx(epa, abs=1e-12)
         meta = json.loads((work / "scores" / "foresight" / frame.value / "meta.json").read_text())
         assert meta["resolved_profile"]["name"] == "foresight" and meta["forecast_scored"]
     for frame in (ForecastFrame.LIDAR, ForecastFrame.LIDAR_OFFSETS):

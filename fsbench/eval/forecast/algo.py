@@ -143,6 +143,25 @@ def epa(hits: FloatArray, fp: FloatArray, n_gt: FloatArray, n_tp: FloatArray, *,
     return np.maximum(v, 0.0) if clip_at_zero else v
 
 
+def epa_contributions(hits: FloatArray, fp: FloatArray, n_gt: FloatArray, n_tp: FloatArray, *, fp_weight: float,
+                      epsilon: float = 0.0, fp_zero_without_tp: bool = False) -> FloatArray:
+    """Each part's share (S,) of :func:`epa` from per-part counts (S,) (e.g. per sample):
+
+        c_s = (hits_s - fp_weight * fp_s) / (N + epsilon),   N = sum_s n_gt_s
+
+    with fp_s = 0 everywhere when ``fp_zero_without_tp`` and sum_s n_tp_s = 0, as :func:`epa`
+    does; NaN where N + epsilon = 0. sum_s c_s is :func:`epa` of the same counts before its clip
+    at zero (equal to it wherever the EPA is not clipped).
+    """
+    h, f = np.asarray(hits, dtype=np.float64), np.asarray(fp, dtype=np.float64)
+    if fp_zero_without_tp and np.sum(n_tp) == 0:
+        f = np.zeros_like(f)
+    den = np.sum(n_gt) + epsilon
+    if den <= 0:
+        return np.full(h.shape, np.nan)
+    return (h - fp_weight * f) / den
+
+
 def forecast_ap(is_tp: BoolArray, npos: FloatArray, *, scene: IntArray | None = None,
                 weights: FloatArray | None = None) -> float | FloatArray:
     """Forecasting AP of one class at one threshold (Argoverse 2's AP_F, FutureDet): predictions

@@ -25,6 +25,7 @@ from fsbench.eval.filters import (
     distance_bins,
     in_class_range,
     outside_bike_racks,
+    passes_gate,
     relabel,
 )
 from fsbench.eval.forecast import algo
@@ -161,11 +162,6 @@ def pred_selection(pred: Predictions, p_sample: IntArray, p_dist: FloatArray, gt
     return np.flatnonzero(ok)
 
 
-def passes_gate(score: FloatArray, cfg: ForecastConfig) -> BoolArray:
-    """The profile's score gate (>= or >)."""
-    return (score >= cfg.score_gate) if cfg.score_gate_inclusive else (score > cfg.score_gate)
-
-
 def pool_key(cls: IntArray, cfg: ForecastConfig, pooling: Pooling) -> IntArray:
     """The key within a sample that pairs may share: the class, its group, or nothing."""
     if pooling is Pooling.CLASS:
@@ -269,6 +265,9 @@ class ForecastResult:
     """What the bootstrap of ``--compare`` re-aggregates beyond the per-scene sums: the scored
     predictions of forecasting AP (and of the TP curves, with that aggregation) in score order,
     and the ground-truth counts per class and scene."""
+    sample_epa: dict[str, IntArray] = dataclasses.field(default_factory=dict)
+    """The EPA counts of the unit ``all`` (:data:`EPA_COUNTS`) per sample of the split (S,), in
+    the ground truth's sample order: what samples.parquet (:mod:`fsbench.eval.samples`) reads."""
 
 
 def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
@@ -341,8 +340,12 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
         rows.append({"class": name, "level": level, "metric": "matched_recall",
                      "value": float(in_unit_pairs.sum() / npos) if npos else float("nan"), "count": npos})
     # -- EPA
-    epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, pk, gt, gk, g_xy_all, g_valid_all, fgt, cfg, units)
+    epa_rows, epa_scene, epa_flags = _epa(pred, trajs, prob, p_sample, pk, gt, gk, g_xy_all, g_valid_all, fgt, cfg,
+                                          units)
     rows += epa_rows
+    n_samples = len(gt.sample_tokens)
+    sample_epa = {k: np.bincount((gt.sample[gk] if k == "epa_gt" else p_sample[pk])[flag], minlength=n_samples)
+                  for k, flag in epa_flags.items()}
     # -- forecasting mAP
     fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, pk_all, gt, gk, g_xy_all,
                                                       g_valid_all, fgt, cfg)
@@ -352,7 +355,7 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     pairs = _pairs_table(pred, p_rows, g_rows, p_sample, gt, fgt, errs, cfg)
     stats = _scene_stats(pairs, epa_scene, fgt, metric_names)
     summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
-    return ForecastResult(rows, pairs, stats, summary, resampling)
+    return ForecastResult(rows, pairs, stats, summary, resampling, sample_epa)
 
 
 def _gt_counts(gt: EvalGroundTruth, fgt: ForecastGroundTruth, gk: IntArray, has_future: BoolArray) -> pa.Table:
@@ -381,10 +384,12 @@ def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: Int
 def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
          gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray, fgt: ForecastGroundTruth,
          cfg: ForecastConfig, units: list[tuple[str, str, list[int]]]
-         ) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
+         ) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]], dict[str, BoolArray]]:
     """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth, plain
     matches) of the gated predictions ``pk`` against the evaluated ground truth ``gk`` and its
-    future ``g_xy`` / ``g_valid``.
+    future ``g_xy`` / ``g_valid``; and the flags the counts of the unit ``all`` sum
+    (:data:`EPA_COUNTS`: hit, false positive, plain match per prediction of ``pk``, in the
+    denominator per ground truth of ``gk``).
 
     The EPA matching pools by ``epa.match.pooling``: per class, per group, or class-agnostic.
     A unit coarser than the pool (a group of per-class matchings, ``all``) sums its members'
@@ -425,26 +430,27 @@ def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntAr
     finest_first = list(Pooling)  # class, group, agnostic
     runs: dict[Pooling, tuple[BoolArray, BoolArray, BoolArray]] = {}
 
-    def counts_for(level: str, ids: list[int]) -> dict[str, IntArray]:
+    def flags_for(level: str, ids: list[int]) -> dict[str, BoolArray]:
         # a unit at least as coarse as the pool sums the pool's counts; a finer one is matched alone
         source = min(level_pooling[level], e.match.pooling, key=finest_first.index)
         if source not in runs:
             runs[source] = run(pool_key(p_cls, cfg, source), pool_key(g_cls, cfg, source))
         hit, fp, tp = runs[source]
         in_p, in_g = np.isin(p_cls, ids), np.isin(g_cls, ids)
-        return {"epa_hits": np.bincount(p_scene[hit & in_p], minlength=n_scenes),
-                "epa_fp": np.bincount(p_scene[fp & in_p], minlength=n_scenes),
-                "epa_gt": np.bincount(fgt.scene[gk][has_endpoint & in_g], minlength=n_scenes),
-                "epa_tp": np.bincount(p_scene[tp & in_p], minlength=n_scenes)}
+        return {"epa_hits": hit & in_p, "epa_fp": fp & in_p, "epa_gt": has_endpoint & in_g, "epa_tp": tp & in_p}
 
     rows: list[dict[str, Any]] = []
     counts: dict[str, dict[str, IntArray]] = {}
+    all_flags: dict[str, BoolArray] = {}
+    g_scene = fgt.scene[gk]
     for name, level, ids in units:
-        c = counts_for(level, ids)
+        flags = flags_for(level, ids)
+        c = {k: np.bincount((g_scene if k == "epa_gt" else p_scene)[f], minlength=n_scenes) for k, f in flags.items()}
         counts[name] = c
+        all_flags = flags if name == ALL else all_flags
         rows.append({"class": name, "level": level, "metric": "epa", "value": float(epa_of(c, e)),
                      "count": int(c["epa_gt"].sum())})
-    return rows, counts
+    return rows, counts, all_flags
 
 
 def _within(x: FloatArray, threshold: float, inclusive: bool) -> BoolArray:

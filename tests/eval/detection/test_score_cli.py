@@ -134,6 +134,25 @@ def test_score_pred_then_runs(world, tmp_path: Path) -> None:
     bd = pq.read_table(out / "breakdown.parquet").to_pandas()
     assert set(bd["breakdown"]) == {"distance", "visibility", "motion"}
     assert (out / "pr_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # samples.parquet: one row per sample in the ground truth's order; no forecasts, so detection
+    # columns only, the false positives above foresight's 0.35 gate, unmatched at 2 m (index 2)
+    samples = pq.read_table(out / "samples.parquet").to_pandas()
+    gt_samples = pq.read_table(work / "gt" / "samples.parquet").to_pandas()
+    assert list(samples.columns) == ["sample_token", "scene_token", "scene_name", "timestamp", "gt", "pred",
+                                     "missed_gt", "false_positives", "badness"]
+    assert samples["sample_token"].tolist() == gt_samples["sample_token"].tolist()
+    assert samples["scene_name"].tolist() == gt_samples["scene_name"].tolist()
+    m = matches.to_pandas()
+    tp2 = np.array([flags[2] for flags in m["is_tp"]])
+    assert samples["pred"].sum() == len(m)
+    assert samples["gt"].sum() == det.query("metric == 'mAP'")["count"].item()
+    assert samples["missed_gt"].sum() == samples["gt"].sum() - tp2.sum()
+    assert samples["false_positives"].sum() == ((m["score"].to_numpy() >= 0.35) & ~tp2).sum()
+    per_sample_pred = m.groupby("sample_token").size()
+    assert samples.set_index("sample_token")["pred"].loc[per_sample_pred.index].tolist() == per_sample_pred.tolist()
+    assert sorted(samples["badness"]) == list(range(1, len(samples) + 1))
+    worst = samples.sort_values("badness").iloc[0]
+    assert worst["missed_gt"] + worst["false_positives"] == (samples["missed_gt"] + samples["false_positives"]).max()
     # the imported run scores the same
     res2 = runner.invoke(main, ["score", "--work", str(work), "--runs", "weak"])
     assert res2.exit_code == 0, res2.output
