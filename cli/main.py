@@ -345,6 +345,49 @@ def predict(work: Path, detections: Path, model: str, name: str, config: str | N
 
 @main.command(epilog="""\b
 Example:
+  fsbench render --work fsbench-demo --run anchors --scene scene-0003
+  fsbench render --run baseline --sample 9a68d6d107abe3d1e82eee596e35c1e2 --range-m 30 --all-boxes
+  fsbench render --run baseline --worst 10 --profile uniad --out /tmp/worst
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ and runs/NAME (scores/PROFILE/NAME for the marks).")
+@click.option("--run", "run", required=True, help="The run to draw (WORK/runs/NAME).")
+@click.option("--sample", "sample", metavar="TOKEN",
+              help="Draw this sample (a sample_token of WORK/gt/samples.parquet).")
+@click.option("--scene", "scene", metavar="NAME", help="Draw every sample of this scene in time order, and a GIF.")
+@click.option("--worst", "worst", type=click.IntRange(min=1), metavar="N",
+              help="Draw the run's N worst samples (WORK/scores/PROFILE/NAME/samples.parquet).")
+@click.option("--profile", default="foresight", show_default=True,
+              help="Profile of the score gate, the evaluated ground truth and the marks (a name or a profile .json).")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
+              help="Directory to write into [default: WORK/renders/NAME].")
+@click.option("--range-m", type=click.FloatRange(min=1.0, max=1000.0), default=50.0, show_default=True,
+              help="Half the side of the square window around the ego (m).")
+@click.option("--all-boxes/--gated-boxes", default=False, show_default=True,
+              help="Draw every box of the run, not only those passing the profile's score gate.")
+@click.option("--dpi", type=click.IntRange(min=10, max=600), default=100, show_default=True,
+              help="Resolution of the PNGs (and the GIF).")
+@reports_errors
+def render(work: Path, run: str, sample: str | None, scene: str | None, worst: int | None, profile: str,
+           out: Path | None, range_m: float, all_boxes: bool, dpi: int) -> None:
+    """Bird's-eye pictures of a run: lanes, ego, ground truth with futures, the run's boxes and
+    forecast modes, matched / missed / false-positive marks, one PNG per sample in its ego frame."""
+    from fsbench.eval.profiles import load_profile
+    from fsbench.render import RenderOptions, Selection
+    from fsbench.render import render as render_run
+
+    if sum(v is not None for v in (sample, scene, worst)) != 1:
+        raise click.UsageError("pass exactly one of --sample TOKEN, --scene NAME, --worst N")
+    options = RenderOptions(profile=load_profile(profile), range_m=range_m, all_boxes=all_boxes, dpi=dpi)
+    with locked("fsbench render", work):
+        result = render_run(work, run, Selection(sample=sample, scene=scene, worst=worst), options, out)
+    gif = f" and {result.gif.name}" if result.gif is not None else ""
+    click.echo(f"{run}: drew {len(result.files)} samples in {result.seconds:.1f} s (frames {result.draw_seconds:.1f} s)"
+               f"; wrote {len(result.files)} PNGs{gif} to {result.folder}")
+
+
+@main.command(epilog="""\b
+Example:
   fsbench demo --work fsbench-demo
 """)
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=Path("fsbench-demo"),

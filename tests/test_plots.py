@@ -83,3 +83,27 @@ def test_loss_figure() -> None:
     assert (ax.get_title(), ax.get_xlabel(), ax.get_ylabel()) == ("Training losses", "optimiser step",
                                                                   "loss (unitless)")
     assert _legend_texts(fig) == ["total", "detection"]
+
+
+def test_bev_figure_from_plain_arrays() -> None:
+    """Two ground-truth boxes (one evaluated), one predicted car with two modes, no lanes, marks."""
+    square = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+    gt = np.stack([square + [10.0, 0.0], square + [-5.0, 5.0]])
+    future = np.stack([[[10.0, 0.0], [12.0, 0.0], [14.0, 0.0]], [[-5.0, 5.0]] * 3])
+    modes = np.array([[[[10.2, 0.0], [12.0, 0.0], [14.0, 0.0]], [[10.2, 0.0], [12.0, 1.0], [13.0, 2.0]]]])
+    frame = plots.BevFrame(title="run r: scene-1, sample 1", gt_corners=gt, gt_evaluated=np.array([True, False]),
+                           gt_future=future, pred_corners=(square + [10.2, 0.0])[None], pred_class=np.array([0]),
+                           pred_score=np.array([1.0]), modes=modes, mode_prob=np.array([[3.0, 1.0]]),
+                           matched=np.array([True]), false_positive=np.array([False]), missed=np.array([False, False]),
+                           links=np.array([[[10.2, 0.0], [10.0, 0.0]]]))
+    fig = plots.bev_figure(frame, ("car", "truck"), 20.0, lanes=False)
+    (ax,) = fig.axes
+    assert ax.get_title(loc="left") == "run r: scene-1, sample 1"
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x forward (m)", "y left (m)")
+    texts = _legend_texts(fig)
+    assert "lane" not in texts and texts[-1] == "car" and "missed ground truth" in texts
+    by_gid = {c.get_gid(): c for c in ax.get_children() if c.get_gid()}
+    assert len(by_gid["gt-boxes"].get_paths()) == 1 and len(by_gid["gt-boxes-not-evaluated"].get_paths()) == 1
+    assert len(by_gid["forecast-modes"].get_paths()) == 2 and len(by_gid["matched"].get_offsets()) == 1
+    np.testing.assert_allclose(by_gid["forecast-modes"].get_colors()[:, 3], [0.15 + 0.85 * 0.75, 0.15 + 0.85 * 0.25])
+    assert plots.png_bytes(fig)[:8] == b"\x89PNG\r\n\x1a\n"

@@ -91,7 +91,7 @@ def _read_samples(ws: Workspace) -> _Samples:
                     cols("ego_rotation", "wxyz"), cols("sensor_translation", "xyz"), cols("sensor_rotation", "wxyz"))
 
 
-def _scene_locations(ws: Workspace) -> dict[str, str]:
+def scene_locations(ws: Workspace) -> dict[str, str]:
     """scene token -> map location, from the dataroot build-gt read (empty when unreadable)."""
     try:
         meta = ws.gt_meta
@@ -100,15 +100,17 @@ def _scene_locations(ws: Workspace) -> dict[str, str]:
         logs = {r["token"]: r["location"] for r in orjson.loads((root / "log.json").read_bytes())}
         return {s["token"]: logs[s["log_token"]] for s in scenes if s.get("log_token") in logs}
     except (DataError, OSError, KeyError, TypeError, ValueError) as exc:
-        log.info("predict: no scene locations (%s); models get no lane map", exc)
+        log.info("no scene locations (%s): no lane maps", exc)
         return {}
 
 
-class _LaneMaps:
-    """The lane file of each location, read on first use (None where there is none)."""
+class LaneMaps:
+    """The lane file of each location (DATAROOT/maps/fsbench/<location>.json, DATAROOT from
+    WORK/gt/meta.json), read on first use (None where there is none: real nuScenes has no lane
+    file). ``fsbench predict`` hands them to the models, ``fsbench render`` draws them."""
 
     def __init__(self, ws: Workspace) -> None:
-        self.locations = _scene_locations(ws)  # (empty unless the dataroot of WORK/gt/meta.json is readable)
+        self.locations = scene_locations(ws)  # (empty unless the dataroot of WORK/gt/meta.json is readable)
         self.root = Path(ws.gt_meta["dataroot"]) / "maps" / "fsbench" if self.locations else None
         self.cache: dict[str, LaneMap | None] = {}
 
@@ -239,7 +241,7 @@ class _Run:
     """The model loop as a generator of record batches (so that encoding overlaps it)."""
 
     def __init__(self, loaded: LoadedModel, pred: Predictions, det_gt: np.ndarray, samples: _Samples,
-                 lanes: _LaneMaps, progress: bool) -> None:
+                 lanes: LaneMaps, progress: bool) -> None:
         self.loaded, self.samples, self.lanes, self.progress = loaded, samples, lanes, progress
         order = np.argsort(det_gt, kind="stable")
         self.cols = {f: _readonly(getattr(pred, f)[order]) for f in BOX_FIELDS}
@@ -345,7 +347,7 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
     if absent and detections.suffix != ".parquet":
         log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
                     detections, absent)
-    run = _Run(loaded, pred, det_gt, samples, _LaneMaps(ws), progress)
+    run = _Run(loaded, pred, det_gt, samples, LaneMaps(ws), progress)
     submission_meta = {k: v for k, v in pred.meta.items()
                        if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
     del pred

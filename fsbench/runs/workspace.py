@@ -8,10 +8,12 @@ WORK/runs/NAME/                  predict, score --pred: predictions.parquet, met
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
 WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
 WORK/models/NAME/                train: weights and losses
+WORK/renders/NAME/               render: bird's-eye pictures of run NAME (PNG per sample, GIF per scene)
 ```
 
 Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
-a dot is never a run (crash leftovers and versions are hidden that way).
+a dot is never a run (crash leftovers and versions are hidden that way). WORK/renders/NAME/ is
+the exception: renders accumulate there, each file written atomically.
 """
 
 from __future__ import annotations
@@ -86,6 +88,10 @@ class Workspace:
 
     def score(self, name: str, profile: str) -> Path:
         return self.scores(profile) / check_name(name)
+
+    def renders(self, name: str) -> Path:
+        """WORK/renders/NAME/: ``fsbench render``'s pictures of run NAME (the default --out)."""
+        return self.root / "renders" / check_name(name)
 
     def model(self, name: str) -> Path:
         """WORK/models/NAME/: a trained model (weights, resolved config, losses)."""
