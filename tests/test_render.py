@@ -23,8 +23,6 @@ import json
 import logging
 import math
 import os
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -318,38 +316,27 @@ def test_no_lane_file(world: Path, tmp_path: Path, caplog: pytest.LogCaptureFixt
         moved.rename(lanes)
 
 
-@pytest.fixture()
-def worst_samples(monkeypatch: pytest.MonkeyPatch) -> None:
-    """fsbench.eval.samples.worst_samples (its samples.parquet contract: a table with sample_token, ranked by
-    badness, worst first), or a stand-in while it is not in this branch."""
-    try:
-        import fsbench.eval.samples  # noqa: F401
-    except ImportError:
-        module = types.ModuleType("fsbench.eval.samples")
+def test_worst(world: Path, tmp_path: Path) -> None:
+    from fsbench.eval.samples import worst_samples
 
-        def worst(table: pa.Table, n: int) -> list[str]:
-            order = np.argsort(table.column("badness").to_numpy(), kind="stable")[:n]
-            return [table.column("sample_token")[int(i)].as_py() for i in order]
-
-        module.worst_samples = worst  # type: ignore[attr-defined]
-        monkeypatch.setitem(sys.modules, "fsbench.eval.samples", module)
-
-
-def test_worst(world: Path, tmp_path: Path, worst_samples: None) -> None:
-    path = Workspace(world).score("tiny", "foresight") / "samples.parquet"
+    path = Workspace(world).score("tiny", "foresight") / "samples.parquet"  # written by every score
+    ranked = worst_samples(pq.read_table(path), 2)
+    scene = {"sample-0": "000", "sample-1": "001", "sample-2": "002"}
     out = tmp_path / "worst"
     res = _run(["--work", str(world), "--run", "tiny", "--worst", "2", "--out", str(out)])
-    assert res.exit_code == 1
-    assert res.output.strip() == (f"Error: {path} does not exist: --worst ranks the samples by the run's per-sample "
-                                  f"scores; run `fsbench score --work {world} --runs tiny --profile foresight` first")
-    pq.write_table(pa.table({"sample_token": ["sample-0", "sample-1", "sample-2"], "badness": [3, 1, 2]}), path)
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir()) == [f"worst{k + 1:03d}_scene-0103_{scene[t]}_{t}.png"
+                                                     for k, t in enumerate(ranked)]
+    real = path.read_bytes()
+    path.unlink()
     try:
         res = _run(["--work", str(world), "--run", "tiny", "--worst", "2", "--out", str(out)])
-        assert res.exit_code == 0, res.output
-        assert sorted(p.name for p in out.iterdir()) == ["worst001_scene-0103_001_sample-1.png",
-                                                         "worst002_scene-0103_002_sample-2.png"]
+        assert res.exit_code == 1
+        assert res.output.strip() == (f"Error: {path} does not exist: --worst ranks the samples by the run's "
+                                      f"per-sample scores; run `fsbench score --work {world} --runs tiny --profile "
+                                      "foresight` first")
     finally:
-        path.unlink()
+        path.write_bytes(real)
 
 
 @pytest.mark.parametrize(("args", "message"), [
