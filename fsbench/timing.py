@@ -22,14 +22,15 @@ def stopwatch(log: logging.Logger, what: str) -> Iterator[None]:
 
 
 class Phases:
-    """A progress bar over the named phases of a long step (tqdm on stderr; nothing when not
-    ``enabled``), each phase also timed in the debug log as :func:`stopwatch` does."""
+    """A progress bar over the named phases of a long step, each phase also timed in the debug
+    log as :func:`stopwatch` does. The bar goes to stderr when it is a terminal (and not when
+    ``enabled`` is false), and is erased when it closes, so error messages stay one line."""
 
     def __init__(self, log: logging.Logger, desc: str, total: int, *, enabled: bool = True) -> None:
         from tqdm import tqdm
 
         self._log = log
-        self._bar = tqdm(total=total, desc=desc, unit="phase", disable=not enabled, leave=False)
+        self._bar = tqdm(total=total, desc=desc, unit="phase", disable=None if enabled else True, leave=False)
 
     @contextlib.contextmanager
     def phase(self, what: str) -> Iterator[None]:

@@ -63,7 +63,8 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
     rows_out: list[dict[str, Any]] = []
     trajectories: dict[str, np.ndarray] = {}
     group_meta: dict[str, Any] = {}
-    bar = tqdm(config.groups.items(), desc="anchors k-means", unit="group", disable=not progress, leave=False)
+    bar = tqdm(config.groups.items(), desc="anchors k-means", unit="group", disable=None if progress else True,
+               leave=False)  # on a terminal only
     for g, (group, classes) in enumerate(bar):
         bar.set_postfix_str(group)
         in_group = np.isin(cls, list(classes))
