@@ -102,7 +102,7 @@ def main() -> None:
         wall, peak, text = timed(fsb + ["-vv", "score", "--work", str(work), "--runs", "bench", "--profile", args.profile])
         print(f"fsbench score --runs bench --profile {args.profile}: {wall:.1f} s wall, {peak:.2f} GiB peak RSS")
         for line in text.splitlines():
-            if line.startswith("DEBUG") and re.search(r": [\d.]+ s$", line):
+            if line.startswith("DEBUG") and re.search(r": [\d.]+ s( \(cpu [\d.]+ s\))?$", line):
                 print("  " + line.split(": ", 1)[1])
             elif not line.startswith(("DEBUG", "INFO", "WARNING")):
                 print(line)

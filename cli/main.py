@@ -309,9 +309,18 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
             vals = "  ".join(f"{label} {s[f'{m}/{u}']:.4f}" for m, label in (
                 ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"), ("miss_rate", "MR"))
                 if f"{m}/{u}" in s)
+            best = scores.forecast.gate if u == "all" else {}
+            if best.get("best_gate") is not None:
+                g = best["best_gate"]
+                vals += f"  (best EPA {best['best_epa']:.4f} at gate {g:.{_gate_digits(g)}f})"
             click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
     elif options.profile.forecast is not None:
         click.echo(f"  no forecasts in run {scores.name}: profile {options.profile.name} scored its detection part only")
+
+
+def _gate_digits(gate: float) -> int:
+    """Decimals that print a score gate exactly enough: 2 for the grid's gates, up to 6 otherwise."""
+    return next((d for d in range(2, 7) if abs(round(gate, d) - gate) < 1e-12), 6)
 
 
 @main.command(epilog="""\b

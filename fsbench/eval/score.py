@@ -3,7 +3,8 @@
 Scoring is two steps, so that a failure leaves every earlier output as it was:
 :func:`compute_scores` computes everything (and raises for anything wrong with the run),
 :func:`write_scores` writes metrics_summary.json and metrics_details.json (the devkit's layout),
-detection.parquet, breakdown.parquet, matches.parquet, the forecast tables, pr_curves.png and
+detection.parquet, breakdown.parquet, matches.parquet, the forecast tables (with the EPA curve
+over the score gate, epa_curve.parquet), pr_curves.png and
 meta.json into a stage that it publishes in one rename. Runs are read and written by
 :mod:`fsbench.runs`.
 """
@@ -243,5 +244,6 @@ def _write_forecast(tmp: Path, fc: ForecastResult, name: str, profile: Profile, 
         write_table(_with_run(forecast_breakdown_rows(fc.pairs), name, profile.name),
                     tmp / "forecast_breakdown.parquet",
                     dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
+    write_table(fc.curve, tmp / "epa_curve.parquet", dictionary=["unit", "level"])
     atomic_write_bytes(tmp / "forecast_summary.json", json.dumps(
-        {"profile": profile.name, "run": name, "metrics": fc.summary}, indent=2).encode())
+        {"profile": profile.name, "run": name, "metrics": fc.summary, "epa_gate": fc.gate}, indent=2).encode())

@@ -166,3 +166,45 @@ def test_forecasts_in_the_wrong_frame_warn_and_strict_refuses(world, tmp_path: P
     with caplog.at_level("WARNING"):
         assert _score(["--work", str(work), "--pred", str(right), "--name", "right", "--strict"])[0] == 0
     assert not any("first step lies" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize("profile", ["foresight", "uniad", "vip3d"])
+def test_epa_curve_equals_scoring_with_the_gate_overridden(world, tmp_path: Path, profile: str) -> None:
+    """epa_curve.parquet at five gates equals `fsbench score --profile file.json` with that gate:
+    EPA of every unit, minADE / minFDE / MR of `all` (plain means over the matched pairs)."""
+    from fsbench.eval.profiles import load_profile
+
+    _, work, sub = world
+    path = tmp_path / "curve.json"
+    path.write_text(json.dumps(with_trajs(sub, ForecastFrame.GLOBAL, work)))
+    code, out = _score(["--work", str(work), "--pred", str(path), "--name", "curve", "--profile", profile])
+    assert code == 0, out
+    folder = work / "scores" / profile / "curve"
+    curve = pq.read_table(folder / "epa_curve.parquet").to_pandas().set_index(["gate", "unit", "level"])
+    summary = json.loads((folder / "forecast_summary.json").read_text())
+    gate = summary["epa_gate"]
+    assert gate["profile_gate"] == 0.35 and gate["profile_epa"] == summary["metrics"]["epa/all"]
+    assert gate["best_epa"] == curve.xs("all", level="unit")["epa"].max()
+    assert f"(best EPA {gate['best_epa']:.4f} at gate {gate['best_gate']:.2f})" in out
+    epas = []
+    for g in (0.0, 0.2, 0.35, 0.5, 0.8):
+        data = load_profile(profile).to_json() | {"name": f"{profile}-gate-{g:g}"}
+        data["forecast"]["score_gate"] = g
+        (tmp_path / "p.json").write_text(json.dumps(data))
+        code, out = _score(["--work", str(work), "--runs", "curve", "--profile", str(tmp_path / "p.json")])
+        assert code == 0, out
+        again = work / "scores" / data["name"] / "curve"
+        rows = pq.read_table(again / "forecast.parquet").to_pandas().rename(columns={"class": "unit"})
+        epa = rows[rows.metric == "epa"]
+        assert len(epa) == len(curve.loc[g]) and len(epa) >= 3
+        for r in epa.itertuples():
+            np.testing.assert_allclose(curve.loc[(g, r.unit, r.level), "epa"], r.value, rtol=0, atol=1e-12)
+        pairs = pq.read_table(again / "forecast_pairs.parquet").to_pandas()
+        assert curve.loc[(g, "all", "all"), "matched"] == len(pairs) > 0
+        for m in ("min_ade", "min_fde", "miss_rate"):
+            np.testing.assert_allclose(curve.loc[(g, "all", "all"), m], pairs[m].dropna().mean(), rtol=0, atol=1e-12)
+            if profile != "uniad":  # uniad's forecast.parquet aggregates by its TP curve
+                value = rows[(rows.metric == m) & (rows.unit == "all")].value.item()
+                np.testing.assert_allclose(curve.loc[(g, "all", "all"), m], value, rtol=0, atol=1e-12)
+        epas.append(curve.loc[(g, "all", "all"), "epa"])
+    assert len(set(epas)) > 1

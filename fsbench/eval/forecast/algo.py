@@ -115,9 +115,12 @@ def horizon_errors(err: FloatArray, valid: BoolArray, step: int) -> tuple[FloatA
 
 # ---------------------------------------------------------------------------- aggregate metrics
 def scene_total(x: FloatArray, weights: FloatArray | None = None) -> FloatArray:
-    """sum_s w_s x_s of per-scene values ``x`` (S,): the plain total () without ``weights``, one
-    per resample (B,) with scene weights (B, S)."""
-    return np.sum(x) if weights is None else weights @ x
+    """sum_s w_s x_s of per-scene values ``x`` (S,): the plain total () without ``weights`` (of
+    values (..., S): the totals (...) over the last axis), one per resample (B,) with scene
+    weights (B, S)."""
+    if weights is not None:
+        return weights @ x
+    return np.sum(x, axis=-1) if np.ndim(x) else np.sum(x)
 
 
 def epa(hits: FloatArray, fp: FloatArray, n_gt: FloatArray, n_tp: FloatArray, *, fp_weight: float,
@@ -132,7 +135,8 @@ def epa(hits: FloatArray, fp: FloatArray, n_gt: FloatArray, n_tp: FloatArray, *,
     ``fp``: predictions matched to no ground truth; ``n_gt``: the ground truth of the
     denominator; ``n_tp``: the plain t0 matches. With ``fp_zero_without_tp`` F = 0 where M = 0
     (UniAD's ``accumulate`` returns early, EPA 0); with ``clip_at_zero`` max(EPA, 0). NaN where
-    N + epsilon = 0. Without ``weights`` every scene once, a () array; scene weights (B, S): (B,).
+    N + epsilon = 0. Without ``weights`` every scene once, a () array (counts (..., S), e.g. one
+    row per score gate: (...)); scene weights (B, S): (B,).
     """
     h, f, n, m = (scene_total(np.asarray(x), weights) for x in (hits, fp, n_gt, n_tp))
     if fp_zero_without_tp:

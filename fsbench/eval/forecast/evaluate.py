@@ -28,6 +28,7 @@ from fsbench.eval.filters import (
     relabel,
 )
 from fsbench.eval.forecast import algo
+from fsbench.eval.forecast import gates as gm
 from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
     Aggregation,
@@ -205,13 +206,14 @@ def endpoint_steps(valid: BoolArray, rule: Endpoint) -> IntArray:
 
 
 def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray,
-                cfg: ForecastConfig) -> dict[str, FloatArray]:
+                cfg: ForecastConfig, *, basic: bool = False) -> dict[str, FloatArray]:
     """The per-agent metrics (n,) of matched pairs: forecasts (n, M, T, 2) with probabilities
-    (n, M) against the ground truth (n, T, 2) / (n, T); plus ADE/FDE per horizon."""
+    (n, M) against the ground truth (n, T, 2) / (n, T); plus ADE/FDE per horizon. ``basic``:
+    min_ade, min_fde and miss_rate only (the EPA curve's)."""
     out: dict[str, FloatArray] = {}
     step = endpoint_steps(valid, cfg.endpoint)
     has = valid.any(axis=1)
-    for suffix, k in (("", cfg.modes), ("_k1", 1)):
+    for suffix, k in (("", cfg.modes),) + ((("_k1", 1),) if not basic else ()):
         if k >= trajs.shape[1]:  # every mode: no gather (the minima do not depend on the order)
             kept_t, kept_p = trajs, prob
         else:
@@ -229,7 +231,7 @@ def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: B
         if cfg.no_future is NoFuture.ZERO:
             ade, fde, miss = (np.where(has, v, 0.0) for v in (ade, fde, miss))
         out[f"min_ade{suffix}"], out[f"min_fde{suffix}"], out[f"miss_rate{suffix}"] = ade, fde, miss
-        if suffix == "":
+        if suffix == "" and not basic:
             out["brier_min_fde"] = algo.brier_min_fde(fde_modes, kept_p)
             for h in cfg.horizons_s:
                 s = int(round(h / cfg.step_s)) - 1
@@ -269,6 +271,11 @@ class ForecastResult:
     """What the bootstrap of ``--compare`` re-aggregates beyond the per-scene sums: the scored
     predictions of forecasting AP (and of the TP curves, with that aggregation) in score order,
     and the ground-truth counts per class and scene."""
+    curve: pa.Table
+    """EPA and the matched pairs' plain means per unit at every gate of :func:`gm.gate_grid`
+    (:data:`CURVE_COLUMNS`, units in report order, gates ascending): epa_curve.parquet."""
+    gate: dict[str, Any]
+    """The profile's gate and EPA of unit ``all`` and the best gate of the curve (:func:`gate_summary`)."""
 
 
 def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
@@ -286,17 +293,46 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
                       ranges: dict[str, float]) -> ForecastResult:
     """All forecast metrics of one run: forecasts ``trajs`` (P, M, T', 2), global, T' >= the
     profile's steps, with probabilities ``prob`` (P, M); ``p_sample`` (P,) the ground truth's
-    sample of each box, ``p_dist`` (P,) its ego distance."""
+    sample of each box, ``p_dist`` (P,) its ego distance.
+
+    The EPA curve (``curve``) has every unit at every gate of :func:`gm.gate_grid`, from one pass:
+    a prediction passes the gates j < n (:func:`gm.gates_passed`, with the profile's >= or >).
+    Greedy matching (plain, and UniAD's conditional one, ``rejected_pair_frees_gt``) visits the
+    predictions in score order (ties: the later in the submission first), and what each one does
+    (take the nearest free ground truth, or none, or fail the trajectory test and leave it free)
+    depends only on the predictions before it; a higher gate removes a suffix of that order
+    (equal scores pass or fail together), so the pairs, hits, false positives and plain matches
+    at a gate are those of the matching of every score, restricted to the predictions that pass
+    it: prefix counts. The matching is run once on every score and the profile's gate reads
+    its restriction (the same pairs as matching the gated predictions alone). EPA's denominator
+    and its samples without ground truth do not depend on the gate; ``fp_zero_without_tp``
+    reads each gate's plain matches. Hungarian matching (vip3d, foresight's EPA) is not
+    prefix-stable: :func:`mt.hungarian_by_gate` solves every gate exactly.
+    """
     if trajs.shape[2] < cfg.future_steps:
         raise DataError(f"the forecasts have {trajs.shape[2]} steps; the profile scores {cfg.future_steps} "
                         f"({cfg.horizon_s:g} s); use a profile with future_steps <= {trajs.shape[2]}")
     trajs = trajs[:, :, :cfg.future_steps]
     gk = gt_selection(gt, fgt, cfg, ranges)
     pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
-    pk = pk_all[passes_gate(pred.score[pk_all], cfg)]
+    gated = passes_gate(pred.score[pk_all], cfg)
+    pk = pk_all[gated]
+    gates = gm.gate_grid(cfg.score_gate)
+    n_present = gm.gates_passed(pred.score[pk_all], gates, cfg.score_gate_inclusive)  # gates each one passes
     g_xy_all, g_valid_all = gt_future(fgt, gk, gt.detection_class[gk], cfg)
-    match = _match_keyed(pred, pk, pool_key(pred.detection_class[pk], cfg, cfg.match.pooling), p_sample, gt, gk,
-                         pool_key(gt.detection_class[gk], cfg, cfg.match.pooling), cfg.match)
+    p_key_all = pool_key(pred.detection_class[pk_all], cfg, cfg.match.pooling)
+    g_key = pool_key(gt.detection_class[gk], cfg, cfg.match.pooling)
+    by_gate: dict[tuple[Any, ...], Any] = {}  # Hungarian pairs per gate, shared with EPA
+    order_all = det.score_order(pred.score[pk_all], pk_all)  # also forecasting AP's
+    if cfg.match.method is Matching.GREEDY:  # prefix-stable: the gate's matching is the all-score one, gated
+        match_all = _match_keyed(pred, pk_all, p_key_all, p_sample, gt, gk, g_key, cfg.match, order=order_all)
+        match = match_all[gated]
+        paired = np.flatnonzero(match_all >= 0)
+        curve_pairs = paired, match_all[paired], np.zeros(len(paired), dtype=np.int64), n_present[paired]
+    else:
+        match = _match_keyed(pred, pk, p_key_all[gated], p_sample, gt, gk, g_key, cfg.match)
+        curve_pairs = _match_by_gate(pred, pk_all, np.arange(len(pk_all)), p_key_all, n_present, p_sample, gt, gk,
+                                     np.arange(len(gk)), g_key, cfg.match, by_gate)
     tp = np.flatnonzero(match >= 0)
     p_rows, g_pos = pk[tp], match[tp]
     errs = pair_errors(trajs[p_rows], prob[p_rows], g_xy_all[g_pos], g_valid_all[g_pos], cfg)
@@ -306,9 +342,9 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     units = report_units(cfg)
     metric_names = list(errs)
     # -- aggregation of the per-agent metrics
-    order = det.score_order(pred.score[pk], pk)
     resampling: dict[str, pa.Table] = {}
     if cfg.aggregation is Aggregation.TP_CURVE:
+        order = _sub_order(order_all, np.flatnonzero(gated))
         is_tp_all = match[order] >= 0
         curve = {"class": pa.array(np.array(DETECTION_CLASSES, dtype=object)[pred.detection_class[pk[order]]], pa.string()),
                  "scene": pa.array(fgt.sample_scene[p_sample[pk[order]]], pa.int32()),
@@ -340,19 +376,24 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
                              "value": float(x[ok].mean()) if ok.any() else float("nan"), "count": int(ok.sum())})
         rows.append({"class": name, "level": level, "metric": "matched_recall",
                      "value": float(in_unit_pairs.sum() / npos) if npos else float("nan"), "count": npos})
-    # -- EPA
-    epa_rows, epa_scene = _epa(pred, trajs, prob, p_sample, pk, gt, gk, g_xy_all, g_valid_all, fgt, cfg, units)
+    # -- EPA (at the profile's gate and over the gate grid)
+    epa_rows, epa_scene, epa_curve = _epa(pred, trajs, prob, p_sample, pk_all, gated, n_present, len(gates), gt, gk,
+                                          g_xy_all, g_valid_all, fgt, cfg, units, by_gate, order_all)
     rows += epa_rows
+    pair_curve = _pair_curve(curve_pairs, np.flatnonzero(gated)[tp], g_pos, errs, trajs, prob, pk_all, gt, gk,
+                             g_xy_all, g_valid_all, cfg, units, len(gates))
+    curve = _curve_table(gates, units, epa_curve, pair_curve, cfg.epa)
     # -- forecasting mAP
     fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, pk_all, gt, gk, g_xy_all,
-                                                      g_valid_all, fgt, cfg)
+                                                      g_valid_all, fgt, cfg, order_all)
     rows += fmap_rows
     resampling["forecast_ap_preds"] = fmap_preds
     resampling["forecast_gt_counts"] = _gt_counts(gt, fgt, gk, has_future)
     pairs = _pairs_table(pred, p_rows, g_rows, p_sample, gt, fgt, errs, cfg)
     stats = _scene_stats(pairs, epa_scene, fgt, metric_names)
     summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
-    return ForecastResult(rows, pairs, stats, summary, resampling)
+    return ForecastResult(rows, pairs, stats, summary, resampling, curve,
+                          gate_summary(curve, cfg.score_gate, summary[f"epa/{ALL}"]))
 
 
 def _gt_counts(gt: EvalGroundTruth, fgt: ForecastGroundTruth, gk: IntArray, has_future: BoolArray) -> pa.Table:
@@ -366,85 +407,274 @@ def _gt_counts(gt: EvalGroundTruth, fgt: ForecastGroundTruth, gk: IntArray, has_
                      "scene": pa.array(scene, pa.int32()), "gt": total, "gt_with_future": with_future})
 
 
-def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
-                 gk: IntArray, g_key: IntArray, match_cfg: Any, accept: Any = None) -> IntArray:
-    """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) within the same sample and key."""
+def _pool_keys(pk: IntArray, p_key: IntArray, p_sample: IntArray, gt: EvalGroundTruth, gk: IntArray,
+               g_key: IntArray) -> tuple[IntArray, IntArray]:
+    """The pools (sample x key) of the predictions ``pk`` and the ground truth ``gk``."""
     n_keys = len(DETECTION_CLASSES) + 1
-    pkey = p_sample[pk] * n_keys + p_key
-    gkey = gt.sample[gk] * n_keys + g_key
+    return p_sample[pk] * n_keys + p_key, gt.sample[gk] * n_keys + g_key
+
+
+def _match_keyed(pred: Predictions, pk: IntArray, p_key: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
+                 gk: IntArray, g_key: IntArray, match_cfg: Any, accept: Any = None,
+                 order: IntArray | None = None) -> IntArray:
+    """Pairs (len(pk),) rows of ``gk`` (-1: unmatched) within the same sample and key; ``order``:
+    the score order of ``pk`` (greedy) when already known."""
+    pkey, gkey = _pool_keys(pk, p_key, p_sample, gt, gk, g_key)
     pxy, gxy = pred.translation[pk, :2], gt.translation[gk, :2]
     if match_cfg.method is Matching.HUNGARIAN:
         return mt.hungarian(pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive)
-    return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept)
+    return mt.greedy(pred.score[pk], pkey, pxy, gkey, gxy, match_cfg.threshold_m, match_cfg.inclusive, accept, order)
 
 
-def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
-         gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray, fgt: ForecastGroundTruth,
-         cfg: ForecastConfig, units: list[tuple[str, str, list[int]]]
-         ) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]]]:
+def _sub_order(order: IntArray, sub: IntArray) -> IntArray:
+    """The score order (:func:`det.score_order`) of the predictions at the ascending positions
+    ``sub``, as positions into ``sub``, from the order ``order`` of them all (the same ties)."""
+    pos = np.full(len(order), -1, dtype=np.int64)
+    pos[sub] = np.arange(len(sub))
+    o = pos[order]
+    return o[o >= 0]
+
+
+def _near_pairs(pred: Predictions, pk: IntArray, n_present: IntArray, p_sample: IntArray, gt: EvalGroundTruth,
+                gk: IntArray, match_cfg: Any, cache: dict[tuple[Any, ...], Any]) -> det.Candidates:
+    """The near pairs (:func:`mt.near_pairs`) of the predictions ``pk`` that pass a gate
+    (``n_present`` > 0) with the ground truth ``gk`` within each sample (positions into ``pk`` and
+    ``gk``), once per matching rule (kept in ``cache``)."""
+    key = ("near", match_cfg.threshold_m, match_cfg.inclusive)
+    if key not in cache:
+        near = mt.near_pairs(p_sample[pk], pred.translation[pk, :2], gt.sample[gk], gt.translation[gk, :2],
+                             match_cfg.threshold_m, match_cfg.inclusive)
+        live = n_present[near.pred] > 0
+        cache[key] = det.Candidates(near.pred[live], near.gt[live], near.dist[live])
+    return cache[key]  # type: ignore[no-any-return]
+
+
+def _match_by_gate(pred: Predictions, pk: IntArray, ps: IntArray, p_key: IntArray, n_present: IntArray,
+                   p_sample: IntArray, gt: EvalGroundTruth, gk: IntArray, gs: IntArray, g_key: IntArray, match_cfg: Any,
+                   cache: dict[tuple[Any, ...], Any]) -> tuple[IntArray, ...]:
+    """Hungarian pairs at every gate (:func:`mt.hungarian_by_gate`) of the predictions pk[ps]
+    (keys ``p_key`` (len(ps),); gate counts ``n_present`` (len(pk),)) and the ground truth gk[gs]
+    (keys ``g_key``): positions into ``ps`` and ``gs`` with the gate range lo <= j < hi of each.
+
+    Every pooling is a refinement of the samples: ``cache`` keeps, per matching rule, the near
+    pairs of pk x gk within each sample and the pairs by gate of that class-agnostic pooling;
+    a finer pooling re-solves only the components that it splits (:func:`mt.refine_by_gate`)."""
+    key = ("samples", match_cfg.threshold_m, match_cfg.inclusive)
+    pxy, gxy = pred.translation[pk, :2], gt.translation[gk, :2]
+    if key not in cache:
+        near = _near_pairs(pred, pk, n_present, p_sample, gt, gk, match_cfg, cache)
+        labels = mt.near_components(len(pk), len(gk), near.pred, near.gt)
+        coarse = mt.hungarian_by_gate(p_sample[pk], pxy, gt.sample[gk], gxy, n_present, match_cfg.threshold_m,
+                                      match_cfg.inclusive, near=near, components=labels)
+        split = mt.splits_by_component(p_sample[pk], gt.sample[gk], near.pred, near.gt, match_cfg.threshold_m)
+        cache[key] = coarse, labels[0], split
+    near = _near_pairs(pred, pk, n_present, p_sample, gt, gk, match_cfg, cache)
+    coarse, label, split = cache[key]
+    pkey, gkey = _pool_keys(pk[ps], p_key, p_sample, gt, gk[gs], g_key)
+    p_in, g_in = np.zeros(len(pk), dtype=bool), np.zeros(len(gk), dtype=bool)
+    p_in[ps], g_in[gs] = True, True
+    p_pool, g_pool = np.full(len(pk), -2, dtype=np.int64), np.full(len(gk), -3, dtype=np.int64)
+    p_pool[ps], g_pool[gs] = pkey, gkey
+    pi, gi, lo, hi = mt.refine_by_gate(coarse, near, label, split, p_pool, pxy, g_pool, gxy, n_present,
+                                       match_cfg.threshold_m, match_cfg.inclusive, p_in, g_in)
+    pos_p, pos_g = np.full(len(pk), -1, dtype=np.int64), np.full(len(gk), -1, dtype=np.int64)
+    pos_p[ps], pos_g[gs] = np.arange(len(ps)), np.arange(len(gs))
+    return pos_p[pi], pos_g[gi], lo, hi
+
+
+def _epa(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray, gated: BoolArray,
+         n_present: IntArray, n_gates: int, gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray,
+         fgt: ForecastGroundTruth, cfg: ForecastConfig, units: list[tuple[str, str, list[int]]],
+         by_gate: dict[tuple[Any, ...], Any], order: IntArray
+         ) -> tuple[list[dict[str, Any]], dict[str, dict[str, IntArray]], dict[tuple[str, str], dict[str, Any]]]:
     """EPA per unit (rows) and the per-scene counts (hits, false positives, ground truth, plain
-    matches) of the gated predictions ``pk`` against the evaluated ground truth ``gk`` and its
-    future ``g_xy`` / ``g_valid``.
+    matches) of the predictions ``pk`` (every score) that pass the profile's gate (``gated``)
+    against the evaluated ground truth ``gk`` and its future ``g_xy`` / ``g_valid``; and per unit
+    the counts at every gate j of the grid (prediction p passes gate j when j < ``n_present[p]``);
+    ``order``: the score order of ``pk``.
 
     The EPA matching pools by ``epa.match.pooling``: per class, per group, or class-agnostic.
     A unit coarser than the pool (a group of per-class matchings, ``all``) sums its members'
     counts; a unit finer than the pool is matched on its own (class-agnostic within a group).
+
+    Over the gates: greedy matching (plain, and UniAD's conditional one) is run once on every
+    score and read as prefixes (:func:`evaluate_forecast`'s note), Hungarian is solved at each
+    gate (:func:`mt.hungarian_by_gate`); the ground truth of the denominator and the samples
+    without ground truth do not depend on the gate.
     """
     e = cfg.epa
     g_cls, p_cls = gt.detection_class[gk], pred.detection_class[pk]
-    n_scenes = len(fgt.scene_tokens)
+    n_scenes, n_cls = len(fgt.scene_tokens), len(DETECTION_CLASSES)
     has_endpoint = g_valid[:, -1] if e.denominator is EpaDenominator.GT_WITH_ENDPOINT else np.ones(len(gk), bool)
     p_scene = fgt.sample_scene[p_sample[pk]]
 
-    def run(p_key: IntArray, g_key: IntArray) -> tuple[BoolArray, BoolArray, BoolArray]:
-        """Per prediction: hit, false positive, plain match; under the pool keys (-1: left out)."""
+    def hits_of(pi: IntArray, gi: IntArray) -> BoolArray:
+        """The trajectory test of the pairs of predictions pk[pi] and ground truth gk[gi]."""
+        fde = endpoint_error(trajs, pk[pi], prob, g_xy[gi], g_valid[gi], e.endpoint, cfg.modes)
+        return _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
+
+    near_hits: list[np.ndarray] = []
+
+    def near_hits_of(pi: IntArray, gi: IntArray) -> BoolArray:
+        """:func:`hits_of` of near pairs (Hungarian), computed once for every near pair."""
+        if not near_hits:
+            near = _near_pairs(pred, pk, n_present, p_sample, gt, gk, e.match, by_gate)
+            keys = near.pred * len(gk) + near.gt
+            o = np.argsort(keys, kind="stable")
+            near_hits.extend([keys[o], hits_of(near.pred[o], near.gt[o])])
+        return near_hits[1][np.searchsorted(near_hits[0], pi * len(gk) + gi)]  # type: ignore[no-any-return]
+
+    def run(p_key: IntArray, g_key: IntArray) -> tuple[BoolArray, BoolArray, BoolArray, FloatArray]:
+        """Per prediction at the profile's gate: hit, false positive, plain match; and their counts
+        per gate and class (G, C, 3); under the pool keys (-1: left out)."""
         ps, gs = np.flatnonzero(p_key >= 0), np.flatnonzero(g_key >= 0)
-        plain_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match)
-        if e.match.method is Matching.GREEDY and e.rejected_pair_frees_gt:
-            def accept(pi: IntArray, gi: IntArray) -> BoolArray:
-                fde = endpoint_error(trajs, pk[ps[pi]], prob, g_xy[gs[gi]], g_valid[gs[gi]], e.endpoint, cfg.modes)
-                return _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
-            hit_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match, accept) >= 0
-        else:
-            hit_s = np.zeros(len(ps), dtype=bool)
-            m = np.flatnonzero(plain_s >= 0)
-            g = gs[plain_s[m]]
-            fde = endpoint_error(trajs, pk[ps[m]], prob, g_xy[g], g_valid[g], e.endpoint, cfg.modes)
-            hit_s[m] = _within(fde, e.endpoint_threshold_m, e.endpoint_inclusive)
-        fp_s = plain_s < 0
+        may_fp = np.ones(len(ps), dtype=bool)
         if e.skip_samples_without_gt:
             n_keys = len(DETECTION_CLASSES) + 1
             has_gt = np.zeros(len(fgt.sample_scene) * n_keys, dtype=bool)
             has_gt[gt.sample[gk[gs]] * n_keys + g_key[gs]] = True
-            fp_s &= has_gt[p_sample[pk[ps]] * n_keys + p_key[ps]]
+            may_fp = has_gt[p_sample[pk[ps]] * n_keys + p_key[ps]]
         hit, fp, tp = (np.zeros(len(pk), dtype=bool) for _ in range(3))
-        hit[ps], fp[ps], tp[ps] = hit_s, fp_s, plain_s >= 0
-        return hit, fp, tp
+        if e.match.method is Matching.GREEDY:  # every score once; a gate keeps a prefix of the decisions
+            order_s = _sub_order(order, ps)
+            plain_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match, order=order_s)
+            if e.rejected_pair_frees_gt:
+                def accept(pi: IntArray, gi: IntArray) -> BoolArray:
+                    return hits_of(ps[pi], gs[gi])
+                hit_s = _match_keyed(pred, pk[ps], p_key[ps], p_sample, gt, gk[gs], g_key[gs], e.match, accept,
+                                     order_s) >= 0
+            else:
+                hit_s = np.zeros(len(ps), dtype=bool)
+                m = np.flatnonzero(plain_s >= 0)
+                hit_s[m] = hits_of(ps[m], gs[plain_s[m]])
+            hit[ps], fp[ps], tp[ps] = hit_s, (plain_s < 0) & may_fp, plain_s >= 0
+            curve = gm.prefix_sums(n_present[ps], p_cls[ps], np.stack([hit[ps], fp[ps], tp[ps]], axis=1), n_gates,
+                                   n_cls)
+            hit, fp, tp = hit & gated, fp & gated, tp & gated
+        else:  # Hungarian: the gated predictions' own assignment, and one per gate
+            pg = ps[gated[ps]]
+            plain_g = _match_keyed(pred, pk[pg], p_key[pg], p_sample, gt, gk[gs], g_key[gs], e.match)
+            m = np.flatnonzero(plain_g >= 0)
+            hit[pg[m]] = near_hits_of(pg[m], gs[plain_g[m]])
+            fp[pg], tp[pg] = (plain_g < 0) & may_fp[gated[ps]], plain_g >= 0
+            pi, gi, lo, hi = _match_by_gate(pred, pk, ps, p_key[ps], n_present, p_sample, gt, gk, gs, g_key[gs],
+                                            e.match, by_gate)
+            pairs = gm.interval_sums(lo, hi, p_cls[ps[pi]], np.stack([near_hits_of(ps[pi], gs[gi]), np.ones(len(pi))],
+                                                                     axis=1), n_gates, n_cls)
+            present = gm.prefix_sums(n_present[ps], p_cls[ps], may_fp.astype(np.float64), n_gates, n_cls)
+            # false positives: the predictions present that may be one, less the paired ones
+            curve = np.stack([pairs[..., 0], present - pairs[..., 1], pairs[..., 1]], axis=-1)
+        return hit, fp, tp, curve
 
     level_pooling = {"class": Pooling.CLASS, "group": Pooling.GROUP, "all": Pooling.AGNOSTIC}
     finest_first = list(Pooling)  # class, group, agnostic
-    runs: dict[Pooling, tuple[BoolArray, BoolArray, BoolArray]] = {}
+    runs: dict[Pooling, tuple[BoolArray, BoolArray, BoolArray, FloatArray]] = {}
 
-    def counts_for(level: str, ids: list[int]) -> dict[str, IntArray]:
+    def counts_for(level: str, ids: list[int]) -> tuple[dict[str, IntArray], FloatArray]:
         # a unit at least as coarse as the pool sums the pool's counts; a finer one is matched alone
         source = min(level_pooling[level], e.match.pooling, key=finest_first.index)
         if source not in runs:
             runs[source] = run(pool_key(p_cls, cfg, source), pool_key(g_cls, cfg, source))
-        hit, fp, tp = runs[source]
-        in_p, in_g = np.isin(p_cls, ids), np.isin(g_cls, ids)
+        hit, fp, tp, curve = runs[source]
+        member = np.zeros(n_cls, dtype=bool)
+        member[ids] = True
+        in_p, in_g = member[p_cls], member[g_cls]
         return {"epa_hits": np.bincount(p_scene[hit & in_p], minlength=n_scenes),
                 "epa_fp": np.bincount(p_scene[fp & in_p], minlength=n_scenes),
                 "epa_gt": np.bincount(fgt.scene[gk][has_endpoint & in_g], minlength=n_scenes),
-                "epa_tp": np.bincount(p_scene[tp & in_p], minlength=n_scenes)}
+                "epa_tp": np.bincount(p_scene[tp & in_p], minlength=n_scenes)}, curve[:, ids].sum(axis=1)
 
     rows: list[dict[str, Any]] = []
     counts: dict[str, dict[str, IntArray]] = {}
+    curves: dict[tuple[str, str], dict[str, Any]] = {}
     for name, level, ids in units:
-        c = counts_for(level, ids)
+        c, by_gate_counts = counts_for(level, ids)
         counts[name] = c
         rows.append({"class": name, "level": level, "metric": "epa", "value": float(epa_of(c, e)),
                      "count": int(c["epa_gt"].sum())})
-    return rows, counts
+        h, f, t = (np.rint(by_gate_counts[:, i]).astype(np.int64) for i in range(3))
+        curves[name, level] = {"hits": h, "false_positives": f, "plain_matches": t, "gt": int(c["epa_gt"].sum())}
+    return rows, counts, curves
+
+
+CURVE_COLUMNS: Final[tuple[str, ...]] = ("gate", "unit", "level", "epa", "hits", "false_positives", "plain_matches",
+                                         "gt", "min_ade", "min_fde", "miss_rate", "matched")
+"""Columns of the EPA curve (epa_curve.parquet): one row per unit and gate (``level`` as in
+forecast.parquet: a class and a group may share a name)."""
+CURVE_METRICS: Final[tuple[str, ...]] = ("min_ade", "min_fde", "miss_rate")
+"""The per-agent metrics of the curve: plain means over the pairs matched at each gate."""
+
+
+def _pair_curve(curve_pairs: tuple[IntArray, ...], prof_p: IntArray, prof_g: IntArray, errs: dict[str, FloatArray],
+                trajs: FloatArray, prob: FloatArray, pk: IntArray, gt: EvalGroundTruth, gk: IntArray,
+                g_xy: FloatArray, g_valid: BoolArray, cfg: ForecastConfig, units: list[tuple[str, str, list[int]]],
+                n_gates: int) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """Per unit (the ground truth's class, as the profile's plain means) and gate: the matched
+    pairs and the plain means of :data:`CURVE_METRICS`, NaN without a value. ``curve_pairs``:
+    positions into ``pk`` and ``gk`` with the gate range lo <= j < hi each pair holds on; pairs
+    of the profile's gate (``prof_p`` ascending, ``prof_g``) reuse their ``errs``, the others
+    get :func:`pair_errors` (basic)."""
+    pi, gi, lo, hi = curve_pairs
+    n_g, n_cls = max(len(gk), 1), len(DETECTION_CLASSES)
+    pair, inv = np.unique(pi * n_g + gi, return_inverse=True)
+    inv = inv.reshape(-1)
+    known = prof_p * n_g + prof_g  # ascending: one pair per prediction
+    at = np.minimum(np.searchsorted(known, pair), max(len(known) - 1, 0))
+    reuse = known[at] == pair if len(known) else np.zeros(len(pair), dtype=bool)
+    fresh = np.flatnonzero(~reuse)
+    fp_, fg = pair[fresh] // n_g, pair[fresh] % n_g
+    new = pair_errors(trajs[pk[fp_]], prob[pk[fp_]], g_xy[fg], g_valid[fg], cfg, basic=True)
+    weights = []
+    for m in CURVE_METRICS:
+        v = np.empty(len(pair))
+        v[reuse], v[fresh] = errs[m][at[reuse]], new[m]
+        x = v[inv]
+        ok = ~np.isnan(x)
+        weights += [np.where(ok, x, 0.0), ok]
+    weights.append(np.ones(len(pi)))
+    sums = gm.interval_sums(lo, hi, gt.detection_class[gk[gi]], np.stack(weights, axis=1), n_gates, n_cls)
+    out: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+    for name, level, ids in units:
+        u = sums[:, ids].sum(axis=1)
+        d: dict[str, np.ndarray] = {"matched": np.rint(u[:, -1]).astype(np.int64)}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for i, m in enumerate(CURVE_METRICS):
+                d[m] = np.where(u[:, 2 * i + 1] > 0, u[:, 2 * i] / u[:, 2 * i + 1], np.nan)
+        out[name, level] = d
+    return out
+
+
+def _curve_table(gates: FloatArray, units: list[tuple[str, str, list[int]]],
+                 epa_curve: dict[tuple[str, str], dict[str, Any]],
+                 pair_curve: dict[tuple[str, str], dict[str, np.ndarray]], e: EpaConfig) -> pa.Table:
+    """The EPA curve (:data:`CURVE_COLUMNS`): per unit, EPA (:func:`epa_of` on the counts of
+    each gate, one row per gate) and the counts and plain means of every gate."""
+    cols: dict[str, list[Any]] = {c: [] for c in CURVE_COLUMNS}
+    for name, level, _ in units:
+        ec, pc = epa_curve[name, level], pair_curve[name, level]
+        cols["gate"].append(gates)
+        cols["unit"] += [name] * len(gates)
+        cols["level"] += [level] * len(gates)
+        per_gate = {"epa_hits": ec["hits"], "epa_fp": ec["false_positives"], "epa_gt": np.full(len(gates), ec["gt"]),
+                    "epa_tp": ec["plain_matches"]}
+        cols["epa"].append(np.asarray(epa_of({k: v[:, None] for k, v in per_gate.items()}, e), dtype=np.float64))
+        for c in ("hits", "false_positives", "plain_matches"):
+            cols[c].append(ec[c])
+        cols["gt"].append(np.full(len(gates), ec["gt"], dtype=np.int64))
+        for c in CURVE_METRICS + ("matched",):
+            cols[c].append(pc[c])
+    return pa.table({c: pa.array(v, pa.string()) if c in ("unit", "level") else np.concatenate(v)
+                     for c, v in cols.items()})
+
+
+def gate_summary(curve: pa.Table, profile_gate: float, profile_epa: float) -> dict[str, Any]:
+    """The profile's gate and EPA of unit ``all`` and the curve's best gate there
+    (:func:`gm.best_gate`: the highest EPA; on equal EPA the gate nearest the profile's, then the
+    lower); ``best_gate`` / ``best_epa`` None when EPA is NaN at every gate (no ground truth)."""
+    sel = np.asarray(curve.column("level").to_numpy(zero_copy_only=False) == ALL)
+    best = gm.best_gate(curve.column("gate").to_numpy()[sel], curve.column("epa").to_numpy()[sel], profile_gate)
+    return {"unit": ALL, "profile_gate": float(profile_gate), "profile_epa": float(profile_epa),
+            "best_gate": None if best is None else best[0], "best_epa": None if best is None else best[1]}
 
 
 def _within(x: FloatArray, threshold: float, inclusive: bool) -> BoolArray:
@@ -465,13 +695,13 @@ def epa_of(counts: dict[str, np.ndarray], e: EpaConfig, weights: FloatArray | No
 
 def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, pk: IntArray,
                   gt: EvalGroundTruth, gk: IntArray, g_xy: FloatArray, g_valid: BoolArray, fgt: ForecastGroundTruth,
-                  cfg: ForecastConfig) -> tuple[list[dict[str, Any]], pa.Table, BoolArray]:
+                  cfg: ForecastConfig, order: IntArray) -> tuple[list[dict[str, Any]], pa.Table, BoolArray]:
     """Forecasting AP per class and threshold (the Argoverse 2 / FutureDet metric): ground truth
     without any valid future step is left out (AV2 drops it); predictions (all scores) are
     matched at t0 greedily per class (devkit order, strict threshold) and a matched prediction
     is a true positive when the best of its K modes ends within the same threshold of the
     ground truth's last valid position (a pair that fails still takes its ground truth); AP:
-    :func:`algo.forecast_ap`, mAP: :func:`algo.forecast_map`."""
+    :func:`algo.forecast_ap`, mAP: :func:`algo.forecast_map`. ``order``: the score order of ``pk``."""
     has_future_all = g_valid.any(axis=1)
     gk, g_xy, g_valid = gk[has_future_all], g_xy[has_future_all], g_valid[has_future_all]
     n_keys = len(DETECTION_CLASSES)
@@ -479,7 +709,6 @@ def _forecast_map(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_samp
     # one greedy matching for every class and threshold (the pool is sample x class)
     p_pool = p_sample[pk] * n_keys + pred.detection_class[pk]
     g_pool = gt.sample[gk] * n_keys + gt.detection_class[gk]
-    order = det.score_order(pred.score[pk], pk)
     rank = np.empty(len(pk), dtype=np.int64)
     rank[order] = np.arange(len(pk))
     cands = det.candidate_pairs_in_strips(p_pool, pred.translation[pk, :2], g_pool, gt.translation[gk, :2], float(ths.max()))
