@@ -212,7 +212,7 @@ Example:
               help="Scoring profile: foresight, uniad, sparsedrive, vip3d, nuscenes-detection, or a profile .json.")
 @click.option("--compare", "baseline", metavar="BASELINE",
               help="Compare the scored runs with run BASELINE: WORK/scores/PROFILE/comparison.parquet, "
-                   "sample_deltas.parquet, report.md, horizons.png.")
+                   "sample_deltas.parquet, report.md, horizons.png, epa_curve.png.")
 @click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
               help="Scene resamples for the comparison's confidence intervals (0: none).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the resampling.")
@@ -310,7 +310,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
             click.echo("")
             click.echo(terminal_table(table, options.profile))
             click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, sample_deltas.parquet, report.md, "
-                       "horizons.png")
+                       "horizons.png, epa_curve.png")
 
 
 def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
@@ -441,7 +441,7 @@ def demo(work: Path, resamples: int, progress: bool) -> None:
     click.echo("minADE (m) of matched moving vehicles by motion label (agents):")
     click.echo(moving_table(result.moving_vehicles))
     click.echo(f"\nwrote {work}/scores/{DEFAULT_PROFILE} (comparison.parquet, sample_deltas.parquet, report.md, "
-               f"horizons.png) in {result.seconds['total']:.1f} s")
+               f"horizons.png, epa_curve.png) in {result.seconds['total']:.1f} s")
 
 
 def entry() -> None:  # pragma: no cover - the installed ``fsbench`` script; tests call ``main``

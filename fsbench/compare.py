@@ -5,8 +5,8 @@ Reads WORK/scores/PROFILE/NAME/ of every run (scored under one profile; runs sco
 different profiles are never compared), writes WORK/scores/PROFILE/comparison.parquet (long form:
 run, metric, class, value, baseline value, delta, 95 % interval of the delta), report.md (the
 ablation table, then per run the samples where it loses most), sample_deltas.parquet (those
-samples, from each run's samples.parquet) and horizons.png (minADE / minFDE against the horizon
-per run) beside them.
+samples, from each run's samples.parquet), horizons.png (minADE / minFDE against the horizon per
+run) and epa_curve.png (EPA against the score gate per run) beside them.
 """
 
 from __future__ import annotations
@@ -212,7 +212,7 @@ def _point_values(run: RunData) -> dict[tuple[str, str], tuple[float, int]]:
 def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name: str,
             n_resamples: int = bs.DEFAULT_RESAMPLES, seed: int = bs.DEFAULT_SEED) -> pa.Table:
     """The comparison table of ``runs`` against ``baseline`` (all scored already under the
-    profile ``profile_name``); writes comparison.parquet, report.md and horizons.png under
+    profile ``profile_name``); writes comparison.parquet, report.md, horizons.png and epa_curve.png under
     WORK/scores/PROFILE/ and returns the table."""
     ws = workspace(work)
     if baseline not in runs:
@@ -263,9 +263,12 @@ def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name
     write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
     deltas = sample_deltas(data, baseline, profile.name)
     write_table(deltas, folder / "sample_deltas.parquet", dictionary=["run", "baseline", "profile", "measure"])
-    report = report_markdown(table, profile, baseline) + losses_markdown(deltas, [d.name for d in data], baseline)
+    report = (report_markdown(table, profile, baseline) + epa_gate_markdown(data, profile)
+              + losses_markdown(deltas, [d.name for d in data], baseline))
     atomic_write_bytes(folder / "report.md", report.encode())
     atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))
+    if profile.forecast is not None:
+        atomic_write_bytes(folder / "epa_curve.png", epa_curve_png(data, profile))
     return table
 
 
@@ -463,3 +466,44 @@ def horizon_png(data: list[RunData], profile: Profile) -> bytes:
         series[d.name] = {k: np.array([vals.get((f"{k}@{h:g}s", ALL), np.nan) for h in horizons]) for k in ("ade", "fde")}
     title = f"Forecast error against the horizon (profile {profile.name}, unit 'all', matched agents)"
     return plots.png_bytes(plots.horizons_figure(horizons, series, title))
+
+
+def _epa_curve(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
+    """The gates and EPA of the unit 'all' from the run's epa_curve.parquet (None without one:
+    no forecasts, or scored by an older fsbench)."""
+    path = run.folder / "epa_curve.parquet"
+    if not path.is_file():
+        return None
+    t = read_table(path, columns=["gate", "level", "epa"])
+    sel = t.column("level").to_numpy(zero_copy_only=False) == ALL
+    return t.column("gate").to_numpy()[sel], t.column("epa").to_numpy()[sel]
+
+
+def epa_curve_png(data: list[RunData], profile: Profile) -> bytes:
+    """EPA of the unit 'all' against the score gate, one line per run with forecasts."""
+    from fsbench import plots
+
+    gate = profile.forecast.score_gate if profile.forecast is not None else 0.0
+    curves = {d.name: c for d in data if (c := _epa_curve(d)) is not None}
+    title = f"EPA against the score gate (profile {profile.name}, unit 'all')"
+    return plots.png_bytes(plots.epa_curve_figure(curves, gate, title))
+
+
+def epa_gate_markdown(data: list[RunData], profile: Profile) -> str:
+    """report.md's EPA-gate section: per run, EPA at the profile's gate and the curve's best gate
+    and EPA (from forecast_summary.json), and the figure."""
+    if profile.forecast is None:
+        return ""
+    lines = ["", "## EPA against the score gate", "",
+             (f"EPA of the unit 'all' with the profile's gate ({profile.forecast.score_gate:g}) and at the best "
+              "gate of epa_curve.parquet (gates 0, 0.01, ..., 1)."), "",
+             "| run | EPA at the profile's gate | best gate | EPA there |", "|---|---|---|---|"]
+    for d in data:
+        path = d.folder / "forecast_summary.json"
+        g = read_json_object(path, f"score run {d.name} again").get("epa_gate") if path.is_file() else None
+        if not isinstance(g, dict) or g.get("best_gate") is None:
+            lines.append(f"| {d.name} | - | - | - |")
+            continue
+        lines.append(f"| {d.name} | {g['profile_epa']:.4f} | {g['best_gate']:g} | {g['best_epa']:.4f} |")
+    lines += ["", "![EPA against the score gate, per run](epa_curve.png)", ""]
+    return "\n".join(lines)

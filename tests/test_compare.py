@@ -4,6 +4,7 @@ and exclude it for runs that differ clearly; the ablation table and report; prof
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,9 @@ def test_noise_contains_zero_clear_difference_does_not(scored: Path) -> None:
     assert "| vehicle (group) |" in report and report.count("| pedestrian |") == 5  # a class and a group: once
     assert "![minADE and minFDE against the horizon, per run](horizons.png)" in report
     assert "[forecasting PR curves](noise/forecast_pr_curves.png)" in report
+    gate = json.loads((scored / "scores" / "foresight" / "noise" / "forecast_summary.json").read_text())["epa_gate"]
+    assert f"| noise | {gate['profile_epa']:.4f} | {gate['best_gate']:g} | {gate['best_epa']:.4f} |" in report
+    assert (scored / "scores" / "foresight" / "epa_curve.png").read_bytes()[:4] == b"\x89PNG"
     text = terminal_table(table, load_profile("foresight"))
     assert text.splitlines()[2].startswith("baseline")
 
