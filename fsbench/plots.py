@@ -141,7 +141,10 @@ def horizons_figure(horizons_s: Sequence[float], series: Mapping[str, Mapping[st
             ax.plot(horizons_s, values[key], marker="o", ms=3, color=colour(i), label=run)
         ax.set(xlabel="horizon (s)", ylabel=f"{label} (m)", title=f"{label} against the horizon")
         ax.set_ylim(bottom=0)
-    axes[0, 0].legend(title="run")
+    if series:
+        axes[0, 0].legend(title="run")
+    else:
+        axes[0, 0].text(0.5, 0.5, "no run with forecasts", ha="center", va="center", transform=axes[0, 0].transAxes)
     fig.suptitle(title)
     return fig
 

@@ -53,6 +53,11 @@ def test_horizons_figure() -> None:
     np.testing.assert_array_equal(right.lines[0].get_ydata(), [1.0, 2.0, 3.0])
 
 
+def test_horizons_figure_without_forecasts() -> None:
+    fig = plots.horizons_figure([1.0, 2.0], {}, "Forecast error against the horizon")
+    assert fig.axes[0].get_legend() is None and fig.axes[0].texts[0].get_text() == "no run with forecasts"
+
+
 def test_epa_curve_figure() -> None:
     gates = np.linspace(0, 1, 11)
     fig = plots.epa_curve_figure({"a": (gates, 0.5 - (gates - 0.3) ** 2), "b": (gates, np.full(11, np.nan))}, 0.35,
