@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import click
+from click.core import ParameterSource
 
 import fsbench
 from fsbench.errors import FsbenchError
@@ -66,11 +67,18 @@ Example:
   fsbench synth --out data/synth --scenes 150 --seed 0
   fsbench synth --out data/mini --version v1.0-mini --scenes 10
   fsbench synth --out data/big --scenes 850 --dense-sensors
+  fsbench synth --out data/tv --train-scenes 100 --val-scenes 30
 """)
 @click.option("--out", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="DATAROOT to write (the version folder, maps/, detections/).")
 @click.option("--scenes", type=click.IntRange(min=1), default=20, show_default=True,
               help="Number of scenes; they take official val scene names first, then train.")
+@click.option("--train-scenes", type=click.IntRange(min=0), default=None,
+              help="Scenes named after the official train split (mini_train for v1.0-mini), "
+                   "instead of --scenes [default with --val-scenes: 0].")
+@click.option("--val-scenes", type=click.IntRange(min=0), default=None,
+              help="Scenes named after the official val split (mini_val for v1.0-mini), "
+                   "instead of --scenes [default with --train-scenes: 0].")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--version", type=click.Choice(["v1.0-trainval", "v1.0-mini", "v1.0-test"]),
               default="v1.0-trainval", show_default=True)
@@ -87,20 +95,30 @@ Example:
                    "does not depend on it.")
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
-def synth(out: Path, scenes: int, seed: int, version: str, samples_per_scene: int,
-          dense_sensors: bool, detectors: tuple[str, ...], overwrite: bool, workers: int | None,
-          progress: bool) -> None:
-    """Write a synthetic world in the nuScenes table format, with a simulated camera detector."""
+def synth(out: Path, scenes: int, train_scenes: int | None, val_scenes: int | None, seed: int, version: str,
+          samples_per_scene: int, dense_sensors: bool, detectors: tuple[str, ...], overwrite: bool,
+          workers: int | None, progress: bool) -> None:
+    """Write a synthetic world in the nuScenes table format, with a simulated camera detector.
+
+    The scenes are --scenes N (official val names first, then train) or --train-scenes N and
+    --val-scenes M (N official train names and M val names, so that build-gt --split train and
+    --split val select exactly them).
+    """
     from fsbench.synth.config import SynthConfig
     from fsbench.synth.writer import default_workers, write_world
 
-    config = SynthConfig(scenes=scenes, seed=seed, version=version, samples_per_scene=samples_per_scene,
+    by_split = train_scenes is not None or val_scenes is not None
+    if by_split and click.get_current_context().get_parameter_source("scenes") != ParameterSource.DEFAULT:
+        raise click.UsageError("--scenes cannot be combined with --train-scenes/--val-scenes; give one or the other")
+    chosen = {"train_scenes": train_scenes or 0, "val_scenes": val_scenes or 0} if by_split else {"scenes": scenes}
+    config = SynthConfig(**chosen, seed=seed, version=version, samples_per_scene=samples_per_scene,
                          dense_sensors=dense_sensors, detector_presets=tuple(detectors))
     meta = write_world(config, out, overwrite=overwrite, progress=progress,
                        workers=workers or default_workers())
     counts = meta["table_counts"]
+    split_note = " (" + ", ".join(f"{n} {s}" for s, n in meta["scenes_per_split"].items()) + ")" if by_split else ""
     click.echo(
-        f"wrote {config.scenes} scenes ({counts['sample']} samples, {counts['sample_annotation']} "
+        f"wrote {config.scenes} scenes{split_note} ({counts['sample']} samples, {counts['sample_annotation']} "
         f"annotations) to {out}/{version}; detections: "
         + ", ".join(f for f in meta["files"] if f.startswith("detections/"))
     )

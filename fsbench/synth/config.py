@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Iterable
 from importlib import resources
 from typing import Any, Final
 
@@ -28,29 +29,49 @@ SCENE_NAME_SPLITS: Final[dict[str, tuple[str, ...]]] = {
 """Official splits whose scene names a synthetic world of each version takes, in that order."""
 
 
+DEFAULT_SCENES: Final[int] = 20
+
+
 @dataclasses.dataclass(frozen=True)
 class SynthConfig:
-    """A synthetic world. Defaults give a quick 20-scene val world."""
+    """A synthetic world. Defaults give a quick 20-scene val world.
 
-    scenes: int = 20
+    The scenes are given either by ``scenes`` (a count: the first ``scenes`` names of
+    :func:`scene_name_pool`, the evaluation split first) or by ``train_scenes`` and
+    ``val_scenes`` (counts of scenes named after the version's training split, ``train`` or
+    ``mini_train``, and its evaluation split, ``val`` or ``mini_val``; the first names of each).
+    With the split counts, ``scenes`` is left out and set to their sum.
+    """
+
+    scenes: int | None = None
+    """Number of scenes; None: :data:`DEFAULT_SCENES`, or ``train_scenes + val_scenes``."""
     seed: int = 0
     version: str = "v1.0-trainval"
     samples_per_scene: int = 40
     dense_sensors: bool = False
     annotation_range_m: float = 65.0
     detector_presets: tuple[str, ...] = DEFAULT_PRESETS
+    train_scenes: int | None = None
+    """Scenes with official training-split names (None: ``scenes`` chooses the scenes)."""
+    val_scenes: int | None = None
+    """Scenes with official evaluation-split names (None: ``scenes`` chooses the scenes)."""
 
     def __post_init__(self) -> None:
         if self.version not in VERSION_SPLITS:
             raise ConfigError(
                 f"version {self.version!r} is not a nuScenes version; use one of {', '.join(VERSION_SPLITS)}"
             )
-        limit = len(scene_name_pool(self.version))
-        if not 1 <= self.scenes <= limit:
-            raise ConfigError(
-                f"scenes must be between 1 and {limit} for {self.version} (the number of official "
-                f"scene names it has), got {self.scenes}"
-            )
+        if self.train_scenes is None and self.val_scenes is None:
+            if self.scenes is None:
+                object.__setattr__(self, "scenes", DEFAULT_SCENES)
+            limit = len(scene_name_pool(self.version))
+            if not 1 <= self.scenes <= limit:
+                raise ConfigError(
+                    f"scenes must be between 1 and {limit} for {self.version} (the number of official "
+                    f"scene names it has), got {self.scenes}"
+                )
+        else:
+            self._check_split_counts()
         if not 2 <= self.samples_per_scene <= 400:
             raise ConfigError(f"samples_per_scene must be between 2 and 400, got {self.samples_per_scene}")
         if not 10.0 <= self.annotation_range_m <= 200.0:
@@ -60,8 +81,52 @@ class SynthConfig:
         for name in self.detector_presets:
             load_preset(name)
 
+    def _check_split_counts(self) -> None:
+        """Validate ``train_scenes`` / ``val_scenes`` (None counts as 0) and set ``scenes``."""
+        pool = SCENE_NAME_SPLITS[self.version]
+        if len(pool) < 2:
+            raise ConfigError(
+                f"train_scenes/val_scenes need a version with a training split; {self.version} has only "
+                f"{pool[0]}: use scenes instead, or version v1.0-trainval or v1.0-mini"
+            )
+        train, val = self.train_scenes or 0, self.val_scenes or 0
+        object.__setattr__(self, "train_scenes", train)
+        object.__setattr__(self, "val_scenes", val)
+        splits = official_splits()
+        for field, count, split in (("train_scenes", train, pool[1]), ("val_scenes", val, pool[0])):
+            if not 0 <= count <= len(splits[split]):
+                raise ConfigError(
+                    f"{field} must be between 0 and {len(splits[split])} for {self.version} (the "
+                    f"number of official {split} scene names), got {count}"
+                )
+        if train + val == 0:
+            raise ConfigError("train_scenes and val_scenes are both 0; give at least one scene")
+        if self.scenes is not None and self.scenes != train + val:
+            raise ConfigError(
+                f"scenes ({self.scenes}) contradicts train_scenes + val_scenes ({train} + {val}); "
+                "give either scenes or the split counts"
+            )
+        object.__setattr__(self, "scenes", train + val)
+
+    @property
+    def by_split(self) -> bool:
+        """Whether the scenes are chosen by ``train_scenes`` / ``val_scenes``."""
+        return self.train_scenes is not None
+
+    def scene_indices(self) -> tuple[int, ...]:
+        """Indices into :func:`scene_name_pool` of the world's scenes, ascending. A scene's index
+        names it and keys its random streams, so a scene is the same in every world of a seed."""
+        if not self.by_split:
+            return tuple(range(self.scenes))
+        n_eval = len(official_splits()[SCENE_NAME_SPLITS[self.version][0]])
+        return tuple(range(self.val_scenes)) + tuple(range(n_eval, n_eval + self.train_scenes))
+
     def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self) | {"detector_presets": list(self.detector_presets)}
+        out = dataclasses.asdict(self) | {"detector_presets": list(self.detector_presets)}
+        if not self.by_split:
+            # a world chosen by ``scenes`` records what it always has (synth_meta.json unchanged)
+            del out["train_scenes"], out["val_scenes"]
+        return out
 
 
 def scene_name_pool(version: str) -> tuple[str, ...]:
@@ -71,11 +136,11 @@ def scene_name_pool(version: str) -> tuple[str, ...]:
     return tuple(name for split in SCENE_NAME_SPLITS[version] for name in splits[split])
 
 
-def split_of_scenes(version: str, n_scenes: int) -> list[str]:
-    """The official split of each of the first ``n_scenes`` scene names of ``version``."""
+def split_of_scenes(version: str, indices: Iterable[int]) -> list[str]:
+    """The official split of each scene name ``scene_name_pool(version)[i]`` for ``i`` in ``indices``."""
     splits = official_splits()
-    names = scene_name_pool(version)[:n_scenes]
-    return [next(s for s in SCENE_NAME_SPLITS[version] if n in splits[s]) for n in names]
+    pool = scene_name_pool(version)
+    return [next(s for s in SCENE_NAME_SPLITS[version] if pool[i] in splits[s]) for i in indices]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -156,13 +156,16 @@ class WorldWriter:
         self.category_tokens = dict(zip(CATEGORIES, make_tokens(len(CATEGORIES), seed, "category")))
         self.attribute_tokens = dict(zip(ATTRIBUTES, make_tokens(len(ATTRIBUTES), seed, "attribute")))
         self.sensor_tokens = make_tokens(len(SENSORS), seed, "sensor")
-        n_logs = (config.scenes + SCENES_PER_LOG - 1) // SCENES_PER_LOG
+        self.scene_indices = config.scene_indices()
+        # scene k belongs to log k // SCENES_PER_LOG; logs that hold none of the scenes are left out
+        n_logs = self.scene_indices[-1] // SCENES_PER_LOG + 1
+        self.used_logs = sorted({k // SCENES_PER_LOG for k in self.scene_indices})
         self.log_tokens = make_tokens(n_logs, seed, "log")
         rng = np.random.default_rng(stream_seed(seed, "logs"))
         p = np.array(LOCATION_WEIGHTS)
         self.log_location = rng.choice(len(LOCATIONS), n_logs, p=p / p.sum())
         self.map_tokens = make_tokens(len(LOCATIONS), seed, "map")
-        self.scene_names = scene_name_pool(config.version)[: config.scenes]
+        self.scene_names = scene_name_pool(config.version)
         self.tables = {name: _Columns() for name in (
             "scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "instance",
             "sample_annotation")}
@@ -276,14 +279,15 @@ class WorldWriter:
 
     def static_tables(self) -> dict[str, list[dict[str, Any]]]:
         logs = []
-        for i, tok in enumerate(self.log_tokens):
+        for i in self.used_logs:
+            tok = self.log_tokens[i]
             loc = LOCATIONS[int(self.log_location[i])][0]
             logs.append({"token": tok, "logfile": self._logfile(i * SCENES_PER_LOG),
                          "vehicle": self._logfile(i * SCENES_PER_LOG)[:4],
                          "date_captured": f"2018-08-{1 + i % 28:02d}", "location": loc})
         maps = []
         for m in range(len(LOCATIONS)):
-            owned = [self.log_tokens[i] for i in range(len(self.log_tokens)) if self.log_location[i] == m]
+            owned = [self.log_tokens[i] for i in self.used_logs if self.log_location[i] == m]
             if owned:
                 maps.append({"token": self.map_tokens[m], "log_tokens": owned, "category": "semantic_prior",
                              "filename": f"maps/{self.map_tokens[m]}.png"})
@@ -410,9 +414,10 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
             f"{version_dir} already exists; pass --overwrite to replace it, or choose another --out")
     writer = WorldWriter(config)
     presets = {name: load_preset(name) for name in config.detector_presets}
-    split_of_scene = split_of_scenes(config.version, config.scenes)
+    indices = writer.scene_indices
+    split_of_scene = split_of_scenes(config.version, indices)
     splits_present = sorted(set(split_of_scene))
-    workers = max(1, min(workers, config.scenes))
+    workers = max(1, min(workers, len(indices)))
     counts: dict[str, int] = {}
     files: dict[str, str] = {}
 
@@ -420,7 +425,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
         atomic_write_bytes(out / rel, data)
         files[rel] = hashlib.sha256(data).hexdigest()
 
-    for m in sorted({writer.location_of_scene(k) for k in range(config.scenes)}):
+    for m in sorted({writer.location_of_scene(k) for k in indices}):
         net = network(config.seed, m)
         put(f"maps/{writer.map_tokens[m]}.png", grey_png(drivable_raster(net)))
         put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
@@ -441,16 +446,16 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
                         _JsonStream(staging / f"{name}_{split}.json", head, b",", b"}}"))
             if workers > 1:
                 pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
-                outputs = pool.map(functools.partial(_simulate, config), range(config.scenes), chunksize=1)
+                outputs = pool.map(functools.partial(_simulate, config), indices, chunksize=1)
             else:
-                outputs = map(functools.partial(_simulate, config), range(config.scenes))
-            for k, output in enumerate(tqdm(outputs, total=config.scenes, desc="synth scenes", unit="scene",
+                outputs = map(functools.partial(_simulate, config), indices)
+            for i, output in enumerate(tqdm(outputs, total=len(indices), desc="synth scenes", unit="scene",
                                             disable=not progress)):
                 for name, body in output.tables.items():
                     tables[name].add(body)
                     counts[name] = counts.get(name, 0) + output.counts[name]
                 for name, body in output.results.items():
-                    subs[name, split_of_scene[k]].add(body)
+                    subs[name, split_of_scene[i]].add(body)
             for name, records in writer.static_tables().items():
                 data = orjson.dumps(records, option=JSON_OPTIONS)
                 (tmp / f"{name}.json").write_bytes(data)
