@@ -1,0 +1,2 @@
+"""Learned joint detection + forecasting models (torch). ``foresight``: the ForeSight model, in progress
+(docs/foresight.md)."""

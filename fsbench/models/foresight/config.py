@@ -1,0 +1,117 @@
+"""Frozen configuration of the ForeSight pieces built so far (shared/docs/model.md sections B, E).
+
+Defaults are the paper's (StreamPETR 428-query config): K = 128 temporal queries, T_h = 4 history
+frames, T_f = 12 future steps of 0.5 s at 2 Hz keyframes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from fsbench.errors import ConfigError
+
+TEMPORAL_SELECT = ("all_frames", "last_frame")
+"""``all_frames``: top-K over all K*T_h forecast-to-now candidates (paper); ``last_frame``: only the
+newest entry's K queries (StreamPETR's ``memory[:, :K]``)."""
+
+BOX_CODE_SIZE = 10
+"""(cx, cy, cz, log w, log l, log h, sin yaw, cos yaw, vx, vy), StreamPETR's ``normalize_bbox``."""
+
+
+def _positive(name: str, value: float, hint: str) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a finite number > 0 ({hint}), got {value!r}")
+
+
+def _non_negative(name: str, value: float, hint: str) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{name} must be a finite number >= 0 ({hint}), got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class MemoryConfig:
+    """The joint streaming memory queue (model.md B).
+
+    An entry of age a (1 = previous frame) serves the current frame with its forecast step
+    tau_a = a * frame_dt_s / step_dt_s, invalid when tau_a > future_steps; its score decays to
+    score * conf_decay ** (a - 1). The queue resets when the gap to the previous frame exceeds
+    max_gap_s.
+    """
+
+    history_frames: int = 4          # T_h (0: no memory, the 1-frame ablation)
+    temporal_queries: int = 128      # K, queries pushed per frame and selected per frame
+    future_steps: int = 12           # T_f
+    step_dt_s: float = 0.5           # seconds between forecast steps
+    frame_dt_s: float = 0.5          # seconds between model frames (2 Hz keyframes)
+    conf_decay: float = 0.6          # gamma (Sparse4D confidence_decay); 1 disables the decay
+    max_gap_s: float = 2.0           # Sparse4D max_time_interval
+    temporal_select: str = "all_frames"
+    static_min_disp_m: float = 0.1   # below this tangent length the stored yaw is kept
+
+    def __post_init__(self) -> None:
+        for name, lo in (("history_frames", 0), ("temporal_queries", 1), ("future_steps", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ConfigError(f"{name} must be an integer >= {lo}, got {value!r}")
+        _positive("step_dt_s", self.step_dt_s, "0.5 for nuScenes forecasts")
+        _positive("frame_dt_s", self.frame_dt_s, "0.5 for 2 Hz keyframes")
+        _positive("max_gap_s", self.max_gap_s, "the paper's code uses 2")
+        _non_negative("static_min_disp_m", self.static_min_disp_m, "0.1 by default")
+        if not (isinstance(self.conf_decay, (int, float)) and 0 < self.conf_decay <= 1):
+            raise ConfigError(f"conf_decay must be in (0, 1] (0.6 as Sparse4D; 1 disables the decay), "
+                              f"got {self.conf_decay!r}")
+        if self.temporal_select not in TEMPORAL_SELECT:
+            raise ConfigError(f"temporal_select must be one of {', '.join(TEMPORAL_SELECT)}, "
+                              f"got {self.temporal_select!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Training losses and targets (model.md E; StreamPETR 428q config and UniAD TrajLoss weights).
+
+    L = lambda_det * L_det + lambda_forecast * L_forecast, with
+    L_det = cls_weight * focal + l1_weight * L1(code_weights) and
+    L_forecast = forecast_ce_weight * CE + forecast_ade_weight * ADE + forecast_fde_weight * FDE.
+    The Hungarian cost is match_cls_cost * FocalLossCost + match_l1_cost * L1 over the first 8 code
+    values (StreamPETR HungarianAssigner3D).
+    """
+
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    cls_weight: float = 2.0
+    l1_weight: float = 0.25
+    code_weights: tuple[float, ...] = (2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    match_cls_cost: float = 2.0
+    match_l1_cost: float = 0.25
+    lambda_det: float = 1.0
+    lambda_forecast: float = 2.0
+    assign_radius_m: float = 2.0
+    forecast_ce_weight: float = 0.5
+    forecast_ade_weight: float = 0.5
+    forecast_fde_weight: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.focal_alpha, (int, float)) and 0 <= self.focal_alpha <= 1):
+            raise ConfigError(f"focal_alpha must be in [0, 1] (0.25 by default), got {self.focal_alpha!r}")
+        _non_negative("focal_gamma", self.focal_gamma, "2 by default")
+        codes = tuple(self.code_weights)
+        if len(codes) != BOX_CODE_SIZE:
+            raise ConfigError(f"code_weights must hold {BOX_CODE_SIZE} values (x y z log-w log-l log-h sin cos "
+                              f"vx vy), got {len(codes)}")
+        for i, w in enumerate(codes):
+            _non_negative(f"code_weights[{i}]", w, "a weight of the box code")
+        object.__setattr__(self, "code_weights", tuple(float(w) for w in codes))
+        for name in ("cls_weight", "l1_weight", "match_cls_cost", "match_l1_cost", "lambda_det",
+                     "lambda_forecast", "forecast_ce_weight", "forecast_ade_weight", "forecast_fde_weight"):
+            _non_negative(name, getattr(self, name), "a loss weight; 0 switches the term off")
+        _positive("assign_radius_m", self.assign_radius_m, "the paper's forecast targets use 2 m")
+
+    def to_json(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["code_weights"] = list(self.code_weights)
+        return out
