@@ -115,3 +115,55 @@ class LossConfig:
         out = dataclasses.asdict(self)
         out["code_weights"] = list(self.code_weights)
         return out
+
+
+# ---- detection decoder
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectionDecoderConfig:
+    """The forecast-aware detection decoder and the perception-token scene encoder (model.md A.1, C).
+
+    Defaults are the paper's: D = 256, 8 heads, FFN 2048, dropout 0.1, 6 layers, N = 300 detection
+    queries, K = 128 temporal queries, 10 classes, nuScenes range [-51.2, -51.2, -5, 51.2, 51.2, 3] m.
+    ``pe_freqs`` F frequencies per axis give 2F sine channels per axis (F = D / 4: 3 x 128 = 384 at
+    D = 256, StreamPETR ``pos2posemb3d``). The CPU preset of model.md G is D = 128, 4 heads, FFN 512,
+    3 layers, N = 64, K = 32, range [-40, -40, -3, 40, 40, 3].
+    """
+
+    width: int = 256                 # D
+    heads: int = 8
+    ffn: int = 2048
+    dropout: float = 0.1
+    layers: int = 6                  # L
+    queries: int = 300               # N
+    temporal_queries: int = 128      # K (0: all queries spatial)
+    classes: int = 10                # C
+    pc_range: tuple[float, ...] = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
+    pe_freqs: int = 64               # F
+    cls_prior: float = 0.01          # initial sigmoid of the classification bias (mmdet bias_init_with_prob)
+
+    def __post_init__(self) -> None:
+        for name, lo in (("width", 1), ("heads", 1), ("ffn", 1), ("layers", 1), ("queries", 1),
+                         ("temporal_queries", 0), ("classes", 1), ("pe_freqs", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ConfigError(f"{name} must be an integer >= {lo}, got {value!r}")
+        if self.width % self.heads:
+            raise ConfigError(f"width must be a multiple of heads (256 / 8 in the paper), got {self.width} / "
+                              f"{self.heads}")
+        if not (isinstance(self.dropout, (int, float)) and 0 <= self.dropout < 1):
+            raise ConfigError(f"dropout must be in [0, 1) (0.1 by default), got {self.dropout!r}")
+        if not (isinstance(self.cls_prior, (int, float)) and 0 < self.cls_prior < 1):
+            raise ConfigError(f"cls_prior must be in (0, 1) (0.01 by default), got {self.cls_prior!r}")
+        rng = tuple(self.pc_range)
+        if len(rng) != 6 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in rng):
+            raise ConfigError(f"pc_range must be 6 finite numbers [x0, y0, z0, x1, y1, z1] in metres, got {rng!r}")
+        if not all(rng[i] < rng[i + 3] for i in range(3)):
+            raise ConfigError(f"pc_range must have x0 < x1, y0 < y1, z0 < z1, got {rng!r}")
+        object.__setattr__(self, "pc_range", tuple(float(v) for v in rng))
+
+    def to_json(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["pc_range"] = list(self.pc_range)
+        return out
