@@ -115,3 +115,85 @@ class LossConfig:
         out = dataclasses.asdict(self)
         out["code_weights"] = list(self.code_weights)
         return out
+
+
+# ---- forecast decoder
+
+FORECAST_QUERY = ("per_mode", "per_waypoint")
+"""``per_mode``: one query per (agent, mode), the waypoint head outputs all T_f steps (JDMP layout,
+the CPU preset); ``per_waypoint``: one query per (agent, mode, step) (the paper)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ForecastDecoderConfig:
+    """The forecast decoder (model.md D, G). Defaults are the paper's sizes (D = 256, 8 heads, FFN 2048,
+    3 layers, M = 5 k-means modes + 1 temporal-anchor mode, T_f = 12, per-waypoint queries);
+    ``small()`` is the CPU preset of model.md G (D = 128, 4 heads, FFN 512, 2 layers, per-mode).
+
+    Query positions are MLP(sine PE(w_bar)) of the waypoints normalised to ``xy_range`` (x_min, y_min,
+    x_max, y_max): per waypoint with ``waypoint_pe_freqs`` per coordinate, or (per_mode) of the T_f
+    waypoints flattened with ``mode_pe_freqs`` per coordinate.
+    """
+
+    width: int = 256                 # D
+    heads: int = 8
+    ffn: int = 2048
+    dropout: float = 0.1
+    layers: int = 3
+    modes: int = 6                   # M = kmeans_modes + temporal_anchor
+    kmeans_modes: int = 5            # M_km
+    future_steps: int = 12           # T_f
+    step_dt_s: float = 0.5
+    query_layout: str = "per_waypoint"
+    temporal_anchor: bool = True
+    det_width: int = 256             # width of H_det
+    add_det_feature: bool = True     # fq_add_det_feature: + Linear(H_det)
+    xy_range: tuple[float, float, float, float] = (-51.2, -51.2, 51.2, 51.2)
+    waypoint_pe_freqs: int = 64
+    mode_pe_freqs: int = 8
+
+    @classmethod
+    def small(cls, **overrides: Any) -> ForecastDecoderConfig:
+        """The CPU preset of model.md G, with any field overridden."""
+        values: dict[str, Any] = {"width": 128, "heads": 4, "ffn": 512, "layers": 2, "det_width": 128,
+                                  "query_layout": "per_mode", "xy_range": (-40.0, -40.0, 40.0, 40.0)}
+        values.update(overrides)
+        return cls(**values)
+
+    def __post_init__(self) -> None:
+        for name, lo in (("width", 1), ("heads", 1), ("ffn", 1), ("layers", 1), ("modes", 1), ("kmeans_modes", 0),
+                         ("future_steps", 1), ("det_width", 1), ("waypoint_pe_freqs", 1), ("mode_pe_freqs", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ConfigError(f"forecast decoder {name} must be an integer >= {lo}, got {value!r}")
+        if self.width % self.heads:
+            raise ConfigError(f"forecast decoder width ({self.width}) must be a multiple of heads ({self.heads})")
+        if not (isinstance(self.dropout, (int, float)) and 0 <= self.dropout < 1):
+            raise ConfigError(f"forecast decoder dropout must be in [0, 1), got {self.dropout!r}")
+        _positive("step_dt_s", self.step_dt_s, "0.5 for nuScenes forecasts")
+        if self.query_layout not in FORECAST_QUERY:
+            raise ConfigError(f"forecast decoder query_layout must be one of {', '.join(FORECAST_QUERY)}, "
+                              f"got {self.query_layout!r}")
+        for name in ("temporal_anchor", "add_det_feature"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"forecast decoder {name} must be true or false, got {getattr(self, name)!r}")
+        expected = self.kmeans_modes + int(self.temporal_anchor)
+        if self.modes != expected:
+            raise ConfigError(f"forecast decoder modes ({self.modes}) must equal kmeans_modes ({self.kmeans_modes}) "
+                              f"+ {int(self.temporal_anchor)} (temporal_anchor={self.temporal_anchor})")
+        box = tuple(self.xy_range)
+        if len(box) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in box) \
+                or not (box[0] < box[2] and box[1] < box[3]):
+            raise ConfigError(f"forecast decoder xy_range must be (x_min, y_min, x_max, y_max) with min < max, "
+                              f"got {self.xy_range!r}")
+        object.__setattr__(self, "xy_range", tuple(float(v) for v in box))
+
+    @property
+    def steps_per_query(self) -> int:
+        """Tokens per (agent, mode): 1 (per_mode) or T_f (per_waypoint)."""
+        return 1 if self.query_layout == "per_mode" else self.future_steps
+
+    def to_json(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["xy_range"] = list(self.xy_range)
+        return out
