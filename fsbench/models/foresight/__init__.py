@@ -1,4 +1,6 @@
 """ForeSight (ICCV 2025) in torch, StreamPETR-style: tensor modules with shapes in their docstrings,
 config objects, losses and targets apart from the network. What exists so far: ``config``, ``memory``
 (the joint streaming memory queue), ``scene_encoder`` (perception tokens), ``detection_decoder``,
-``anchors`` and ``forecast_decoder``, ``targets``, ``losses``, ``pe`` (docs/foresight.md)."""
+``anchors`` and ``forecast_decoder``, ``targets``, ``losses``, ``pe``, and the assembled ``model``
+(``ForeSight``, ``ForeSightConfig``, ``load_preset``; JSON presets in ``presets/``) with its frame loss
+``loss`` (docs/foresight.md)."""

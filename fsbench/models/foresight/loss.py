@@ -1,0 +1,85 @@
+"""The training loss of one ForeSight frame (shared/docs/model.md section E), from ``ForeSightOutput``
+and the frame's ground truth: per-layer Hungarian detection loss summed over layers, plus the forecast
+loss of every forecast layer towards the targets of the final-layer boxes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from torch import Tensor
+
+from fsbench.errors import DataError
+from fsbench.models.foresight.config import BOX_CODE_SIZE, LossConfig
+from fsbench.models.foresight.losses import (
+    detection_loss,
+    detection_targets,
+    forecast_loss,
+    total_loss,
+)
+from fsbench.models.foresight.model import ForeSightOutput
+from fsbench.models.foresight.targets import forecast_targets
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameTargets:
+    """Ground truth of one frame of B streams, padded to G boxes, in the current ego frame.
+
+    labels (B, G) long detection class; code (B, G, 10) ``targets.encode_boxes`` (NaN velocity allowed);
+    future (B, G, T_f, 2) future centres; future_valid (B, G, T_f) bool; mask (B, G) bool (False: padding).
+    """
+
+    labels: Tensor
+    code: Tensor
+    future: Tensor
+    future_valid: Tensor
+    mask: Tensor
+
+    def check(self, batch: int, steps: int | None) -> None:
+        b, g = self.mask.shape
+        want = {"labels": (b, g), "code": (b, g, BOX_CODE_SIZE), "future_valid": (b, g, steps or self.future.shape[2]),
+                "future": (b, g, steps or self.future.shape[2], 2)}
+        if b != batch:
+            raise DataError(f"frame targets: batch {b}, the model output {batch}")
+        for name, shape in want.items():
+            if tuple(getattr(self, name).shape) != shape:
+                raise DataError(f"frame targets: {name} must be {shape}, got {tuple(getattr(self, name).shape)}")
+
+
+def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig) -> tuple[Tensor, dict[str, Tensor]]:
+    """L = lambda_det sum_l L_det(l) + lambda_forecast sum_l' L_forecast(l') (``losses.total_loss``).
+
+    L_det(l): ``detection_loss`` of layer l's boxes and logits with its own Hungarian assignment
+    (``detection_targets``). L_forecast(l'): ``forecast_loss`` of forecast layer l''s displacements
+    (waypoints - final centre) and mode logits towards ``forecast_targets`` of the final-layer centres
+    (nearest GT centre within assign_radius_m). Returns the total and named terms (detached scalars):
+    ``det.l{l}.cls`` / ``.l1`` (unweighted), ``det`` (summed weighted), ``forecast.l{l}.ce`` / ``.ade`` /
+    ``.fde``, ``forecast`` (summed), ``forecast_agents`` and ``total``.
+    """
+    b, n_layers = output.boxes.shape[:2]
+    steps = None if output.waypoints is None else output.waypoints.shape[-2]
+    gt.check(b, steps)
+    terms: dict[str, Tensor] = {}
+    det_sum = output.boxes.new_zeros(())
+    for layer in range(n_layers):
+        logits, boxes = output.logits[:, layer], output.boxes[:, layer]
+        labels, codes, _ = detection_targets(logits, boxes, gt.labels, gt.code, gt.mask, config)
+        part = detection_loss(logits, boxes, labels, codes, config)
+        det_sum = det_sum + part["loss"]
+        terms[f"det.l{layer}.cls"], terms[f"det.l{layer}.l1"] = part["cls"].detach(), part["l1"].detach()
+    terms["det"] = det_sum.detach()
+    fc_sum = output.boxes.new_zeros(())
+    if output.waypoints is not None and output.mode_logits is not None:
+        target = forecast_targets(output.centre, gt.code[..., :3], gt.future, gt.future_valid, gt.mask,
+                                  config.assign_radius_m)
+        disp = output.waypoints - output.centre[:, None, :, None, None, :2]
+        for layer in range(disp.shape[1]):
+            part = forecast_loss(disp[:, layer], output.mode_logits[:, layer], target.displacement, target.valid,
+                                 target.assigned, config)
+            fc_sum = fc_sum + part["loss"]
+            for key in ("ce", "ade", "fde"):
+                terms[f"forecast.l{layer}.{key}"] = part[key].detach()
+            terms["forecast_agents"] = part["agents"]
+    terms["forecast"] = fc_sum.detach()
+    total = total_loss(det_sum, fc_sum, config)
+    terms["total"] = total.detach()
+    return total, terms

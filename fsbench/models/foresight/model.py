@@ -1,0 +1,307 @@
+"""The ForeSight model assembled from its modules (shared/docs/model.md sections A, B, G, H).
+
+One ``forward`` call is one frame of B streams: memory pre-update (resets, Eq. 1) -> the K*T_h
+forecast-to-now tokens and their top-K -> detection decoder -> forecast anchors from the final-layer
+boxes (argmax class, yaw = atan2(sin, cos), velocity) -> forecast decoder -> push of the top-K outputs
+by detection score (best mode's features and waypoints, detached). Shapes: B batch, L / L_f detection /
+forecast layers, Q = A = N + K queries (agents), C classes, M modes, T_f steps, D width.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from fsbench.errors import ConfigError, DataError
+from fsbench.models.foresight.anchors import forecast_anchors, source_forecasts
+from fsbench.models.foresight.config import (
+    DetectionDecoderConfig,
+    ForecastDecoderConfig,
+    LossConfig,
+    MemoryConfig,
+)
+from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
+from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
+from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory
+from fsbench.models.foresight.scene_encoder import (
+    PerceptionFrame,
+    PerceptionTokenEncoder,
+)
+
+PROPAGATION = ("none", "forecast")
+"""``none``: no memory (every temporal slot takes its learnable first-frame query, no temporal CA);
+``forecast``: the joint streaming memory of model.md B. (``direct_static`` / ``direct_velocity``, the DP
+ablation, are not built yet.)"""
+
+SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "forecast": ForecastDecoderConfig,
+            "loss": LossConfig}
+
+
+def _section(name: str, cls: type, raw: Any, source: str) -> Any:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: {name} must be an object, got {type(raw).__name__}")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - fields)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {name}.{unknown[0]} (known: {', '.join(sorted(fields))})")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+    return cls(**values)
+
+
+@dataclasses.dataclass(frozen=True)
+class ForeSightConfig:
+    """The whole model: the four sub-configs plus the ablation switches of model.md G built today.
+
+    ``propagation`` none | forecast; ``forecast_enabled`` (JSON ``forecast.enabled``; false: detection
+    only, which needs propagation none); ``temporal_select`` is ``memory.temporal_select``. The shared
+    sizes must agree: K (detection.temporal_queries = memory.temporal_queries with propagation forecast),
+    T_f and the step (forecast = memory), D (forecast.width = forecast.det_width = detection.width, since
+    the stored forecast features become detection query content).
+    """
+
+    memory: MemoryConfig = dataclasses.field(default_factory=MemoryConfig)
+    detection: DetectionDecoderConfig = dataclasses.field(default_factory=DetectionDecoderConfig)
+    forecast: ForecastDecoderConfig = dataclasses.field(default_factory=ForecastDecoderConfig)
+    loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    propagation: str = "forecast"
+    forecast_enabled: bool = True
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        m, d, f = self.memory, self.detection, self.forecast
+        if self.propagation not in PROPAGATION:
+            raise ConfigError(f"propagation must be one of {', '.join(PROPAGATION)}, got {self.propagation!r}")
+        if not isinstance(self.forecast_enabled, bool):
+            raise ConfigError(f"forecast.enabled must be true or false, got {self.forecast_enabled!r}")
+        if self.propagation == "forecast":
+            if not self.forecast_enabled:
+                raise ConfigError("propagation forecast needs forecast.enabled true (or set propagation none)")
+            if m.history_frames == 0:
+                raise ConfigError("propagation forecast needs memory.history_frames >= 1 (or set propagation none)")
+            if d.temporal_queries != m.temporal_queries:
+                raise ConfigError(f"detection.temporal_queries ({d.temporal_queries}) must equal "
+                                  f"memory.temporal_queries ({m.temporal_queries})")
+        if self.forecast_enabled:
+            if f.future_steps != m.future_steps or f.step_dt_s != m.step_dt_s:
+                raise ConfigError(f"forecast.future_steps / step_dt_s ({f.future_steps}, {f.step_dt_s}) must equal "
+                                  f"memory's ({m.future_steps}, {m.step_dt_s})")
+            if not (f.width == f.det_width == d.width):
+                raise ConfigError(f"forecast.width ({f.width}) and forecast.det_width ({f.det_width}) must equal "
+                                  f"detection.width ({d.width})")
+
+    @property
+    def temporal_select(self) -> str:
+        return self.memory.temporal_select
+
+    @property
+    def uses_memory(self) -> bool:
+        return self.propagation == "forecast"
+
+    def to_json(self) -> dict[str, Any]:
+        forecast = {"enabled": self.forecast_enabled} | self.forecast.to_json()
+        return {"name": self.name, "propagation": self.propagation, "memory": self.memory.to_json(),
+                "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json()}
+
+    @classmethod
+    def from_json(cls, raw: Any, source: str = "config") -> ForeSightConfig:
+        """From a dict as ``to_json`` writes it; missing keys take the defaults, unknown keys are refused."""
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{source}: expected a JSON object, got {type(raw).__name__}")
+        known = {"name", "propagation", *SECTIONS}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        values: dict[str, Any] = {k: raw[k] for k in ("name", "propagation") if k in raw}
+        for name, section in SECTIONS.items():
+            part = dict(raw.get(name, {})) if isinstance(raw.get(name, {}), dict) else raw[name]
+            if name == "forecast" and isinstance(part, dict) and "enabled" in part:
+                values["forecast_enabled"] = part.pop("enabled")
+            values[name] = _section(name, section, part, source)
+        return cls(**values)
+
+
+def preset_names() -> list[str]:
+    """Names of the shipped presets (``fsbench/models/foresight/presets/<name>.json``)."""
+    folder = resources.files("fsbench.models.foresight").joinpath("presets")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def load_preset(name_or_path: str | Path) -> ForeSightConfig:
+    """A shipped preset by name (``foresight-small``, ``foresight-paper``) or a JSON file by path."""
+    path = Path(name_or_path)
+    if path.suffix == ".json" or path.is_file():
+        if not path.is_file():
+            raise ConfigError(f"{path}: no such model config file")
+        text, source = path.read_text(), str(path)
+    else:
+        if str(name_or_path) not in preset_names():
+            raise ConfigError(f"unknown ForeSight preset {str(name_or_path)!r} (known: {', '.join(preset_names())}; "
+                              f"or give a .json path)")
+        source = f"preset {name_or_path}"
+        text = resources.files("fsbench.models.foresight").joinpath(f"presets/{name_or_path}.json").read_text()
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{source}: not valid JSON ({exc})") from None
+    return ForeSightConfig.from_json(raw, source)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure glue
+
+
+def box_geometry(code: Tensor, logits: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Detached agent geometry from final-layer box codes (B, A, 10) and logits (B, A, C):
+    centre (B, A, 3), yaw = atan2(sin, cos) (B, A), class = argmax logit (B, A) long, velocity (B, A, 2),
+    score = max sigmoid (B, A)."""
+    code, logits = code.detach(), logits.detach()
+    return (code[..., :3], torch.atan2(code[..., 6], code[..., 7]), logits.argmax(-1), code[..., 8:10],
+            logits.sigmoid().amax(-1))
+
+
+def memory_entry(code: Tensor, logits: Tensor, feat: Tensor, waypoints: Tensor, k: int) -> MemoryEntry:
+    """The K outputs with the highest score (max sigmoid of logits; stable on ties) as a memory entry.
+
+    code (B, A, 10) final boxes, logits (B, A, C), feat (B, A, T_f, D) best-mode features, waypoints
+    (B, A, T_f, 2) best-mode waypoints. traj = [centre; (waypoint, z)] (B, K, T_f+1, 3); box =
+    (exp log-size, sin yaw, cos yaw, v) (B, K, 7) with yaw = atan2(sin, cos). Detached."""
+    centre, yaw, _, velocity, score = box_geometry(code, logits)
+    index = torch.sort(score, dim=1, descending=True, stable=True).indices[:, :k]        # (B, K)
+
+    def take(x: Tensor) -> Tensor:
+        idx = index.view(index.shape + (1,) * (x.ndim - 2)).expand(index.shape + x.shape[2:])
+        return torch.gather(x.detach(), 1, idx)
+
+    z = centre[..., None, 2:3].expand(-1, -1, waypoints.shape[2], 1)
+    traj = torch.cat([centre[:, :, None], torch.cat([waypoints.detach(), z], -1)], 2)
+    box = torch.cat([code.detach()[..., 3:6].exp(), yaw.sin()[..., None], yaw.cos()[..., None], velocity], -1)
+    kept_score = take(score)
+    return MemoryEntry(feat=take(feat), traj=take(traj), box=take(box), cls=take(logits.detach()), score=kept_score,
+                       valid=torch.ones_like(kept_score, dtype=torch.bool))
+
+
+# ----------------------------------------------------------------------------------------------
+# The model
+
+
+@dataclasses.dataclass(frozen=True)
+class ForeSightOutput:
+    """One frame's outputs.
+
+    boxes (B, L, Q, 10) box codes in metres and logits (B, L, Q, C) of every detection layer; waypoints
+    (B, L_f, A, M, T_f, 2) absolute (ego frame) and mode_logits (B, L_f, A, M) of every forecast layer
+    (None with forecast disabled); centre (B, A, 3) the detached final-layer centres; anchors
+    (B, A, M, T_f, 2) or None; reset (B,) bool the slots whose memory was reset this frame;
+    detection / forecast the decoders' full outputs.
+    """
+
+    boxes: Tensor
+    logits: Tensor
+    waypoints: Tensor | None
+    mode_logits: Tensor | None
+    centre: Tensor
+    anchors: Tensor | None
+    reset: Tensor
+    detection: DetectionOutput
+    forecast: ForecastOutput | None
+
+    @property
+    def final_boxes(self) -> Tensor:
+        return self.boxes[:, -1]
+
+    @property
+    def final_logits(self) -> Tensor:
+        return self.logits[:, -1]
+
+    @property
+    def scores(self) -> Tensor:
+        """Confidence (B, Q) = max sigmoid of the final logits."""
+        return self.logits[:, -1].sigmoid().amax(-1)
+
+    @property
+    def final_waypoints(self) -> Tensor | None:
+        return None if self.waypoints is None else self.waypoints[:, -1]
+
+    @property
+    def final_mode_logits(self) -> Tensor | None:
+        return None if self.mode_logits is None else self.mode_logits[:, -1]
+
+
+class ForeSight(nn.Module):
+    """ForeSight on perception tokens (model.md A-D), streaming: the memory lives in the module.
+
+    ``anchors`` is the per-class k-means table (C, M_km, T_f, 2) (``anchors.class_anchor_table``), kept
+    as a non-persistent buffer (checkpoints store it apart, model.md H); None only with forecast disabled.
+    ``reset_memory()`` forgets every stream; a change of batch size starts a fresh memory.
+    """
+
+    def __init__(self, config: ForeSightConfig, anchors: Tensor | None = None) -> None:
+        super().__init__()
+        self.config = c = config
+        d = c.detection
+        self.encoder = PerceptionTokenEncoder(d.width, d.classes, d.pc_range, d.pe_freqs)
+        self.detection = DetectionDecoder(d)
+        self.forecast = ForecastDecoder(c.forecast) if c.forecast_enabled else None
+        if c.forecast_enabled:
+            f = c.forecast
+            want = (d.classes, f.kmeans_modes, f.future_steps, 2)
+            if anchors is None or tuple(anchors.shape) != want:
+                raise DataError(f"ForeSight anchors: expected a table {want} (C, M_km, T_f, 2), got "
+                                f"{None if anchors is None else tuple(anchors.shape)}")
+            self.register_buffer("anchors", torch.as_tensor(anchors, dtype=torch.float32).clone(), persistent=False)
+        else:
+            self.anchors = None
+        self.memory: StreamingMemory | None = None
+
+    def reset_memory(self) -> None:
+        self.memory = None
+
+    def _memory(self, batch: int, like: Tensor) -> StreamingMemory:
+        if self.memory is None or self.memory.prev_pose.shape[0] != batch:
+            c = self.config
+            self.memory = StreamingMemory(c.memory, batch, c.forecast.width, c.detection.classes, dtype=like.dtype,
+                                          device=like.device)
+        return self.memory
+
+    def forward(self, frame: PerceptionFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
+                new_scene: Tensor) -> ForeSightOutput:
+        """frame (B, P, ...) perception tokens (current ego frame); ego_pose ego -> global (B, 4, 4) or
+        (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool."""
+        c = self.config
+        scene = self.encoder(frame)
+        b, dev = scene.tokens.shape[0], scene.tokens.device
+        temporal = selected = memory = None
+        reset = torch.ones(b, dtype=torch.bool, device=dev)
+        if c.uses_memory:
+            memory = self._memory(b, scene.tokens)
+            reset = memory.pre_update(ego_pose, stamp_s, new_scene.to(torch.bool))
+            temporal = memory.temporal_tokens()
+            selected = memory.select(temporal)
+        det = self.detection(scene, temporal, selected)
+        centre, yaw, cls, velocity, _ = box_geometry(det.boxes[:, -1], det.logits[:, -1])
+        if self.forecast is None:
+            return ForeSightOutput(boxes=det.boxes, logits=det.logits, waypoints=None, mode_logits=None,
+                                   centre=centre, anchors=None, reset=reset, detection=det, forecast=None)
+        f = c.forecast
+        old_traj = tau_now = None
+        if memory is not None and selected is not None:
+            src_traj, src_tau = source_forecasts(memory.data["traj"], memory.tau, selected.age, selected.slot)
+            n = c.detection.queries
+            old_traj = torch.cat([src_traj.new_zeros(b, n, *src_traj.shape[2:]), src_traj], 1)
+            tau_now = torch.cat([src_tau.new_zeros(b, n), src_tau], 1)
+        anchors = forecast_anchors(centre[..., :2], yaw, cls, velocity, self.anchors, f.future_steps, f.step_dt_s,
+                                   f.temporal_anchor, old_traj, tau_now, det.from_memory if old_traj is not None
+                                   else None)
+        fc = self.forecast(det.features, centre, anchors, temporal)
+        if memory is not None:
+            _, best_feat, best_wp = fc.best()
+            memory.push(memory_entry(det.boxes[:, -1], det.logits[:, -1], best_feat, best_wp,
+                                     c.memory.temporal_queries))
+        return ForeSightOutput(boxes=det.boxes, logits=det.logits, waypoints=fc.waypoints, mode_logits=fc.logits,
+                               centre=centre, anchors=anchors, reset=reset, detection=det, forecast=fc)
