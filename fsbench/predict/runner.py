@@ -35,6 +35,7 @@ from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.predict.models import LoadedModel, ModelContext, load_model
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
 from fsbench.runs import Predictions, Workspace, check_name, read_predictions
+from fsbench.runs.predictions import split_positions
 from fsbench.runs.store import write_meta
 from fsbench.runs.tables import DICTIONARY_COLUMNS, predictions_table
 from fsbench.runs.workspace import workspace
@@ -335,13 +336,7 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
     steps = int(gt_meta.get("config", {}).get("future_steps", 12))
     loaded = load_model(model, config or {}, ModelContext(work=ws.root, steps=steps))
     pred, sha256 = read_predictions(detections, MAX_BOXES_PER_SAMPLE)
-    gt_index = {t: i for i, t in enumerate(samples.tokens)}
-    missing = [t for t in pred.sample_tokens if t not in gt_index]
-    if missing:
-        raise DataError(f"{detections}: {len(missing)} sample tokens of the detections are not samples of the "
-                        f"ground truth's split ({gt_meta.get('split', '?')}, {ws.gt}; first: {missing[0]}); "
-                        "run build-gt for the split the detections were made for")
-    pos = np.array([gt_index[t] for t in pred.sample_tokens], np.int64)
+    pos = split_positions(pred, list(samples.tokens), detections, gt_meta.get("split", "?"), ws.gt)
     det_gt = pos[pred.sample]
     absent = len(samples.tokens) - len(set(pos.tolist()))
     if absent and detections.suffix != ".parquet":

@@ -77,3 +77,15 @@ def _value(pred: Predictions, row: int, field: str) -> str:
     value = getattr(pred, "score" if field == "detection_score" else field)[row]
     text = repr(value.tolist() if isinstance(value, np.ndarray) else value.item())
     return text if len(text) <= 120 else text[:120] + "..."
+
+
+def split_positions(pred: Predictions, split_tokens: list[str], source: object, split: str, gt_dir: object) -> np.ndarray:
+    """The position (len(pred.sample_tokens),) of each of the run's samples among the ground
+    truth's ``split_tokens``; a DataError naming ``source`` when a sample is not in the split."""
+    index = {t: i for i, t in enumerate(split_tokens)}
+    missing = [t for t in pred.sample_tokens if t not in index]
+    if missing:
+        raise DataError(f"{source}: {len(missing)} sample tokens of the detections are not samples of the "
+                        f"ground truth's split ({split}, {gt_dir}; first: {missing[0]}); "
+                        "run build-gt for the split the detections were made for")
+    return np.array([index[t] for t in pred.sample_tokens], np.int64)

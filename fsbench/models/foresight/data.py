@@ -38,6 +38,7 @@ from fsbench.models.foresight.scene_encoder import PerceptionFrame
 from fsbench.models.foresight.targets import encode_boxes
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs import Workspace, read_predictions
+from fsbench.runs.predictions import split_positions
 from fsbench.runs.workspace import workspace
 
 CLASSES: int = len(DETECTION_CLASSES)
@@ -232,13 +233,7 @@ class SceneStreams:
 
     def _read_detections(self, path: Path, ws: Workspace) -> None:
         pred, _ = read_predictions(path, max_boxes_per_sample=max(500, self.max_boxes))
-        index = {tok: i for i, tok in enumerate(self.sample_tokens)}
-        missing = [tok for tok in pred.sample_tokens if tok not in index]
-        if missing:
-            raise DataError(f"{path}: {len(missing)} sample tokens of the detections are not samples of the "
-                            f"ground truth's split ({ws.gt_meta.get('split', '?')}, {ws.gt}; first: {missing[0]}); "
-                            "use the detections of the split build-gt was run for")
-        row = np.array([index[tok] for tok in pred.sample_tokens], np.int64)[pred.sample]
+        row = split_positions(pred, list(self.sample_tokens), path, ws.gt_meta.get("split", "?"), ws.gt)[pred.sample]
         kept, smp, slot, p = pack_ranked(row, -pred.score, len(self), self.max_boxes)
         centre, yaw, vel = boxes_to_ego(pred.translation[kept], pred.rotation[kept],
                                         np.nan_to_num(pred.velocity[kept], nan=0.0), self.ego_pose[smp])
