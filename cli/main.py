@@ -394,6 +394,51 @@ def predict(work: Path, detections: Path, model: str, name: str, config: str | N
 
 @main.command(epilog="""\b
 Example:
+  fsbench train --work fsbench-work --detections data/synth/detections/strong_train.json --preset foresight-small \\
+      --name small --epochs 4
+  fsbench train --work fsbench-work --detections dets.json --name small --resume
+""")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ and anchors/; writes WORK/models/NAME/.")
+@click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Detector results of the gt split: a submission JSON or a .parquet predictions table.")
+@click.option("--preset", default="foresight-small", show_default=True,
+              help="ForeSight model config: a preset name (foresight-small, foresight-paper) or a .json path.")
+@click.option("--anchors", "anchors_file", type=click.Path(path_type=Path, dir_okay=False),
+              help="k-means anchors file (default WORK/anchors/anchors.parquet from `fsbench anchors`).")
+@click.option("--name", required=True, help="Model name (WORK/models/NAME).")
+@click.option("--config", "config", metavar="JSON",
+              help="Train config (epochs, batch, seq_split, lr, weight_decay, warmup_steps, warmup_ratio, "
+                   "min_lr_ratio, grad_clip, seed, max_boxes, device): a JSON object or a .json file.")
+@click.option("--epochs", type=int, help="Overrides the config's epochs.")
+@click.option("--seed", type=int, help="Overrides the config's seed.")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), help="Overrides the config's device.")
+@click.option("--resume", is_flag=True, help="Continue WORK/models/NAME/checkpoint (same configs and inputs).")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@reports_errors
+def train(work: Path, detections: Path, preset: str, anchors_file: Path | None, name: str, config: str | None,
+          epochs: int | None, seed: int | None, device: str | None, resume: bool, progress: bool) -> None:
+    """Train the ForeSight model on WORK's split (streaming clips, safetensors checkpoints per epoch)."""
+    from fsbench.models.foresight.model import load_preset
+    from fsbench.models.foresight.train import TrainConfig
+    from fsbench.models.foresight.train import train as run_train
+    from fsbench.predict import parse_config
+    from fsbench.runs import Workspace
+
+    ws = Workspace(work)
+    raw = parse_config(config) | {k: v for k, v in (("epochs", epochs), ("seed", seed), ("device", device))
+                                  if v is not None}
+    tc = TrainConfig.from_json(raw, "--config")
+    with locked("fsbench train", work):
+        result = run_train(work, detections, anchors_file or ws.anchors_file, load_preset(preset), tc,
+                           ws.model(name), progress=progress, resume=resume)
+    last = result.losses.column("total")[-1].as_py() if result.losses.num_rows else float("nan")
+    click.echo(f"{name}: {result.epochs} epochs, {result.steps} steps, last loss {last:.4f}")
+    click.echo(f"wrote {result.out_dir}")
+
+
+@main.command(epilog="""\b
+Example:
   fsbench render --work fsbench-demo --run anchors --scene scene-0003
   fsbench render --run baseline --sample 9a68d6d107abe3d1e82eee596e35c1e2 --range-m 30 --all-boxes
   fsbench render --run baseline --worst 10 --profile uniad --out /tmp/worst

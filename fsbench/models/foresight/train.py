@@ -1,0 +1,363 @@
+"""Training ForeSight on one split (shared/docs/model.md section E): streaming clips (StreamPETR seq_mode),
+AdamW with linear warm-up then cosine decay, gradient clipping, a per-step loss table and safetensors
+checkpoints (weights, optimiser state as tensors + JSON; never pickle) written atomically after each epoch.
+
+Layout of ``out_dir`` (``Workspace.model(name)``): ``losses.parquet`` (one row per step) and
+``checkpoint/`` (the last finished epoch, replaced in one rename): ``model.safetensors``,
+``config.json`` (the resolved ``ForeSightConfig``), ``meta.json`` (epoch, step, the train config, the
+sha256 of gt/boxes.parquet, the anchors file and the detections), ``optimizer.safetensors`` +
+``optimizer.json``, ``rng.safetensors`` (torch's generator states) and ``losses.parquet`` (the table up
+to that epoch: what ``resume`` continues).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pyarrow as pa
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+from torch import Tensor
+from tqdm import tqdm
+
+from fsbench.errors import ConfigError, DataError
+from fsbench.io.atomic import atomic_directory
+from fsbench.io.parquet import read_table, write_table
+from fsbench.models.foresight.anchors import class_anchor_table, class_group_index
+from fsbench.models.foresight.data import SceneStreams, StreamBatch
+from fsbench.models.foresight.loss import FrameTargets, frame_loss
+from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
+from fsbench.models.foresight.scene_encoder import PerceptionFrame
+from fsbench.runs.workspace import workspace
+
+CHECKPOINT = "checkpoint"
+LOSSES = "losses.parquet"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The schedule of model.md E (defaults: the paper's; the batch is 16 there).
+
+    lr(i) = cos(i) (1 - (1 - i / warmup_steps)(1 - warmup_ratio)) for i < warmup_steps, else cos(i), with
+    cos(i) = lr_min + (lr - lr_min)(1 + cos(pi i / total)) / 2 and lr_min = min_lr_ratio lr (mmcv
+    CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample.
+    """
+
+    epochs: int = 20
+    batch: int = 16
+    seq_split: int = 2
+    lr: float = 4e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 500
+    warmup_ratio: float = 1.0 / 3.0
+    min_lr_ratio: float = 1e-3
+    grad_clip: float = 35.0
+    seed: int = 0
+    max_boxes: int = 200
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch", "seq_split", "max_boxes"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ConfigError(f"train config: {name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            raise ConfigError(f"train config: warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        for name in ("lr", "grad_clip"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"train config: {name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("weight_decay", "warmup_ratio", "min_lr_ratio"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"train config: {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.device not in ("cpu", "cuda"):
+            raise ConfigError(f"train config: device must be cpu or cuda, got {self.device!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, raw: Any, source: str = "train config") -> TrainConfig:
+        """From a dict of field values (missing: the defaults); unknown keys are refused."""
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{source}: expected a JSON object, got {type(raw).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        return cls(**raw)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    out_dir: Path
+    epochs: int
+    steps: int
+    losses: pa.Table
+    model: ForeSight
+
+
+# ---------------------------------------------------------------------------- pure functions
+def lr_schedule(step: np.ndarray, total: int, config: TrainConfig) -> np.ndarray:
+    """The learning rate (S,) at the steps (S,) of a run of ``total`` steps (``TrainConfig``'s formula)."""
+    i = np.asarray(step, np.float64)
+    lo = config.lr * config.min_lr_ratio
+    lr = lo + (config.lr - lo) * (1 + np.cos(np.pi * i / max(total, 1))) / 2
+    if config.warmup_steps:
+        k = (1 - i / config.warmup_steps) * (1 - config.warmup_ratio)
+        lr = np.where(i < config.warmup_steps, lr * (1 - k), lr)
+    return lr
+
+
+def batch_inputs(batch: StreamBatch, device: torch.device | str = "cpu"
+                 ) -> tuple[PerceptionFrame, Tensor, Tensor, Tensor, FrameTargets | None]:
+    """(frame, ego_pose, stamp_s, new_scene, targets) of one ``StreamBatch`` for ``ForeSight.forward`` and
+    ``frame_loss``, on ``device``. targets: labels = gt_class (padding -> 0, masked), code = gt_boxes,
+    future = gt centre_xy + gt_future (absolute future centres, current ego frame), future_valid,
+    mask = gt_valid (B, G); None for a batch without targets."""
+    p = batch.perception
+    frame = PerceptionFrame(p.boxes.to(device), p.scores.to(device), p.valid.to(device))
+    pose, stamp, new = batch.ego_pose.to(device), batch.stamp_s.to(device), batch.new_scene.to(device)
+    if batch.gt_boxes is None or batch.gt_class is None or batch.gt_valid is None or batch.gt_future is None \
+            or batch.gt_future_valid is None:
+        return frame, pose, stamp, new, None
+    code = batch.gt_boxes.to(device)
+    targets = FrameTargets(labels=batch.gt_class.clamp(min=0).to(device), code=code,
+                           future=batch.gt_future.to(device) + code[:, :, None, :2],
+                           future_valid=batch.gt_future_valid.to(device), mask=batch.gt_valid.to(device))
+    return frame, pose, stamp, new, targets
+
+
+def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor
+                ) -> tuple[ForeSightOutput, FrameTargets]:
+    """The outputs and targets of the active slots only (idle slots carry padding, no loss)."""
+    def pick(x: Tensor | None) -> Tensor | None:
+        return None if x is None else x[active]
+
+    out = dataclasses.replace(output, boxes=output.boxes[active], logits=output.logits[active],
+                              waypoints=pick(output.waypoints), mode_logits=pick(output.mode_logits),
+                              centre=output.centre[active])
+    gt = FrameTargets(*(getattr(targets, f.name)[active] for f in dataclasses.fields(FrameTargets)))
+    return out, gt
+
+
+# ---------------------------------------------------------------------------- files
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load_anchors(path: Path, config: ForeSightConfig) -> Tensor:
+    """The per-class k-means table (C, M_km, T_f, 2) from an ``fsbench anchors`` file (its meta.json's
+    groups, or the default groups); ConfigError when its modes / steps differ from the model's."""
+    from fsbench.predict.models import load_anchor_table
+
+    path = Path(path)
+    table, _, group_index = load_anchor_table(path)
+    meta = path.parent / "meta.json"
+    groups = json.loads(meta.read_text()).get("config", {}).get("groups", {}) if meta.is_file() else {}
+    if not groups:
+        from fsbench.anchors.config import DEFAULT_GROUPS
+
+        groups = {k: list(v) for k, v in DEFAULT_GROUPS.items()}
+    f = config.forecast
+    if table.shape[1:3] != (f.kmeans_modes, f.future_steps):
+        raise ConfigError(f"{path}: {table.shape[1]} modes x {table.shape[2]} steps, the model wants "
+                          f"forecast.kmeans_modes {f.kmeans_modes} x future_steps {f.future_steps}; run "
+                          f"`fsbench anchors --modes {f.kmeans_modes}` or change the config")
+    return class_anchor_table(table, class_group_index(groups, group_index))
+
+
+def _inputs(work: Path, detections: Path, anchors_file: Path) -> dict[str, dict[str, str]]:
+    ws = workspace(work)
+    ws.require_gt()
+    gt = ws.gt_boxes
+    hints = ((Path(anchors_file), f"run `fsbench anchors --work {ws.root}` first or pass the anchors file"),
+             (Path(detections), "pass the detections of the gt split"))
+    for path, hint in hints:
+        if not path.is_file():
+            raise DataError(f"{path} does not exist: {hint}")
+    return {name: {"path": str(p), "sha256": sha256(p)} for name, p in
+            (("gt_boxes", gt), ("anchors", Path(anchors_file)), ("detections", Path(detections)))}
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, Tensor], dict[str, Any]]:
+    sd = opt.state_dict()
+    tensors = {f"{i}.{k}": v.detach().cpu().contiguous() for i, st in sd["state"].items() for k, v in st.items()}
+    return tensors, {"param_groups": sd["param_groups"], "state": {str(i): sorted(st) for i, st in sd["state"].items()}}
+
+
+def _optimizer_state(tensors: dict[str, Tensor], meta: dict[str, Any]) -> dict[str, Any]:
+    state = {int(i): {k: tensors[f"{i}.{k}"] for k in keys} for i, keys in meta["state"].items()}
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def _rng_tensors() -> dict[str, Tensor]:
+    out = {"cpu": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        out |= {f"cuda{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())}
+    return out
+
+
+def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer, meta: dict[str, Any],
+                     losses: pa.Table) -> Path:
+    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``."""
+    opt_tensors, opt_meta = _optimizer_tensors(opt)
+    weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    dump = orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS
+    with atomic_directory(Path(out_dir) / CHECKPOINT, overwrite=True) as tmp:
+        (tmp / "model.safetensors").write_bytes(st_save(weights))
+        (tmp / "optimizer.safetensors").write_bytes(st_save(opt_tensors))
+        (tmp / "optimizer.json").write_bytes(orjson.dumps(opt_meta, option=dump))
+        (tmp / "rng.safetensors").write_bytes(st_save(_rng_tensors()))
+        (tmp / "config.json").write_bytes(orjson.dumps(model.config.to_json(), option=dump))
+        (tmp / "meta.json").write_bytes(orjson.dumps(meta, option=dump))
+        write_table(losses, tmp / LOSSES)
+    write_table(losses, Path(out_dir) / LOSSES)
+    return Path(out_dir) / CHECKPOINT
+
+
+def _read_json(path: Path) -> Any:
+    if not path.is_file():
+        raise DataError(f"{path} does not exist: not a complete ForeSight checkpoint")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: not valid JSON ({exc})") from None
+
+
+def check_inputs(checkpoint: Path, meta: dict[str, Any], current: dict[str, dict[str, str]]) -> None:
+    """DataError naming the first input whose sha256 differs from the one the checkpoint was trained on."""
+    for name, now in current.items():
+        was = meta.get("inputs", {}).get(name, {}).get("sha256")
+        if was != now["sha256"]:
+            raise DataError(f"{checkpoint}: trained with {name} sha256 {str(was)[:12]}, but {now['path']} has "
+                            f"{now['sha256'][:12]}; use the same {name} file or train a new model")
+
+
+def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, dict[str, str]] | None = None,
+                    device: str = "cpu") -> tuple[ForeSight, dict[str, Any]]:
+    """(model, meta) from a ``checkpoint/`` directory; the anchors file's sha256 must equal the one
+    trained with (and every entry of ``inputs`` {name: {path, sha256}} when given)."""
+    checkpoint = Path(checkpoint)
+    meta = _read_json(checkpoint / "meta.json")
+    config = ForeSightConfig.from_json(_read_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
+    current = inputs or {"anchors": {"path": str(anchors_file), "sha256": sha256(anchors_file)}}
+    check_inputs(checkpoint, meta, current)
+    model = ForeSight(config, load_anchors(anchors_file, config) if config.forecast_enabled else None)
+    weights = st_load((checkpoint / "model.safetensors").read_bytes())
+    model.load_state_dict(weights)
+    return model.to(device), meta
+
+
+# ---------------------------------------------------------------------------- the loop
+def _device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device cuda asked for, but torch sees no CUDA device (use --device cpu)")
+    return torch.device(name)
+
+
+def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig,
+          train_config: TrainConfig, out_dir: Path, progress: bool = True, *, resume: bool = False,
+          stop_after_epoch: int | None = None) -> TrainResult:
+    """Train ForeSight on WORK's split (model.md E); see the module docstring for what is written.
+
+    Seeded: ``torch.manual_seed(seed)`` before building the model, the clip schedule of epoch e from
+    ``(seed, e)``. One step = one frame per batch slot; the memory persists across steps (its pushes are
+    detached), resets at clip starts and at each epoch start; idle slots take no loss. ``resume``: continue
+    from ``out_dir/checkpoint`` (same model and train config, device aside; same input files by sha256).
+    ``stop_after_epoch``: stop after that epoch as an interruption would (the schedule stays the full run's).
+    """
+    device = _device(train_config.device)
+    out_dir = Path(out_dir)
+    inputs = _inputs(work, detections, anchors_file)
+    streams = SceneStreams(work, detections, max_boxes=train_config.max_boxes)
+    if len(streams) == 0:
+        raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
+    tc = train_config
+    schedules = [streams.schedule(tc.batch, tc.seq_split, tc.seed, e) for e in range(tc.epochs)]
+    total = sum(len(s.sample) for s in schedules)
+    lrs = lr_schedule(np.arange(total), total, tc)
+    torch.manual_seed(tc.seed)
+    model = ForeSight(model_config, load_anchors(anchors_file, model_config) if model_config.forecast_enabled
+                      else None).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
+    rows: list[dict[str, float]] = []
+    start_epoch = step = 0
+    ckpt = out_dir / CHECKPOINT
+    if not resume and ckpt.exists():
+        raise ConfigError(f"{ckpt} exists: continue it with resume (--resume) or train under another name")
+    if resume:
+        if not ckpt.is_dir():
+            raise DataError(f"{ckpt} does not exist: nothing to resume; train without --resume first")
+        model, meta = load_checkpoint(ckpt, anchors_file, inputs=inputs, device=str(device))
+        if model.config != model_config:
+            raise ConfigError(f"{ckpt / 'config.json'}: the checkpoint's model config differs from the one given")
+        was = {k: v for k, v in meta["train"].items() if k != "device"}
+        if was != {k: v for k, v in tc.to_json().items() if k != "device"}:
+            raise ConfigError(f"{ckpt / 'meta.json'}: trained with train config {was}; resume with the same one")
+        opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
+        opt.load_state_dict(_optimizer_state(st_load((ckpt / "optimizer.safetensors").read_bytes()),
+                                             _read_json(ckpt / "optimizer.json")))
+        rng = st_load((ckpt / "rng.safetensors").read_bytes())
+        torch.set_rng_state(rng["cpu"])
+        if device.type == "cuda" and "cuda0" in rng:
+            torch.cuda.set_rng_state_all([rng[f"cuda{i}"] for i in range(torch.cuda.device_count())
+                                          if f"cuda{i}" in rng])
+        start_epoch, step = int(meta["epoch"]), int(meta["step"])
+        rows = read_table(ckpt / LOSSES).to_pylist()
+    last = tc.epochs if stop_after_epoch is None else min(tc.epochs, stop_after_epoch)
+    model.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    bar = tqdm(total=total, initial=step, desc="train foresight", unit="step", disable=not progress)
+    running: dict[str, float] = {}
+    try:
+        for epoch in range(start_epoch, last):
+            model.reset_memory()
+            sched = schedules[epoch]
+            for rows_b, new_b in zip(sched.sample, sched.new_scene):
+                batch = streams.frames(rows_b, new_b)
+                frame, pose, stamp, new, gt = batch_inputs(batch, device)
+                if gt is None:
+                    raise DataError(f"{workspace(work).gt_boxes}: no ground truth read for training")
+                for group in opt.param_groups:
+                    group["lr"] = float(lrs[step])
+                out = model(frame, pose, stamp, new)
+                active = batch.active.to(device)
+                loss, terms = frame_loss(*active_rows(out, gt, active), model.config.loss)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                norm = torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+                opt.step()
+                values = torch.stack([v.detach().float() for v in terms.values()] + [norm.detach().float()]).tolist()
+                row = {"step": step, "epoch": epoch, "lr": float(lrs[step])} | dict(
+                    zip([*terms, "grad_norm"], values))
+                rows.append(row)
+                running = {k: 0.9 * running.get(k, row[k]) + 0.1 * row[k] for k in ("total", "det", "forecast")}
+                bar.set_postfix({k: f"{v:.3f}" for k, v in running.items()}, refresh=False)
+                bar.update(1)
+                step += 1
+            meta = {"epoch": epoch + 1, "step": step, "epochs": tc.epochs, "train": tc.to_json(), "inputs": inputs,
+                    "format": "fsbench-foresight-checkpoint/1"}
+            write_checkpoint(out_dir, model, opt, meta, loss_table(rows))
+    finally:
+        bar.close()
+    return TrainResult(out_dir, last, step, loss_table(rows), model)
+
+
+def loss_table(rows: list[dict[str, float]]) -> pa.Table:
+    """The per-step loss table: step, epoch (int64), lr, every ``frame_loss`` term and grad_norm (float64)."""
+    if not rows:
+        return pa.table({"step": pa.array([], pa.int64()), "epoch": pa.array([], pa.int64()),
+                         "lr": pa.array([], pa.float64())})
+    names = list(rows[0])
+    cols = {n: pa.array([r[n] for r in rows], pa.int64() if n in ("step", "epoch") else pa.float64()) for n in names}
+    return pa.table(cols)
+
+
+__all__ = ["TrainConfig", "TrainResult", "active_rows", "batch_inputs", "check_inputs", "load_anchors",
+           "load_checkpoint", "loss_table", "lr_schedule", "sha256", "train", "write_checkpoint"]
