@@ -120,6 +120,9 @@ class LossConfig:
 # ---- detection decoder
 
 
+QUERY_INITS = ("learned", "tokens")
+
+
 @dataclasses.dataclass(frozen=True)
 class DetectionDecoderConfig:
     """The forecast-aware detection decoder and the perception-token scene encoder (model.md A.1, C).
@@ -142,8 +145,13 @@ class DetectionDecoderConfig:
     pc_range: tuple[float, ...] = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
     pe_freqs: int = 64               # F
     cls_prior: float = 0.01          # initial sigmoid of the classification bias (mmdet bias_init_with_prob)
+    query_init: str = "learned"      # learned (N learnable reference points) | tokens (top-N scene tokens)
 
     def __post_init__(self) -> None:
+        if self.query_init not in QUERY_INITS:
+            raise ConfigError(f"query_init must be one of {', '.join(QUERY_INITS)} (learned: the paper's N "
+                              f"learnable reference points; tokens: the N most confident scene tokens), got "
+                              f"{self.query_init!r}")
         for name, lo in (("width", 1), ("heads", 1), ("ffn", 1), ("layers", 1), ("queries", 1),
                          ("temporal_queries", 0), ("classes", 1), ("pe_freqs", 1)):
             value = getattr(self, name)

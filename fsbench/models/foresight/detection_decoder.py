@@ -162,6 +162,8 @@ class DetectionDecoder(nn.Module):
         nn.init.uniform_(self.reference_points.weight, 0.0, 1.0)
         nn.init.uniform_(self.first_frame_points.weight, 0.0, 1.0)
         self.query_embedding = PositionMLP(3, c.width, c.pe_freqs)
+        if c.query_init == "tokens":
+            self.token_proj = nn.Sequential(nn.Linear(c.width, c.width), nn.LayerNorm(c.width))
         self.layers = nn.ModuleList([DetectionDecoderLayer(c.width, c.heads, c.ffn, c.dropout)
                                      for _ in range(c.layers)])
         self.cls_head = _cls_head(c.width, c.classes, c.cls_prior)
@@ -191,14 +193,44 @@ class DetectionDecoder(nn.Module):
             if n is not None and tok.feat.shape[1] != n:
                 raise DataError(f"{name}: expected K={n} queries, got {tok.feat.shape[1]}")
 
-    def queries(self, batch: int, selected: TemporalTokens | None, device: torch.device,
-                dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+    def token_queries(self, scene: SceneTokens) -> tuple[Tensor, Tensor]:
+        """``query_init: tokens``: content (B, N, D) and normalised references (B, N, 3) of the N detection
+        queries from the N most confident valid scene tokens (stable descending sort of ``confidence``):
+        content = LN(Linear(token)), reference = the token's normalised centre clamped to [0, 1]. A query
+        with no token left (fewer than N valid) takes learnable point n with zero content, as
+        ``query_init: learned``."""
+        c = self.config
+        if scene.confidence is None:
+            raise DataError("query_init tokens: the scene encoder gives no token confidence (use query_init "
+                            "learned with this encoder)")
+        tokens, b = scene.tokens, scene.tokens.shape[0]
+        n = min(c.queries, tokens.shape[1])
+        rank = torch.where(scene.valid, scene.confidence.to(tokens.dtype), torch.full((), -1.0, dtype=tokens.dtype))
+        top = torch.sort(rank, dim=1, descending=True, stable=True).indices[:, :n]
+        ok = torch.gather(scene.valid, 1, top)[..., None]
+        feat = torch.gather(tokens, 1, top[..., None].expand(-1, -1, c.width))
+        unit = normalise_points(torch.gather(scene.positions, 1, top[..., None].expand(-1, -1, 3)),
+                                c.pc_range).clamp(0.0, 1.0)
+        learned = self.reference_points.weight.to(tokens.dtype)[None].expand(b, -1, -1)
+        content = torch.zeros(b, c.queries, c.width, device=tokens.device, dtype=tokens.dtype)
+        content[:, :n] = torch.where(ok, self.token_proj(feat), torch.zeros((), dtype=tokens.dtype))
+        reference = learned.clone()
+        reference[:, :n] = torch.where(ok, unit.to(tokens.dtype), learned[:, :n])
+        return content, reference
+
+    def queries(self, scene: SceneTokens, selected: TemporalTokens | None) -> tuple[Tensor, Tensor, Tensor]:
         """Content (B, Q, D), normalised references (B, Q, 3) and from_memory (B, Q) bool of [q_det ; q_prop].
 
-        A temporal slot k whose selected token is invalid (or with no memory at all) takes the learnable
-        first-frame point k with zero content."""
+        q_det: N learnable reference points with zero content (``query_init: learned``) or the N most
+        confident scene tokens (``tokens``, see ``token_queries``). A temporal slot k whose selected token
+        is invalid (or with no memory at all) takes the learnable first-frame point k with zero content."""
         c = self.config
-        det_ref = self.reference_points.weight.to(dtype)[None].expand(batch, -1, -1)
+        batch, device, dtype = scene.tokens.shape[0], scene.tokens.device, scene.tokens.dtype
+        if c.query_init == "tokens":
+            det_content, det_ref = self.token_queries(scene)
+        else:
+            det_ref = self.reference_points.weight.to(dtype)[None].expand(batch, -1, -1)
+            det_content = torch.zeros(batch, c.queries, c.width, device=device, dtype=dtype)
         stand_in = self.first_frame_points.weight.to(dtype)[None].expand(batch, -1, -1)
         if selected is None:
             from_memory = torch.zeros(batch, c.temporal_queries, dtype=torch.bool, device=device)
@@ -209,7 +241,7 @@ class DetectionDecoder(nn.Module):
             temp_ref = torch.where(from_memory[..., None], unit, stand_in)
             temp_feat = torch.where(from_memory[..., None], selected.feat.to(dtype), torch.zeros_like(selected.feat,
                                                                                                       dtype=dtype))
-        content = torch.cat([torch.zeros(batch, c.queries, c.width, device=device, dtype=dtype), temp_feat], 1)
+        content = torch.cat([det_content, temp_feat], 1)
         reference = torch.cat([det_ref, temp_ref], 1)
         det_mask = torch.zeros(batch, c.queries, dtype=torch.bool, device=device)
         return content, reference, torch.cat([det_mask, from_memory], 1)
@@ -227,7 +259,7 @@ class DetectionDecoder(nn.Module):
         q = c.queries + c.temporal_queries
         if attn_mask is not None and (attn_mask.shape != (q, q) or attn_mask.dtype != torch.bool):
             raise DataError(f"attn_mask: expected bool ({q}, {q}), got {attn_mask.dtype} {tuple(attn_mask.shape)}")
-        x, reference, from_memory = self.queries(b, selected, device, dtype)
+        x, reference, from_memory = self.queries(scene, selected)
         pos = self.query_embedding(reference)
         if temporal is None:
             t_feat = tokens.new_zeros(b, 0, c.width)

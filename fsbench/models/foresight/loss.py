@@ -34,6 +34,14 @@ class FrameTargets:
     future_valid: Tensor
     mask: Tensor
 
+    def within(self, pc_range: tuple[float, ...]) -> FrameTargets:
+        """These targets with ``mask`` False for GT whose BEV centre lies outside [x0, x1] x [y0, y1] of the
+        range (x0, y0, z0, x1, y1, z1) m (StreamPETR ``ObjectRangeFilter``: boxes no query can reach are no
+        targets). NaN centres are outside."""
+        x, y = self.code[..., 0], self.code[..., 1]
+        inside = (x >= pc_range[0]) & (x <= pc_range[3]) & (y >= pc_range[1]) & (y <= pc_range[4])
+        return dataclasses.replace(self, mask=self.mask & inside)
+
     def check(self, batch: int, steps: int | None) -> None:
         b, g = self.mask.shape
         want = {"labels": (b, g), "code": (b, g, BOX_CODE_SIZE), "future_valid": (b, g, steps or self.future.shape[2]),

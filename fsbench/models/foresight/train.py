@@ -328,7 +328,8 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
                     group["lr"] = float(lrs[step])
                 out = model(frame, pose, stamp, new)
                 active = batch.active.to(device)
-                loss, terms = frame_loss(*active_rows(out, gt, active), model.config.loss)
+                loss, terms = frame_loss(*active_rows(out, gt.within(model.config.detection.pc_range), active),
+                                         model.config.loss)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 norm = torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)

@@ -218,3 +218,36 @@ def test_scene_width_checked() -> None:
         dec(SceneTokens(sc.tokens[..., :8], sc.positions, sc.valid))
     with pytest.raises(DataError, match="selected temporal queries"):
         dec(sc, None, tokens(1, 3, seed=0))
+
+
+TOKEN_CFG = DetectionDecoderConfig(**{**CFG.to_json(), "query_init": "tokens"})
+
+
+@pytest.mark.parametrize("b", [1, 2])
+def test_token_queries_take_the_most_confident_valid_tokens(b: int) -> None:
+    dec = decoder(cfg=TOKEN_CFG)
+    # 7 tokens, 4 valid per row; N = 5 queries: the 4 valid tokens by confidence, then learnable point 4.
+    valid = torch.tensor([[True, False, True, True, False, True, False]] * b)
+    confidence = torch.tensor([[0.2, 0.99, 0.7, 0.2, 0.9, 0.5, 0.0]] * b)
+    positions = torch.zeros(b, 7, 3)
+    positions[:, :, 0] = torch.arange(7.0) * 10 - 30          # x = -30, -20, ..., 30 m
+    positions[:, 5, 0] = 55.0                                   # outside the +-40 m range: clamped to 1
+    g = torch.Generator().manual_seed(3)
+    sc = SceneTokens(torch.randn(b, 7, CFG.width, generator=g), positions, valid, confidence)
+    content, reference, from_memory = dec.queries(sc, None)
+    # order: token 2 (0.7), token 5 (0.5), token 0 (0.2), token 3 (0.2, after 0: stable), then none
+    x_unit = torch.tensor([(-10 + 40) / 80, 1.0, (-30 + 40) / 80, (0 + 40) / 80])
+    torch.testing.assert_close(reference[:, :4, 0], x_unit.expand(b, -1))
+    torch.testing.assert_close(reference[:, :4, 1:], torch.full((b, 4, 2), 0.5))  # y = z = 0: mid-range
+    torch.testing.assert_close(reference[:, 4], dec.reference_points.weight[4].expand(b, -1))
+    torch.testing.assert_close(content[:, :4], dec.token_proj(sc.tokens[:, [2, 5, 0, 3]]))
+    assert (content[:, 4:] == 0).all() and not from_memory.any()
+    assert dec(sc).boxes.shape == (b, CFG.layers, CFG.queries + CFG.temporal_queries, 10)
+
+
+def test_token_queries_need_a_confidence_and_a_known_init() -> None:
+    sc = scene(1, 3, seed=0)
+    with pytest.raises(DataError, match="no token confidence"):
+        decoder(cfg=TOKEN_CFG)(sc)
+    with pytest.raises(ConfigError, match="query_init must be one of learned, tokens"):
+        DetectionDecoderConfig(**{**CFG.to_json(), "query_init": "anchors"})

@@ -265,10 +265,11 @@ def test_presets_load_and_round_trip(name: str) -> None:
 
 def test_small_preset_builds_and_runs() -> None:
     config = load_preset("foresight-small")
-    assert (config.detection.width, config.forecast.query_layout, config.detection.queries) == (64, "per_mode", 48)
+    assert (config.detection.width, config.forecast.query_layout, config.detection.queries) == (64, "per_mode", 64)
     paper = load_preset("foresight-paper")
     assert (paper.detection.width, paper.detection.queries, paper.memory.temporal_queries) == (256, 300, 128)
     assert paper.forecast.query_layout == "per_waypoint" and paper.detection.layers == 6
+    assert (config.detection.query_init, paper.detection.query_init) == ("tokens", "learned")
     table = torch.zeros(10, 5, 12, 2)
     with torch.random.fork_rng():
         torch.manual_seed(0)
@@ -279,7 +280,7 @@ def test_small_preset_builds_and_runs() -> None:
     frame = PerceptionFrame(code, torch.rand(1, 7, 10, generator=gen), torch.ones(1, 7, dtype=torch.bool))
     with torch.no_grad():
         out = step(model, frame, 0, [True])
-    assert out.waypoints is not None and out.waypoints.shape == (1, 2, 72, 6, 12, 2)
+    assert out.waypoints is not None and out.waypoints.shape == (1, 2, 96, 6, 12, 2)
 
 
 def test_load_preset_from_path_and_refusals(tmp_path) -> None:
@@ -316,3 +317,14 @@ def test_config_consistency_checks() -> None:
         dataclasses.replace(base, forecast=dataclasses.replace(base.forecast, det_width=8))
     with pytest.raises(DataError, match="anchors"):
         ForeSight(base, torch.zeros(C, 3, T_F, 2))
+
+
+def test_targets_within_the_range_mask_gt_outside_it() -> None:
+    code = torch.zeros(1, 5, 10)
+    code[0, :, 0] = torch.tensor([0.0, 40.0, 40.01, -40.0, float("nan")])   # x m; range +-40
+    code[0, :, 1] = torch.tensor([0.0, -40.0, 0.0, 41.0, 0.0])             # y m
+    gt = FrameTargets(torch.zeros(1, 5, dtype=torch.long), code, torch.zeros(1, 5, 12, 2),
+                      torch.ones(1, 5, 12, dtype=torch.bool), torch.tensor([[True, True, True, True, False]]))
+    inside = gt.within((-40.0, -40.0, -3.0, 40.0, 40.0, 3.0))
+    assert inside.mask.tolist() == [[True, True, False, False, False]]   # the edges count as inside
+    assert inside.code is gt.code and gt.mask.tolist() == [[True, True, True, True, False]]
