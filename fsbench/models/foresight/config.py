@@ -137,7 +137,8 @@ class DetectionDecoderConfig:
     width: int = 256                 # D
     heads: int = 8
     ffn: int = 2048
-    dropout: float = 0.1
+    dropout: float = 0.1             # on every residual branch and inside the FFN
+    attn_dropout: float = 0.1        # on the attention weights (mmcv attn_drop); 0 halves a CPU step's attention
     layers: int = 6                  # L
     queries: int = 300               # N
     temporal_queries: int = 128      # K (0: all queries spatial)
@@ -160,8 +161,9 @@ class DetectionDecoderConfig:
         if self.width % self.heads:
             raise ConfigError(f"width must be a multiple of heads (256 / 8 in the paper), got {self.width} / "
                               f"{self.heads}")
-        if not (isinstance(self.dropout, (int, float)) and 0 <= self.dropout < 1):
-            raise ConfigError(f"dropout must be in [0, 1) (0.1 by default), got {self.dropout!r}")
+        for name in ("dropout", "attn_dropout"):
+            if not (isinstance(getattr(self, name), (int, float)) and 0 <= getattr(self, name) < 1):
+                raise ConfigError(f"{name} must be in [0, 1) (0.1 by default), got {getattr(self, name)!r}")
         if not (isinstance(self.cls_prior, (int, float)) and 0 < self.cls_prior < 1):
             raise ConfigError(f"cls_prior must be in (0, 1) (0.01 by default), got {self.cls_prior!r}")
         rng = tuple(self.pc_range)
@@ -198,7 +200,8 @@ class ForecastDecoderConfig:
     width: int = 256                 # D
     heads: int = 8
     ffn: int = 2048
-    dropout: float = 0.1
+    dropout: float = 0.1             # on every residual branch and inside the FFN
+    attn_dropout: float = 0.1        # on the attention weights
     layers: int = 3
     modes: int = 6                   # M = kmeans_modes + temporal_anchor
     kmeans_modes: int = 5            # M_km
@@ -212,14 +215,6 @@ class ForecastDecoderConfig:
     waypoint_pe_freqs: int = 64
     mode_pe_freqs: int = 8
 
-    @classmethod
-    def small(cls, **overrides: Any) -> ForecastDecoderConfig:
-        """The CPU preset of model.md G, with any field overridden."""
-        values: dict[str, Any] = {"width": 128, "heads": 4, "ffn": 512, "layers": 2, "det_width": 128,
-                                  "query_layout": "per_mode", "xy_range": (-40.0, -40.0, 40.0, 40.0)}
-        values.update(overrides)
-        return cls(**values)
-
     def __post_init__(self) -> None:
         for name, lo in (("width", 1), ("heads", 1), ("ffn", 1), ("layers", 1), ("modes", 1), ("kmeans_modes", 0),
                          ("future_steps", 1), ("det_width", 1), ("waypoint_pe_freqs", 1), ("mode_pe_freqs", 1)):
@@ -228,8 +223,9 @@ class ForecastDecoderConfig:
                 raise ConfigError(f"forecast decoder {name} must be an integer >= {lo}, got {value!r}")
         if self.width % self.heads:
             raise ConfigError(f"forecast decoder width ({self.width}) must be a multiple of heads ({self.heads})")
-        if not (isinstance(self.dropout, (int, float)) and 0 <= self.dropout < 1):
-            raise ConfigError(f"forecast decoder dropout must be in [0, 1), got {self.dropout!r}")
+        for name in ("dropout", "attn_dropout"):
+            if not (isinstance(getattr(self, name), (int, float)) and 0 <= getattr(self, name) < 1):
+                raise ConfigError(f"forecast decoder {name} must be in [0, 1), got {getattr(self, name)!r}")
         _positive("step_dt_s", self.step_dt_s, "0.5 for nuScenes forecasts")
         if self.query_layout not in FORECAST_QUERY:
             raise ConfigError(f"forecast decoder query_layout must be one of {', '.join(FORECAST_QUERY)}, "

@@ -83,11 +83,11 @@ class DetectionDecoderLayer(nn.Module):
     x = LN(x + W2 dropout(ReLU(W1 x))). Attention outputs pass dropout before the residual sum.
     """
 
-    def __init__(self, width: int, heads: int, ffn: int, dropout: float) -> None:
+    def __init__(self, width: int, heads: int, ffn: int, dropout: float, attn_dropout: float) -> None:
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
-        self.temporal_attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
-        self.scene_attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
+        self.self_attn = nn.MultiheadAttention(width, heads, dropout=attn_dropout, batch_first=True)
+        self.temporal_attn = nn.MultiheadAttention(width, heads, dropout=attn_dropout, batch_first=True)
+        self.scene_attn = nn.MultiheadAttention(width, heads, dropout=attn_dropout, batch_first=True)
         self.ffn = nn.Sequential(nn.Linear(width, ffn), nn.ReLU(), nn.Dropout(dropout), nn.Linear(ffn, width))
         self.norms = nn.ModuleList([nn.LayerNorm(width) for _ in range(4)])
         self.dropouts = nn.ModuleList([nn.Dropout(dropout) for _ in range(4)])
@@ -164,7 +164,7 @@ class DetectionDecoder(nn.Module):
         self.query_embedding = PositionMLP(3, c.width, c.pe_freqs)
         if c.query_init == "tokens":
             self.token_proj = nn.Sequential(nn.Linear(c.width, c.width), nn.LayerNorm(c.width))
-        self.layers = nn.ModuleList([DetectionDecoderLayer(c.width, c.heads, c.ffn, c.dropout)
+        self.layers = nn.ModuleList([DetectionDecoderLayer(c.width, c.heads, c.ffn, c.dropout, c.attn_dropout)
                                      for _ in range(c.layers)])
         self.cls_head = _cls_head(c.width, c.classes, c.cls_prior)
         self.reg_head = _reg_head(c.width)

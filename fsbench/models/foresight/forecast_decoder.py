@@ -65,10 +65,10 @@ class ForecastLayer(nn.Module):
 
     def __init__(self, config: ForecastDecoderConfig) -> None:
         super().__init__()
-        d, h, p = config.width, config.heads, config.dropout
-        self.self_attn = nn.MultiheadAttention(d, h, dropout=p, batch_first=True)
-        self.temporal_attn = nn.MultiheadAttention(d, h, dropout=p, batch_first=True)
-        self.det_attn = nn.MultiheadAttention(d, h, dropout=p, batch_first=True)
+        d, h, p, pa = config.width, config.heads, config.dropout, config.attn_dropout
+        self.self_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
+        self.temporal_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
+        self.det_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
         self.ffn = nn.Sequential(nn.Linear(d, config.ffn), nn.ReLU(), nn.Dropout(p), nn.Linear(config.ffn, d))
         self.norms = nn.ModuleList([nn.LayerNorm(d) for _ in range(4)])
         self.drops = nn.ModuleList([nn.Dropout(p) for _ in range(4)])

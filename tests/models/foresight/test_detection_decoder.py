@@ -21,8 +21,8 @@ from fsbench.models.foresight.scene_encoder import SceneTokens
 from fsbench.models.foresight.targets import encode_boxes
 
 RANGE = (-40.0, -40.0, -3.0, 40.0, 40.0, 3.0)
-CFG = DetectionDecoderConfig(width=16, heads=4, ffn=32, dropout=0.0, layers=3, queries=5, temporal_queries=4,
-                             classes=3, pc_range=RANGE, pe_freqs=4)
+CFG = DetectionDecoderConfig(width=16, heads=4, ffn=32, dropout=0.0, attn_dropout=0.0, layers=3, queries=5,
+                             temporal_queries=4, classes=3, pc_range=RANGE, pe_freqs=4)
 T_H = 2
 
 
@@ -202,7 +202,8 @@ def test_first_frame_backward_reaches_stand_ins() -> None:
 
 
 @pytest.mark.parametrize("field, value, match", [
-    ("heads", 5, "multiple of heads"), ("dropout", 1.0, "dropout"), ("layers", 0, "layers"),
+    ("heads", 5, "multiple of heads"), ("dropout", 1.0, "dropout"), ("attn_dropout", -0.1, "attn_dropout"),
+    ("layers", 0, "layers"),
     ("pc_range", (0, 0, 0, 1, 1), "6 finite"), ("pc_range", (1, 0, 0, 0, 1, 1), "x0 < x1"),
     ("temporal_queries", -1, "temporal_queries"), ("cls_prior", 0.0, "cls_prior"), ("width", True, "width"),
 ])

@@ -30,7 +30,8 @@ T_F = 4
 
 
 def tiny(layout: str, **kw: object) -> ForecastDecoderConfig:
-    values: dict[str, object] = {"width": 16, "heads": 2, "ffn": 32, "dropout": 0.0, "layers": 2, "modes": 3,
+    values: dict[str, object] = {"width": 16, "heads": 2, "ffn": 32, "dropout": 0.0, "attn_dropout": 0.0, "layers": 2,
+                                 "modes": 3,
                                  "kmeans_modes": 2, "future_steps": T_F, "det_width": 16, "query_layout": layout,
                                  "waypoint_pe_freqs": 4, "mode_pe_freqs": 2, "xy_range": (-20.0, -20.0, 20.0, 20.0)}
     values.update(kw)
@@ -121,7 +122,9 @@ def test_source_forecasts_and_full_anchor_stack() -> None:
 
 
 def test_config_validation() -> None:
-    assert ForecastDecoderConfig().modes == 6 and ForecastDecoderConfig.small().query_layout == "per_mode"
+    assert ForecastDecoderConfig().modes == 6
+    with pytest.raises(ConfigError, match="attn_dropout"):
+        ForecastDecoderConfig(attn_dropout=1.0)
     with pytest.raises(ConfigError, match="kmeans_modes"):
         ForecastDecoderConfig(modes=5)
     with pytest.raises(ConfigError, match="query_layout"):

@@ -37,10 +37,10 @@ RANGE = (-20.0, -20.0, -3.0, 20.0, 20.0, 3.0)
 def tiny_config(**kw: object) -> ForeSightConfig:
     values: dict[str, object] = {
         "memory": MemoryConfig(history_frames=T_H, temporal_queries=K, future_steps=T_F),
-        "detection": DetectionDecoderConfig(width=D, heads=2, ffn=32, dropout=0.0, layers=2, queries=N,
-                                            temporal_queries=K, classes=C, pc_range=RANGE, pe_freqs=4),
-        "forecast": ForecastDecoderConfig(width=D, heads=2, ffn=32, dropout=0.0, layers=2, modes=3, kmeans_modes=2,
-                                          future_steps=T_F, det_width=D, query_layout="per_mode",
+        "detection": DetectionDecoderConfig(width=D, heads=2, ffn=32, dropout=0.0, attn_dropout=0.0, layers=2,
+                                            queries=N, temporal_queries=K, classes=C, pc_range=RANGE, pe_freqs=4),
+        "forecast": ForecastDecoderConfig(width=D, heads=2, ffn=32, dropout=0.0, attn_dropout=0.0, layers=2,
+                                          modes=3, kmeans_modes=2, future_steps=T_F, det_width=D, query_layout="per_mode",
                                           xy_range=(-20.0, -20.0, 20.0, 20.0), waypoint_pe_freqs=4, mode_pe_freqs=2),
         "loss": LossConfig()}
     values.update(kw)

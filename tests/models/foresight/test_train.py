@@ -45,10 +45,12 @@ def tiny_config(dropout: float = 0.0) -> ForeSightConfig:
     rng = (-40.0, -40.0, -3.0, 40.0, 40.0, 3.0)
     return ForeSightConfig(
         memory=MemoryConfig(history_frames=2, temporal_queries=4, future_steps=T_F),
-        detection=DetectionDecoderConfig(width=16, heads=2, ffn=32, dropout=dropout, layers=2, queries=6,
+        detection=DetectionDecoderConfig(width=16, heads=2, ffn=32, dropout=dropout, attn_dropout=dropout, layers=2,
+                                         queries=6,
                                          temporal_queries=4, classes=len(DETECTION_CLASSES), pc_range=rng,
                                          pe_freqs=4),
-        forecast=ForecastDecoderConfig(width=16, heads=2, ffn=32, dropout=dropout, layers=1, modes=M_KM + 1,
+        forecast=ForecastDecoderConfig(width=16, heads=2, ffn=32, dropout=dropout, attn_dropout=dropout, layers=1,
+                                       modes=M_KM + 1,
                                        kmeans_modes=M_KM, future_steps=T_F, det_width=16, query_layout="per_mode",
                                        xy_range=(-40.0, -40.0, 40.0, 40.0), waypoint_pe_freqs=4, mode_pe_freqs=2),
         loss=LossConfig(assign_radius_m=4.0), name="tiny")
