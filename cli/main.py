@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -397,6 +398,7 @@ Example:
   fsbench train --work fsbench-work --detections data/synth/detections/strong_train.json --preset foresight-small \\
       --name small --epochs 4
   fsbench train --work fsbench-work --detections dets.json --name small --resume
+  torchrun --nproc_per_node 2 -m cli.main train --work fsbench-work --detections dets.json --name small
 """)
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
               show_default=True, help="Working directory with gt/ and anchors/; writes WORK/models/NAME/.")
@@ -409,7 +411,8 @@ Example:
 @click.option("--name", required=True, help="Model name (WORK/models/NAME).")
 @click.option("--config", "config", metavar="JSON",
               help="Train config (epochs, batch, seq_split, lr, weight_decay, warmup_steps, warmup_ratio, "
-                   "min_lr_ratio, grad_clip, seed, max_boxes, device): a JSON object or a .json file.")
+                   "min_lr_ratio, grad_clip, seed, max_boxes, device, amp): a JSON object or a .json file; batch is "
+                   "the global batch of all torchrun processes.")
 @click.option("--epochs", type=int, help="Overrides the config's epochs.")
 @click.option("--seed", type=int, help="Overrides the config's seed.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), help="Overrides the config's device.")
@@ -429,9 +432,12 @@ def train(work: Path, detections: Path, preset: str, anchors_file: Path | None, 
     raw = parse_config(config) | {k: v for k, v in (("epochs", epochs), ("seed", seed), ("device", device))
                                   if v is not None}
     tc = TrainConfig.from_json(raw, "--config")
-    with locked("fsbench train", work):
+    rank = int(os.environ.get("RANK", "0"))  # under torchrun: rank 0 holds WORK's lock and reports
+    with locked("fsbench train", work) if rank == 0 else contextlib.nullcontext():
         result = run_train(work, detections, anchors_file or ws.anchors_file, load_preset(preset), tc,
                            ws.model(name), progress=progress, resume=resume)
+    if rank != 0:
+        return
     last = result.losses.column("total")[-1].as_py() if result.losses.num_rows else float("nan")
     click.echo(f"{name}: {result.epochs} epochs, {result.steps} steps, last loss {last:.4f}")
     click.echo(f"wrote {result.out_dir}")

@@ -6,8 +6,14 @@ Layout of ``out_dir`` (``Workspace.model(name)``): ``losses.parquet`` (one row p
 ``checkpoint/`` (the last finished epoch, replaced in one rename): ``model.safetensors``,
 ``config.json`` (the resolved ``ForeSightConfig``), ``meta.json`` (epoch, step, the train config, the
 sha256 of gt/boxes.parquet, the anchors file and the detections), ``optimizer.safetensors`` +
-``optimizer.json``, ``rng.safetensors`` (torch's generator states) and ``losses.parquet`` (the table up
-to that epoch: what ``resume`` continues).
+``optimizer.json``, ``rng.safetensors`` (torch's generator states; under W > 1 processes every rank's as
+``cpu.rank{r}``), ``scaler.json`` (the CUDA fp16 GradScaler state, ``{}`` without AMP) and ``losses.parquet``
+(the table up to that epoch: what ``resume`` continues).
+
+Scale-out (model.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
+(gloo on CPU, nccl on CUDA), wraps the model in ``DistributedDataParallel`` and deals the slots of the
+same seeded global schedule (``TrainConfig.batch`` B = W x b slots) so that rank r walks slots
+[r b, (r + 1) b); W = 1 is the single-process loop unchanged. Only rank 0 writes files or a progress bar.
 """
 
 from __future__ import annotations
@@ -15,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +30,7 @@ import numpy as np
 import orjson
 import pyarrow as pa
 import torch
+import torch.distributed as dist
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 from torch import Tensor
@@ -47,7 +56,9 @@ class TrainConfig:
 
     lr(i) = cos(i) (1 - (1 - i / warmup_steps)(1 - warmup_ratio)) for i < warmup_steps, else cos(i), with
     cos(i) = lr_min + (lr - lr_min)(1 + cos(pi i / total)) / 2 and lr_min = min_lr_ratio lr (mmcv
-    CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample.
+    CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample. ``batch``: the
+    global batch (all processes together; W processes take B / W slots each). ``amp``: CUDA mixed
+    precision (fp16 autocast + GradScaler, model.md E); ignored on CPU.
     """
 
     epochs: int = 20
@@ -62,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     max_boxes: int = 200
     device: str = "cpu"
+    amp: bool = True
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch", "seq_split", "max_boxes"):
@@ -75,6 +87,8 @@ class TrainConfig:
         for name in ("weight_decay", "warmup_ratio", "min_lr_ratio"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"train config: {name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not isinstance(self.amp, bool):
+            raise ConfigError(f"train config: amp must be true or false, got {self.amp!r}")
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"train config: device must be cpu or cuda, got {self.device!r}")
 
@@ -196,16 +210,45 @@ def _optimizer_state(tensors: dict[str, Tensor], meta: dict[str, Any]) -> dict[s
     return {"state": state, "param_groups": meta["param_groups"]}
 
 
-def _rng_tensors() -> dict[str, Tensor]:
+def _gather(x: Tensor, world: int, device: torch.device) -> list[Tensor]:
+    """Every rank's copy of ``x`` (same shape on all ranks), on the CPU; a collective call."""
+    y = x.to(device)
+    out = [torch.empty_like(y) for _ in range(world)]
+    dist.all_gather(out, y)
+    return [o.cpu() for o in out]
+
+
+def _rng_tensors(world: int = 1, device: torch.device | None = None) -> dict[str, Tensor]:
+    """torch's generator states: ``cpu`` (and ``cuda{i}``); under W > 1 processes (a collective call) also
+    each rank's ``cpu.rank{r}`` (and ``cuda.rank{r}`` of its device), ``cpu`` being rank 0's."""
     out = {"cpu": torch.get_rng_state()}
-    if torch.cuda.is_available():
+    if world > 1 and device is not None:
+        out = {f"cpu.rank{r}": t for r, t in enumerate(_gather(torch.get_rng_state(), world, device))}
+        out["cpu"] = out["cpu.rank0"].clone()
+        if device.type == "cuda":
+            out |= {f"cuda.rank{r}": t for r, t in enumerate(_gather(torch.cuda.get_rng_state(device), world,
+                                                                      device))}
+    elif torch.cuda.is_available():
         out |= {f"cuda{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())}
     return out
 
 
+def _set_rng(rng: dict[str, Tensor], rank: int, world: int, device: torch.device) -> None:
+    if world > 1:
+        torch.set_rng_state(rng[f"cpu.rank{rank}"])
+        if device.type == "cuda" and f"cuda.rank{rank}" in rng:
+            torch.cuda.set_rng_state(rng[f"cuda.rank{rank}"], device)
+        return
+    torch.set_rng_state(rng["cpu"])
+    if device.type == "cuda" and "cuda0" in rng:
+        torch.cuda.set_rng_state_all([rng[f"cuda{i}"] for i in range(torch.cuda.device_count()) if f"cuda{i}" in rng])
+
+
 def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer, meta: dict[str, Any],
-                     losses: pa.Table) -> Path:
-    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``."""
+                     losses: pa.Table, *, rng: dict[str, Tensor] | None = None,
+                     scaler: dict[str, Any] | None = None) -> Path:
+    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``.
+    ``rng``: the generator states to keep (default: this process's); ``scaler``: the GradScaler state."""
     opt_tensors, opt_meta = _optimizer_tensors(opt)
     weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     dump = orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS
@@ -213,7 +256,8 @@ def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer
         (tmp / "model.safetensors").write_bytes(st_save(weights))
         (tmp / "optimizer.safetensors").write_bytes(st_save(opt_tensors))
         (tmp / "optimizer.json").write_bytes(orjson.dumps(opt_meta, option=dump))
-        (tmp / "rng.safetensors").write_bytes(st_save(_rng_tensors()))
+        (tmp / "rng.safetensors").write_bytes(st_save(_rng_tensors() if rng is None else rng))
+        (tmp / "scaler.json").write_bytes(orjson.dumps(scaler or {}, option=dump))
         (tmp / "config.json").write_bytes(orjson.dumps(model.config.to_json(), option=dump))
         (tmp / "meta.json").write_bytes(orjson.dumps(meta, option=dump))
         write_table(losses, tmp / LOSSES)
@@ -255,10 +299,40 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
 
 
 # ---------------------------------------------------------------------------- the loop
-def _device(name: str) -> torch.device:
+def _device(name: str, local_rank: int = 0, world: int = 1) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device cuda asked for, but torch sees no CUDA device (use --device cpu)")
+    if name == "cuda" and world > 1:
+        torch.cuda.set_device(local_rank)
+        return torch.device("cuda", local_rank)
     return torch.device(name)
+
+
+def world_size() -> int:
+    """W: the processes of this run (``torch.distributed``'s group when joined, else torchrun's ``WORLD_SIZE``)."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_world_size()
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
+def _join(device: str, world: int, batch: int) -> tuple[int, bool]:
+    """(rank, whether this call started the process group) of a run of ``world`` processes."""
+    if world > 1 and batch % world:
+        raise ConfigError(f"train config: batch {batch} is the global batch of {world} processes; make it a "
+                          f"multiple of {world} (each process walks batch / {world} slots)")
+    if world <= 1:
+        return 0, False
+    if not dist.is_available():
+        raise ConfigError(f"WORLD_SIZE {world}, but this torch has no torch.distributed; run one process")
+    if dist.is_initialized():
+        return dist.get_rank(), False
+    dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    return dist.get_rank(), True
+
+
+def _derived_seed(seed: int, rank: int) -> int:
+    """Rank r's torch seed after the (shared) initialisation: dropout differs between ranks, reproducibly."""
+    return int(np.random.SeedSequence((seed, rank)).generate_state(1)[0])
 
 
 def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig,
@@ -271,21 +345,44 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
     detached), resets at clip starts and at each epoch start; idle slots take no loss. ``resume``: continue
     from ``out_dir/checkpoint`` (same model and train config, device aside; same input files by sha256).
     ``stop_after_epoch``: stop after that epoch as an interruption would (the schedule stays the full run's).
+
+    Under W > 1 processes (torchrun): rank r takes slots [r b, (r + 1) b) of the global schedule (b = B / W),
+    then reseeds torch with SeedSequence((seed, r)) (dropout); DistributedDataParallel averages the gradients
+    over the W ranks (a rank without an active slot contributes zeros); the loss table holds the mean of each
+    term over the ranks with an active slot; rank 0 alone writes. CUDA with ``amp``: fp16 autocast + GradScaler.
     """
-    device = _device(train_config.device)
-    out_dir = Path(out_dir)
+    tc = train_config
+    world = world_size()
+    device = _device(tc.device, int(os.environ.get("LOCAL_RANK", "0")), world)  # before nccl joins
+    rank, owned = _join(tc.device, world, tc.batch)
+    try:
+        return _train(work, detections, anchors_file, model_config, tc, Path(out_dir), progress, resume,
+                      stop_after_epoch, rank, world, device)
+    finally:
+        if owned:
+            dist.destroy_process_group()
+
+
+def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig, tc: TrainConfig,
+           out_dir: Path, progress: bool, resume: bool, stop_after_epoch: int | None, rank: int, world: int,
+           device: torch.device) -> TrainResult:
     inputs = _inputs(work, detections, anchors_file)
-    streams = SceneStreams(work, detections, max_boxes=train_config.max_boxes)
+    streams = SceneStreams(work, detections, max_boxes=tc.max_boxes)
     if len(streams) == 0:
         raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
-    tc = train_config
     schedules = [streams.schedule(tc.batch, tc.seq_split, tc.seed, e) for e in range(tc.epochs)]
     total = sum(len(s.sample) for s in schedules)
     lrs = lr_schedule(np.arange(total), total, tc)
+    per = tc.batch // world
+    slots = slice(rank * per, (rank + 1) * per)
     torch.manual_seed(tc.seed)
     model = ForeSight(model_config, load_anchors(anchors_file, model_config) if model_config.forecast_enabled
                       else None).to(device)
+    if world > 1:
+        torch.manual_seed(_derived_seed(tc.seed, rank))
     opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
+    amp = tc.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
     rows: list[dict[str, float]] = []
     start_epoch = step = 0
     ckpt = out_dir / CHECKPOINT
@@ -297,45 +394,63 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
         model, meta = load_checkpoint(ckpt, anchors_file, inputs=inputs, device=str(device))
         if model.config != model_config:
             raise ConfigError(f"{ckpt / 'config.json'}: the checkpoint's model config differs from the one given")
-        was = {k: v for k, v in meta["train"].items() if k != "device"}
+        defaults = TrainConfig().to_json()
+        was = {k: v for k, v in (defaults | meta["train"]).items() if k != "device"}
         if was != {k: v for k, v in tc.to_json().items() if k != "device"}:
             raise ConfigError(f"{ckpt / 'meta.json'}: trained with train config {was}; resume with the same one")
+        if int(meta.get("world_size", 1)) != world:
+            raise ConfigError(f"{ckpt / 'meta.json'}: trained by {meta.get('world_size', 1)} processes, resumed by "
+                              f"{world}; resume with the same count (torchrun --nproc_per_node)")
         opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
         opt.load_state_dict(_optimizer_state(st_load((ckpt / "optimizer.safetensors").read_bytes()),
                                              _read_json(ckpt / "optimizer.json")))
-        rng = st_load((ckpt / "rng.safetensors").read_bytes())
-        torch.set_rng_state(rng["cpu"])
-        if device.type == "cuda" and "cuda0" in rng:
-            torch.cuda.set_rng_state_all([rng[f"cuda{i}"] for i in range(torch.cuda.device_count())
-                                          if f"cuda{i}" in rng])
+        _set_rng(st_load((ckpt / "rng.safetensors").read_bytes()), rank, world, device)
+        if amp and (ckpt / "scaler.json").is_file() and (state := _read_json(ckpt / "scaler.json")):
+            scaler.load_state_dict(state)
         start_epoch, step = int(meta["epoch"]), int(meta["step"])
         rows = read_table(ckpt / LOSSES).to_pylist()
     last = tc.epochs if stop_after_epoch is None else min(tc.epochs, stop_after_epoch)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
-    bar = tqdm(total=total, initial=step, desc="train foresight", unit="step", disable=not progress)
+    net: torch.nn.Module = model
+    if world > 1:  # the memory is a plain attribute, not a buffer: nothing to broadcast
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None, forward_sync_buffers=False)
+    bar = tqdm(total=total, initial=step, desc="train foresight", unit="step", disable=not progress or rank != 0)
     running: dict[str, float] = {}
     try:
         for epoch in range(start_epoch, last):
             model.reset_memory()
             sched = schedules[epoch]
-            for rows_b, new_b in zip(sched.sample, sched.new_scene):
+            for rows_b, new_b in zip(sched.sample[:, slots], sched.new_scene[:, slots]):
                 batch = streams.frames(rows_b, new_b)
                 frame, pose, stamp, new, gt = batch_inputs(batch, device)
                 if gt is None:
                     raise DataError(f"{workspace(work).gt_boxes}: no ground truth read for training")
                 for group in opt.param_groups:
                     group["lr"] = float(lrs[step])
-                out = model(frame, pose, stamp, new)
                 active = batch.active.to(device)
-                loss, terms = frame_loss(*active_rows(out, gt, active), model.config.loss)
+                has = bool(active.any())  # always True for W = 1; an idle rank takes a zero loss of row 0
+                with torch.autocast("cuda", dtype=torch.float16) if amp else nullcontext():
+                    out = net(frame, pose, stamp, new)
+                    pick = active if has else torch.arange(len(active), device=device) == 0
+                    loss, terms = frame_loss(*active_rows(out, gt, pick), model.config.loss)
+                if world > 1:  # every parameter in the graph on every rank: DDP needs no find_unused_parameters
+                    loss = (loss if has else loss.new_zeros(())) + 0.0 * sum(p.sum() for p in params)
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                scaler.scale(loss).backward()
+                scaler.unscale_(opt)
                 norm = torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-                opt.step()
-                values = torch.stack([v.detach().float() for v in terms.values()] + [norm.detach().float()]).tolist()
+                scaler.step(opt)
+                scaler.update()
+                values = torch.stack([v.detach().float() for v in terms.values()] + [norm.detach().float()])
+                if world > 1:  # the mean over the ranks with an active slot
+                    w = torch.tensor([float(has)], device=values.device)
+                    both = torch.cat([values if has else torch.zeros_like(values), w])
+                    dist.all_reduce(both)
+                    values = both[:-1] / both[-1]
                 row = {"step": step, "epoch": epoch, "lr": float(lrs[step])} | dict(
-                    zip([*terms, "grad_norm"], values))
+                    zip([*terms, "grad_norm"], values.tolist()))
                 rows.append(row)
                 running = {k: 0.9 * running.get(k, row[k]) + 0.1 * row[k] for k in ("total", "det", "forecast")}
                 bar.set_postfix({k: f"{v:.3f}" for k, v in running.items()}, refresh=False)
@@ -343,7 +458,13 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
                 step += 1
             meta = {"epoch": epoch + 1, "step": step, "epochs": tc.epochs, "train": tc.to_json(), "inputs": inputs,
                     "format": "fsbench-foresight-checkpoint/1"}
-            write_checkpoint(out_dir, model, opt, meta, loss_table(rows))
+            if world > 1:
+                meta["world_size"] = world
+            rng = _rng_tensors(world, device)
+            if rank == 0:
+                write_checkpoint(out_dir, model, opt, meta, loss_table(rows), rng=rng, scaler=scaler.state_dict())
+            if world > 1:
+                dist.barrier()  # the epoch's checkpoint exists before any rank goes on
     finally:
         bar.close()
     return TrainResult(out_dir, last, step, loss_table(rows), model)
@@ -360,4 +481,4 @@ def loss_table(rows: list[dict[str, float]]) -> pa.Table:
 
 
 __all__ = ["TrainConfig", "TrainResult", "active_rows", "batch_inputs", "check_inputs", "load_anchors",
-           "load_checkpoint", "loss_table", "lr_schedule", "sha256", "train", "write_checkpoint"]
+           "load_checkpoint", "loss_table", "lr_schedule", "sha256", "train", "world_size", "write_checkpoint"]
