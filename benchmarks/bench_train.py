@@ -12,7 +12,7 @@ Makes (once, under ROOT) a synthetic world with the chosen train / val scenes (`
 reading the world and writing the checkpoint included; peak RSS from ``wait4``):
 
 - ``fsbench train`` for ``--epochs`` epochs on the training split (samples/s = samples x epochs /
-  wall; the loss table's ``wall_s`` gives the loop's own rate, without start-up), and
+  wall; the command's own line gives the loop's rate, without start-up and data loading), and
 - ``fsbench predict --model foresight`` from that checkpoint over the val split (the command's own
   samples/s line and the wall rate).
 
@@ -73,14 +73,14 @@ def main() -> None:
                  str(args.epochs), "--no-progress"]
     for stale in (root / "train" / "models" / name).glob("*"):
         stale.unlink()
-    wall, rss, _ = timed(train_cmd, cwd=ROOT)
-    losses = pq.read_table(root / "train" / "models" / name / "losses.parquet")
+    wall, rss, text = timed(train_cmd, cwd=ROOT)
+    steps = pq.read_metadata(root / "train" / "models" / name / "losses.parquet").num_rows
     samples = pq.read_metadata(root / "train" / "gt" / "samples.parquet").num_rows
-    loop = losses.column("wall_s").to_pylist()
-    loop_rate = samples * args.epochs / loop[-1] if loop else float("nan")
-    print(f"train  {args.preset} on {samples} samples x {args.epochs} epoch(s), {losses.num_rows} steps: "
-          f"{wall:.1f} s whole command ({samples * args.epochs / wall:.1f} samples/s; the loop alone "
-          f"{loop_rate:.1f} samples/s), peak RSS {rss:.2f} GiB")
+    m = re.search(r"\(([\d.]+) samples/s\)", text)
+    loop = f"the loop alone {m.group(1)} samples/s" if m else "no rate line"
+    print(f"train  {args.preset} on {samples} samples x {args.epochs} epoch(s), {steps} steps: "
+          f"{wall:.1f} s whole command ({samples * args.epochs / wall:.1f} samples/s; {loop}), "
+          f"peak RSS {rss:.2f} GiB")
     predict_cmd = [*fsbench, "predict", "--work", str(root / "val"), "--detections",
                    str(dets / f"{args.detector}_val.json"), "--model", "foresight", "--checkpoint",
                    str(root / "train" / "models" / name), "--config",
