@@ -13,7 +13,7 @@ import click
 from click.core import ParameterSource
 
 import fsbench
-from fsbench.errors import FsbenchError
+from fsbench.errors import ConfigError, FsbenchError
 from fsbench.timing import Phases
 
 log = logging.getLogger("fsbench.cli")
@@ -368,24 +368,36 @@ Example:
   fsbench predict --work fsbench-work --detections data/synth/detections/strong_val.json --model cv --name baseline
   fsbench predict --detections dets.parquet --model anchors --name anchors --config '{"speed_scale": true}'
   fsbench predict --detections dets.json --model mypkg.forecaster:factory --name mine --config cfg.json
+  fsbench predict --detections data/synth/detections/strong_val.json --model foresight --name fs \\
+      --checkpoint fsbench-work/models/small
 """)
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
               show_default=True, help="Working directory with gt/ (and anchors/); writes WORK/runs/NAME/.")
 @click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help="Detector results: a nuScenes detection submission JSON or a .parquet predictions table.")
 @click.option("--model", "model", required=True,
-              help="cv, stationary, anchors, or a plug-in pkg.module:factory (factory(config) -> Forecaster).")
+              help="cv, stationary, anchors, foresight (a trained ForeSight: its own boxes), or a plug-in "
+                   "pkg.module:factory (factory(config) -> Forecaster).")
 @click.option("--name", required=True, help="Run name (WORK/runs/NAME; replaced if it exists).")
 @click.option("--config", "config", metavar="JSON",
               help="Model configuration: a JSON object, or the path of a .json file holding one.")
+@click.option("--checkpoint", "checkpoint", type=click.Path(path_type=Path),
+              help='foresight: the model directory WORK/models/NAME (shorthand for --config \'{"checkpoint": DIR}\').')
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
-def predict(work: Path, detections: Path, model: str, name: str, config: str | None, progress: bool) -> None:
+def predict(work: Path, detections: Path, model: str, name: str, config: str | None, checkpoint: Path | None,
+            progress: bool) -> None:
     """Run a streaming forecaster over detector results, scene by scene in time order."""
     from fsbench.predict import parse_config, run_predict
 
+    options = parse_config(config)
+    if checkpoint is not None:
+        given = options.get("checkpoint")
+        if given is not None and Path(str(given)) != checkpoint:
+            raise ConfigError(f"--checkpoint {checkpoint} and --config checkpoint {given} differ: give one")
+        options["checkpoint"] = str(checkpoint)
     with locked("fsbench predict", work):
-        result = run_predict(work, detections, model, name, parse_config(config), progress=progress)
+        result = run_predict(work, detections, model, name, options, progress=progress)
     fc = result.meta["forecast"]
     click.echo(f"{name}: {model} forecasts ({fc['modes']} modes x {fc['steps']} steps) for {result.boxes} boxes of "
                f"{result.samples} samples in {result.seconds:.1f} s ({result.samples_per_s:.0f} samples/s)")

@@ -16,6 +16,10 @@ Built-ins (``--model NAME``; configuration keys in brackets, ``--config '{"key":
   speed, for boxes whose detected speed is at least ``min_speed_mps``: the anchors then give
   shapes (straight, turns, lane changes) at the detected speed. [anchors, speed_scale,
   min_speed_mps]
+- ``foresight``: the trained ForeSight model (``fsbench train``; ``fsbench.models.foresight.forecaster``):
+  its own detections (they replace the upstream boxes, which are its perception input) with
+  M_km + 1 modes x T_f steps and softmax mode probabilities. [checkpoint (required; or
+  ``--checkpoint``), anchors, device, score_threshold, max_boxes]
 
 Plug-ins: ``--model pkg.module:factory``, where ``factory(config: dict) -> Forecaster`` (the
 ``--config`` object, ``{}`` without one). The module is imported from ``sys.path`` with the
@@ -227,8 +231,14 @@ def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dic
     return model, resolved, inputs
 
 
+def _foresight(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
+    from fsbench.models.foresight.forecaster import build  # torch only for this model
+
+    return build(config, ctx)
+
+
 BUILTINS: Final[dict[str, Callable[[dict[str, Any], ModelContext], tuple[Forecaster, dict[str, Any], dict[str, Any]]]]] = {
-    "cv": _cv, "stationary": _stationary, "anchors": _anchors}
+    "cv": _cv, "stationary": _stationary, "anchors": _anchors, "foresight": _foresight}
 """Built-in model name -> builder(config, context) -> (model, resolved config, inputs)."""
 
 

@@ -77,6 +77,30 @@ def boxes_to_ego(centre: np.ndarray, rotation_wxyz: np.ndarray, velocity: np.nda
     return c, np.arctan2(heading[:, 1], heading[:, 0]), v
 
 
+def boxes_to_global(centre: np.ndarray, yaw: np.ndarray, velocity: np.ndarray, pose: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The inverse of ``boxes_to_ego`` for one sample: ego-frame boxes into the global frame.
+
+    centre (N, 3), yaw (N,), velocity (N, 2) in the ego frame; pose (4, 4) ego -> global (R, t).
+    Returns centre = R c' + t (N, 3); yaw = atan2 of R (cos yaw', sin yaw', 0) (N,); velocity =
+    A^-1 v' (N, 2) with A = (R^T)[:2, :2] the map ``boxes_to_ego`` applies to (vx, vy) (A^-1 = R[:2, :2]
+    for a level ego)."""
+    r, t = pose[:3, :3], pose[:3, 3]
+    heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], 1) @ r.T
+    inv = np.linalg.inv(r.T[:2, :2])
+    return centre @ r.T + t, np.arctan2(heading[:, 1], heading[:, 0]), velocity @ inv.T
+
+
+def points_to_global(points: np.ndarray, centre_ego: np.ndarray, centre_global: np.ndarray, pose: np.ndarray
+                     ) -> np.ndarray:
+    """The inverse of ``futures_to_ego`` for one sample: absolute ego-frame future points (N, ..., 2) of
+    boxes with ego centres (N, 3+) and global centres (N, 3+) into global xy (N, ..., 2):
+    f = c_global + A^-1 (p - c_ego) with A = (R^T)[:2, :2] of the pose (4, 4)."""
+    inv = np.linalg.inv(pose[:3, :3].T[:2, :2])
+    lead = (len(points),) + (1,) * (points.ndim - 2) + (2,)
+    return centre_global[:, :2].reshape(lead) + (points - centre_ego[:, :2].reshape(lead)) @ inv.T
+
+
 def futures_to_ego(future_xy: np.ndarray, centre: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Future displacements (N, T, 2) in the ego frame of the current sample: (R^T (f - c, 0))_xy of
     global future centres f (N, T, 2) (NaN where invalid) and current centres c (N, 3+), pose (N, 4, 4);
@@ -98,6 +122,30 @@ def pack_ranked(sample: np.ndarray, key: np.ndarray, samples: int, width: int | 
     width = int(np.bincount(sample, minlength=samples).max(initial=0)) if width is None else width
     keep = rank < width
     return order[keep], s[keep], rank[keep], width
+
+
+def perception_arrays(sample: np.ndarray, translation: np.ndarray, size: np.ndarray, rotation_wxyz: np.ndarray,
+                      velocity: np.ndarray, score: np.ndarray, detection_class: np.ndarray, pose: np.ndarray,
+                      max_boxes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The perception encoding of global detections, shared by training (``SceneStreams``) and inference
+    (the ``fsbench predict`` forecaster), so the two cannot drift.
+
+    sample (N,) int row in [0, S) of each box; translation (N, 3), size (N, 3) w l h, rotation (N, 4)
+    w x y z, velocity (N, 2) (NaN -> 0), score (N,), detection_class (N,) int; pose (S, 4, 4) ego -> global
+    of each sample. Per sample the top-P boxes by score (``pack_ranked`` on -score: stable on ties, input
+    order), converted by ``boxes_to_ego`` into the sample's ego frame. Returns the ``encode_boxes`` code
+    (S, P, 10), class scores (S, P, C) = one-hot(class) x score, valid (S, P); padding zeros / False.
+    """
+    kept, smp, slot, p = pack_ranked(sample, -score, len(pose), max_boxes)
+    centre, yaw, vel = boxes_to_ego(translation[kept], rotation_wxyz[kept], np.nan_to_num(velocity[kept], nan=0.0),
+                                    pose[smp])
+    code = encode_boxes(*(torch.from_numpy(np.ascontiguousarray(a)) for a in
+                          (centre, size[kept], yaw, vel))).numpy()
+    scores = np.zeros((len(kept), CLASSES))
+    scores[np.arange(len(kept)), detection_class[kept]] = score[kept]
+    shape = (len(pose), p)
+    return (_scatter(code, smp, slot, shape, 0.0), _scatter(scores, smp, slot, shape, 0.0),
+            _scatter(np.ones(len(kept), bool), smp, slot, shape, False))
 
 
 def _scatter(values: np.ndarray, sample: np.ndarray, slot: np.ndarray, shape: tuple[int, int], fill: float
@@ -234,17 +282,9 @@ class SceneStreams:
     def _read_detections(self, path: Path, ws: Workspace) -> None:
         pred, _ = read_predictions(path, max_boxes_per_sample=max(500, self.max_boxes))
         row = split_positions(pred, list(self.sample_tokens), path, ws.gt_meta.get("split", "?"), ws.gt)[pred.sample]
-        kept, smp, slot, p = pack_ranked(row, -pred.score, len(self), self.max_boxes)
-        centre, yaw, vel = boxes_to_ego(pred.translation[kept], pred.rotation[kept],
-                                        np.nan_to_num(pred.velocity[kept], nan=0.0), self.ego_pose[smp])
-        code = encode_boxes(*(torch.from_numpy(np.ascontiguousarray(a)) for a in
-                              (centre, pred.size[kept], yaw, vel))).numpy()
-        scores = np.zeros((len(kept), CLASSES))
-        scores[np.arange(len(kept)), pred.detection_class[kept]] = pred.score[kept]
-        shape = (len(self), p)
-        self.det_boxes = _scatter(code, smp, slot, shape, 0.0)
-        self.det_scores = _scatter(scores, smp, slot, shape, 0.0)
-        self.det_valid = _scatter(np.ones(len(kept), bool), smp, slot, shape, False)
+        self.det_boxes, self.det_scores, self.det_valid = perception_arrays(
+            row, pred.translation, pred.size, pred.rotation, pred.velocity, pred.score, pred.detection_class,
+            self.ego_pose, self.max_boxes)
 
     def _read_gt(self, ws: Workspace, hint: str) -> None:
         t = read_table(ws.gt_boxes, hint=hint, columns=_GT_COLUMNS)
@@ -336,5 +376,6 @@ class SceneStreams:
             yield self.frames(np.array([row]))
 
 
-__all__ = ["BOX_CODE_SIZE", "CLASSES", "ClipSchedule", "SceneStreams", "StreamBatch", "boxes_to_ego", "clip_schedule",
-           "futures_to_ego", "pack_ranked", "pose_matrices", "scene_clips"]
+__all__ = ["BOX_CODE_SIZE", "CLASSES", "ClipSchedule", "SceneStreams", "StreamBatch", "boxes_to_ego", "boxes_to_global",
+           "clip_schedule", "futures_to_ego", "pack_ranked", "perception_arrays", "points_to_global", "pose_matrices",
+           "scene_clips"]

@@ -1,0 +1,242 @@
+"""ForeSight as an ``fsbench predict`` forecaster (shared/docs/model.md H "Streaming"): ``--model foresight``.
+
+``ForeSightForecaster`` holds a loaded ``ForeSight`` in eval mode and walks one stream (B = 1):
+``reset(scene)`` forgets the memory; ``step(frame)`` encodes ``frame.boxes`` with ``data.perception_arrays``
+(the function ``SceneStreams`` trains on: top-P by score, one-hot x score class scores, NaN velocity -> 0,
+the sample's ego frame by ``boxes_to_ego``), runs one frame under ``torch.inference_mode`` (ego pose from
+``pose_matrices``, stamp in seconds, new_scene on a scene's first frame; gaps > max_gap_s reset inside the
+memory as in training) and returns the model's own final-layer boxes in the global frame with their
+forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits.
+
+``build`` is the ``BUILTINS`` entry (imported lazily, so other models never import torch). Config keys:
+``checkpoint`` (WORK/models/NAME or its ``checkpoint/`` folder; required), ``anchors`` (default
+WORK/anchors/anchors.parquet), ``device`` (cpu | cuda), ``score_threshold`` (keep queries with score >=
+it; 0 = all), ``max_boxes`` (P; default the checkpoint's training ``max_boxes``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fsbench.errors import ConfigError, DataError
+from fsbench.geometry import yaw_to_quaternion
+from fsbench.models.foresight.data import (
+    boxes_to_global,
+    perception_arrays,
+    points_to_global,
+    pose_matrices,
+)
+from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
+from fsbench.models.foresight.scene_encoder import PerceptionFrame
+from fsbench.models.foresight.train import (
+    CHECKPOINT,
+    check_inputs,
+    load_anchors,
+    sha256,
+)
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.predict.models import ModelContext
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
+from fsbench.runs.workspace import Workspace
+
+MAX_OUTPUT_BOXES = 500
+"""The runner's (nuScenes') limit per sample: above it the highest-scoring queries are kept."""
+
+DEFAULT_ATTRIBUTE: dict[str, str] = {
+    "car": "vehicle.parked", "truck": "vehicle.parked", "bus": "vehicle.moving", "trailer": "vehicle.parked",
+    "construction_vehicle": "vehicle.parked", "pedestrian": "pedestrian.moving", "motorcycle": "cycle.without_rider",
+    "bicycle": "cycle.without_rider", "traffic_cone": "", "barrier": ""}
+"""The nuScenes devkit's default attribute per class (the detection challenge's baseline), '' = none."""
+
+_CLASS_ATTRIBUTE = np.array([ATTRIBUTES.index(DEFAULT_ATTRIBUTE[c]) if DEFAULT_ATTRIBUTE[c] else -1
+                             for c in DETECTION_CLASSES], np.int64)
+
+
+# ---------------------------------------------------------------------------- pure array functions
+def frame_perception(boxes: Boxes, pose: np.ndarray, max_boxes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One sample's perception arrays (1, P, 10), (1, P, C), (1, P) from its global boxes (N) and its
+    ego pose (1, 4, 4): ``perception_arrays`` with every box in sample 0 (the training encoding)."""
+    return perception_arrays(np.zeros(len(boxes), np.int64), boxes.translation, boxes.size, boxes.rotation,
+                             boxes.velocity, boxes.score, boxes.detection_class, pose, max_boxes)
+
+
+def decode_output(code: np.ndarray, logits: np.ndarray, waypoints: np.ndarray, mode_logits: np.ndarray,
+                  pose: np.ndarray) -> tuple[Boxes, np.ndarray, np.ndarray]:
+    """Final-layer outputs of one sample in the global frame.
+
+    code (Q, 10) box codes (x y z, log w l h, sin cos, vx vy; ego frame), logits (Q, C), waypoints
+    (Q, M, T, 2) absolute ego xy, mode_logits (Q, M), pose (4, 4) ego -> global. Boxes: centre, yaw
+    (atan2(sin, cos)), velocity by ``boxes_to_global``, size = exp(log size), class = argmax logit,
+    score = max sigmoid, attribute = the class's ``DEFAULT_ATTRIBUTE``, num_pts -1; trajs (Q, M, T, 2) by
+    ``points_to_global``; probs (Q, M) = softmax(mode_logits)."""
+    yaw_ego = np.arctan2(code[:, 6], code[:, 7])
+    centre, yaw, velocity = boxes_to_global(code[:, :3], yaw_ego, code[:, 8:10], pose)
+    cls = logits.argmax(1).astype(np.int64)
+    score = 1.0 / (1.0 + np.exp(-logits.max(1)))
+    shifted = np.exp(mode_logits - mode_logits.max(1, keepdims=True))
+    probs = shifted / shifted.sum(1, keepdims=True)
+    boxes = Boxes(translation=centre, size=np.exp(code[:, 3:6]), rotation=yaw_to_quaternion(yaw), velocity=velocity,
+                  score=score, detection_class=cls, attribute=_CLASS_ATTRIBUTE[cls],
+                  num_pts=np.full(len(cls), -1, np.int64))
+    return boxes, points_to_global(waypoints, code[:, :3], centre, pose), probs
+
+
+def keep_rows(score: np.ndarray, threshold: float, limit: int = MAX_OUTPUT_BOXES) -> np.ndarray:
+    """Rows (K,) of the queries with score >= threshold, at most ``limit`` (the highest scores, stable
+    on ties), in query order."""
+    rows = np.flatnonzero(score >= threshold)
+    if len(rows) > limit:
+        rows = np.sort(rows[np.argsort(-score[rows], kind="stable")[:limit]])
+    return rows
+
+
+# ---------------------------------------------------------------------------- the forecaster
+class ForeSightForecaster:
+    """A loaded ``ForeSight`` as a streaming ``Forecaster`` (see the module docstring)."""
+
+    def __init__(self, model: ForeSight, max_boxes: int, score_threshold: float = 0.0, device: str = "cpu") -> None:
+        c = model.config
+        self.model = model.to(device).eval()
+        self.device = torch.device(device)
+        self.max_boxes, self.score_threshold = max_boxes, score_threshold
+        self.modes, self.steps = c.forecast.modes, c.forecast.future_steps
+        self._first = True
+
+    def reset(self, scene_token: str) -> None:
+        self.model.reset_memory()
+        self._first = True
+
+    def inputs(self, frame: Frame) -> tuple[PerceptionFrame, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(perception frame, ego pose (1, 4, 4) float64, stamp_s (1,) float64, new_scene (1,)) of one sample,
+        as ``SceneStreams.frames`` + ``train.batch_inputs`` give them in training."""
+        pose = pose_matrices(frame.ego_translation[None], frame.ego_rotation[None])
+        boxes, scores, valid = frame_perception(frame.boxes, pose, self.max_boxes)
+        dtype, dev = torch.float32, self.device
+        perception = PerceptionFrame(torch.from_numpy(boxes).to(dev, dtype), torch.from_numpy(scores).to(dev, dtype),
+                                     torch.from_numpy(valid).to(dev))
+        stamp = torch.tensor([frame.timestamp * 1e-6], dtype=torch.float64, device=dev)
+        return perception, torch.from_numpy(pose).to(dev), stamp, torch.tensor([self._first], device=dev)
+
+    def forward(self, frame: Frame) -> ForeSightOutput:
+        perception, pose, stamp, new = self.inputs(frame)
+        with torch.inference_mode():
+            out = self.model(perception, pose, stamp, new)
+        self._first = False
+        return out
+
+    def step(self, frame: Frame) -> Output:
+        out = self.forward(frame)
+        if out.final_waypoints is None or out.final_mode_logits is None:
+            raise DataError("model foresight: the checkpoint has forecast.enabled false (detection only)")
+
+        def arr(x: torch.Tensor) -> np.ndarray:
+            return x[0].detach().to("cpu", torch.float64).numpy()
+
+        pose = pose_matrices(frame.ego_translation[None], frame.ego_rotation[None])[0]
+        logits = arr(out.final_logits)
+        rows = keep_rows(1.0 / (1.0 + np.exp(-logits.max(1))), self.score_threshold)
+        boxes, trajs, probs = decode_output(arr(out.final_boxes)[rows], logits[rows], arr(out.final_waypoints)[rows],
+                                            arr(out.final_mode_logits)[rows], pose)
+        return Output(trajs, probs, boxes)
+
+
+# ---------------------------------------------------------------------------- the builtin
+def _checkpoint_dir(value: Any) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError('model foresight: config key checkpoint is required: the trained model directory, '
+                          'e.g. --checkpoint WORK/models/NAME (or --config \'{"checkpoint": "WORK/models/NAME"}\')')
+    path = Path(value)
+    if path.is_file():
+        raise ConfigError(f"model foresight: checkpoint {path} is a file; give the model directory WORK/models/NAME "
+                          "written by `fsbench train` (safetensors weights; .pt / pickle files are never loaded)")
+    if not path.is_dir():
+        raise DataError(f"model foresight: checkpoint {path} does not exist (train one with `fsbench train`)")
+    ckpt = path / CHECKPOINT if (path / CHECKPOINT).is_dir() else path
+    weights = ckpt / "model.safetensors"
+    if not weights.is_file():
+        raise DataError(f"model foresight: {weights} does not exist: {path} is not a ForeSight checkpoint "
+                        "(`fsbench train` writes WORK/models/NAME/checkpoint/model.safetensors)")
+    return ckpt
+
+
+def _read_json(path: Path) -> Any:
+    import json
+
+    if not path.is_file():
+        raise DataError(f"model foresight: {path} does not exist: not a complete ForeSight checkpoint")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"model foresight: {path}: not valid JSON ({exc})") from None
+
+
+def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeSight, dict[str, Any]]:
+    """(model, meta) of a checkpoint directory: config.json through ``ForeSightConfig.from_json``, the
+    anchors' sha256 against meta.json, weights read only as safetensors (never unpickled)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load as st_load
+
+    meta = _read_json(ckpt / "meta.json")
+    config = ForeSightConfig.from_json(_read_json(ckpt / "config.json"), str(ckpt / "config.json"))
+    if not config.forecast_enabled:
+        raise ConfigError(f"model foresight: {ckpt / 'config.json'} has forecast.enabled false; predict needs "
+                          "forecasts")
+    if config.forecast.step_dt_s != STEP_S:
+        raise ConfigError(f"model foresight: {ckpt / 'config.json'} forecasts every {config.forecast.step_dt_s} s; "
+                          f"runs are scored at {STEP_S} s steps")
+    if not anchors.is_file():
+        raise DataError(f"model foresight: anchors file {anchors} does not exist; pass the anchors the model was "
+                        "trained with (config key anchors) or run `fsbench anchors`")
+    check_inputs(ckpt, meta, {"anchors": {"path": str(anchors), "sha256": sha256(anchors)}})
+    model = ForeSight(config, load_anchors(anchors, config))
+    weights = ckpt / "model.safetensors"
+    try:
+        state = st_load(weights.read_bytes())
+    except (SafetensorError, ValueError) as exc:
+        raise DataError(f"model foresight: {weights} is not a safetensors file ({exc}); pickles are never "
+                        "loaded") from None
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise DataError(f"model foresight: {weights} does not fit {ckpt / 'config.json'} ({first})") from None
+    return model, meta
+
+
+def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaster, dict[str, Any], dict[str, Any]]:
+    """``BUILTINS["foresight"]``: (forecaster, resolved config, inputs {checkpoint, anchors: {path, sha256}})."""
+    known = ("checkpoint", "anchors", "device", "score_threshold", "max_boxes")
+    unknown = sorted(set(config) - set(known))
+    if unknown:
+        raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
+    ckpt = _checkpoint_dir(config.get("checkpoint"))
+    anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
+    device = config.get("device", "cpu")
+    if device not in ("cpu", "cuda"):
+        raise ConfigError(f"model foresight: device must be cpu or cuda, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("model foresight: device cuda asked for, but torch sees no CUDA device (use cpu)")
+    threshold = config.get("score_threshold", 0.0)
+    if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not 0 <= threshold <= 1:
+        raise ConfigError(f"model foresight: score_threshold must be a number in [0, 1], got {threshold!r}")
+    model, meta = load_forecaster_model(ckpt, anchors, device)
+    max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
+    if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
+        raise ConfigError(f"model foresight: max_boxes must be an integer >= 1, got {max_boxes!r}")
+    forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device)
+    weights = ckpt / "model.safetensors"
+    resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,
+                "score_threshold": float(threshold), "max_boxes": max_boxes, "model": model.config.to_json(),
+                "epoch": meta.get("epoch"), "modes": forecaster.modes, "steps": forecaster.steps}
+    inputs = {"checkpoint": {"path": str(weights), "sha256": sha256(weights)},
+              "checkpoint_config": {"path": str(ckpt / "config.json"), "sha256": sha256(ckpt / "config.json")},
+              "anchors": {"path": str(anchors), "sha256": sha256(anchors)}}
+    return forecaster, resolved, inputs
+
+
+__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "build", "decode_output", "frame_perception", "keep_rows",
+           "load_forecaster_model"]

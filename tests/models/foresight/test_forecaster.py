@@ -1,0 +1,294 @@
+"""``fsbench predict --model foresight``: the ForeSight forecaster (encoding shared with training, global
+decoding, the CLI, byte-identical reruns, a checkpoint round trip and the bad-input errors)."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from cli.main import main
+from fsbench.anchors.build import run_anchors
+from fsbench.anchors.config import AnchorConfig
+from fsbench.errors import ConfigError, DataError
+from fsbench.geometry import quaternion_to_yaw
+from fsbench.gt.build import build_gt
+from fsbench.models.foresight.data import SceneStreams
+from fsbench.models.foresight.forecaster import (
+    ForeSightForecaster,
+    decode_output,
+    keep_rows,
+)
+from fsbench.models.foresight.train import (
+    TrainConfig,
+    batch_inputs,
+    load_checkpoint,
+    train,
+)
+from fsbench.predict import models as predict_models
+from fsbench.predict.models import ModelContext, load_model
+from fsbench.predict.runner import run_predict
+from fsbench.runs import read_predictions
+from fsbench.synth.config import SynthConfig
+from fsbench.synth.writer import write_world
+from tests.models.foresight.test_train import tiny_config
+
+WORLD = SynthConfig(train_scenes=1, val_scenes=2, samples_per_scene=6, seed=7, detector_presets=("strong",))
+M_KM, P = 2, 8
+QUERIES = 6 + 4  # N + K of tiny_config
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("foresight_forecaster")
+    data, work = root / "data", root / "work"
+    write_world(WORLD, data, progress=False, workers=1)
+    build_gt(data, WORLD.version, "val", work)
+    run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
+    dets, anchors = data / "detections" / "strong_val.json", work / "anchors" / "anchors.parquet"
+    model_dir = work / "models" / "tiny"
+    train(work, dets, anchors, tiny_config(), TrainConfig(epochs=1, batch=2, seq_split=1, lr=2e-3, warmup_steps=1,
+                                                          seed=3, max_boxes=P), model_dir, progress=False)
+    return {"root": root, "work": work, "dets": dets, "train_dets": data / "detections" / "strong_train.json",
+            "anchors": anchors, "model": model_dir}
+
+
+def _ctx(world: dict[str, Path]) -> ModelContext:
+    return ModelContext(work=world["work"], steps=12)
+
+
+class _Recorder:
+    """Wraps a ForeSightForecaster and keeps, per sample token, its model inputs and its output."""
+
+    def __init__(self, inner: ForeSightForecaster) -> None:
+        self.inner, self.modes, self.steps = inner, inner.modes, inner.steps
+        self.seen: dict[str, Any] = {}
+
+    def reset(self, scene_token: str) -> None:
+        self.inner.reset(scene_token)
+
+    def step(self, frame: Any) -> Any:
+        first = self.inner._first
+        inputs = self.inner.inputs(frame)
+        out = self.inner.step(frame)
+        self.seen[frame.sample_token] = (inputs, first, out)
+        return out
+
+
+def _recorded(world: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> _Recorder:
+    loaded = load_model("foresight", {"checkpoint": str(world["model"])}, _ctx(world))
+    rec = _Recorder(loaded.model)  # type: ignore[arg-type]
+    monkeypatch.setitem(predict_models.BUILTINS, "recorder", lambda config, ctx: (rec, {}, {}))
+    run_predict(world["work"], world["dets"], "recorder", "recorded", progress=False)
+    return rec
+
+
+# ---------------------------------------------------------------------------- pure functions
+def test_decode_output_hand_values() -> None:
+    """A yawed ego at (10, 20, 1): an ego box at (1, 0, 0.5) heading +y, moving 2 m/s along ego +x."""
+    yaw_e = np.pi / 2
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    pose[:3, 3] = [10, 20, 1]
+    code = np.array([[1, 0, 0.5, np.log(2), np.log(4), np.log(1.5), np.sin(yaw_e), np.cos(yaw_e), 2, 0]])
+    logits = np.array([[-1.0, 3.0] + [-5.0] * 8])
+    wp = np.array([[[[2.0, 0.0], [3.0, 1.0]]]])  # (1, 1, 2, 2) absolute ego xy
+    boxes, trajs, probs = decode_output(code, logits, wp, np.array([[0.0]]), pose)
+    np.testing.assert_allclose(boxes.translation, [[10, 21, 1.5]], atol=1e-12)
+    np.testing.assert_allclose(boxes.size, [[2, 4, 1.5]])
+    np.testing.assert_allclose(quaternion_to_yaw(boxes.rotation), [np.pi], atol=1e-12)  # +y in ego -> -x global
+    np.testing.assert_allclose(boxes.velocity, [[0, 2]], atol=1e-12)
+    np.testing.assert_allclose(trajs, [[[[10, 22], [9, 23]]]], atol=1e-12)
+    assert boxes.detection_class.tolist() == [1] and boxes.attribute.tolist() == [6]  # truck: vehicle.parked
+    np.testing.assert_allclose(boxes.score, [1 / (1 + np.exp(-3))])
+    np.testing.assert_allclose(probs, [[1.0]])
+
+
+def test_keep_rows() -> None:
+    s = np.array([0.2, 0.05, 0.9, 0.2, 0.5])
+    assert keep_rows(s, 0.0).tolist() == [0, 1, 2, 3, 4]
+    assert keep_rows(s, 0.2).tolist() == [0, 2, 3, 4]
+    assert keep_rows(s, 0.0, limit=3).tolist() == [0, 2, 4]  # top 3, ties stable (0 before 3), query order
+
+
+# ---------------------------------------------------------------------------- against training
+def test_perception_frame_equals_scene_streams(world: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    rec = _recorded(world, monkeypatch)
+    streams = SceneStreams(world["work"], world["dets"], max_boxes=P, targets=False)
+    assert set(rec.seen) == set(streams.sample_tokens)
+    assert streams.det_valid.sum(1).max() == P  # the top-P cut is exercised
+    for row, token in enumerate(streams.sample_tokens):
+        (frame, pose, stamp, new), first, _ = rec.seen[token]
+        b = streams.frames(np.array([row]))
+        assert torch.equal(frame.boxes, b.perception.boxes) and frame.boxes.dtype == b.perception.boxes.dtype
+        assert torch.equal(frame.scores, b.perception.scores)
+        assert torch.equal(frame.valid, b.perception.valid)
+        assert torch.equal(pose, b.ego_pose) and torch.equal(stamp, b.stamp_s)
+        assert torch.equal(new, b.new_scene) and first == bool(streams.new_scene[row])
+
+
+def test_round_trip_equals_direct_forward(world: dict[str, Path]) -> None:
+    """The written run's boxes and trajs of every scene equal a direct ForeSight forward over
+    SceneStreams' frames of that scene (checkpoint loaded by train.load_checkpoint), decoded by hand."""
+    runner = CliRunner()
+    res = runner.invoke(main, ["predict", "--work", str(world["work"]), "--detections", str(world["dets"]),
+                               "--model", "foresight", "--name", "rt", "--checkpoint", str(world["model"]),
+                               "--no-progress"])
+    assert res.exit_code == 0, res.output
+    pred, _ = read_predictions(world["work"] / "runs" / "rt" / "predictions.parquet", 500)
+    model, _ = load_checkpoint(world["model"] / "checkpoint", world["anchors"])
+    model.eval()
+    streams = SceneStreams(world["work"], world["dets"], max_boxes=P, targets=False)
+    checked = 0
+    for scene in range(streams.scenes):
+        model.reset_memory()
+        for batch in streams.scene_batches(scene):
+            frame, pose, stamp, new, _ = batch_inputs(batch)
+            with torch.no_grad():
+                out = model(frame, pose, stamp, new)
+            token = streams.sample_tokens[int(batch.sample[0])]
+            rows = np.flatnonzero(np.asarray(pred.sample_tokens)[pred.sample] == token)
+            r, t = pose[0, :3, :3].numpy(), pose[0, :3, 3].numpy()
+            code = out.final_boxes[0].double().numpy()
+            centre = code[:, :3] @ r.T + t
+            yaw = np.arctan2(code[:, 6], code[:, 7]) + np.arctan2(r[1, 0], r[0, 0])  # synth egos are level
+            wp = out.final_waypoints[0].double().numpy()
+            trajs = np.einsum("ij,amtj->amti", r[:2, :2], wp - code[:, None, None, :2]) + centre[:, None, None, :2]
+            probs = torch.softmax(out.final_mode_logits[0].double(), -1).numpy()
+            score = out.final_logits[0].double().sigmoid().amax(-1).numpy()
+            assert len(rows) == QUERIES
+            np.testing.assert_allclose(pred.translation[rows], centre, atol=1e-9)
+            np.testing.assert_allclose(pred.size[rows], np.exp(code[:, 3:6]), rtol=1e-9)
+            d = (quaternion_to_yaw(pred.rotation[rows]) - yaw + np.pi) % (2 * np.pi) - np.pi
+            np.testing.assert_allclose(d, 0, atol=1e-9)
+            np.testing.assert_allclose(pred.trajs[rows], trajs, atol=1e-9)
+            np.testing.assert_allclose(pred.trajs_prob[rows], probs, atol=1e-9)
+            np.testing.assert_allclose(pred.score[rows], score, atol=1e-9)
+            assert pred.detection_class[rows].tolist() == out.final_logits[0].argmax(-1).tolist()
+            checked += 1
+    assert checked == len(streams)
+    np.testing.assert_allclose(streams.ego_pose[:, 2, :3], [[0, 0, 1]] * len(streams), atol=1e-12)  # level egos
+
+
+def test_cli_run_is_the_models_and_reproducible(world: dict[str, Path]) -> None:
+    runner = CliRunner()
+    base = ["predict", "--work", str(world["work"]), "--detections", str(world["dets"]), "--model", "foresight",
+            "--no-progress"]
+    a = runner.invoke(main, [*base, "--name", "fs_a", "--checkpoint", str(world["model"])])
+    b = runner.invoke(main, [*base, "--name", "fs_b", "--config", json.dumps({"checkpoint": str(world["model"])})])
+    assert a.exit_code == 0 and b.exit_code == 0, a.output + b.output
+    assert "3 modes x 12 steps" in a.output
+    runs = world["work"] / "runs"
+    assert (runs / "fs_a" / "predictions.parquet").read_bytes() == (runs / "fs_b" / "predictions.parquet").read_bytes()
+    pred, _ = read_predictions(runs / "fs_a" / "predictions.parquet", 500)
+    det, _ = read_predictions(world["dets"], 500)
+    per_sample = np.bincount(pred.sample, minlength=len(pred.sample_tokens))
+    assert per_sample.tolist() == [QUERIES] * len(pred.sample_tokens)
+    assert len(det) != len(pred)  # not the detector's boxes
+    assert pred.trajs.shape[1:] == (M_KM + 1, 12, 2)
+    np.testing.assert_allclose(pred.trajs_prob.sum(1), 1.0, atol=1e-12)
+    meta = json.loads((runs / "fs_a" / "meta.json").read_text())
+    assert meta["model"]["name"] == "foresight" and meta["model"]["config"]["max_boxes"] == P
+    assert set(meta["inputs"]) == {"checkpoint", "checkpoint_config", "anchors"}
+    assert len(meta["inputs"]["checkpoint"]["sha256"]) == 64
+
+
+def test_score_threshold_drops_queries(world: dict[str, Path]) -> None:
+    loaded = load_model("foresight", {"checkpoint": str(world["model"]), "score_threshold": 1.0}, _ctx(world))
+    run_predict(world["work"], world["dets"], "foresight", "none", {"checkpoint": str(world["model"]),
+                                                                    "score_threshold": 1.0}, progress=False)
+    pred, _ = read_predictions(world["work"] / "runs" / "none" / "predictions.parquet", 500)
+    assert loaded.config["score_threshold"] == 1.0 and len(pred) == 0
+
+
+# ---------------------------------------------------------------------------- bad input
+def _copy_checkpoint(world: dict[str, Path], name: str) -> Path:
+    dst = world["root"] / name
+    shutil.copytree(world["model"], dst)
+    return dst
+
+
+def test_checkpoint_errors(world: dict[str, Path], tmp_path: Path) -> None:
+    ctx = _ctx(world)
+    with pytest.raises(ConfigError, match="config key checkpoint is required"):
+        load_model("foresight", {}, ctx)
+    with pytest.raises(ConfigError, match="unknown configuration keys"):
+        load_model("foresight", {"checkpoint": str(world["model"]), "epochs": 1}, ctx)
+    with pytest.raises(DataError, match="does not exist"):
+        load_model("foresight", {"checkpoint": str(tmp_path / "nope")}, ctx)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="model.safetensors does not exist"):
+        load_model("foresight", {"checkpoint": str(tmp_path / "empty")}, ctx)
+    bad = _copy_checkpoint(world, "badconfig")
+    cfg = bad / "checkpoint" / "config.json"
+    cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"extra": 1}))
+    with pytest.raises(ConfigError, match=r"config\.json: unknown key 'extra'"):
+        load_model("foresight", {"checkpoint": str(bad)}, ctx)
+
+
+class _Bomb:
+    """Unpickling it would write the marker file: proof that nothing is unpickled."""
+
+    marker = ""
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Path(self.marker).write_text, ("unpickled",))
+
+
+def test_pickles_are_never_loaded(world: dict[str, Path], tmp_path: Path) -> None:
+    ctx = _ctx(world)
+    bomb = _Bomb()
+    bomb.marker = str(tmp_path / "marker")
+    pt = tmp_path / "model.pt"
+    pt.write_bytes(pickle.dumps(bomb))
+    with pytest.raises(ConfigError, match=r"model\.pt is a file.*never loaded"):
+        load_model("foresight", {"checkpoint": str(pt)}, ctx)
+    disguised = _copy_checkpoint(world, "disguised")
+    (disguised / "checkpoint" / "model.safetensors").write_bytes(pickle.dumps(bomb))
+    with pytest.raises(DataError, match="is not a safetensors file"):
+        load_model("foresight", {"checkpoint": str(disguised)}, ctx)
+    assert not (tmp_path / "marker").exists()
+
+
+def test_anchor_errors(world: dict[str, Path], tmp_path: Path) -> None:
+    ctx = _ctx(world)
+    with pytest.raises(DataError, match=r"anchors file .*missing\.parquet does not exist"):
+        load_model("foresight", {"checkpoint": str(world["model"]), "anchors": str(tmp_path / "missing.parquet")}, ctx)
+    other = tmp_path / "anchors" / "anchors.parquet"
+    other.parent.mkdir()
+    other.write_bytes(world["anchors"].read_bytes() + b"\0")
+    from fsbench.models.foresight.train import sha256
+
+    was, now = sha256(world["anchors"])[:12], sha256(other)[:12]
+    with pytest.raises(DataError, match=f"trained with anchors sha256 {was}, but {other} has {now}"):
+        load_model("foresight", {"checkpoint": str(world["model"]), "anchors": str(other)}, ctx)
+
+
+def test_detections_of_another_split(world: dict[str, Path]) -> None:
+    with pytest.raises(DataError, match="not samples of the ground truth's split"):
+        run_predict(world["work"], world["train_dets"], "foresight", "wrong", {"checkpoint": str(world["model"])},
+                    progress=False)
+
+
+def test_cli_checkpoint_conflict(world: dict[str, Path]) -> None:
+    res = CliRunner().invoke(main, ["predict", "--work", str(world["work"]), "--detections", str(world["dets"]),
+                                    "--model", "foresight", "--name", "x", "--checkpoint", str(world["model"]),
+                                    "--config", '{"checkpoint": "elsewhere"}', "--no-progress"])
+    assert res.exit_code != 0 and "--checkpoint" in res.output and "differ" in res.output
+
+
+def test_cv_does_not_import_torch() -> None:
+    code = ("import sys; from fsbench.predict.models import BUILTINS; from fsbench.predict import runner; "
+            "assert 'foresight' in BUILTINS; print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[3])
+    assert out.stdout.strip() == "False"
