@@ -19,7 +19,7 @@ Built-ins (``--model NAME``; configuration keys in brackets, ``--config '{"key":
 - ``foresight``: the trained ForeSight model (``fsbench train``; ``fsbench.models.foresight.forecaster``):
   its own detections (they replace the upstream boxes, which are its perception input) with
   M_km + 1 modes x T_f steps and softmax mode probabilities. [checkpoint (required; or
-  ``--checkpoint``), anchors, device, score_threshold, max_boxes]
+  ``--checkpoint``), anchors, device, score_threshold, max_boxes, threads]
 
 Plug-ins: ``--model pkg.module:factory``, where ``factory(config: dict) -> Forecaster`` (the
 ``--config`` object, ``{}`` without one). The module is imported from ``sys.path`` with the

@@ -11,7 +11,8 @@ forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logit
 ``build`` is the ``BUILTINS`` entry (imported lazily, so other models never import torch). Config keys:
 ``checkpoint`` (WORK/models/NAME or its ``checkpoint/`` folder; required), ``anchors`` (default
 WORK/anchors/anchors.parquet), ``device`` (cpu | cuda), ``score_threshold`` (keep queries with score >=
-it; 0 = all), ``max_boxes`` (P; default the checkpoint's training ``max_boxes``).
+it; 0 = all), ``max_boxes`` (P; default the checkpoint's training ``max_boxes``), ``threads`` (torch's
+intra-op threads, ``torch.set_num_threads``, default 1: a B = 1 frame is too small to split).
 """
 
 from __future__ import annotations
@@ -209,7 +210,7 @@ def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeS
 
 def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaster, dict[str, Any], dict[str, Any]]:
     """``BUILTINS["foresight"]``: (forecaster, resolved config, inputs {checkpoint, anchors: {path, sha256}})."""
-    known = ("checkpoint", "anchors", "device", "score_threshold", "max_boxes")
+    known = ("checkpoint", "anchors", "device", "score_threshold", "max_boxes", "threads")
     unknown = sorted(set(config) - set(known))
     if unknown:
         raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
@@ -223,6 +224,10 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     threshold = config.get("score_threshold", 0.0)
     if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not 0 <= threshold <= 1:
         raise ConfigError(f"model foresight: score_threshold must be a number in [0, 1], got {threshold!r}")
+    threads = config.get("threads", 1)
+    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+        raise ConfigError(f"model foresight: threads must be an integer >= 1, got {threads!r}")
+    torch.set_num_threads(threads)  # B = 1 and small matrices: intra-op threads only contend (2.3 s vs 68 ms/frame)
     model, meta = load_forecaster_model(ckpt, anchors, device)
     max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
     if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
@@ -230,7 +235,7 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device)
     weights = ckpt / "model.safetensors"
     resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,
-                "score_threshold": float(threshold), "max_boxes": max_boxes, "model": model.config.to_json(),
+                "score_threshold": float(threshold), "max_boxes": max_boxes, "threads": threads, "model": model.config.to_json(),
                 "epoch": meta.get("epoch"), "modes": forecaster.modes, "steps": forecaster.steps}
     inputs = {"checkpoint": {"path": str(weights), "sha256": sha256(weights)},
               "checkpoint_config": {"path": str(ckpt / "config.json"), "sha256": sha256(ckpt / "config.json")},

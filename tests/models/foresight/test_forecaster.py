@@ -198,6 +198,7 @@ def test_cli_run_is_the_models_and_reproducible(world: dict[str, Path]) -> None:
     np.testing.assert_allclose(pred.trajs_prob.sum(1), 1.0, atol=1e-12)
     meta = json.loads((runs / "fs_a" / "meta.json").read_text())
     assert meta["model"]["name"] == "foresight" and meta["model"]["config"]["max_boxes"] == P
+    assert meta["model"]["config"]["threads"] == 1 and torch.get_num_threads() == 1
     assert set(meta["inputs"]) == {"checkpoint", "checkpoint_config", "anchors"}
     assert len(meta["inputs"]["checkpoint"]["sha256"]) == 64
 
@@ -292,3 +293,8 @@ def test_cv_does_not_import_torch() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[3])
     assert out.stdout.strip() == "False"
+
+
+def test_threads_must_be_positive(world: dict[str, Path]) -> None:
+    with pytest.raises(ConfigError, match="threads must be an integer >= 1, got 0"):
+        load_model("foresight", {"checkpoint": str(world["model"]), "threads": 0}, _ctx(world))
