@@ -129,6 +129,32 @@ def _reg_head(width: int) -> nn.Sequential:
                          nn.Linear(width, BOX_CODE_SIZE))
 
 
+def _zero_last(head: nn.Sequential) -> nn.Sequential:
+    """``head`` with its last Linear zeroed: a residual head that starts at its anchor."""
+    nn.init.zeros_(head[-1].weight)
+    nn.init.zeros_(head[-1].bias)
+    return head
+
+
+def probability_logit(p: Tensor, eps: float = 1e-4) -> Tensor:
+    """logit(clamp(p, eps, 1 - eps)) (...): detector scores in [0, 1] as finite logits."""
+    p = p.clamp(eps, 1 - eps)
+    return torch.log(p / (1 - p))
+
+
+@dataclasses.dataclass(frozen=True)
+class Queries:
+    """The decoder's Q = N + K queries: content (B, Q, D), normalised references (B, Q, 3), from_memory
+    (B, Q) bool; with ``query_init: tokens`` also each query's anchor: box code (B, Q, 10) and class
+    logits (B, Q, C), which the heads refine (box = anchor + reg, logits = anchor + cls)."""
+
+    content: Tensor
+    reference: Tensor
+    from_memory: Tensor
+    anchor_box: Tensor | None = None
+    anchor_logits: Tensor | None = None
+
+
 @dataclasses.dataclass(frozen=True)
 class DetectionOutput:
     """Decoder outputs for Q = N + K queries (detection queries first).
@@ -168,6 +194,9 @@ class DetectionDecoder(nn.Module):
                                      for _ in range(c.layers)])
         self.cls_head = _cls_head(c.width, c.classes, c.cls_prior)
         self.reg_head = _reg_head(c.width)
+        if c.query_init == "tokens":  # residual heads: an untrained decoder returns its anchors
+            _zero_last(self.cls_head)
+            _zero_last(self.reg_head)
 
     @property
     def cls_branches(self) -> tuple[nn.Module, ...]:
@@ -193,41 +222,68 @@ class DetectionDecoder(nn.Module):
             if n is not None and tok.feat.shape[1] != n:
                 raise DataError(f"{name}: expected K={n} queries, got {tok.feat.shape[1]}")
 
-    def token_queries(self, scene: SceneTokens) -> tuple[Tensor, Tensor]:
-        """``query_init: tokens``: content (B, N, D) and normalised references (B, N, 3) of the N detection
-        queries from the N most confident valid scene tokens (stable descending sort of ``confidence``):
-        content = LN(Linear(token)), reference = the token's normalised centre clamped to [0, 1]. A query
-        with no token left (fewer than N valid) takes learnable point n with zero content, as
-        ``query_init: learned``."""
+    def token_queries(self, scene: SceneTokens) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``query_init: tokens``: the N detection queries from the N most confident valid scene tokens
+        (stable descending sort of the highest class score): content (B, N, D) = LN(Linear(token)),
+        reference (B, N, 3) the token's normalised centre clamped to [0, 1], anchor box (B, N, 10) the
+        token's box code, anchor logits (B, N, C) = ``probability_logit`` of its class scores. A query with
+        no token left (fewer than N valid) is a stand-in: learnable point n, zero content, anchor
+        ``_stand_in_anchors``."""
         c = self.config
-        if scene.confidence is None:
-            raise DataError("query_init tokens: the scene encoder gives no token confidence (use query_init "
-                            "learned with this encoder)")
+        if scene.boxes is None or scene.scores is None:
+            raise DataError("query_init tokens: the scene encoder gives no token boxes and scores (use "
+                            "query_init learned with this encoder)")
         tokens, b = scene.tokens, scene.tokens.shape[0]
+        dtype = tokens.dtype
         n = min(c.queries, tokens.shape[1])
-        rank = torch.where(scene.valid, scene.confidence.to(tokens.dtype), torch.full((), -1.0, dtype=tokens.dtype))
+        rank = torch.where(scene.valid, scene.scores.to(dtype).amax(-1), torch.full((), -1.0, dtype=dtype))
         top = torch.sort(rank, dim=1, descending=True, stable=True).indices[:, :n]
-        ok = torch.gather(scene.valid, 1, top)[..., None]
-        feat = torch.gather(tokens, 1, top[..., None].expand(-1, -1, c.width))
-        unit = normalise_points(torch.gather(scene.positions, 1, top[..., None].expand(-1, -1, 3)),
-                                c.pc_range).clamp(0.0, 1.0)
-        learned = self.reference_points.weight.to(tokens.dtype)[None].expand(b, -1, -1)
-        content = torch.zeros(b, c.queries, c.width, device=tokens.device, dtype=tokens.dtype)
-        content[:, :n] = torch.where(ok, self.token_proj(feat), torch.zeros((), dtype=tokens.dtype))
-        reference = learned.clone()
-        reference[:, :n] = torch.where(ok, unit.to(tokens.dtype), learned[:, :n])
-        return content, reference
 
-    def queries(self, scene: SceneTokens, selected: TemporalTokens | None) -> tuple[Tensor, Tensor, Tensor]:
-        """Content (B, Q, D), normalised references (B, Q, 3) and from_memory (B, Q) bool of [q_det ; q_prop].
+        def take(x: Tensor) -> Tensor:
+            return torch.gather(x, 1, top[..., None].expand(-1, -1, x.shape[-1]))
+
+        ok = torch.gather(scene.valid, 1, top)[..., None]
+        learned = self.reference_points.weight.to(dtype)[None].expand(b, -1, -1)
+        reference = learned.clone()
+        reference[:, :n] = torch.where(ok, normalise_points(take(scene.positions), c.pc_range).clamp(0.0, 1.0),
+                                       learned[:, :n])
+        content = torch.zeros(b, c.queries, c.width, device=tokens.device, dtype=dtype)
+        content[:, :n] = torch.where(ok, self.token_proj(take(tokens)), torch.zeros((), dtype=dtype))
+        box, logits = self._stand_in_anchors(reference)
+        box[:, :n] = torch.where(ok, take(scene.boxes.to(dtype)), box[:, :n])
+        logits[:, :n] = torch.where(ok, probability_logit(take(scene.scores.to(dtype))), logits[:, :n])
+        return content, reference, box, logits
+
+    def _stand_in_anchors(self, reference: Tensor) -> tuple[Tensor, Tensor]:
+        """Anchors (B, n, 10) and logits (B, n, C) of queries with no box behind them, at normalised
+        references (B, n, 3): the centre at the reference, the other 7 code values 0, every class at
+        logit(cls_prior)."""
+        c = self.config
+        box = torch.cat([denormalise_points(reference, c.pc_range),
+                         reference.new_zeros(reference.shape[:2] + (BOX_CODE_SIZE - 3,))], -1)
+        logits = reference.new_full(reference.shape[:2] + (c.classes,), math.log(c.cls_prior / (1 - c.cls_prior)))
+        return box, logits
+
+    @staticmethod
+    def _memory_anchors(selected: TemporalTokens) -> tuple[Tensor, Tensor]:
+        """Anchors (B, K, 10) of the selected temporal tokens (their forecast-to-now centre, stored size,
+        yaw pair and velocity in the code of ``encode_boxes``) and their stored class logits (B, K, C)."""
+        box = torch.cat([selected.centre, selected.size.clamp_min(1e-3).log(), selected.yaw, selected.velocity], -1)
+        return box, selected.cls
+
+    def queries(self, scene: SceneTokens, selected: TemporalTokens | None) -> Queries:
+        """The Q = N + K queries [q_det ; q_prop] (``Queries``).
 
         q_det: N learnable reference points with zero content (``query_init: learned``) or the N most
         confident scene tokens (``tokens``, see ``token_queries``). A temporal slot k whose selected token
-        is invalid (or with no memory at all) takes the learnable first-frame point k with zero content."""
+        is invalid (or with no memory at all) takes the learnable first-frame point k with zero content.
+        With ``tokens`` every query has an anchor: its token's box and scores, a memory query's stored box
+        and logits (``_memory_anchors``), a stand-in's ``_stand_in_anchors``."""
         c = self.config
         batch, device, dtype = scene.tokens.shape[0], scene.tokens.device, scene.tokens.dtype
-        if c.query_init == "tokens":
-            det_content, det_ref = self.token_queries(scene)
+        tokens_init = c.query_init == "tokens"
+        if tokens_init:
+            det_content, det_ref, det_box, det_logits = self.token_queries(scene)
         else:
             det_ref = self.reference_points.weight.to(dtype)[None].expand(batch, -1, -1)
             det_content = torch.zeros(batch, c.queries, c.width, device=device, dtype=dtype)
@@ -244,7 +300,17 @@ class DetectionDecoder(nn.Module):
         content = torch.cat([det_content, temp_feat], 1)
         reference = torch.cat([det_ref, temp_ref], 1)
         det_mask = torch.zeros(batch, c.queries, dtype=torch.bool, device=device)
-        return content, reference, torch.cat([det_mask, from_memory], 1)
+        from_memory_all = torch.cat([det_mask, from_memory], 1)
+        if not tokens_init:
+            return Queries(content, reference, from_memory_all)
+        temp_box, temp_logits = self._stand_in_anchors(temp_ref)
+        if selected is not None:
+            mem_box, mem_logits = self._memory_anchors(selected)
+            keep = from_memory[..., None]
+            temp_box = torch.where(keep, mem_box.to(dtype), temp_box)
+            temp_logits = torch.where(keep, mem_logits.to(dtype), temp_logits)
+        return Queries(content, reference, from_memory_all, torch.cat([det_box, temp_box], 1),
+                       torch.cat([det_logits, temp_logits], 1))
 
     def forward(self, scene: SceneTokens, temporal: TemporalTokens | None = None,
                 selected: TemporalTokens | None = None, attn_mask: Tensor | None = None) -> DetectionOutput:
@@ -259,7 +325,8 @@ class DetectionDecoder(nn.Module):
         q = c.queries + c.temporal_queries
         if attn_mask is not None and (attn_mask.shape != (q, q) or attn_mask.dtype != torch.bool):
             raise DataError(f"attn_mask: expected bool ({q}, {q}), got {attn_mask.dtype} {tuple(attn_mask.shape)}")
-        x, reference, from_memory = self.queries(scene, selected)
+        qs = self.queries(scene, selected)
+        x, reference, from_memory = qs.content, qs.reference, qs.from_memory
         pos = self.query_embedding(reference)
         if temporal is None:
             t_feat = tokens.new_zeros(b, 0, c.width)
@@ -273,7 +340,11 @@ class DetectionDecoder(nn.Module):
         boxes, logits = [], []
         for layer in self.layers:
             x = layer(x, pos, t_feat, t_pos, t_valid, tokens, scene.valid, attn_mask)
-            logits.append(self.cls_head(x))
-            boxes.append(decode_box_code(self.reg_head(x), reference, c.pc_range))
+            if qs.anchor_box is None or qs.anchor_logits is None:
+                logits.append(self.cls_head(x))
+                boxes.append(decode_box_code(self.reg_head(x), reference, c.pc_range))
+            else:
+                logits.append(qs.anchor_logits + self.cls_head(x))
+                boxes.append(qs.anchor_box + self.reg_head(x))
         return DetectionOutput(boxes=torch.stack(boxes, 1), logits=torch.stack(logits, 1), features=x,
                                reference=reference, query_pos=pos, from_memory=from_memory)

@@ -39,14 +39,15 @@ def denormalise_points(unit: Tensor, pc_range: tuple[float, ...]) -> Tensor:
 class SceneTokens:
     """What a scene encoder gives the decoder: tokens (B, P, D) with their position embedding already
     added (keys and values of the scene cross-attention), positions (B, P, 3) metres in the current ego
-    frame, valid (B, P) bool (False: padding; padded tokens and positions are 0), confidence (B, P) the
-    tokens' ranking for ``query_init: tokens`` (a perception token's highest class score; None: the
-    encoder gives none, and only ``query_init: learned`` can read it)."""
+    frame, valid (B, P) bool (False: padding; padded tokens and positions are 0). ``query_init: tokens``
+    also reads boxes (B, P, 10) the tokens' box codes and scores (B, P, C) their class scores (a perception
+    token's box and detector scores; None for an encoder whose tokens are no boxes)."""
 
     tokens: Tensor
     positions: Tensor
     valid: Tensor
-    confidence: Tensor | None = None
+    boxes: Tensor | None = None
+    scores: Tensor | None = None
 
 
 @runtime_checkable
@@ -109,5 +110,4 @@ class PerceptionTokenEncoder(nn.Module):
         unit = normalise_points(boxes[..., :3], self.pc_range)
         tokens = self.token_mlp(torch.cat([unit, boxes[..., 3:], scores], -1)) + self.position_mlp(unit)
         tokens = torch.where(keep, tokens, torch.zeros_like(tokens))
-        return SceneTokens(tokens=tokens, positions=boxes[..., :3], valid=frame.valid,
-                           confidence=scores.amax(-1) if self.classes else None)
+        return SceneTokens(tokens=tokens, positions=boxes[..., :3], valid=frame.valid, boxes=boxes, scores=scores)

@@ -227,28 +227,63 @@ TOKEN_CFG = DetectionDecoderConfig(**{**CFG.to_json(), "query_init": "tokens"})
 @pytest.mark.parametrize("b", [1, 2])
 def test_token_queries_take_the_most_confident_valid_tokens(b: int) -> None:
     dec = decoder(cfg=TOKEN_CFG)
-    # 7 tokens, 4 valid per row; N = 5 queries: the 4 valid tokens by confidence, then learnable point 4.
+    # 7 tokens, 4 valid per row; N = 5 queries: the 4 valid tokens by confidence, then a stand-in.
     valid = torch.tensor([[True, False, True, True, False, True, False]] * b)
-    confidence = torch.tensor([[0.2, 0.99, 0.7, 0.2, 0.9, 0.5, 0.0]] * b)
+    scores = torch.zeros(b, 7, CFG.classes)
+    scores[:, :, 1] = torch.tensor([0.2, 0.99, 0.7, 0.2, 0.9, 0.5, 0.0])
     positions = torch.zeros(b, 7, 3)
     positions[:, :, 0] = torch.arange(7.0) * 10 - 30          # x = -30, -20, ..., 30 m
     positions[:, 5, 0] = 55.0                                   # outside the +-40 m range: clamped to 1
+    boxes = torch.cat([positions, torch.arange(7.0)[None, :, None].expand(b, 7, 7)], -1)
     g = torch.Generator().manual_seed(3)
-    sc = SceneTokens(torch.randn(b, 7, CFG.width, generator=g), positions, valid, confidence)
-    content, reference, from_memory = dec.queries(sc, None)
+    sc = SceneTokens(torch.randn(b, 7, CFG.width, generator=g), positions, valid, boxes, scores)
+    qs = dec.queries(sc, None)
     # order: token 2 (0.7), token 5 (0.5), token 0 (0.2), token 3 (0.2, after 0: stable), then none
+    order = [2, 5, 0, 3]
     x_unit = torch.tensor([(-10 + 40) / 80, 1.0, (-30 + 40) / 80, (0 + 40) / 80])
-    torch.testing.assert_close(reference[:, :4, 0], x_unit.expand(b, -1))
-    torch.testing.assert_close(reference[:, :4, 1:], torch.full((b, 4, 2), 0.5))  # y = z = 0: mid-range
-    torch.testing.assert_close(reference[:, 4], dec.reference_points.weight[4].expand(b, -1))
-    torch.testing.assert_close(content[:, :4], dec.token_proj(sc.tokens[:, [2, 5, 0, 3]]))
-    assert (content[:, 4:] == 0).all() and not from_memory.any()
-    assert dec(sc).boxes.shape == (b, CFG.layers, CFG.queries + CFG.temporal_queries, 10)
+    torch.testing.assert_close(qs.reference[:, :4, 0], x_unit.expand(b, -1))
+    torch.testing.assert_close(qs.reference[:, :4, 1:], torch.full((b, 4, 2), 0.5))  # y = z = 0: mid-range
+    torch.testing.assert_close(qs.reference[:, 4], dec.reference_points.weight[4].expand(b, -1))
+    torch.testing.assert_close(qs.content[:, :4], dec.token_proj(sc.tokens[:, order]))
+    assert (qs.content[:, 4:] == 0).all() and not qs.from_memory.any()
+    # anchors: the tokens' boxes (x = 55 m kept: only the reference is clamped) and logit(score)
+    assert qs.anchor_box is not None and qs.anchor_logits is not None
+    torch.testing.assert_close(qs.anchor_box[:, :4], boxes[:, order])
+    torch.testing.assert_close(qs.anchor_logits[:, 0, 1], torch.full((b,), math.log(0.7 / 0.3)))
+    torch.testing.assert_close(qs.anchor_logits[:, 0, 0], torch.full((b,), math.log(1e-4 / (1 - 1e-4))))
+    # stand-ins (query 4 and the K first-frame slots): centre at the reference, logit(cls_prior)
+    stand = qs.anchor_box[:, 4:]
+    lo, span = torch.tensor([-40.0, -40.0, -3.0]), torch.tensor([80.0, 80.0, 6.0])
+    torch.testing.assert_close(stand[..., :3], lo + qs.reference[:, 4:] * span)
+    assert (stand[..., 3:] == 0).all()
+    torch.testing.assert_close(qs.anchor_logits[:, 4:], torch.full((b, 1 + CFG.temporal_queries, CFG.classes),
+                                                                   math.log(0.01 / 0.99)))
+    # the residual heads start at zero: an untrained decoder returns its anchors on every layer
+    out = dec(sc)
+    assert out.boxes.shape == (b, CFG.layers, CFG.queries + CFG.temporal_queries, 10)
+    torch.testing.assert_close(out.boxes, qs.anchor_box[:, None].expand_as(out.boxes))
+    torch.testing.assert_close(out.logits, qs.anchor_logits[:, None].expand_as(out.logits))
 
 
-def test_token_queries_need_a_confidence_and_a_known_init() -> None:
+def test_token_queries_anchor_memory_queries_on_their_stored_boxes() -> None:
+    dec = decoder(cfg=TOKEN_CFG)
+    sc, _, selected = inputs(2)
+    sc = SceneTokens(sc.tokens, sc.positions, sc.valid, torch.zeros(2, 6, 10), torch.rand(2, 6, CFG.classes))
+    qs = dec.queries(sc, selected)
+    assert qs.anchor_box is not None and qs.anchor_logits is not None
+    mem = qs.anchor_box[:, CFG.queries:]
+    k = selected.valid
+    torch.testing.assert_close(mem[k][:, :3], selected.centre[k])
+    torch.testing.assert_close(mem[k][:, 3:6], selected.size[k].log())
+    torch.testing.assert_close(mem[k][:, 6:8], selected.yaw[k])
+    torch.testing.assert_close(mem[k][:, 8:], selected.velocity[k])
+    torch.testing.assert_close(qs.anchor_logits[:, CFG.queries:][k], selected.cls[k])
+    assert (mem[~k][:, 3:] == 0).all()                                # empty slots: stand-ins
+
+
+def test_token_queries_need_token_boxes_and_a_known_init() -> None:
     sc = scene(1, 3, seed=0)
-    with pytest.raises(DataError, match="no token confidence"):
+    with pytest.raises(DataError, match="no token boxes and scores"):
         decoder(cfg=TOKEN_CFG)(sc)
     with pytest.raises(ConfigError, match="query_init must be one of learned, tokens"):
         DetectionDecoderConfig(**{**CFG.to_json(), "query_init": "anchors"})
