@@ -53,8 +53,33 @@ DEFAULT_ATTRIBUTE: dict[str, str] = {
     "bicycle": "cycle.without_rider", "traffic_cone": "", "barrier": ""}
 """The nuScenes devkit's default attribute per class (the detection challenge's baseline), '' = none."""
 
-_CLASS_ATTRIBUTE = np.array([ATTRIBUTES.index(DEFAULT_ATTRIBUTE[c]) if DEFAULT_ATTRIBUTE[c] else -1
-                             for c in DETECTION_CLASSES], np.int64)
+MOVING_SPEED_MPS = 0.2
+"""Above this speed a box counts as moving for its attribute (mmdet3d ``NuScenesDataset._format_bbox``)."""
+
+
+def _attribute_table(moving: dict[str, str], still: dict[str, str]) -> np.ndarray:
+    """(2, C) attribute index (-1: none) per [still, moving] and class, the default where not named."""
+    def index(c: str, named: dict[str, str]) -> int:
+        name = named.get(c, DEFAULT_ATTRIBUTE[c])
+        return ATTRIBUTES.index(name) if name else -1
+    return np.array([[index(c, still) for c in DETECTION_CLASSES], [index(c, moving) for c in DETECTION_CLASSES]],
+                    np.int64)
+
+
+_ATTRIBUTE = _attribute_table(
+    moving={**{c: "vehicle.moving" for c in ("car", "construction_vehicle", "bus", "truck", "trailer")},
+            "bicycle": "cycle.with_rider", "motorcycle": "cycle.with_rider"},
+    still={"pedestrian": "pedestrian.standing", "bus": "vehicle.stopped"})
+
+
+def box_attributes(cls: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Attribute indices (N,) (-1: none) of boxes of class cls (N,) with velocity (N, 2) m/s, by the rule
+    of mmdet3d's nuScenes formatting (StreamPETR's, for models that predict no attribute): speed above
+    ``MOVING_SPEED_MPS``: vehicles ``vehicle.moving``, bicycles / motorcycles ``cycle.with_rider``; at or
+    below it: pedestrians ``pedestrian.standing``, buses ``vehicle.stopped``; otherwise the class's
+    ``DEFAULT_ATTRIBUTE``."""
+    moving = np.hypot(velocity[:, 0], velocity[:, 1]) > MOVING_SPEED_MPS
+    return _ATTRIBUTE[moving.astype(np.int64), cls]
 
 
 # ---------------------------------------------------------------------------- pure array functions
@@ -72,7 +97,7 @@ def decode_output(code: np.ndarray, logits: np.ndarray, waypoints: np.ndarray, m
     code (Q, 10) box codes (x y z, log w l h, sin cos, vx vy; ego frame), logits (Q, C), waypoints
     (Q, M, T, 2) absolute ego xy, mode_logits (Q, M), pose (4, 4) ego -> global. Boxes: centre, yaw
     (atan2(sin, cos)), velocity by ``boxes_to_global``, size = exp(log size), class = argmax logit,
-    score = max sigmoid, attribute = the class's ``DEFAULT_ATTRIBUTE``, num_pts -1; trajs (Q, M, T, 2) by
+    score = max sigmoid, attribute ``box_attributes`` (class and speed), num_pts -1; trajs (Q, M, T, 2) by
     ``points_to_global``; probs (Q, M) = softmax(mode_logits)."""
     yaw_ego = np.arctan2(code[:, 6], code[:, 7])
     centre, yaw, velocity = boxes_to_global(code[:, :3], yaw_ego, code[:, 8:10], pose)
@@ -81,7 +106,7 @@ def decode_output(code: np.ndarray, logits: np.ndarray, waypoints: np.ndarray, m
     shifted = np.exp(mode_logits - mode_logits.max(1, keepdims=True))
     probs = shifted / shifted.sum(1, keepdims=True)
     boxes = Boxes(translation=centre, size=np.exp(code[:, 3:6]), rotation=yaw_to_quaternion(yaw), velocity=velocity,
-                  score=score, detection_class=cls, attribute=_CLASS_ATTRIBUTE[cls],
+                  score=score, detection_class=cls, attribute=box_attributes(cls, velocity),
                   num_pts=np.full(len(cls), -1, np.int64))
     return boxes, points_to_global(waypoints, code[:, :3], centre, pose), probs
 
@@ -243,5 +268,5 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     return forecaster, resolved, inputs
 
 
-__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "build", "decode_output", "frame_perception", "keep_rows",
+__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "decode_output", "frame_perception", "keep_rows",
            "load_forecaster_model"]

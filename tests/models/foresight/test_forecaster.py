@@ -25,6 +25,7 @@ from fsbench.gt.build import build_gt
 from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
     ForeSightForecaster,
+    box_attributes,
     decode_output,
     keep_rows,
 )
@@ -34,6 +35,7 @@ from fsbench.models.foresight.train import (
     load_checkpoint,
     train,
 )
+from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.predict import models as predict_models
 from fsbench.predict.models import ModelContext, load_model
 from fsbench.predict.runner import run_predict
@@ -93,6 +95,17 @@ def _recorded(world: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> _Recor
 
 
 # ---------------------------------------------------------------------------- pure functions
+def test_box_attributes_by_class_and_speed() -> None:
+    names = ["car", "bus", "bus", "pedestrian", "pedestrian", "bicycle", "motorcycle", "barrier", "trailer"]
+    cls = np.array([DETECTION_CLASSES.index(n) for n in names])
+    speed = np.array([0.21, 0.2, 3.0, 0.0, 1.0, 2.0, 0.1, 5.0, 0.0])   # 0.2 m/s itself is not moving
+    velocity = np.stack([speed * 0.6, speed * 0.8], 1)
+    want = ["vehicle.moving", "vehicle.stopped", "vehicle.moving", "pedestrian.standing", "pedestrian.moving",
+            "cycle.with_rider", "cycle.without_rider", None, "vehicle.parked"]
+    got = box_attributes(cls, velocity)
+    assert [ATTRIBUTES[i] if i >= 0 else None for i in got] == want
+
+
 def test_decode_output_hand_values() -> None:
     """A yawed ego at (10, 20, 1): an ego box at (1, 0, 0.5) heading +y, moving 2 m/s along ego +x."""
     yaw_e = np.pi / 2
@@ -108,7 +121,7 @@ def test_decode_output_hand_values() -> None:
     np.testing.assert_allclose(quaternion_to_yaw(boxes.rotation), [np.pi], atol=1e-12)  # +y in ego -> -x global
     np.testing.assert_allclose(boxes.velocity, [[0, 2]], atol=1e-12)
     np.testing.assert_allclose(trajs, [[[[10, 22], [9, 23]]]], atol=1e-12)
-    assert boxes.detection_class.tolist() == [1] and boxes.attribute.tolist() == [6]  # truck: vehicle.parked
+    assert boxes.detection_class.tolist() == [1] and boxes.attribute.tolist() == [5]  # truck at 2 m/s: vehicle.moving
     np.testing.assert_allclose(boxes.score, [1 / (1 + np.exp(-3))])
     np.testing.assert_allclose(probs, [[1.0]])
 
