@@ -11,7 +11,7 @@ forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logit
 ``build`` is the ``BUILTINS`` entry (imported lazily, so other models never import torch). Config keys:
 ``checkpoint`` (WORK/models/NAME or its ``checkpoint/`` folder; required), ``anchors`` (default
 WORK/anchors/anchors.parquet), ``device`` (cpu | cuda), ``score_threshold`` (keep queries with score >=
-it; 0 = all), ``max_boxes`` (P; default the checkpoint's training ``max_boxes``), ``threads`` (torch's
+it; 0 = all), ``nms_radius_m`` (``fast_nms`` of the kept queries; 0 = none, the default), ``max_boxes`` (P; default the checkpoint's training ``max_boxes``), ``threads`` (torch's
 intra-op threads, ``torch.set_num_threads``, default 1: a B = 1 frame is too small to split).
 """
 
@@ -120,15 +120,32 @@ def keep_rows(score: np.ndarray, threshold: float, limit: int = MAX_OUTPUT_BOXES
     return rows
 
 
+def fast_nms(xy: np.ndarray, score: np.ndarray, cls: np.ndarray, radius_m: float) -> np.ndarray:
+    """Keep mask (N,) of BEV centre-distance NMS, the vectorised "Fast NMS" form (YOLACT; the distance test
+    of CenterPoint's circle NMS): box j is dropped when a box i of the same class ranks above it (higher
+    score; on equal scores the lower index) and lies within ``radius_m`` of it, whether or not i is itself
+    dropped. xy (N, 2) m, score (N,), cls (N,). radius_m <= 0 keeps every box."""
+    n = len(score)
+    if radius_m <= 0 or n == 0:
+        return np.ones(n, bool)
+    order = np.lexsort((np.arange(n), -score))           # rank 0 = best
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    close = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) < radius_m
+    above = (rank[:, None] < rank[None, :]) & (cls[:, None] == cls[None, :]) & close   # i (row) outranks j
+    return ~above.any(0)
+
+
 # ---------------------------------------------------------------------------- the forecaster
 class ForeSightForecaster:
     """A loaded ``ForeSight`` as a streaming ``Forecaster`` (see the module docstring)."""
 
-    def __init__(self, model: ForeSight, max_boxes: int, score_threshold: float = 0.0, device: str = "cpu") -> None:
+    def __init__(self, model: ForeSight, max_boxes: int, score_threshold: float = 0.0, device: str = "cpu",
+                 nms_radius_m: float = 0.0) -> None:
         c = model.config
         self.model = model.to(device).eval()
         self.device = torch.device(device)
-        self.max_boxes, self.score_threshold = max_boxes, score_threshold
+        self.max_boxes, self.score_threshold, self.nms_radius_m = max_boxes, score_threshold, nms_radius_m
         self.modes, self.steps = c.forecast.modes, c.forecast.future_steps
         self._first = True
 
@@ -163,9 +180,11 @@ class ForeSightForecaster:
             return x[0].detach().to("cpu", torch.float64).numpy()
 
         pose = pose_matrices(frame.ego_translation[None], frame.ego_rotation[None])[0]
-        logits = arr(out.final_logits)
-        rows = keep_rows(1.0 / (1.0 + np.exp(-logits.max(1))), self.score_threshold)
-        boxes, trajs, probs = decode_output(arr(out.final_boxes)[rows], logits[rows], arr(out.final_waypoints)[rows],
+        logits, code = arr(out.final_logits), arr(out.final_boxes)
+        score = 1.0 / (1.0 + np.exp(-logits.max(1)))
+        rows = keep_rows(score, self.score_threshold)
+        rows = rows[fast_nms(code[rows, :2], score[rows], logits[rows].argmax(1), self.nms_radius_m)]
+        boxes, trajs, probs = decode_output(code[rows], logits[rows], arr(out.final_waypoints)[rows],
                                             arr(out.final_mode_logits)[rows], pose)
         return Output(trajs, probs, boxes)
 
@@ -235,7 +254,7 @@ def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeS
 
 def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaster, dict[str, Any], dict[str, Any]]:
     """``BUILTINS["foresight"]``: (forecaster, resolved config, inputs {checkpoint, anchors: {path, sha256}})."""
-    known = ("checkpoint", "anchors", "device", "score_threshold", "max_boxes", "threads")
+    known = ("checkpoint", "anchors", "device", "score_threshold", "nms_radius_m", "max_boxes", "threads")
     unknown = sorted(set(config) - set(known))
     if unknown:
         raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
@@ -249,6 +268,9 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     threshold = config.get("score_threshold", 0.0)
     if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not 0 <= threshold <= 1:
         raise ConfigError(f"model foresight: score_threshold must be a number in [0, 1], got {threshold!r}")
+    nms = config.get("nms_radius_m", 0.0)
+    if not isinstance(nms, (int, float)) or isinstance(nms, bool) or not 0 <= nms < 1e3:
+        raise ConfigError(f"model foresight: nms_radius_m must be a number >= 0 (0: no NMS), got {nms!r}")
     threads = config.get("threads", 1)
     if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
         raise ConfigError(f"model foresight: threads must be an integer >= 1, got {threads!r}")
@@ -257,10 +279,11 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
     if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
         raise ConfigError(f"model foresight: max_boxes must be an integer >= 1, got {max_boxes!r}")
-    forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device)
+    forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device, float(nms))
     weights = ckpt / "model.safetensors"
     resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,
-                "score_threshold": float(threshold), "max_boxes": max_boxes, "threads": threads, "model": model.config.to_json(),
+                "score_threshold": float(threshold), "nms_radius_m": float(nms), "max_boxes": max_boxes,
+                "threads": threads, "model": model.config.to_json(),
                 "epoch": meta.get("epoch"), "modes": forecaster.modes, "steps": forecaster.steps}
     inputs = {"checkpoint": {"path": str(weights), "sha256": sha256(weights)},
               "checkpoint_config": {"path": str(ckpt / "config.json"), "sha256": sha256(ckpt / "config.json")},
@@ -268,5 +291,5 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     return forecaster, resolved, inputs
 
 
-__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "decode_output", "frame_perception", "keep_rows",
-           "load_forecaster_model"]
+__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "decode_output", "fast_nms",
+           "frame_perception", "keep_rows", "load_forecaster_model"]

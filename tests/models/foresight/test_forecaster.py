@@ -26,6 +26,7 @@ from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
     ForeSightForecaster,
     box_attributes,
+    fast_nms,
     decode_output,
     keep_rows,
 )
@@ -95,6 +96,18 @@ def _recorded(world: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> _Recor
 
 
 # ---------------------------------------------------------------------------- pure functions
+def test_fast_nms_by_hand() -> None:
+    # 0 and 1: same class 0.5 m apart (1 drops); 2: 0.5 m from 0 but another class (kept); 3: ties 4 on
+    # score 0.5 m away, the lower index wins; 5 is within 1 m of 1 only, which drops too (Fast NMS: still
+    # suppresses); 6 is alone.
+    xy = np.array([[0, 0], [0.5, 0], [0, 0.5], [10, 0], [10.5, 0], [1.4, 0], [30, 0]], float)
+    score = np.array([0.9, 0.8, 0.7, 0.5, 0.5, 0.3, 0.1])
+    cls = np.array([0, 0, 1, 0, 0, 0, 0])
+    assert fast_nms(xy, score, cls, 1.0).tolist() == [True, False, True, True, False, False, True]
+    assert fast_nms(xy, score, cls, 0.0).all() and fast_nms(xy[:0], score[:0], cls[:0], 1.0).shape == (0,)
+    assert fast_nms(xy, score, cls, 0.4).all()                      # every pair of one class >= 0.5 m apart
+
+
 def test_box_attributes_by_class_and_speed() -> None:
     names = ["car", "bus", "bus", "pedestrian", "pedestrian", "bicycle", "motorcycle", "barrier", "trailer"]
     cls = np.array([DETECTION_CLASSES.index(n) for n in names])
