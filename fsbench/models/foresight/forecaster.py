@@ -6,7 +6,9 @@
 the sample's ego frame by ``boxes_to_ego``), runs one frame under ``torch.inference_mode`` (ego pose from
 ``pose_matrices``, stamp in seconds, new_scene on a scene's first frame; gaps > max_gap_s reset inside the
 memory as in training) and returns the model's own final-layer boxes in the global frame with their
-forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits.
+forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits. ForeSight predicts no
+attribute: a box takes the attribute of the nearest upstream box of its class within 2 m
+(``inherited_attributes``), else mmdet3d's class-and-speed rule (``box_attributes``).
 
 ``build`` is the ``BUILTINS`` entry (imported lazily, so other models never import torch). Config keys:
 ``checkpoint`` (WORK/models/NAME or its ``checkpoint/`` folder; required), ``anchors`` (default
@@ -17,6 +19,7 @@ intra-op threads, ``torch.set_num_threads``, default 1: a B = 1 frame is too sma
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +73,26 @@ _ATTRIBUTE = _attribute_table(
     moving={**{c: "vehicle.moving" for c in ("car", "construction_vehicle", "bus", "truck", "trailer")},
             "bicycle": "cycle.with_rider", "motorcycle": "cycle.with_rider"},
     still={"pedestrian": "pedestrian.standing", "bus": "vehicle.stopped"})
+
+
+INHERIT_RADIUS_M = 2.0
+"""An output box inherits the attribute of the nearest upstream box of its class within this BEV distance."""
+
+
+def inherited_attributes(xy: np.ndarray, cls: np.ndarray, fallback: np.ndarray, up_xy: np.ndarray,
+                         up_cls: np.ndarray, up_attribute: np.ndarray, radius_m: float = INHERIT_RADIUS_M
+                         ) -> np.ndarray:
+    """Attributes (N,) of output boxes (xy (N, 2) m global, cls (N,)): the attribute of the nearest upstream
+    box (up_xy (U, 2), up_cls (U,), up_attribute (U,), -1 = none) of the same class within ``radius_m``
+    (ties to the lower index), else ``fallback`` (N,). ForeSight predicts no attribute; the box it refines
+    carries the detector's."""
+    if len(xy) == 0 or len(up_xy) == 0:
+        return fallback.copy()
+    d = np.hypot(*(xy[:, None, :] - up_xy[None, :, :]).transpose(2, 0, 1))
+    d = np.where(cls[:, None] == up_cls[None, :], d, np.inf)
+    near = d.argmin(1)
+    found = d[np.arange(len(xy)), near] <= radius_m
+    return np.where(found, up_attribute[near], fallback)
 
 
 def box_attributes(cls: np.ndarray, velocity: np.ndarray) -> np.ndarray:
@@ -186,6 +209,10 @@ class ForeSightForecaster:
         rows = rows[fast_nms(code[rows, :2], score[rows], logits[rows].argmax(1), self.nms_radius_m)]
         boxes, trajs, probs = decode_output(code[rows], logits[rows], arr(out.final_waypoints)[rows],
                                             arr(out.final_mode_logits)[rows], pose)
+        up = frame.boxes
+        boxes = dataclasses.replace(boxes, attribute=inherited_attributes(
+            boxes.translation[:, :2], boxes.detection_class, boxes.attribute, up.translation[:, :2],
+            up.detection_class, up.attribute))
         return Output(trajs, probs, boxes)
 
 
@@ -292,4 +319,4 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
 
 
 __all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "decode_output", "fast_nms",
-           "frame_perception", "keep_rows", "load_forecaster_model"]
+           "frame_perception", "inherited_attributes", "keep_rows", "load_forecaster_model"]

@@ -26,8 +26,9 @@ from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
     ForeSightForecaster,
     box_attributes,
-    fast_nms,
     decode_output,
+    fast_nms,
+    inherited_attributes,
     keep_rows,
 )
 from fsbench.models.foresight.train import (
@@ -106,6 +107,20 @@ def test_fast_nms_by_hand() -> None:
     assert fast_nms(xy, score, cls, 1.0).tolist() == [True, False, True, True, False, False, True]
     assert fast_nms(xy, score, cls, 0.0).all() and fast_nms(xy[:0], score[:0], cls[:0], 1.0).shape == (0,)
     assert fast_nms(xy, score, cls, 0.4).all()                      # every pair of one class >= 0.5 m apart
+
+
+def test_inherited_attributes_by_hand() -> None:
+    xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0]])
+    cls = np.array([0, 0, 5, 0])
+    fallback = np.array([6, 6, 4, 6])
+    up_xy = np.array([[1.0, 0.0], [0.5, 0.0], [10.0, 2.0], [20.0, 0.5], [30.0, 2.01], [0.5, 0.0]])
+    up_cls = np.array([0, 0, 0, 0, 0, 5])
+    up_attr = np.array([7, 5, 7, 2, 5, 3])
+    # 0: the nearest car (0.5 m, attribute 5; the pedestrian at the same place is another class);
+    # 1: a car exactly 2 m away (inclusive); 2: the only box near it is a car: fallback; 3: 2.01 m: fallback
+    got = inherited_attributes(xy, cls, fallback, up_xy, up_cls, up_attr)
+    assert got.tolist() == [5, 7, 4, 6]
+    assert inherited_attributes(xy, cls, fallback, up_xy[:0], up_cls[:0], up_attr[:0]).tolist() == fallback.tolist()
 
 
 def test_box_attributes_by_class_and_speed() -> None:
