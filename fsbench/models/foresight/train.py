@@ -38,7 +38,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from fsbench.errors import ConfigError, DataError
-from fsbench.io.atomic import atomic_directory
+from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.models.foresight.anchors import class_anchor_table, class_group_index
 from fsbench.models.foresight.data import SceneStreams, StreamBatch
@@ -254,7 +254,8 @@ def _set_rng(rng: dict[str, Tensor], rank: int, world: int, device: torch.device
 def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer, meta: dict[str, Any],
                      losses: pa.Table, *, rng: dict[str, Tensor] | None = None,
                      scaler: dict[str, Any] | None = None) -> Path:
-    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``.
+    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``
+    and its plot ``out_dir/losses.png``.
     ``rng``: the generator states to keep (default: this process's); ``scaler``: the GradScaler state."""
     opt_tensors, opt_meta = _optimizer_tensors(opt)
     weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -269,7 +270,29 @@ def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer
         (tmp / "meta.json").write_bytes(orjson.dumps(meta, option=dump))
         write_table(losses, tmp / LOSSES)
     write_table(losses, Path(out_dir) / LOSSES)
+    atomic_write_bytes(Path(out_dir) / LOSS_PLOT, loss_plot(losses, model.config.name or Path(out_dir).name))
     return Path(out_dir) / CHECKPOINT
+
+
+LOSS_PLOT = "losses.png"
+SMOOTH_STEPS = 50
+
+
+def loss_plot(losses: pa.Table, name: str) -> bytes:
+    """PNG of the total, detection and forecast losses against the step, each the running mean of the last
+    ``SMOOTH_STEPS`` steps (fewer at the start)."""
+    from fsbench.plots import loss_figure, png_bytes
+
+    terms = {}
+    for key in ("total", "det", "forecast"):
+        if key in losses.column_names:
+            v = np.asarray(losses.column(key).to_numpy(zero_copy_only=False), float)
+            c = np.concatenate([[0.0], np.cumsum(v)])
+            lo = np.maximum(np.arange(1, len(v) + 1) - SMOOTH_STEPS, 0)
+            terms[key] = (c[1:] - c[lo]) / (np.arange(1, len(v) + 1) - lo)
+    step = np.asarray(losses.column("step").to_numpy(zero_copy_only=False)) if losses.num_rows else np.zeros(0)
+    return png_bytes(loss_figure(step, terms, f"ForeSight training losses, {name} "
+                                              f"(running mean of {SMOOTH_STEPS} steps)"))
 
 
 def _read_json(path: Path) -> Any:

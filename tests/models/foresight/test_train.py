@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -30,6 +31,7 @@ from fsbench.models.foresight.train import (
     active_rows,
     batch_inputs,
     load_checkpoint,
+    loss_plot,
     lr_schedule,
     train,
 )
@@ -154,6 +156,28 @@ def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
     meta = json.loads((ckpt / "meta.json").read_text())
     assert meta["epoch"] == 4 and set(meta["inputs"]) == {"gt_boxes", "anchors", "detections"}
     assert not any(p.suffix in (".pt", ".pkl", ".pth") for p in ckpt.iterdir())
+    assert (tmp_path / "m" / "losses.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_loss_plot_smooths_each_term(monkeypatch) -> None:
+    from fsbench import plots
+
+    seen = {}
+
+    def spy(step, losses, title):
+        seen.update(step=step, losses=losses, title=title)
+        return real(step, losses, title)
+
+    real = plots.loss_figure
+    monkeypatch.setattr(plots, "loss_figure", spy)
+    n = 60
+    table = pa.table({"step": np.arange(n), "total": np.arange(n, dtype=float), "det": np.ones(n),
+                      "forecast": np.zeros(n)})
+    assert loss_plot(table, "tiny")[:4] == b"\x89PNG"
+    # running mean of the last 50 steps: step 0 -> 0, step 9 -> mean(0..9) = 4.5, step 59 -> mean(10..59) = 34.5
+    np.testing.assert_allclose(seen["losses"]["total"][[0, 9, 59]], [0.0, 4.5, 34.5])
+    assert set(seen["losses"]) == {"total", "det", "forecast"} and "tiny" in seen["title"]
+    np.testing.assert_allclose(seen["losses"]["det"], 1.0)
 
 
 def test_same_seed_same_weights(world, tmp_path) -> None:
