@@ -34,14 +34,9 @@ from fsbench.models.foresight.data import (
     points_to_global,
     pose_matrices,
 )
-from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
+from fsbench.models.foresight.model import ForeSight, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
-from fsbench.models.foresight.train import (
-    CHECKPOINT,
-    check_inputs,
-    load_anchors,
-    sha256,
-)
+from fsbench.models.foresight.train import CHECKPOINT, load_checkpoint, sha256
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.predict.models import ModelContext
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
@@ -235,47 +230,20 @@ def _checkpoint_dir(value: Any) -> Path:
     return ckpt
 
 
-def _read_json(path: Path) -> Any:
-    import json
-
-    if not path.is_file():
-        raise DataError(f"model foresight: {path} does not exist: not a complete ForeSight checkpoint")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"model foresight: {path}: not valid JSON ({exc})") from None
-
-
 def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeSight, dict[str, Any]]:
-    """(model, meta) of a checkpoint directory: config.json through ``ForeSightConfig.from_json``, the
-    anchors' sha256 against meta.json, weights read only as safetensors (never unpickled)."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load as st_load
-
-    meta = _read_json(ckpt / "meta.json")
-    config = ForeSightConfig.from_json(_read_json(ckpt / "config.json"), str(ckpt / "config.json"))
+    """(model, meta) of a checkpoint directory by ``train.load_checkpoint``, which must forecast at the
+    scored step; errors name the model."""
+    try:
+        model, meta = load_checkpoint(ckpt, anchors, device=device)
+    except (ConfigError, DataError) as exc:
+        raise type(exc)(f"model foresight: {exc}") from None
+    config = model.config
     if not config.forecast_enabled:
         raise ConfigError(f"model foresight: {ckpt / 'config.json'} has forecast.enabled false; predict needs "
                           "forecasts")
     if config.forecast.step_dt_s != STEP_S:
         raise ConfigError(f"model foresight: {ckpt / 'config.json'} forecasts every {config.forecast.step_dt_s} s; "
                           f"runs are scored at {STEP_S} s steps")
-    if not anchors.is_file():
-        raise DataError(f"model foresight: anchors file {anchors} does not exist; pass the anchors the model was "
-                        "trained with (config key anchors) or run `fsbench anchors`")
-    check_inputs(ckpt, meta, {"anchors": {"path": str(anchors), "sha256": sha256(anchors)}})
-    model = ForeSight(config, load_anchors(anchors, config))
-    weights = ckpt / "model.safetensors"
-    try:
-        state = st_load(weights.read_bytes())
-    except (SafetensorError, ValueError) as exc:
-        raise DataError(f"model foresight: {weights} is not a safetensors file ({exc}); pickles are never "
-                        "loaded") from None
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise DataError(f"model foresight: {weights} does not fit {ckpt / 'config.json'} ({first})") from None
     return model, meta
 
 

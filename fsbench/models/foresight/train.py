@@ -32,6 +32,7 @@ import orjson
 import pyarrow as pa
 import torch
 import torch.distributed as dist
+from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 from torch import Tensor
@@ -315,16 +316,28 @@ def check_inputs(checkpoint: Path, meta: dict[str, Any], current: dict[str, dict
 
 def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, dict[str, str]] | None = None,
                     device: str = "cpu") -> tuple[ForeSight, dict[str, Any]]:
-    """(model, meta) from a ``checkpoint/`` directory; the anchors file's sha256 must equal the one
-    trained with (and every entry of ``inputs`` {name: {path, sha256}} when given)."""
+    """(model, meta) from a ``checkpoint/`` directory: config.json through ``ForeSightConfig.from_json``;
+    the anchors file's sha256 must equal the one trained with (and every entry of ``inputs`` {name: {path,
+    sha256}} when given); weights read only as safetensors (never unpickled) and fitted to the config."""
     checkpoint = Path(checkpoint)
     meta = _read_json(checkpoint / "meta.json")
     config = ForeSightConfig.from_json(_read_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
+    if config.forecast_enabled and not Path(anchors_file).is_file():
+        raise DataError(f"anchors file {anchors_file} does not exist; pass the anchors the model was trained with "
+                        "or run `fsbench anchors`")
     current = inputs or {"anchors": {"path": str(anchors_file), "sha256": sha256(anchors_file)}}
     check_inputs(checkpoint, meta, current)
     model = ForeSight(config, load_anchors(anchors_file, config) if config.forecast_enabled else None)
-    weights = st_load((checkpoint / "model.safetensors").read_bytes())
-    model.load_state_dict(weights)
+    weights = checkpoint / "model.safetensors"
+    try:
+        state = st_load(weights.read_bytes())
+    except (SafetensorError, ValueError) as exc:
+        raise DataError(f"{weights} is not a safetensors file ({exc}); pickles are never loaded") from None
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise DataError(f"{weights} does not fit {checkpoint / 'config.json'} ({first})") from None
     return model.to(device), meta
 
 
