@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -71,8 +72,7 @@ def main() -> None:
     train_cmd = [*fsbench, "train", "--work", str(root / "train"), "--detections",
                  str(dets / f"{args.detector}_train.json"), "--preset", args.preset, "--name", name, "--epochs",
                  str(args.epochs), "--no-progress"]
-    for stale in (root / "train" / "models" / name).glob("*"):
-        stale.unlink()
+    shutil.rmtree(root / "train" / "models" / name, ignore_errors=True)
     wall, rss, text = timed(train_cmd, cwd=ROOT)
     steps = pq.read_metadata(root / "train" / "models" / name / "losses.parquet").num_rows
     samples = pq.read_metadata(root / "train" / "gt" / "samples.parquet").num_rows

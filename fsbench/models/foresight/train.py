@@ -292,8 +292,8 @@ def loss_plot(losses: pa.Table, name: str) -> bytes:
             lo = np.maximum(np.arange(1, len(v) + 1) - SMOOTH_STEPS, 0)
             terms[key] = (c[1:] - c[lo]) / (np.arange(1, len(v) + 1) - lo)
     step = np.asarray(losses.column("step").to_numpy(zero_copy_only=False)) if losses.num_rows else np.zeros(0)
-    return png_bytes(loss_figure(step, terms, f"ForeSight training losses, {name} "
-                                              f"(running mean of {SMOOTH_STEPS} steps)"))
+    return png_bytes(loss_figure(step, terms, f"ForeSight training losses, {name}\n"
+                                              f"(running mean of the last {SMOOTH_STEPS} steps)"))
 
 
 def _read_json(path: Path) -> Any:
