@@ -46,7 +46,7 @@ CLASSES: int = len(DETECTION_CLASSES)
 
 _GT_COLUMNS = ["sample_token", "detection_class", "translation_x", "translation_y", "translation_z", "size_w",
                "size_l", "size_h", "rotation_w", "rotation_x", "rotation_y", "rotation_z", "velocity_x",
-               "velocity_y", "future_xy", "future_valid"]
+               "velocity_y", "future_xy", "future_valid", "num_lidar_pts", "num_radar_pts"]
 
 
 # ---------------------------------------------------------------------------- pure array functions
@@ -238,8 +238,10 @@ class SceneStreams:
 
     Class scores: a one-hot of the detection class times the detection score (an upstream detector
     gives one class per box). ``max_boxes`` P: the top-P detections of a sample by score are kept,
-    the rest dropped; fewer are padded (valid False, zeros). ``targets`` False: no boxes.parquet read
-    (inference). DataError (naming the file) when the detections hold samples of another split.
+    the rest dropped; fewer are padded (valid False, zeros). Targets: the boxes of a detection class
+    with at least one lidar or radar point (mmdet3d's ``valid_flag``, StreamPETR's ``use_valid_flag``:
+    the devkit does not evaluate a box without points, so a model taught to find one is taught to make
+    false positives). ``targets`` False: no boxes.parquet read (inference). DataError (naming the file) when the detections hold samples of another split.
     """
 
     def __init__(self, work: Path | Workspace, detections: Path, *, max_boxes: int = 200, targets: bool = True,
@@ -288,7 +290,8 @@ class SceneStreams:
 
     def _read_gt(self, ws: Workspace, hint: str) -> None:
         t = read_table(ws.gt_boxes, hint=hint, columns=_GT_COLUMNS)
-        t = t.filter(pc.is_valid(t.column("detection_class")))
+        t = t.filter(pc.and_(pc.is_valid(t.column("detection_class")),
+                             pc.greater(pc.add(t.column("num_lidar_pts"), t.column("num_radar_pts")), 0)))
         index = {tok: i for i, tok in enumerate(self.sample_tokens)}
         tokens = t.column("sample_token").to_pylist()
         if any(tok not in index for tok in tokens):

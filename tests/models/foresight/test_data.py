@@ -189,3 +189,16 @@ def test_detections_of_another_split(world: tuple[Path, Path]) -> None:
         SceneStreams(work, det)
     with pytest.raises(ConfigError, match="max_boxes 0"):
         SceneStreams(work, data / "detections" / "strong_val.json", max_boxes=0)
+
+
+def test_targets_are_the_boxes_with_points(world: tuple[Path, Path], tmp_path: Path) -> None:
+    """GT of a detection class with num_lidar_pts + num_radar_pts > 0 (mmdet3d valid_flag), per sample."""
+    _, work = world
+    tokens = _samples(work).column("sample_token").to_pylist()
+    s = SceneStreams(work, _submission(tmp_path / "none.json", {}), max_boxes=2)
+    boxes = pq.read_table(work / "gt" / "boxes.parquet").to_pandas()
+    points = boxes.num_lidar_pts + boxes.num_radar_pts
+    assert (points == 0).any() and (points > 0).any()           # the world has both kinds
+    want = boxes[boxes.detection_class.notna() & (points > 0)].groupby("sample_token").size()
+    got = (s.gt_class >= 0).sum(1)
+    assert [int(got[s.sample_tokens.index(t)]) for t in tokens] == [int(want.get(t, 0)) for t in tokens]
