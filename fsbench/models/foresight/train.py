@@ -60,7 +60,8 @@ class TrainConfig:
     cos(i) = lr_min + (lr - lr_min)(1 + cos(pi i / total)) / 2 and lr_min = min_lr_ratio lr (mmcv
     CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample. ``batch``: the
     global batch (all processes together; W processes take B / W slots each). ``amp``: CUDA mixed
-    precision (fp16 autocast + GradScaler, model.md E); ignored on CPU.
+    precision (fp16 autocast + GradScaler, model.md E); ignored on CPU. ``threads``: torch's intra-op
+    threads while training (restored after); with ``device`` it may change on resume.
     """
 
     epochs: int = 20
@@ -76,9 +77,10 @@ class TrainConfig:
     max_boxes: int = 200
     device: str = "cpu"
     amp: bool = True
+    threads: int = 1    # torch intra-op threads per process (CPU): 1 trains fastest here (docs/benchmarks.md)
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch", "seq_split", "max_boxes"):
+        for name in ("epochs", "batch", "seq_split", "max_boxes", "threads"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ConfigError(f"train config: {name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
@@ -398,10 +400,13 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
     world = world_size()
     device = _device(tc.device, int(os.environ.get("LOCAL_RANK", "0")), world)  # before nccl joins
     rank, owned = _join(tc.device, world, tc.batch)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(tc.threads)
     try:
         return _train(work, detections, anchors_file, model_config, tc, Path(out_dir), progress, resume,
                       stop_after_epoch, rank, world, device)
     finally:
+        torch.set_num_threads(threads)
         if owned:
             dist.destroy_process_group()
 
@@ -438,8 +443,9 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
         if model.config != model_config:
             raise ConfigError(f"{ckpt / 'config.json'}: the checkpoint's model config differs from the one given")
         defaults = TrainConfig().to_json()
-        was = {k: v for k, v in (defaults | meta["train"]).items() if k != "device"}
-        if was != {k: v for k, v in tc.to_json().items() if k != "device"}:
+        free = ("device", "threads")
+        was = {k: v for k, v in (defaults | meta["train"]).items() if k not in free}
+        if was != {k: v for k, v in tc.to_json().items() if k not in free}:
             raise ConfigError(f"{ckpt / 'meta.json'}: trained with train config {was}; resume with the same one")
         if int(meta.get("world_size", 1)) != world:
             raise ConfigError(f"{ckpt / 'meta.json'}: trained by {meta.get('world_size', 1)} processes, resumed by "

@@ -93,6 +93,8 @@ def test_train_config_refusals() -> None:
         TrainConfig(batch=0)
     with pytest.raises(ConfigError, match="device"):
         TrainConfig(device="tpu")
+    with pytest.raises(ConfigError, match="threads must be an integer >= 1"):
+        TrainConfig(threads=0)
 
 
 def test_batch_inputs_shapes_padding_and_targets(world) -> None:
@@ -141,7 +143,9 @@ def test_active_rows_drops_idle_slots(world) -> None:
 def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
     work, det, anchors = world
     cfg = TrainConfig(epochs=4, batch=2, seq_split=1, lr=1e-2, warmup_steps=1, seed=0, max_boxes=P)
+    before = torch.get_num_threads()
     res = train(work, det, anchors, tiny_config(), cfg, tmp_path / "m", progress=False)
+    assert torch.get_num_threads() == before                      # threads (1 while training) restored
     t = read_table(tmp_path / "m" / "losses.parquet").to_pandas()
     assert len(t) == res.steps and list(t["step"]) == list(range(res.steps))
     for col in ("epoch", "lr", "total", "det", "forecast", "det.l0.cls", "det.l1.l1", "forecast.l0.ade", "grad_norm"):
