@@ -82,7 +82,8 @@ def test_two_processes_train_in_sync_and_resume(world, tmp_path) -> None:  # noq
     meta = json.loads((folder / "checkpoint" / "meta.json").read_text())
     assert meta["world_size"] == 2 and meta["step"] == sum(steps) and meta["epoch"] == 2
     names = sorted(p.name for p in folder.iterdir())  # checkpoint -> its one published version
-    assert [n for n in names if not n.startswith(".")] == ["checkpoint", "losses.parquet"] and len(names) == 3
+    assert [n for n in names if not n.startswith(".")] == ["checkpoint", "losses.parquet", "losses.png"]
+    assert len(names) == 4
     from safetensors.torch import load_file
 
     rng = load_file(folder / "checkpoint" / "rng.safetensors")
