@@ -96,7 +96,7 @@ def test_streams_ego_frame_of_a_rotated_pose(world: tuple[Path, Path], tmp_path:
     np.testing.assert_allclose(s.ego_pose[i, :3, 3], [10.0, 5.0, 1.0])
     # the GT of that sample mapped back to global with the pose gives boxes.parquet's centres and futures
     gt = pq.read_table(mine / "gt" / "boxes.parquet").to_pandas()
-    gt = gt[(gt.sample_token == token) & gt.detection_class.notna()]
+    gt = gt[(gt.sample_token == token) & gt.detection_class.notna() & (gt.num_lidar_pts + gt.num_radar_pts > 0)]
     n = int((s.gt_class[i] >= 0).sum())
     assert n == len(gt) > 0
     pose = s.ego_pose[i]
