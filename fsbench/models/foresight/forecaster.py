@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from fsbench.errors import ConfigError, DataError
+from fsbench.eval.detection.algo import center_distance
 from fsbench.geometry import yaw_to_quaternion
 from fsbench.models.foresight.data import (
     boxes_to_global,
@@ -83,7 +84,7 @@ def inherited_attributes(xy: np.ndarray, cls: np.ndarray, fallback: np.ndarray, 
     carries the detector's."""
     if len(xy) == 0 or len(up_xy) == 0:
         return fallback.copy()
-    d = np.hypot(*(xy[:, None, :] - up_xy[None, :, :]).transpose(2, 0, 1))
+    d = center_distance(xy[:, None, :], up_xy[None, :, :])
     d = np.where(cls[:, None] == up_cls[None, :], d, np.inf)
     near = d.argmin(1)
     found = d[np.arange(len(xy)), near] <= radius_m
@@ -149,7 +150,7 @@ def fast_nms(xy: np.ndarray, score: np.ndarray, cls: np.ndarray, radius_m: float
     order = np.lexsort((np.arange(n), -score))           # rank 0 = best
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n)
-    close = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) < radius_m
+    close = center_distance(xy[:, None, :], xy[None, :, :]) < radius_m
     above = (rank[:, None] < rank[None, :]) & (cls[:, None] == cls[None, :]) & close   # i (row) outranks j
     return ~above.any(0)
 
