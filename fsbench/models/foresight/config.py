@@ -253,3 +253,43 @@ class ForecastDecoderConfig:
         out = dataclasses.asdict(self)
         out["xy_range"] = list(self.xy_range)
         return out
+
+
+# ---- denoising
+
+
+@dataclasses.dataclass(frozen=True)
+class DenoisingConfig:
+    """Detection denoising groups in training (model.md E "Detection DN", StreamPETR ``prepare_for_dn``).
+
+    Each group holds one noised copy of every GT box of the frame: its centre moves by
+    u * (w, l, h) / 2 * ``noise`` with u ~ U(-1, 1)^3 (box axes taken along x, y, z of the ego frame as
+    StreamPETR does), and a copy with |u|_2 > ``split`` is labelled background. The number of groups of a
+    batch is min(``det_groups``, max(1, ``max_queries`` // G)) for G the most GT boxes of one frame
+    (StreamPETR's min(scalar, num_query // max(known_num))); ``det_groups`` 0 turns denoising off. DN
+    queries are used in training only and never reach memory or the run; their loss is the detection
+    loss (focal + L1) against their own GT, times ``weight``.
+    """
+
+    det_groups: int = 10
+    noise: float = 1.0
+    split: float = 0.75
+    max_queries: int = 300
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, lo in (("det_groups", 0), ("max_queries", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ConfigError(f"dn.{name} must be an integer >= {lo} (det_groups 0 turns denoising off), "
+                                  f"got {value!r}")
+        _non_negative("dn.noise", self.noise, "1.0: a centre moves up to half the box size")
+        _positive("dn.split", self.split, "0.75: copies with |u| above it are background")
+        _non_negative("dn.weight", self.weight, "1.0 in StreamPETR")
+
+    @property
+    def enabled(self) -> bool:
+        return self.det_groups > 0
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

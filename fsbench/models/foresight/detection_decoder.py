@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from fsbench.errors import DataError
 from fsbench.models.foresight.config import BOX_CODE_SIZE, DetectionDecoderConfig
+from fsbench.models.foresight.denoising import denoising_attention_mask
 from fsbench.models.foresight.memory import TemporalTokens
 from fsbench.models.foresight.pe import PositionMLP
 from fsbench.models.foresight.scene_encoder import (
@@ -104,7 +105,8 @@ class DetectionDecoderLayer(nn.Module):
     def forward(self, x: Tensor, pos: Tensor, temporal: Tensor, temporal_pos: Tensor, temporal_valid: Tensor,
                 scene: Tensor, scene_valid: Tensor, attn_mask: Tensor | None = None) -> Tensor:
         """x, pos (B, Q, D); temporal, temporal_pos (B, n, D), temporal_valid (B, n) bool; scene (B, P, D),
-        scene_valid (B, P) bool; attn_mask (Q, Q) bool, True = query i may not see key j. -> (B, Q, D)."""
+        scene_valid (B, P) bool; attn_mask (Q, Q) or (B * heads, Q, Q) bool, True = query i may not see key j.
+        -> (B, Q, D)."""
         q = x + pos
         sa = self.self_attn(q, q, x, attn_mask=attn_mask, need_weights=False)[0]
         x = self.norms[0](x + self.dropouts[0](sa))
@@ -162,7 +164,8 @@ class DetectionOutput:
     boxes (B, L, Q, 10) box code in metres (``decode_box_code``), logits (B, L, Q, C) of every layer;
     features (B, Q, D) final-layer H_det; reference (B, Q, 3) normalised reference points;
     query_pos (B, Q, D); from_memory (B, Q) bool: the query is a temporal query taken from memory
-    (False for detection queries and for learnable stand-ins of empty temporal slots).
+    (False for detection queries and for learnable stand-ins of empty temporal slots); dn_boxes
+    (B, L, n, 10) and dn_logits (B, L, n, C) the outputs of the n denoising queries (training only, else None).
     """
 
     boxes: Tensor
@@ -171,6 +174,8 @@ class DetectionOutput:
     reference: Tensor
     query_pos: Tensor
     from_memory: Tensor
+    dn_boxes: Tensor | None = None
+    dn_logits: Tensor | None = None
 
 
 class DetectionDecoder(nn.Module):
@@ -312,20 +317,47 @@ class DetectionDecoder(nn.Module):
         return Queries(content, reference, from_memory_all, torch.cat([det_box, temp_box], 1),
                        torch.cat([det_logits, temp_logits], 1))
 
+    def denoising_queries(self, dn: SceneTokens) -> Queries:
+        """Queries of the n denoising tokens (B, n, ...) (``denoising.make_denoising`` through the scene
+        encoder): built as detection queries are (``token_queries`` with every token taken, or zero content
+        at the token's centre with ``learned``); not from memory."""
+        c = self.config
+        reference = normalise_points(dn.positions, c.pc_range).clamp(0.0, 1.0)
+        from_memory = torch.zeros(dn.valid.shape, dtype=torch.bool, device=dn.valid.device)
+        if c.query_init != "tokens" or dn.boxes is None or dn.scores is None:
+            return Queries(torch.zeros_like(dn.tokens), reference, from_memory)
+        keep = dn.valid[..., None]
+        content = torch.where(keep, self.token_proj(dn.tokens), torch.zeros((), dtype=dn.tokens.dtype))
+        return Queries(content, reference, from_memory, dn.boxes, probability_logit(dn.scores))
+
     def forward(self, scene: SceneTokens, temporal: TemporalTokens | None = None,
-                selected: TemporalTokens | None = None, attn_mask: Tensor | None = None) -> DetectionOutput:
+                selected: TemporalTokens | None = None, dn: SceneTokens | None = None,
+                dn_groups: int = 0) -> DetectionOutput:
         """scene tokens (B, P, D); temporal: all n = K * T_h forecast-to-now tokens (the keys of the
         temporal cross-attention) or None; selected: the K temporal queries (``StreamingMemory.select``)
-        or None (first frame: all K slots learnable); attn_mask (Q, Q) bool, True = blocked.
+        or None (first frame: all K slots learnable); dn: the encoded tokens (B, n_dn, D) of ``dn_groups``
+        equal groups of denoising queries, put before the Q = N + K matching queries under
+        ``denoising_attention_mask`` (and padding tokens, dn.valid False, hidden from every query), or None.
         -> ``DetectionOutput`` (boxes (B, L, Q, 10), logits (B, L, Q, C), features (B, Q, D), ...)."""
         self._check(scene, temporal, selected)
         c = self.config
         tokens = scene.tokens
         b, device, dtype = tokens.shape[0], tokens.device, tokens.dtype
-        q = c.queries + c.temporal_queries
-        if attn_mask is not None and (attn_mask.shape != (q, q) or attn_mask.dtype != torch.bool):
-            raise DataError(f"attn_mask: expected bool ({q}, {q}), got {attn_mask.dtype} {tuple(attn_mask.shape)}")
         qs = self.queries(scene, selected)
+        n_dn, attn_mask = 0, None
+        if dn is not None:
+            n_dn = dn.tokens.shape[1]
+            if dn_groups < 1 or n_dn % dn_groups or dn.tokens.shape[0] != b or dn.tokens.shape[-1] != c.width:
+                raise DataError(f"denoising tokens: expected (B={b}, groups x pad, {c.width}) with {dn_groups} "
+                                f"groups, got {tuple(dn.tokens.shape)}")
+            dq = self.denoising_queries(dn)
+            qs = Queries(*(None if getattr(dq, f.name) is None or getattr(qs, f.name) is None
+                           else torch.cat([getattr(dq, f.name), getattr(qs, f.name)], 1)
+                           for f in dataclasses.fields(Queries)))
+            blocked = denoising_attention_mask(dn_groups, n_dn // dn_groups, qs.content.shape[1] - n_dn, device)
+            hidden = torch.cat([~dn.valid, torch.zeros(b, qs.content.shape[1] - n_dn, dtype=torch.bool,
+                                                        device=device)], 1)
+            attn_mask = (blocked[None] | hidden[:, None, :]).repeat_interleave(c.heads, 0)
         x, reference, from_memory = qs.content, qs.reference, qs.from_memory
         pos = self.query_embedding(reference)
         if temporal is None:
@@ -346,5 +378,8 @@ class DetectionDecoder(nn.Module):
             else:
                 logits.append(qs.anchor_logits + self.cls_head(x))
                 boxes.append(qs.anchor_box + self.reg_head(x))
-        return DetectionOutput(boxes=torch.stack(boxes, 1), logits=torch.stack(logits, 1), features=x,
-                               reference=reference, query_pos=pos, from_memory=from_memory)
+        box, logit = torch.stack(boxes, 1), torch.stack(logits, 1)
+        return DetectionOutput(boxes=box[:, :, n_dn:], logits=logit[:, :, n_dn:], features=x[:, n_dn:],
+                               reference=reference[:, n_dn:], query_pos=pos[:, n_dn:],
+                               from_memory=from_memory[:, n_dn:], dn_boxes=box[:, :, :n_dn] if n_dn else None,
+                               dn_logits=logit[:, :, :n_dn] if n_dn else None)

@@ -10,6 +10,7 @@ from torch import Tensor
 
 from fsbench.errors import DataError
 from fsbench.models.foresight.config import BOX_CODE_SIZE, LossConfig
+from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.losses import (
     detection_loss,
     detection_targets,
@@ -53,15 +54,21 @@ class FrameTargets:
                 raise DataError(f"frame targets: {name} must be {shape}, got {tuple(getattr(self, name).shape)}")
 
 
-def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig) -> tuple[Tensor, dict[str, Tensor]]:
-    """L = lambda_det sum_l L_det(l) + lambda_forecast sum_l' L_forecast(l') (``losses.total_loss``).
+def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn: DenoisingQueries | None = None,
+               dn_weight: float = 1.0, report_dn: bool = False) -> tuple[Tensor, dict[str, Tensor]]:
+    """L = lambda_det (sum_l L_det(l) + dn_weight sum_l L_dn(l)) + lambda_forecast sum_l' L_forecast(l')
+    (``losses.total_loss``).
 
     L_det(l): ``detection_loss`` of layer l's boxes and logits with its own Hungarian assignment
     (``detection_targets``). L_forecast(l'): ``forecast_loss`` of forecast layer l''s displacements
     (waypoints - final centre) and mode logits towards ``forecast_targets`` of the final-layer centres
-    (nearest GT centre within assign_radius_m). Returns the total and named terms (detached scalars):
-    ``det.l{l}.cls`` / ``.l1`` (unweighted), ``det`` (summed weighted), ``forecast.l{l}.ce`` / ``.ade`` /
-    ``.fde``, ``forecast`` (summed), ``forecast_agents`` and ``total``.
+    (nearest GT centre within assign_radius_m). L_dn(l): ``detection_loss`` of layer l's denoising outputs
+    (``output.detection.dn_boxes`` / ``dn_logits``) towards their own GT (``dn.labels``, ``dn.target``;
+    padding rows masked), when ``dn`` is given. Returns the total and named terms (detached scalars):
+    ``det.l{l}.cls`` / ``.l1`` (unweighted), ``det`` (summed weighted), ``dn.l{l}.cls`` / ``.l1`` and ``dn``
+    (the same for denoising, with dn), ``forecast.l{l}.ce`` / ``.ade`` / ``.fde``, ``forecast`` (summed),
+    ``forecast_agents`` and ``total``. ``report_dn``: the dn terms are there (0) without ``dn`` too, so that
+    every step of a training with denoising has the same terms.
     """
     b, n_layers = output.boxes.shape[:2]
     steps = None if output.waypoints is None else output.waypoints.shape[-2]
@@ -75,6 +82,24 @@ def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig) ->
         det_sum = det_sum + part["loss"]
         terms[f"det.l{layer}.cls"], terms[f"det.l{layer}.l1"] = part["cls"].detach(), part["l1"].detach()
     terms["det"] = det_sum.detach()
+    if dn is not None:
+        dn_boxes, dn_logits = output.detection.dn_boxes, output.detection.dn_logits
+        if dn_boxes is None or dn_logits is None or dn_boxes.shape[:1] + dn_boxes.shape[2:3] != dn.valid.shape:
+            raise DataError(f"denoising loss: the output has no denoising rows for queries {tuple(dn.valid.shape)} "
+                            f"(give the same DenoisingQueries to the model)")
+        dn_sum = output.boxes.new_zeros(())
+        for layer in range(dn_boxes.shape[1]):
+            part = detection_loss(dn_logits[:, layer], dn_boxes[:, layer], dn.labels, dn.target, config,
+                                  query_mask=dn.valid)
+            dn_sum = dn_sum + part["loss"]
+            terms[f"dn.l{layer}.cls"], terms[f"dn.l{layer}.l1"] = part["cls"].detach(), part["l1"].detach()
+        terms["dn"] = dn_sum.detach()
+        det_sum = det_sum + dn_weight * dn_sum
+    elif report_dn:
+        zero = output.boxes.new_zeros(())
+        for layer in range(n_layers):
+            terms[f"dn.l{layer}.cls"], terms[f"dn.l{layer}.l1"] = zero, zero
+        terms["dn"] = zero
     fc_sum = output.boxes.new_zeros(())
     if output.waypoints is not None and output.mode_logits is not None:
         target = forecast_targets(output.centre, gt.code[..., :3], gt.future, gt.future_valid, gt.mask,

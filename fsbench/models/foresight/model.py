@@ -21,11 +21,13 @@ from torch import Tensor, nn
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.anchors import forecast_anchors, source_forecasts
 from fsbench.models.foresight.config import (
+    DenoisingConfig,
     DetectionDecoderConfig,
     ForecastDecoderConfig,
     LossConfig,
     MemoryConfig,
 )
+from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
 from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory
@@ -40,7 +42,7 @@ PROPAGATION = ("none", "forecast")
 ablation, are not built yet.)"""
 
 SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "forecast": ForecastDecoderConfig,
-            "loss": LossConfig}
+            "loss": LossConfig, "dn": DenoisingConfig}
 
 
 def _section(name: str, cls: type, raw: Any, source: str) -> Any:
@@ -56,7 +58,7 @@ def _section(name: str, cls: type, raw: Any, source: str) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class ForeSightConfig:
-    """The whole model: the four sub-configs plus the ablation switches of model.md G built today.
+    """The whole model: the five sub-configs (``dn``: training-time denoising) plus the ablation switches of model.md G built today.
 
     ``propagation`` none | forecast; ``forecast_enabled`` (JSON ``forecast.enabled``; false: detection
     only, which needs propagation none); ``temporal_select`` is ``memory.temporal_select``. The shared
@@ -69,6 +71,7 @@ class ForeSightConfig:
     detection: DetectionDecoderConfig = dataclasses.field(default_factory=DetectionDecoderConfig)
     forecast: ForecastDecoderConfig = dataclasses.field(default_factory=ForecastDecoderConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    dn: DenoisingConfig = dataclasses.field(default_factory=DenoisingConfig)
     propagation: str = "forecast"
     forecast_enabled: bool = True
     name: str = "custom"
@@ -106,7 +109,8 @@ class ForeSightConfig:
     def to_json(self) -> dict[str, Any]:
         forecast = {"enabled": self.forecast_enabled} | self.forecast.to_json()
         return {"name": self.name, "propagation": self.propagation, "memory": self.memory.to_json(),
-                "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json()}
+                "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json(),
+                "dn": self.dn.to_json()}
 
     @classmethod
     def from_json(cls, raw: Any, source: str = "config") -> ForeSightConfig:
@@ -270,11 +274,15 @@ class ForeSight(nn.Module):
         return self.memory
 
     def forward(self, frame: PerceptionFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
-                new_scene: Tensor) -> ForeSightOutput:
+                new_scene: Tensor, dn: DenoisingQueries | None = None) -> ForeSightOutput:
         """frame (B, P, ...) perception tokens (current ego frame); ego_pose ego -> global (B, 4, 4) or
-        (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool."""
+        (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool; dn the
+        training-time denoising queries (``denoising.make_denoising``) or None: encoded by the scene
+        encoder as perception tokens and decoded beside the matching queries (``detection.dn_boxes``);
+        they reach neither the forecast decoder nor memory."""
         c = self.config
         scene = self.encoder(frame)
+        dn_tokens = None if dn is None else self.encoder(PerceptionFrame(dn.boxes, dn.scores, dn.valid))
         b, dev = scene.tokens.shape[0], scene.tokens.device
         temporal = selected = memory = None
         reset = torch.ones(b, dtype=torch.bool, device=dev)
@@ -283,7 +291,7 @@ class ForeSight(nn.Module):
             reset = memory.pre_update(ego_pose, stamp_s, new_scene.to(torch.bool))
             temporal = memory.temporal_tokens()
             selected = memory.select(temporal)
-        det = self.detection(scene, temporal, selected)
+        det = self.detection(scene, temporal, selected, dn_tokens, 0 if dn is None else dn.groups)
         centre, yaw, cls, velocity, _ = box_geometry(det.boxes[:, -1], det.logits[:, -1])
         if self.forecast is None:
             return ForeSightOutput(boxes=det.boxes, logits=det.logits, waypoints=None, mode_logits=None,

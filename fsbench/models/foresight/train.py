@@ -43,6 +43,7 @@ from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.models.foresight.anchors import class_anchor_table, class_group_index
 from fsbench.models.foresight.data import SceneStreams, StreamBatch
+from fsbench.models.foresight.denoising import DenoisingQueries, make_denoising
 from fsbench.models.foresight.loss import FrameTargets, frame_loss
 from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
@@ -157,17 +158,20 @@ def batch_inputs(batch: StreamBatch, device: torch.device | str = "cpu"
     return frame, pose, stamp, new, targets
 
 
-def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor
-                ) -> tuple[ForeSightOutput, FrameTargets]:
-    """The outputs and targets of the active slots only (idle slots carry padding, no loss)."""
+def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor, dn: DenoisingQueries | None = None
+                ) -> tuple[ForeSightOutput, FrameTargets, DenoisingQueries | None]:
+    """The outputs, targets and denoising queries of the active slots only (idle slots carry padding, no
+    loss)."""
     def pick(x: Tensor | None) -> Tensor | None:
         return None if x is None else x[active]
 
+    det = dataclasses.replace(output.detection, dn_boxes=pick(output.detection.dn_boxes),
+                              dn_logits=pick(output.detection.dn_logits))
     out = dataclasses.replace(output, boxes=output.boxes[active], logits=output.logits[active],
                               waypoints=pick(output.waypoints), mode_logits=pick(output.mode_logits),
-                              centre=output.centre[active])
+                              centre=output.centre[active], detection=det)
     gt = FrameTargets(*(getattr(targets, f.name)[active] for f in dataclasses.fields(FrameTargets)))
-    return out, gt
+    return out, gt, None if dn is None else dn.rows(active)
 
 
 # ---------------------------------------------------------------------------- files
@@ -481,11 +485,15 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                     group["lr"] = float(lrs[step])
                 active = batch.active.to(device)
                 has = bool(active.any())  # always True for W = 1; an idle rank takes a zero loss of row 0
+                pick = active if has else torch.arange(len(active), device=device) == 0
+                gt = gt.within(model.config.detection.pc_range)
+                dn = make_denoising(gt.labels, gt.code, gt.mask & pick[:, None], model.config.detection.classes,
+                                    model.config.dn)
                 with torch.autocast("cuda", dtype=torch.float16) if amp else nullcontext():
-                    out = net(frame, pose, stamp, new)
-                    pick = active if has else torch.arange(len(active), device=device) == 0
-                    loss, terms = frame_loss(*active_rows(out, gt.within(model.config.detection.pc_range), pick),
-                                             model.config.loss)
+                    out = net(frame, pose, stamp, new, dn)
+                    out, gt, dn = active_rows(out, gt, pick, dn)
+                    loss, terms = frame_loss(out, gt, model.config.loss, dn, model.config.dn.weight,
+                                             report_dn=model.config.dn.enabled)
                 if world > 1:  # every parameter in the graph on every rank: DDP needs no find_unused_parameters
                     loss = (loss if has else loss.new_zeros(())) + 0.0 * sum(p.sum() for p in params)
                 opt.zero_grad(set_to_none=True)

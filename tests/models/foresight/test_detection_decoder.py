@@ -3,6 +3,7 @@ shared heads, box-code round trip, seeded init, gradients, config checks."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -128,19 +129,46 @@ def test_no_scene_tokens_is_finite() -> None:
     torch.testing.assert_close(dec(empty).logits, out.logits)
 
 
-def test_attention_mask_blocks_queries() -> None:
-    dec = decoder()
-    sc, temporal, selected = inputs(1)
-    q = CFG.queries + CFG.temporal_queries
-    mask = torch.zeros(q, q, dtype=torch.bool)
-    mask[0, 1:] = True                          # query 0 sees only itself
-    ref = dec(sc, temporal, selected, attn_mask=mask)
-    moved = tokens(1, CFG.temporal_queries, seed=9, valid=torch.ones(1, CFG.temporal_queries, dtype=torch.bool))
-    out = dec(sc, temporal, moved, attn_mask=mask)
-    torch.testing.assert_close(out.logits[:, 0, 0], ref.logits[:, 0, 0])     # layer 1, query 0: unaffected
-    assert not torch.allclose(out.logits[:, 0, 1], ref.logits[:, 0, 1])
-    with pytest.raises(DataError, match="attn_mask"):
-        dec(sc, temporal, selected, attn_mask=mask[:-1])
+def dn_tokens(b: int, groups: int, pad: int, seed: int) -> SceneTokens:
+    g = torch.Generator().manual_seed(seed)
+    valid = torch.ones(b, groups * pad, dtype=torch.bool)
+    valid[0, pad - 1::pad] = False                       # the last slot of every group of row 0 is padding
+    return SceneTokens(torch.randn(b, groups * pad, CFG.width, generator=g),
+                       torch.randn(b, groups * pad, 3, generator=g) * 10, valid)
+
+
+@pytest.mark.parametrize("b", [1, 2])
+@pytest.mark.parametrize("query_init", ["learned", "tokens"])
+def test_denoising_queries_are_invisible_to_matching_queries(b: int, query_init: str) -> None:
+    cfg = dataclasses.replace(CFG, query_init=query_init)
+    dec = decoder(cfg=cfg)
+    with torch.no_grad():                  # residual heads start at zero: give them weights to see the content
+        for head in (dec.cls_head, dec.reg_head):
+            head[-1].weight.normal_(generator=torch.Generator().manual_seed(3))
+    sc, temporal, selected = inputs(b)
+    if query_init == "tokens":
+        g = torch.Generator().manual_seed(4)
+        sc = dataclasses.replace(sc, boxes=torch.randn(b, 6, 10, generator=g), scores=torch.rand(b, 6, 3, generator=g))
+    ref = dec(sc, temporal, selected)
+    dn = dn_tokens(b, 3, 2, seed=5)
+    if query_init == "tokens":
+        g = torch.Generator().manual_seed(6)
+        dn = dataclasses.replace(dn, boxes=torch.randn(b, 6, 10, generator=g), scores=torch.rand(b, 6, 3, generator=g))
+    out = dec(sc, temporal, selected, dn, dn_groups=3)
+    torch.testing.assert_close(out.boxes, ref.boxes)                       # matching queries see no DN query
+    torch.testing.assert_close(out.logits, ref.logits)
+    assert ref.dn_boxes is None and out.dn_boxes is not None and out.dn_logits is not None
+    assert out.dn_boxes.shape == (b, CFG.layers, 6, 10) and out.dn_logits.shape == (b, CFG.layers, 6, 3)
+    # group 0 (rows 0, 1) sees neither group 1 nor the padding of row 0's groups: change both, group 0 stays
+    moved = dataclasses.replace(dn, tokens=dn.tokens.clone(), positions=dn.positions.clone())
+    moved.tokens[:, 2:] += torch.randn(b, 4, CFG.width, generator=torch.Generator().manual_seed(7))
+    moved.positions[:, 2:] += 3.0
+    moved.tokens[0, 1] += torch.randn(CFG.width, generator=torch.Generator().manual_seed(8))                                            # row 0's padding of group 0
+    other = dec(sc, temporal, selected, moved, dn_groups=3)
+    torch.testing.assert_close(other.dn_logits[:, :, :1], out.dn_logits[:, :, :1])
+    assert not torch.allclose(other.dn_logits[:, :, 2:], out.dn_logits[:, :, 2:])
+    with pytest.raises(DataError, match="denoising tokens"):
+        dec(sc, temporal, selected, dn, dn_groups=4)
 
 
 def test_heads_shared_across_layers() -> None:

@@ -13,12 +13,15 @@ import torch
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.config import (
+    DenoisingConfig,
     DetectionDecoderConfig,
     ForecastDecoderConfig,
     LossConfig,
     MemoryConfig,
 )
+from fsbench.models.foresight.denoising import make_denoising
 from fsbench.models.foresight.loss import FrameTargets, frame_loss
+from fsbench.models.foresight.losses import detection_loss
 from fsbench.models.foresight.model import (
     ForeSight,
     ForeSightConfig,
@@ -194,6 +197,35 @@ def test_loss_backpropagates_to_every_parameter() -> None:
     assert missing <= expected and "detection.first_frame_points.weight" in missing
     assert len(missing) >= len(expected) - 1                       # a mode bias may keep a rounding-level gradient
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+@pytest.mark.parametrize("b", [1, 2])
+def test_denoising_adds_its_loss_and_changes_nothing_else(b: int) -> None:
+    model = build(seed=3).eval()                                   # dropout off: outputs comparable
+    stream, gt = frames(b, 2, seed=3), targets(b, seed=4)
+    dn = make_denoising(gt.labels, gt.code, gt.mask, C, DenoisingConfig(det_groups=2),
+                        torch.Generator().manual_seed(1))
+    assert dn is not None
+    plain = [step(model, f, t, [t == 0] * b) for t, f in enumerate(stream)]
+    model.reset_memory()
+    noised = [model(f, poses(b, t), torch.full((b,), 0.5 * t, dtype=torch.float64), torch.tensor([t == 0] * b), dn)
+              for t, f in enumerate(stream)]
+    for a, z in zip(plain, noised, strict=True):                   # the run and memory see no DN query
+        torch.testing.assert_close(z.boxes, a.boxes)
+        torch.testing.assert_close(z.waypoints, a.waypoints)
+        assert a.detection.dn_boxes is None and z.detection.dn_boxes is not None
+    out = noised[-1]
+    total, terms = frame_loss(out, gt, model.config.loss, dn, dn_weight=0.5)
+    ref, _ = frame_loss(out, gt, model.config.loss)
+    want = sum(detection_loss(out.detection.dn_logits[:, l], out.detection.dn_boxes[:, l], dn.labels, dn.target,
+                              model.config.loss, query_mask=dn.valid)["loss"] for l in range(out.boxes.shape[1]))
+    torch.testing.assert_close(terms["dn"], want.detach())
+    torch.testing.assert_close(total, ref + 0.5 * want)            # lambda_det = 1
+    assert {"dn.l0.cls", "dn.l1.l1"} <= set(terms)
+    _, quiet = frame_loss(plain[-1], gt, model.config.loss, report_dn=True)
+    assert list(quiet) == list(terms) and float(quiet["dn"]) == 0.0
+    with pytest.raises(DataError, match="denoising"):
+        frame_loss(plain[-1], gt, model.config.loss, dn)
 
 
 def test_first_frame_stand_ins_and_waypoint_heads_get_gradients() -> None:

@@ -18,12 +18,15 @@ from fsbench.errors import ConfigError, DataError
 from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.models.foresight.config import (
+    DenoisingConfig,
     DetectionDecoderConfig,
     ForecastDecoderConfig,
     LossConfig,
     MemoryConfig,
 )
 from fsbench.models.foresight.data import SceneStreams
+from fsbench.models.foresight.denoising import make_denoising
+from fsbench.models.foresight.detection_decoder import DetectionOutput
 from fsbench.models.foresight.model import ForeSightConfig, ForeSightOutput
 from fsbench.models.foresight.targets import encode_boxes
 from fsbench.models.foresight.train import (
@@ -55,7 +58,7 @@ def tiny_config(dropout: float = 0.0) -> ForeSightConfig:
                                        modes=M_KM + 1,
                                        kmeans_modes=M_KM, future_steps=T_F, det_width=16, query_layout="per_mode",
                                        xy_range=(-40.0, -40.0, 40.0, 40.0), waypoint_pe_freqs=4, mode_pe_freqs=2),
-        loss=LossConfig(assign_radius_m=4.0), name="tiny")
+        loss=LossConfig(assign_radius_m=4.0), dn=DenoisingConfig(det_groups=2, max_queries=24), name="tiny")
 
 
 TRAIN = TrainConfig(epochs=2, batch=2, seq_split=2, lr=2e-3, warmup_steps=2, seed=3, max_boxes=P)
@@ -135,9 +138,14 @@ def test_active_rows_drops_idle_slots(world) -> None:
     out = ForeSightOutput(boxes=torch.zeros(2, 1, 3, 10), logits=torch.zeros(2, 1, 3, 4), waypoints=None,
                           mode_logits=None, centre=torch.arange(2.0)[:, None, None].expand(2, 3, 3), anchors=None,
                           reset=torch.ones(2, dtype=torch.bool),
-                          detection=None, forecast=None)  # type: ignore[arg-type]
-    o, g = active_rows(out, gt, batch.active)
+                          detection=DetectionOutput(*(torch.zeros(2, 3, 1),) * 6, dn_boxes=torch.arange(2.0)[:, None],
+                                                    dn_logits=torch.zeros(2, 1)), forecast=None)
+    dn = make_denoising(gt.labels, gt.code, gt.mask, 4, DenoisingConfig(det_groups=2))
+    assert dn is not None
+    o, g, d = active_rows(out, gt, batch.active, dn)
     assert o.boxes.shape[0] == 1 and g.mask.shape[0] == 1 and o.centre[0, 0, 0] == 0.0
+    assert d is not None and d.valid.shape[0] == 1 and o.detection.dn_boxes is not None
+    assert o.detection.dn_boxes[0, 0] == 0.0 and torch.equal(d.target, dn.target[:1])
 
 
 def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
@@ -148,7 +156,8 @@ def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
     assert torch.get_num_threads() == before                      # threads (1 while training) restored
     t = read_table(tmp_path / "m" / "losses.parquet").to_pandas()
     assert len(t) == res.steps and list(t["step"]) == list(range(res.steps))
-    for col in ("epoch", "lr", "total", "det", "forecast", "det.l0.cls", "det.l1.l1", "forecast.l0.ade", "grad_norm"):
+    for col in ("epoch", "lr", "total", "det", "forecast", "det.l0.cls", "det.l1.l1", "dn", "dn.l1.cls",
+                "forecast.l0.ade", "grad_norm"):
         assert col in t.columns
     per_epoch = t.groupby("epoch")[["total", "det"]].mean()  # each epoch sees every sample once
     assert per_epoch["det"].iloc[-1] < 0.9 * per_epoch["det"].iloc[0]
