@@ -269,6 +269,11 @@ class DenoisingConfig:
     (StreamPETR's min(scalar, num_query // max(known_num))); ``det_groups`` 0 turns denoising off. DN
     queries are used in training only and never reach memory or the run; their loss is the detection
     loss (focal + L1) against their own GT, times ``weight``.
+
+    ``forecast`` (model.md E "Forecast DN"): every positive copy also decodes one temporal-type forecast mode
+    whose anchor is its GT's future displacement plus U(-forecast_noise_m, forecast_noise_m) per step and
+    coordinate, placed at the copy's final-layer centre; its loss is the ADE to that displacement, times
+    ``forecast_weight``, inside L_forecast. Each group decodes apart (a batch row of its own).
     """
 
     det_groups: int = 10
@@ -276,6 +281,9 @@ class DenoisingConfig:
     split: float = 0.75
     max_queries: int = 300
     weight: float = 1.0
+    forecast: bool = True
+    forecast_noise_m: float = 0.5
+    forecast_weight: float = 1.0
 
     def __post_init__(self) -> None:
         for name, lo in (("det_groups", 0), ("max_queries", 1)):
@@ -286,6 +294,10 @@ class DenoisingConfig:
         _non_negative("dn.noise", self.noise, "1.0: a centre moves up to half the box size")
         _positive("dn.split", self.split, "0.75: copies with |u| above it are background")
         _non_negative("dn.weight", self.weight, "1.0 in StreamPETR")
+        if not isinstance(self.forecast, bool):
+            raise ConfigError(f"dn.forecast must be true or false, got {self.forecast!r}")
+        _non_negative("dn.forecast_noise_m", self.forecast_noise_m, "0.5 m per step, as SparseDrive's dn_pred_noise")
+        _non_negative("dn.forecast_weight", self.forecast_weight, "1.0")
 
     @property
     def enabled(self) -> bool:

@@ -25,6 +25,9 @@ class DenoisingQueries:
     velocity becomes 0), scores (B, n, C) token class scores (s at the GT class, 0 elsewhere, s ~ U(0, 1)),
     valid (B, n) bool (False: padding of a frame with fewer than P GT), labels (B, n) long (C: background,
     the copies moved by more than ``split``), target (B, n, 10) the GT box codes; ``groups`` R and ``pad`` P.
+    With futures given (forecast denoising): future (B, n, T_f, 2) the GT's future displacement (future
+    centre minus current centre, 0 where invalid), future_valid (B, n, T_f) bool, traj_noise (B, n, T_f, 2)
+    U(-forecast_noise_m, forecast_noise_m) per step and coordinate; else None.
     """
 
     boxes: Tensor
@@ -34,6 +37,9 @@ class DenoisingQueries:
     target: Tensor
     groups: int
     pad: int
+    future: Tensor | None = None
+    future_valid: Tensor | None = None
+    traj_noise: Tensor | None = None
 
     @property
     def positive(self) -> Tensor:
@@ -42,8 +48,19 @@ class DenoisingQueries:
 
     def rows(self, keep: Tensor) -> DenoisingQueries:
         """The batch rows where keep (B,) bool (or an index tensor) selects."""
+        def pick(x: Tensor | None) -> Tensor | None:
+            return None if x is None else x[keep]
+
         return dataclasses.replace(self, boxes=self.boxes[keep], scores=self.scores[keep], valid=self.valid[keep],
-                                   labels=self.labels[keep], target=self.target[keep])
+                                   labels=self.labels[keep], target=self.target[keep], future=pick(self.future),
+                                   future_valid=pick(self.future_valid), traj_noise=pick(self.traj_noise))
+
+    @property
+    def forecast_rows(self) -> Tensor:
+        """(B, n) bool: the copies with a forecast-denoising target (positive, a valid future step)."""
+        if self.future_valid is None:
+            return torch.zeros_like(self.valid)
+        return self.positive & self.future_valid.any(-1)
 
 
 def group_count(config: DenoisingConfig, most_gt: int) -> int:
@@ -55,9 +72,12 @@ def group_count(config: DenoisingConfig, most_gt: int) -> int:
 
 
 def make_denoising(labels: Tensor, code: Tensor, mask: Tensor, classes: int, config: DenoisingConfig,
-                   generator: torch.Generator | None = None) -> DenoisingQueries | None:
+                   generator: torch.Generator | None = None, future: Tensor | None = None,
+                   future_valid: Tensor | None = None) -> DenoisingQueries | None:
     """Noised GT copies (``DenoisingQueries``) of GT labels (B, G) long, box codes (B, G, 10) and
-    mask (B, G) bool; None when no group is made (``group_count`` 0).
+    mask (B, G) bool; None when no group is made (``group_count`` 0). With ``config.forecast`` and the GT's
+    future centres future (B, G, T_f, 2) with future_valid (B, G, T_f) bool, also the forecast-denoising
+    targets (displacements from the GT centre) and the trajectory noise, drawn after u and s.
 
     The valid GT of each frame move to its first slots (stable order), P = the most of one frame. Per
     copy, u ~ U(-1, 1)^3 and centre' = centre + u * (w, l, h) / 2 * noise with (w, l, h) = exp(code[3:6]);
@@ -92,8 +112,16 @@ def make_denoising(labels: Tensor, code: Tensor, mask: Tensor, classes: int, con
     dn_labels = torch.where(u.norm(dim=-1) > config.split, torch.full_like(dn_labels, classes), dn_labels)
     scores = F.one_hot(tile(gt_labels).clamp(max=classes - 1), classes).to(code.dtype) * s[..., None]
     scores = torch.where(dn_valid[..., None], scores, torch.zeros_like(scores))
+    fut = fut_valid = noise = None
+    if config.forecast and future is not None and future_valid is not None:
+        t_f = future.shape[2]
+        fut_valid = tile(torch.gather(future_valid, 1, order[..., None].expand(-1, -1, t_f)) & valid[..., None])
+        disp = torch.gather(future, 1, order[..., None, None].expand(-1, -1, t_f, 2)) - gt_code[:, :, None, :2]
+        fut = torch.where(fut_valid[..., None], tile(disp), torch.zeros((), dtype=disp.dtype))
+        noise = (torch.rand(b, groups * pad, t_f, 2, generator=generator, device=code.device, dtype=code.dtype)
+                 * 2 - 1) * config.forecast_noise_m
     return DenoisingQueries(boxes=boxes, scores=scores, valid=dn_valid, labels=dn_labels, target=target,
-                            groups=groups, pad=pad)
+                            groups=groups, pad=pad, future=fut, future_valid=fut_valid, traj_noise=noise)
 
 
 def denoising_attention_mask(groups: int, pad: int, matching: int, device: torch.device | str | None = None

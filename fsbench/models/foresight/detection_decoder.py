@@ -165,7 +165,8 @@ class DetectionOutput:
     features (B, Q, D) final-layer H_det; reference (B, Q, 3) normalised reference points;
     query_pos (B, Q, D); from_memory (B, Q) bool: the query is a temporal query taken from memory
     (False for detection queries and for learnable stand-ins of empty temporal slots); dn_boxes
-    (B, L, n, 10) and dn_logits (B, L, n, C) the outputs of the n denoising queries (training only, else None).
+    (B, L, n, 10), dn_logits (B, L, n, C) and dn_features (B, n, D) the outputs of the n denoising queries
+    (training only, else None).
     """
 
     boxes: Tensor
@@ -176,6 +177,7 @@ class DetectionOutput:
     from_memory: Tensor
     dn_boxes: Tensor | None = None
     dn_logits: Tensor | None = None
+    dn_features: Tensor | None = None
 
 
 class DetectionDecoder(nn.Module):
@@ -382,4 +384,5 @@ class DetectionDecoder(nn.Module):
         return DetectionOutput(boxes=box[:, :, n_dn:], logits=logit[:, :, n_dn:], features=x[:, n_dn:],
                                reference=reference[:, n_dn:], query_pos=pos[:, n_dn:],
                                from_memory=from_memory[:, n_dn:], dn_boxes=box[:, :, :n_dn] if n_dn else None,
-                               dn_logits=logit[:, :, :n_dn] if n_dn else None)
+                               dn_logits=logit[:, :, :n_dn] if n_dn else None,
+                               dn_features=x[:, :n_dn] if n_dn else None)

@@ -156,21 +156,25 @@ class ForecastDecoder(nn.Module):
         return self.query_pos(wn).reshape(b, a, m * t_f, -1)
 
     def forward(self, det_feat: Tensor, det_centre: Tensor, anchors: Tensor,
-                temporal: TemporalTokens | None = None, det_valid: Tensor | None = None) -> ForecastOutput:
+                temporal: TemporalTokens | None = None, det_valid: Tensor | None = None,
+                mode_types: Tensor | None = None) -> ForecastOutput:
         """det_feat H_det (B, A, D_det); det_centre (B, A, 2+) metres (x, y used, detached); anchors
         (B, A, M, T_f, 2) (``anchors.forecast_anchors``, detached); temporal: the K * T_h temporal tokens
         (feat (B, n, D) forecast features, centre (B, n, 3), valid (B, n)) or None (no memory: no temporal CA);
-        det_valid (B, A) bool or None (False: not a key of the detection CA). Returns ``ForecastOutput``."""
+        det_valid (B, A) bool or None (False: not a key of the detection CA); mode_types (M',) long, 0 k-means
+        / 1 temporal anchor, the modes' types when they are not the config's M (forecast denoising decodes one
+        temporal-type mode per agent). Returns ``ForecastOutput``."""
         c = self.config
         b, a = det_feat.shape[:2]
-        m, t_f, s = c.modes, c.future_steps, c.steps_per_query
+        types = self.mode_type if mode_types is None else mode_types.to(self.mode_type.device)
+        m, t_f, s = types.shape[0], c.future_steps, c.steps_per_query
         if det_feat.shape[-1] != c.det_width:
             raise DataError(f"forecast decoder: H_det has width {det_feat.shape[-1]}, the config det_width "
                             f"{c.det_width}")
         if tuple(anchors.shape) != (b, a, m, t_f, 2):
             raise DataError(f"forecast decoder: anchors must be {(b, a, m, t_f, 2)}, got {tuple(anchors.shape)}")
         centre = det_centre[..., :2].detach()
-        content = self.type_embed(self.mode_type)[:, None, :]                           # (M, 1, D)
+        content = self.type_embed(types)[:, None, :]                                    # (M, 1, D)
         if self.step_embed is not None:
             content = content + self.step_embed.weight[None]                             # (M, T_f, D)
         h = content.reshape(1, 1, m * s, -1).expand(b, a, m * s, -1)

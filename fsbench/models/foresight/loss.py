@@ -9,13 +9,14 @@ import dataclasses
 from torch import Tensor
 
 from fsbench.errors import DataError
-from fsbench.models.foresight.config import BOX_CODE_SIZE, LossConfig
+from fsbench.models.foresight.config import BOX_CODE_SIZE, DenoisingConfig, LossConfig
 from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.losses import (
     detection_loss,
     detection_targets,
     forecast_loss,
     total_loss,
+    trajectory_ade,
 )
 from fsbench.models.foresight.model import ForeSightOutput
 from fsbench.models.foresight.targets import forecast_targets
@@ -55,20 +56,24 @@ class FrameTargets:
 
 
 def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn: DenoisingQueries | None = None,
-               dn_weight: float = 1.0, report_dn: bool = False) -> tuple[Tensor, dict[str, Tensor]]:
-    """L = lambda_det (sum_l L_det(l) + dn_weight sum_l L_dn(l)) + lambda_forecast sum_l' L_forecast(l')
-    (``losses.total_loss``).
+               dn_config: DenoisingConfig | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    """L = lambda_det (sum_l L_det(l) + w_dn sum_l L_dn(l)) + lambda_forecast sum_l' (L_forecast(l')
+    + w_dnf L_dnf(l')) (``losses.total_loss``; w_dn = dn_config.weight, w_dnf = dn_config.forecast_weight,
+    both 1 without dn_config).
 
     L_det(l): ``detection_loss`` of layer l's boxes and logits with its own Hungarian assignment
     (``detection_targets``). L_forecast(l'): ``forecast_loss`` of forecast layer l''s displacements
     (waypoints - final centre) and mode logits towards ``forecast_targets`` of the final-layer centres
     (nearest GT centre within assign_radius_m). L_dn(l): ``detection_loss`` of layer l's denoising outputs
     (``output.detection.dn_boxes`` / ``dn_logits``) towards their own GT (``dn.labels``, ``dn.target``;
-    padding rows masked), when ``dn`` is given. Returns the total and named terms (detached scalars):
-    ``det.l{l}.cls`` / ``.l1`` (unweighted), ``det`` (summed weighted), ``dn.l{l}.cls`` / ``.l1`` and ``dn``
-    (the same for denoising, with dn), ``forecast.l{l}.ce`` / ``.ade`` / ``.fde``, ``forecast`` (summed),
-    ``forecast_agents`` and ``total``. ``report_dn``: the dn terms are there (0) without ``dn`` too, so that
-    every step of a training with denoising has the same terms.
+    padding rows masked), when ``dn`` is given. L_dnf(l'): ``trajectory_ade`` of forecast layer l''s
+    denoising mode (``output.dn_waypoints`` - ``dn_centre``) towards ``dn.future`` over ``dn.forecast_rows``,
+    when both are there. Returns the total and named terms (detached scalars): ``det.l{l}.cls`` / ``.l1``
+    (unweighted), ``det`` (summed weighted), ``dn.l{l}.cls`` / ``.l1`` and ``dn`` (the same for denoising),
+    ``forecast.l{l}.ce`` / ``.ade`` / ``.fde``, ``forecast`` (summed, without denoising), ``dn.forecast.l{l}.ade``
+    and ``dn_forecast``, ``forecast_agents`` and ``total``. With ``dn_config`` enabled the dn terms (and, with
+    its ``forecast`` and a forecast decoder, the dn.forecast terms) are there, 0, without ``dn`` too, so that
+    every step of a training has the same terms.
     """
     b, n_layers = output.boxes.shape[:2]
     steps = None if output.waypoints is None else output.waypoints.shape[-2]
@@ -82,6 +87,9 @@ def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn
         det_sum = det_sum + part["loss"]
         terms[f"det.l{layer}.cls"], terms[f"det.l{layer}.l1"] = part["cls"].detach(), part["l1"].detach()
     terms["det"] = det_sum.detach()
+    dn_w = 1.0 if dn_config is None else dn_config.weight
+    dnf_w = 1.0 if dn_config is None else dn_config.forecast_weight
+    report = dn_config is not None and dn_config.enabled
     if dn is not None:
         dn_boxes, dn_logits = output.detection.dn_boxes, output.detection.dn_logits
         if dn_boxes is None or dn_logits is None or dn_boxes.shape[:1] + dn_boxes.shape[2:3] != dn.valid.shape:
@@ -94,8 +102,8 @@ def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn
             dn_sum = dn_sum + part["loss"]
             terms[f"dn.l{layer}.cls"], terms[f"dn.l{layer}.l1"] = part["cls"].detach(), part["l1"].detach()
         terms["dn"] = dn_sum.detach()
-        det_sum = det_sum + dn_weight * dn_sum
-    elif report_dn:
+        det_sum = det_sum + dn_w * dn_sum
+    elif report:
         zero = output.boxes.new_zeros(())
         for layer in range(n_layers):
             terms[f"dn.l{layer}.cls"], terms[f"dn.l{layer}.l1"] = zero, zero
@@ -113,6 +121,19 @@ def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn
                 terms[f"forecast.l{layer}.{key}"] = part[key].detach()
             terms["forecast_agents"] = part["agents"]
     terms["forecast"] = fc_sum.detach()
+    if output.waypoints is not None and (report and dn_config is not None and dn_config.forecast
+                                         or dn is not None and output.dn_waypoints is not None):
+        dnf_sum = output.boxes.new_zeros(())
+        for layer in range(output.waypoints.shape[1]):
+            part = output.boxes.new_zeros(())
+            if dn is not None and output.dn_waypoints is not None and output.dn_centre is not None \
+                    and dn.future is not None and dn.future_valid is not None:
+                disp = output.dn_waypoints[:, layer] - output.dn_centre[:, :, None]
+                part = trajectory_ade(disp, dn.future, dn.future_valid, dn.forecast_rows)
+            dnf_sum = dnf_sum + part
+            terms[f"dn.forecast.l{layer}.ade"] = part.detach()
+        terms["dn_forecast"] = dnf_sum.detach()
+        fc_sum = fc_sum + dnf_w * dnf_sum
     total = total_loss(det_sum, fc_sum, config)
     terms["total"] = total.detach()
     return total, terms

@@ -151,6 +151,21 @@ def forecast_loss(pred_disp: Tensor, mode_logits: Tensor, target_disp: Tensor, t
     return {"loss": loss, "ce": ce, "ade": ade_best, "fde": fde_best, "agents": torch.tensor(n)}
 
 
+def trajectory_ade(pred_disp: Tensor, target_disp: Tensor, target_valid: Tensor, rows: Tensor) -> Tensor:
+    """Mean ADE over the rows (scalar; 0 with a gradient path when no row counts): the forecast-denoising loss.
+
+    pred_disp, target_disp (..., T_f, 2) displacements; target_valid (..., T_f) bool; rows (...) bool, the
+    agents that count (a row needs a valid step). ADE_i = sum_t v_t |p_it - g_it|_2 / sum_t v_t."""
+    t_f = pred_disp.shape[-2]
+    used = rows.reshape(-1) & target_valid.reshape(-1, t_f).any(-1)
+    pred, target = pred_disp.reshape(-1, t_f, 2)[used], target_disp.reshape(-1, t_f, 2)[used]
+    valid = target_valid.reshape(-1, t_f)[used].to(pred.dtype)
+    if pred.shape[0] == 0:
+        return pred_disp.sum() * 0
+    err = (pred - torch.where(valid[..., None] > 0, target, pred.detach())).norm(dim=-1)
+    return ((err * valid).sum(-1) / valid.sum(-1)).mean()
+
+
 def total_loss(det: Tensor, forecast: Tensor, config: LossConfig) -> Tensor:
     """L = lambda_det * L_det + lambda_forecast * L_forecast (each already summed over layers)."""
     return config.lambda_det * det + config.lambda_forecast * forecast

@@ -30,7 +30,7 @@ from fsbench.models.foresight.config import (
 from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
-from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory
+from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory, TemporalTokens
 from fsbench.models.foresight.scene_encoder import (
     PerceptionFrame,
     PerceptionTokenEncoder,
@@ -190,6 +190,26 @@ def memory_entry(code: Tensor, logits: Tensor, feat: Tensor, waypoints: Tensor, 
                        valid=torch.ones_like(kept_score, dtype=torch.bool))
 
 
+def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, valid: Tensor, anchor_disp: Tensor,
+                       groups: int, temporal: TemporalTokens | None) -> tuple[Tensor, Tensor]:
+    """Forecast denoising (model.md E): the n = R * P denoising queries' features (B, n, D), final boxes
+    (B, n, 10), valid (B, n) and anchor displacements (B, n, T_f, 2) (GT displacement + noise) -> waypoints
+    (B, L_f, n, T_f, 2) of one temporal-type mode anchored at centre + anchor_disp, and the centres (B, n, 2)
+    (detached). Group r of batch row i decodes as batch row i * R + r, so groups see neither each other nor
+    the matching agents; the temporal tokens are every group's."""
+    b, n, t_f = valid.shape[0], valid.shape[1], anchor_disp.shape[2]
+    r, p = groups, n // groups
+    centre = boxes[..., :2].detach()
+    anchors = (centre[:, :, None] + anchor_disp)[:, :, None]                              # (B, n, 1, T_f, 2)
+    rep = None if temporal is None else TemporalTokens(
+        *(getattr(temporal, f.name).repeat_interleave(r, 0) for f in dataclasses.fields(TemporalTokens)))
+    fc = decoder(feat.reshape(b * r, p, -1), centre.reshape(b * r, p, 2), anchors.reshape(b * r, p, 1, t_f, 2), rep,
+                 valid.reshape(b * r, p), mode_types=torch.ones(1, dtype=torch.long, device=feat.device))
+    layers = fc.waypoints.shape[1]
+    wp = fc.waypoints[:, :, :, 0].reshape(b, r, layers, p, t_f, 2).transpose(1, 2).reshape(b, layers, n, t_f, 2)
+    return wp, centre
+
+
 # ----------------------------------------------------------------------------------------------
 # The model
 
@@ -202,7 +222,9 @@ class ForeSightOutput:
     (B, L_f, A, M, T_f, 2) absolute (ego frame) and mode_logits (B, L_f, A, M) of every forecast layer
     (None with forecast disabled); centre (B, A, 3) the detached final-layer centres; anchors
     (B, A, M, T_f, 2) or None; reset (B,) bool the slots whose memory was reset this frame;
-    detection / forecast the decoders' full outputs.
+    detection / forecast the decoders' full outputs; dn_waypoints (B, L_f, n, T_f, 2) absolute and dn_centre
+    (B, n, 2) the forecast-denoising mode of the n denoising queries and their final centres (training with
+    ``dn.forecast`` only, else None).
     """
 
     boxes: Tensor
@@ -214,6 +236,8 @@ class ForeSightOutput:
     reset: Tensor
     detection: DetectionOutput
     forecast: ForecastOutput | None
+    dn_waypoints: Tensor | None = None
+    dn_centre: Tensor | None = None
 
     @property
     def final_boxes(self) -> Tensor:
@@ -307,9 +331,15 @@ class ForeSight(nn.Module):
                                    f.temporal_anchor, old_traj, tau_now, det.from_memory if old_traj is not None
                                    else None)
         fc = self.forecast(det.features, centre, anchors, temporal)
+        dn_wp = dn_centre = None
+        if dn is not None and dn.future is not None and dn.traj_noise is not None and det.dn_features is not None \
+                and det.dn_boxes is not None:
+            dn_wp, dn_centre = forecast_denoising(self.forecast, det.dn_features, det.dn_boxes[:, -1], dn.valid,
+                                                  dn.future + dn.traj_noise, dn.groups, temporal)
         if memory is not None:
             _, best_feat, best_wp = fc.best()
             memory.push(memory_entry(det.boxes[:, -1], det.logits[:, -1], best_feat, best_wp,
                                      c.memory.temporal_queries))
         return ForeSightOutput(boxes=det.boxes, logits=det.logits, waypoints=fc.waypoints, mode_logits=fc.logits,
-                               centre=centre, anchors=anchors, reset=reset, detection=det, forecast=fc)
+                               centre=centre, anchors=anchors, reset=reset, detection=det, forecast=fc,
+                               dn_waypoints=dn_wp, dn_centre=dn_centre)

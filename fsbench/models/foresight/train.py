@@ -166,10 +166,11 @@ def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor, 
         return None if x is None else x[active]
 
     det = dataclasses.replace(output.detection, dn_boxes=pick(output.detection.dn_boxes),
-                              dn_logits=pick(output.detection.dn_logits))
+                              dn_logits=pick(output.detection.dn_logits), dn_features=pick(output.detection.dn_features))
     out = dataclasses.replace(output, boxes=output.boxes[active], logits=output.logits[active],
                               waypoints=pick(output.waypoints), mode_logits=pick(output.mode_logits),
-                              centre=output.centre[active], detection=det)
+                              centre=output.centre[active], detection=det, dn_waypoints=pick(output.dn_waypoints),
+                              dn_centre=pick(output.dn_centre))
     gt = FrameTargets(*(getattr(targets, f.name)[active] for f in dataclasses.fields(FrameTargets)))
     return out, gt, None if dn is None else dn.rows(active)
 
@@ -488,12 +489,11 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                 pick = active if has else torch.arange(len(active), device=device) == 0
                 gt = gt.within(model.config.detection.pc_range)
                 dn = make_denoising(gt.labels, gt.code, gt.mask & pick[:, None], model.config.detection.classes,
-                                    model.config.dn)
+                                    model.config.dn, future=gt.future, future_valid=gt.future_valid)
                 with torch.autocast("cuda", dtype=torch.float16) if amp else nullcontext():
                     out = net(frame, pose, stamp, new, dn)
                     out, gt, dn = active_rows(out, gt, pick, dn)
-                    loss, terms = frame_loss(out, gt, model.config.loss, dn, model.config.dn.weight,
-                                             report_dn=model.config.dn.enabled)
+                    loss, terms = frame_loss(out, gt, model.config.loss, dn, model.config.dn)
                 if world > 1:  # every parameter in the graph on every rank: DDP needs no find_unused_parameters
                     loss = (loss if has else loss.new_zeros(())) + 0.0 * sum(p.sum() for p in params)
                 opt.zero_grad(set_to_none=True)

@@ -111,3 +111,29 @@ def test_attention_mask_by_hand() -> None:
 def test_config_checks(field: str, value: object, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         DenoisingConfig(**{field: value})
+
+
+def test_forecast_targets_are_the_gt_displacements_with_bounded_noise() -> None:
+    labels, code, mask = gt()
+    t_f = 3
+    future = code[..., None, :2] + torch.arange(1, t_f + 1, dtype=torch.float64)[:, None] * torch.tensor([1.0, -2.0],
+                                                                                                      dtype=torch.float64)
+    future_valid = torch.ones(2, 4, t_f, dtype=torch.bool)
+    future_valid[0, 3, 2] = False
+    cfg = DenoisingConfig(det_groups=2, forecast_noise_m=0.5)
+    dn = make_denoising(labels, code, mask, C, cfg, torch.Generator().manual_seed(2), future, future_valid)
+    assert dn is not None and dn.future is not None and dn.future_valid is not None and dn.traj_noise is not None
+    step = torch.tensor([[1.0, -2.0], [2.0, -4.0], [3.0, -6.0]], dtype=torch.float64)
+    torch.testing.assert_close(dn.future[0, 0], step)                                   # GT slot 1
+    torch.testing.assert_close(dn.future[0, 1, :2], step[:2])                           # GT slot 3, step 3 invalid
+    assert dn.future_valid[0, 1].tolist() == [True, True, False] and float(dn.future[0, 1, 2].abs().sum()) == 0
+    assert not dn.future_valid[1, 1].any()                                              # padding
+    assert float(dn.traj_noise.abs().max()) <= 0.5 and float(dn.traj_noise.abs().max()) > 0.1
+    torch.testing.assert_close(dn.future[:, 2:], dn.future[:, :2])                      # every group the same GT
+    assert torch.equal(dn.forecast_rows, dn.positive & dn.future_valid.any(-1))
+    # the box draws come first: the same seed gives the same boxes with or without futures
+    plain = make_denoising(labels, code, mask, C, cfg, torch.Generator().manual_seed(2))
+    assert plain is not None and plain.future is None and torch.equal(plain.boxes, dn.boxes)
+    off = make_denoising(labels, code, mask, C, DenoisingConfig(det_groups=2, forecast=False), None, future,
+                         future_valid)
+    assert off is not None and off.future is None and not off.forecast_rows.any()

@@ -135,3 +135,15 @@ def test_forecast_loss_without_agents_and_total() -> None:
     assert float(out["loss"].detach()) == 0.0 and int(out["agents"]) == 0
     out["loss"].backward()
     torch.testing.assert_close(total_loss(torch.tensor(1.5), torch.tensor(0.25), CFG), torch.tensor(2.0))
+
+
+def test_trajectory_ade_by_hand() -> None:
+    from fsbench.models.foresight.losses import trajectory_ade
+    pred = torch.zeros(1, 3, 2, 2)
+    target = torch.tensor([[[[3.0, 4.0], [0.0, 1.0]], [[1.0, 0.0], [9.0, 9.0]], [[5.0, 5.0], [5.0, 5.0]]]])
+    valid = torch.tensor([[[True, True], [True, False], [True, True]]])
+    rows = torch.tensor([[True, True, False]])
+    # agent 0: (5 + 1) / 2 = 3; agent 1: 1 (step 2 invalid); agent 2 not counted -> mean 2
+    assert trajectory_ade(pred, target, valid, rows).item() == pytest.approx(2.0)
+    none = trajectory_ade(pred.requires_grad_(), target, valid, torch.zeros_like(rows))
+    assert none.item() == 0.0 and none.requires_grad

@@ -21,7 +21,7 @@ from fsbench.models.foresight.config import (
 )
 from fsbench.models.foresight.denoising import make_denoising
 from fsbench.models.foresight.loss import FrameTargets, frame_loss
-from fsbench.models.foresight.losses import detection_loss
+from fsbench.models.foresight.losses import detection_loss, trajectory_ade
 from fsbench.models.foresight.model import (
     ForeSight,
     ForeSightConfig,
@@ -215,17 +215,50 @@ def test_denoising_adds_its_loss_and_changes_nothing_else(b: int) -> None:
         torch.testing.assert_close(z.waypoints, a.waypoints)
         assert a.detection.dn_boxes is None and z.detection.dn_boxes is not None
     out = noised[-1]
-    total, terms = frame_loss(out, gt, model.config.loss, dn, dn_weight=0.5)
+    total, terms = frame_loss(out, gt, model.config.loss, dn, DenoisingConfig(det_groups=2, weight=0.5,
+                                                                              forecast=False))
     ref, _ = frame_loss(out, gt, model.config.loss)
     want = sum(detection_loss(out.detection.dn_logits[:, l], out.detection.dn_boxes[:, l], dn.labels, dn.target,
                               model.config.loss, query_mask=dn.valid)["loss"] for l in range(out.boxes.shape[1]))
     torch.testing.assert_close(terms["dn"], want.detach())
     torch.testing.assert_close(total, ref + 0.5 * want)            # lambda_det = 1
     assert {"dn.l0.cls", "dn.l1.l1"} <= set(terms)
-    _, quiet = frame_loss(plain[-1], gt, model.config.loss, report_dn=True)
+    _, quiet = frame_loss(plain[-1], gt, model.config.loss, None, DenoisingConfig(det_groups=2, forecast=False))
     assert list(quiet) == list(terms) and float(quiet["dn"]) == 0.0
     with pytest.raises(DataError, match="denoising"):
         frame_loss(plain[-1], gt, model.config.loss, dn)
+
+
+@pytest.mark.parametrize("b", [1, 2])
+def test_forecast_denoising_decodes_each_group_apart(b: int) -> None:
+    model = build(seed=3).eval()
+    with torch.no_grad():                                          # waypoint heads start at zero: wake them
+        for head in model.forecast.waypoint_heads:
+            head[-1].weight.normal_(std=0.05, generator=torch.Generator().manual_seed(2))
+    frame, gt = frames(b, 1, seed=3)[0], targets(b, seed=4)
+    cfg = DenoisingConfig(det_groups=2)
+    dn = make_denoising(gt.labels, gt.code, gt.mask, C, cfg, torch.Generator().manual_seed(1), gt.future,
+                        gt.future_valid)
+    assert dn is not None and dn.traj_noise is not None and dn.future is not None
+    out = model(frame, poses(b, 0), torch.zeros(b, dtype=torch.float64), torch.ones(b, dtype=torch.bool), dn)
+    n, t_f = dn.valid.shape[1], dn.future.shape[2]
+    assert out.dn_waypoints is not None and out.dn_centre is not None
+    assert out.dn_waypoints.shape == (b, 2, n, t_f, 2) and out.dn_centre.shape == (b, n, 2)
+    # group 1's anchors moved: group 0's waypoints stay (each group is a batch row of its own)
+    noise = dn.traj_noise.clone()
+    noise[:, dn.pad:] += 3.0
+    model.reset_memory()
+    moved = model(frame, poses(b, 0), torch.zeros(b, dtype=torch.float64), torch.ones(b, dtype=torch.bool),
+                  dataclasses.replace(dn, traj_noise=noise))
+    torch.testing.assert_close(moved.dn_waypoints[:, :, :dn.pad], out.dn_waypoints[:, :, :dn.pad])
+    assert not torch.allclose(moved.dn_waypoints[:, :, dn.pad:], out.dn_waypoints[:, :, dn.pad:])
+    torch.testing.assert_close(moved.waypoints, out.waypoints)    # and the matching agents see none of it
+    total, terms = frame_loss(out, gt, model.config.loss, dn, dataclasses.replace(cfg, forecast_weight=0.5))
+    want = [trajectory_ade(out.dn_waypoints[:, l] - out.dn_centre[:, :, None], dn.future, dn.future_valid,
+                           dn.forecast_rows) for l in range(2)]
+    torch.testing.assert_close(terms["dn.forecast.l1.ade"], want[1].detach())
+    ref, _ = frame_loss(out, gt, model.config.loss, dn, dataclasses.replace(cfg, forecast_weight=0.0))
+    torch.testing.assert_close(total, ref + 2 * 0.5 * (want[0] + want[1]))   # lambda_forecast 2
 
 
 def test_first_frame_stand_ins_and_waypoint_heads_get_gradients() -> None:
