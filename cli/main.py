@@ -167,21 +167,24 @@ Example:
               show_default=True, help="Working directory; writes WORK/gt/.")
 @click.option("--future-steps", type=int, default=12, show_default=True, help="Future steps at 2 Hz.")
 @click.option("--past-steps", type=int, default=4, show_default=True, help="Past steps at 2 Hz.")
+@click.option("--maps/--no-maps", default=True, show_default=True,
+              help="Import DATAROOT/maps/expansion/<location>.json of the split's locations into WORK/gt/map/.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="A progress bar over the phases.")
 @reports_errors
 def build_gt_command(dataroot: Path, version: str, split: str, work: Path, future_steps: int,
-                     past_steps: int, progress: bool) -> None:
+                     past_steps: int, maps: bool, progress: bool) -> None:
     """Build forecasting ground truth (futures, pasts, masks, filters) from track identities."""
     from fsbench.gt.build import build_gt
     from fsbench.gt.config import GtConfig
 
     config = GtConfig(future_steps=future_steps, past_steps=past_steps)
     with locked("fsbench build-gt", work, create=True):
-        gt = build_gt(dataroot, version, split, work, config, progress=progress)
+        gt = build_gt(dataroot, version, split, work, config, progress=progress, maps=maps)
     counts = gt.meta["counts"]
     click.echo(f"wrote {work}/gt: {counts['boxes']} boxes of {counts['samples']} samples "
                f"({gt.meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
-               f"{config.future_horizon_s:g} s future")
+               f"{config.future_horizon_s:g} s future"
+               + (f"; lane graphs of {', '.join(gt.maps)} in {work}/gt/map" if gt.maps else "; no HD map"))
 
 
 @main.command(epilog="""\b

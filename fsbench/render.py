@@ -3,7 +3,7 @@
 Each selected sample (``--sample TOKEN``; every sample of ``--scene NAME`` in time order; the
 ``--worst N`` samples of the run's per-sample scores) becomes one PNG in the sample's ego frame
 (the LIDAR_TOP key frame's ego pose of WORK/gt/samples.parquet: x forward, y left, metres): the
-lanes of the synthetic lane file, the ego, the ground-truth boxes (WORK/gt/boxes.parquet) with
+lanes of the HD map (WORK/gt/map), the ego, the ground-truth boxes (WORK/gt/boxes.parquet) with
 their futures, the run's boxes above the profile's score gate with their forecast modes, and the
 matched / missed / false-positive marks of the run's scores under the profile
 (WORK/scores/PROFILE/NAME/matches.parquet, at the profile's TP threshold). ``--scene`` adds an
@@ -35,9 +35,9 @@ from fsbench.eval.profiles import Profile
 from fsbench.geometry import box_corners_2d, quaternion_to_yaw, rotate_2d
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table
+from fsbench.map.graph import LaneGraph
 from fsbench.nuscenes.categories import DETECTION_CLASSES
-from fsbench.predict.protocol import LaneMap
-from fsbench.predict.runner import LaneMaps
+from fsbench.predict.runner import lane_maps
 from fsbench.runs import Predictions, Workspace, read_run
 from fsbench.runs.workspace import make_dirs, read_json_object, workspace
 from fsbench.timing import stopwatch
@@ -93,28 +93,34 @@ def lane_pieces(a: FloatArray, b: FloatArray, width: FloatArray, range_m: float)
     return np.stack([a + off, b + off, b - off, a - off], axis=1), np.stack([a, b], axis=1)
 
 
+LANE_WIDTH_M: Final[float] = 3.5
+"""Width lanes are drawn with (a map expansion's lanes carry no width)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class LaneSegments:
-    """Every centre-line segment of a lane file (global frame)."""
+    """Every centre-line segment of a lane graph (global frame)."""
 
     a: FloatArray  # (L, 2) start
     b: FloatArray  # (L, 2) end
     width: FloatArray  # (L,) the lane's width (m)
 
 
-def lane_segments(lanes: LaneMap, source: Path) -> LaneSegments:
-    """The centre-line segments of ``lanes`` (consecutive points of one lane); DataError naming
-    ``source`` when the file lacks the fields of docs/formats.md "Lane file"."""
-    try:
-        pts, ids = lanes.points, lanes.point_lane
-        default = float(lanes.raw.get("lane_width_m", 3.5))
-        widths = np.repeat(np.array([float(lane.get("width_m", default)) for lane in lanes.lanes], dtype=np.float64),
-                           [len(lane["centerline"]) for lane in lanes.lanes])
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise DataError(f"{source}: not a lane file as docs/formats.md describes it ({type(exc).__name__}: {exc})") \
-            from None
-    same = ids[:-1] == ids[1:]
-    return LaneSegments(pts[:-1][same], pts[1:][same], widths[:-1][same])
+def lane_segments(graph: LaneGraph) -> LaneSegments:
+    """The centre-line segments of every lane of ``graph``: consecutive poses of one lane, runs of
+    segments of the same direction (within 1e-6 rad) merged into one, zero-length ones dropped."""
+    xy, lane = graph.poses[:, :2], graph.lane_tokens[graph.pose_node]
+    d = xy[1:] - xy[:-1]
+    keep = (lane[1:] == lane[:-1]) & (np.hypot(d[:, 0], d[:, 1]) > 1e-9)
+    a, b, seg_lane = xy[:-1][keep], xy[1:][keep], lane[:-1][keep]
+    heading = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+    # a segment starts a new run unless it continues the previous one (same lane, end = start, same heading)
+    cont = np.zeros(len(a), dtype=bool)
+    cont[1:] = ((seg_lane[1:] == seg_lane[:-1]) & (np.abs(np.angle(np.exp(1j * (heading[1:] - heading[:-1])))) < 1e-6)
+                & (np.abs(a[1:] - b[:-1]).max(axis=1) < 1e-9))
+    starts = np.flatnonzero(~cont)
+    ends = np.concatenate([starts[1:], [len(a)]]) - 1
+    return LaneSegments(a[starts], b[ends], np.full(len(starts), LANE_WIDTH_M))
 
 
 # ---------------------------------------------------------------------------- options, result
@@ -332,24 +338,23 @@ class RenderJob:
                                   marks=self.marks is not None, modes=self.trajs is not None, dpi=options.dpi)
 
     def _lanes(self) -> dict[str, LaneSegments | None]:
-        """The lane segments of each selected sample's scene (None: no lane file; said once per location)."""
-        maps = LaneMaps(self.ws)
+        """The lane segments of each selected sample's scene (None: no lane graph; said once)."""
+        maps = lane_maps(self.ws)
         out: dict[str, LaneSegments | None] = {}
-        said: set[str | None] = set()
         segments: dict[str, LaneSegments] = {}  # per location
+        missing = []
         for scene in dict.fromkeys(self.samples["scene_token"].to_numpy(dtype=object)[self.rows].tolist()):
-            lanes, location = maps.for_scene(scene), maps.locations.get(scene)
-            if lanes is not None and maps.root is not None and location is not None:
-                if location not in segments:
-                    segments[location] = lane_segments(lanes, maps.root / f"{location}.json")
-                out[scene] = segments[location]
+            graph = maps.for_scene(scene)
+            if graph is None:
+                out[scene] = None
+                missing.append(scene)
                 continue
-            out[scene] = None
-            if location not in said:
-                said.add(location)
-                where = (f"no lane file {maps.root / f'{location}.json'}" if location is not None and maps.root
-                         else f"no map location for scene {scene} (the dataroot's scene and log tables)")
-                log.warning("%s (real nuScenes has none yet; a map layer comes later): drawing no lanes", where)
+            if graph.map_name not in segments:
+                segments[graph.map_name] = lane_segments(graph)
+            out[scene] = segments[graph.map_name]
+        if missing:
+            log.warning("no lane graph in %s for %d scene(s), e.g. %s (build-gt found no DATAROOT/maps/expansion "
+                        "file): drawing no lanes there", self.ws.gt_maps, len(missing), missing[0])
         return out
 
     @property

@@ -1,5 +1,5 @@
 """``fsbench render`` on a hand-made world: the tiny dataroot of tests/helpers/tiny_world.py (one
-scene, 3 samples) with the ego turned to face global +y, a two-lane lane file, and a hand-written
+scene, 3 samples) with the ego turned to face global +y, a two-lane HD map, and a hand-written
 submission (global forecasts, 3 modes) imported and scored as run ``tiny`` (foresight), plus the
 same boxes without forecasts as run ``boxes`` (not scored).
 
@@ -39,6 +39,7 @@ from fsbench.errors import DataError
 from fsbench.eval.profiles import load_profile
 from fsbench.gt.build import build_gt
 from fsbench.runs import Workspace, import_run
+from tests.helpers.hand_map import expansion_doc, straight
 from tests.helpers.tiny_world import tiny_tables, write_tiny_dataroot
 
 REFERENCE = Path(__file__).parent / "data" / "render" / "tiny_sample1.png"
@@ -59,11 +60,11 @@ def _tables() -> dict:
     return tables
 
 
-LANES = {"format": "fsbench-lanes", "format_version": 1, "location": "boston-seaport", "frame": "global",
-         "units": "metres", "left_hand_traffic": False, "lane_width_m": 3.5, "intersections": [],
-         "lanes": [{"id": 0, "kind": "road", "centerline": [[90.0, 201.0], [125.0, 201.0], [140.0, 215.0]],
-                    "width_m": 3.5},
-                   {"id": 1, "kind": "road", "centerline": [[98.0, 170.0], [98.0, 240.0]], "width_m": 3.0}]}
+# two lanes, as a map expansion v1.3 file: lane 0 the polyline (90, 201) -> (125, 201) -> (140, 215) (two
+# straight arcline paths), lane 1 the line (98, 170) -> (98, 240); drawn 3.5 m wide
+LANES = expansion_doc({"lane-0": [straight(90.0, 201.0, 0.0, 35.0),
+                                  straight(125.0, 201.0, math.atan2(14.0, 15.0), math.hypot(15.0, 14.0))],
+                       "lane-1": [straight(98.0, 170.0, math.pi / 2, 70.0)]})
 
 
 def _box(sample: str, name: str, xy: tuple[float, float], score: float, yaw: float = 0.0,
@@ -102,8 +103,8 @@ def _submission(forecasts: bool = True) -> dict:
 def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("render")
     data, work = write_tiny_dataroot(root / "data", tables=_tables()), root / "work"
-    (data / "maps" / "fsbench").mkdir(parents=True)
-    (data / "maps" / "fsbench" / "boston-seaport.json").write_text(json.dumps(LANES))
+    (data / "maps" / "expansion").mkdir(parents=True)
+    (data / "maps" / "expansion" / "boston-seaport.json").write_text(json.dumps(LANES))
     build_gt(data, "v1.0-mini", "mini_val", work)
     (root / "tiny.json").write_text(json.dumps(_submission()))
     (root / "boxes.json").write_text(json.dumps(_submission(forecasts=False)))
@@ -301,19 +302,30 @@ def test_run_without_forecasts_and_not_scored(world: Path, caplog: pytest.LogCap
     assert len(_gid(fig, "forecast-modes").get_paths()) == 0
 
 
-def test_no_lane_file(world: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    lanes = Path(Workspace(world).gt_meta["dataroot"]) / "maps" / "fsbench" / "boston-seaport.json"
-    moved = tmp_path / "lanes.json"
-    lanes.rename(moved)
+def test_lanes_come_from_the_lane_graph(world: Path) -> None:
+    job = _job(world, sample="sample-0")
+    lines = job.frame(int(job.rows[0])).lane_lines
+    # the three straight pieces of the two lanes, one segment each (runs of one heading merged), ego frame
+    assert lines is not None and len(lines) == 3
+    np.testing.assert_allclose(sorted(np.round(np.abs(lines[:, 1] - lines[:, 0]).sum(axis=1), 9)),
+                               [29.0, 35.0, 70.0], atol=1e-6)
+
+
+def test_no_lane_graph(world: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    meta_path = world / "gt" / "meta.json"
+    original = meta_path.read_bytes()
+    meta = json.loads(original)
+    meta["map"] = None  # as build-gt writes it for a dataroot without maps/expansion
+    meta_path.write_text(json.dumps(meta))
     try:
         with caplog.at_level(logging.WARNING):
             job = _job(world, scene="scene-0103")
         assert caplog.text.count("drawing no lanes") == 1
-        assert f"no lane file {lanes} (real nuScenes has none yet" in caplog.text
+        assert f"no lane graph in {world / 'gt' / 'map'} for 1 scene(s)" in caplog.text
         assert job.frame(int(job.rows[0])).lane_quads is None
         assert "lane" not in _legend_texts(job.figure(int(job.rows[0])))
     finally:
-        moved.rename(lanes)
+        meta_path.write_bytes(original)
 
 
 def test_worst(world: Path, tmp_path: Path) -> None:

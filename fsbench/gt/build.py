@@ -32,6 +32,8 @@ from fsbench.gt.config import PREDICT_HELPER_RATE_HZ, GtConfig
 from fsbench.gt.motion import motion_label_array, motion_label_codes
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_batches, write_table
+from fsbench.map.build import import_maps, maps_meta
+from fsbench.map.graph import LaneGraph, write_lane_graph
 from fsbench.nuscenes.categories import BICYCLE_RACK_CATEGORY
 from fsbench.nuscenes.splits import select_split
 from fsbench.nuscenes.tables import NuScenesTables
@@ -217,6 +219,7 @@ class GroundTruth:
     partial_meta: dict[str, Any]  # the meta data but the table checksums
     columns: BoxColumns
     checksums: Callable[[], dict[str, str]]
+    maps: dict[str, LaneGraph] = dataclasses.field(default_factory=dict)  # lane graph by location
 
     @functools.cached_property
     def meta(self) -> dict[str, Any]:
@@ -254,14 +257,15 @@ def scene_selection(tables: NuScenesTables, split: str) -> pd.DataFrame:
     return select_split(scenes, tables.version, tables.table_root, split)
 
 
-BUILD_PHASES: Final[int] = 4
+BUILD_PHASES: Final[int] = 5
 """The phases of :func:`build_ground_truth` (the progress bar's length; writing is one more)."""
 
 
 def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DEFAULT_CONFIG,
-                       phases: Phases | None = None) -> GroundTruth:
-    """Forecasting ground truth of every annotation of the scenes of ``split`` (its four phases
-    shown on ``phases`` when given)."""
+                       phases: Phases | None = None, *, maps: bool = True) -> GroundTruth:
+    """Forecasting ground truth of every annotation of the scenes of ``split`` (its five phases
+    shown on ``phases`` when given), with the lane graph of every location of its scenes when
+    ``maps`` and the dataroot has map expansion files (:func:`fsbench.map.build.import_maps`)."""
     phases = phases or Phases(log, "build-gt", BUILD_PHASES, enabled=False)
     with phases.phase("scenes and samples"):
         scenes = scene_selection(tables, split)
@@ -276,6 +280,8 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
                         "of their samples has an annotation")
     with phases.phase("chains, masks, velocities and frames"):
         columns = BoxColumns.compute(tables, ann, keyframes, samples, np.flatnonzero(in_split), config)
+    with phases.phase("HD maps"):
+        graphs = import_maps(tables.dataroot, scenes) if maps else {}
     n_future = columns.fut_mask[columns.rows].sum(axis=1)
     keep_samples = samples["scene_token"].isin(scenes["token"]).to_numpy()
     sm = samples[keep_samples]
@@ -305,6 +311,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
                    "annotations_read": len(ann),
                    "with_full_future": int((n_future == config.future_steps).sum())},
         "frames": FRAMES,
+        "map": maps_meta(graphs, scenes) if graphs else None,
         "rules": {
             "future/past": "nuscenes-devkit 1.2.0 PredictHelper._iterate: at most 2*seconds linked "
                            "annotations with |t - t0| / 1e6 < seconds + 0.15",
@@ -318,7 +325,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
         },
     }
     return GroundTruth(samples=samples_table, partial_meta=meta, columns=columns,
-                       checksums=lambda: tables.checksums)
+                       checksums=lambda: tables.checksums, maps=graphs)
 
 
 def _strings(series: pd.Series) -> pa.Array:
@@ -360,21 +367,24 @@ LOW_CARDINALITY: Final[list[str]] = ["scene_token", "category_name", "detection_
 
 
 def write_ground_truth(gt: GroundTruth, work: Path | Workspace) -> Path:
-    """Write ``WORK/gt/{samples,boxes}.parquet`` and ``meta.json`` as one atomic directory swap."""
+    """Write ``WORK/gt/{samples,boxes}.parquet``, ``map/<location>/`` and ``meta.json`` as one
+    atomic directory swap."""
     ws = workspace(work)
     with atomic_directory(ws.gt, overwrite=True) as tmp:
         write_table(gt.samples, tmp / ws.gt_samples.name)
         write_batches(gt.columns.batches(), tmp / ws.gt_boxes.name, dictionary=LOW_CARDINALITY)
+        for location, graph in gt.maps.items():
+            write_lane_graph(graph, tmp / ws.gt_map(location).relative_to(ws.gt))
         atomic_write_bytes(tmp / "meta.json", orjson.dumps(gt.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS))
     return ws.gt
 
 
 def build_gt(dataroot: Path, version: str, split: str, work: Path | Workspace, config: GtConfig = DEFAULT_CONFIG, *,
-             progress: bool = True) -> GroundTruth:
+             progress: bool = True, maps: bool = True) -> GroundTruth:
     """Read ``dataroot/version``, build the ground truth of ``split`` and write it under ``work``
     (a progress bar over the phases with ``progress``)."""
     with Phases(log, "build-gt", BUILD_PHASES + 1, enabled=progress) as phases:
-        gt = build_ground_truth(NuScenesTables(dataroot, version), split, config, phases)
+        gt = build_ground_truth(NuScenesTables(dataroot, version), split, config, phases, maps=maps)
         with phases.phase("writing"):
             write_ground_truth(gt, work)
     log.info("build-gt: %d boxes of %d samples in %s", len(gt.columns.rows), gt.samples.num_rows, work)

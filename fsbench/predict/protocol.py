@@ -16,12 +16,13 @@ or torch tensors (any device); the runner converts and checks them.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from fsbench.geometry import quaternion_to_matrix, quaternion_to_yaw
+from fsbench.map.graph import LaneGraph
+from fsbench.map.query import nodes_within
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 
 STEP_S: float = 0.5
@@ -65,31 +66,6 @@ class Boxes:
 
 
 @dataclasses.dataclass(frozen=True)
-class LaneMap:
-    """The lane file of a map location (docs/formats.md "Lane file"), as parsed JSON, plus the
-    centre-line points of every lane as arrays."""
-
-    location: str
-    raw: dict[str, Any]
-
-    @property
-    def lanes(self) -> list[dict[str, Any]]:
-        return self.raw.get("lanes", [])
-
-    @functools.cached_property
-    def points(self) -> np.ndarray:
-        """(L, 2) every lane's centre-line points, lane after lane (global xy)."""
-        pts = [np.asarray(lane["centerline"], dtype=np.float64).reshape(-1, 2) for lane in self.lanes]
-        return np.concatenate(pts) if pts else np.zeros((0, 2))
-
-    @functools.cached_property
-    def point_lane(self) -> np.ndarray:
-        """(L,) the lane id of each row of :attr:`points`."""
-        ids = [np.full(len(lane["centerline"]), int(lane["id"]), np.int64) for lane in self.lanes]
-        return np.concatenate(ids) if ids else np.zeros(0, np.int64)
-
-
-@dataclasses.dataclass(frozen=True)
 class Frame:
     """One sample as the runner hands it to a forecaster."""
 
@@ -98,14 +74,22 @@ class Frame:
     sample_token: str
     index_in_scene: int  # 0, 1, ... in time order
     timestamp: int  # µs
-    scene_time_s: float  # seconds since the scene's first sample (the lane file's signal clock)
+    scene_time_s: float  # seconds since the scene's first sample
     ego_translation: np.ndarray  # (3,) ego pose at the LIDAR_TOP key frame, global
     ego_rotation: np.ndarray  # (4,) w, x, y, z
     sensor_translation: np.ndarray  # (3,) LIDAR_TOP calibrated sensor, in the ego frame
     sensor_rotation: np.ndarray  # (4,)
     boxes: Boxes  # the sample's detections, in the detections file's order
-    lanes: LaneMap | None  # the location's lane file; None where the dataroot has none
+    lanes: LaneGraph | None  # the lane graph of the scene's map (WORK/gt/map); None where build-gt had none
     step_s: float = STEP_S
+
+    def nearby_lanes(self, radius_m: float = 80.0) -> tuple[np.ndarray, np.ndarray]:
+        """The lane nodes with a pose within ``radius_m`` of the ego ((M,) node ids of
+        :attr:`lanes`, nearest first, and (M,) distances); empty without a map. The node's poses
+        are ``lanes.node_poses(i)``; ``fsbench.map.query`` has the other queries."""
+        if self.lanes is None:
+            return np.zeros(0, np.int64), np.zeros(0)
+        return nodes_within(self.lanes, self.ego_translation[:2], radius_m)
 
     @property
     def ego_to_global(self) -> np.ndarray:

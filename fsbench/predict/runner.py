@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-import orjson
 import pyarrow as pa
 from tqdm import tqdm
 
@@ -30,10 +29,11 @@ import fsbench
 from fsbench.errors import DataError
 from fsbench.io.atomic import StagedDirectory
 from fsbench.io.parquet import read_table, write_batches
+from fsbench.map.build import MapStore
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.predict.models import LoadedModel, ModelContext, load_model
-from fsbench.predict.protocol import STEP_S, Boxes, Frame, LaneMap, Output
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
 from fsbench.runs import Predictions, Workspace, check_name, read_predictions
 from fsbench.runs.predictions import split_positions
 from fsbench.runs.store import write_meta
@@ -92,43 +92,10 @@ def _read_samples(ws: Workspace) -> _Samples:
                     cols("ego_rotation", "wxyz"), cols("sensor_translation", "xyz"), cols("sensor_rotation", "wxyz"))
 
 
-def scene_locations(ws: Workspace) -> dict[str, str]:
-    """scene token -> map location, from the dataroot build-gt read (empty when unreadable)."""
-    try:
-        meta = ws.gt_meta
-        root = Path(meta["dataroot"]) / meta["version"]
-        scenes = orjson.loads((root / "scene.json").read_bytes())
-        logs = {r["token"]: r["location"] for r in orjson.loads((root / "log.json").read_bytes())}
-        return {s["token"]: logs[s["log_token"]] for s in scenes if s.get("log_token") in logs}
-    except (DataError, OSError, KeyError, TypeError, ValueError) as exc:
-        log.info("no scene locations (%s): no lane maps", exc)
-        return {}
-
-
-class LaneMaps:
-    """The lane file of each location (DATAROOT/maps/fsbench/<location>.json, DATAROOT from
-    WORK/gt/meta.json), read on first use (None where there is none: real nuScenes has no lane
-    file). ``fsbench predict`` hands them to the models, ``fsbench render`` draws them."""
-
-    def __init__(self, ws: Workspace) -> None:
-        self.locations = scene_locations(ws)  # (empty unless the dataroot of WORK/gt/meta.json is readable)
-        self.root = Path(ws.gt_meta["dataroot"]) / "maps" / "fsbench" if self.locations else None
-        self.cache: dict[str, LaneMap | None] = {}
-
-    def for_scene(self, scene_token: str) -> LaneMap | None:
-        loc = self.locations.get(scene_token)
-        if loc is None or self.root is None:
-            return None
-        if loc not in self.cache:
-            path = self.root / f"{loc}.json"
-            lanes = None
-            if path.is_file():
-                try:
-                    lanes = LaneMap(loc, orjson.loads(path.read_bytes()))
-                except orjson.JSONDecodeError as exc:
-                    raise DataError(f"{path}: not valid JSON: {exc}") from None
-            self.cache[loc] = lanes
-        return self.cache[loc]
+def lane_maps(ws: Workspace) -> MapStore:
+    """The lane graphs of WORK/gt/map by scene (read on first use; none for a ground truth built
+    without maps). ``fsbench predict`` hands them to the models, ``fsbench render`` draws them."""
+    return MapStore(ws.gt_maps, ws.gt_meta)
 
 
 # ---------------------------------------------------------------------------- checks
@@ -242,7 +209,7 @@ class _Run:
     """The model loop as a generator of record batches (so that encoding overlaps it)."""
 
     def __init__(self, loaded: LoadedModel, pred: Predictions, det_gt: np.ndarray, samples: _Samples,
-                 lanes: LaneMaps, progress: bool) -> None:
+                 lanes: MapStore, progress: bool) -> None:
         self.loaded, self.samples, self.lanes, self.progress = loaded, samples, lanes, progress
         order = np.argsort(det_gt, kind="stable")
         self.cols = {f: _readonly(getattr(pred, f)[order]) for f in BOX_FIELDS}
@@ -342,7 +309,7 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
     if absent and detections.suffix != ".parquet":
         log.warning("%s: %d samples of the split have no entry; the model sees them without boxes",
                     detections, absent)
-    run = _Run(loaded, pred, det_gt, samples, LaneMaps(ws), progress)
+    run = _Run(loaded, pred, det_gt, samples, lane_maps(ws), progress)
     submission_meta = {k: v for k, v in pred.meta.items()
                        if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
     del pred

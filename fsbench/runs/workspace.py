@@ -3,6 +3,7 @@
 ```
 WORK/.fsbench.lock               held by the command that uses WORK (flock; freed when it exits)
 WORK/gt/                         build-gt: samples.parquet, boxes.parquet, meta.json
+WORK/gt/map/LOCATION/            build-gt: the HD map's lane graph (lane_nodes, lane_poses, lane_edges, map_meta)
 WORK/anchors/                    anchors: anchors.parquet, meta.json
 WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
@@ -37,6 +38,10 @@ MAX_NAME_CHARS: Final[int] = 100
 _NAME: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+MAP_DIR = "map"
+"""The folder of WORK/gt holding one lane-graph folder per map location."""
+
+
 def check_name(name: str, what: str = "run name") -> str:
     """``name`` when it is a valid run (or profile) name, else ConfigError saying what is allowed."""
     if not isinstance(name, str) or not _NAME.fullmatch(name) or len(name) > MAX_NAME_CHARS:
@@ -66,6 +71,14 @@ class Workspace:
     @property
     def gt_boxes(self) -> Path:
         return self.gt / "boxes.parquet"
+
+    @property
+    def gt_maps(self) -> Path:
+        return self.gt / MAP_DIR
+
+    def gt_map(self, location: str) -> Path:
+        """WORK/gt/map/LOCATION/: the lane-graph tables of one map (fsbench.map.graph)."""
+        return self.gt_maps / location
 
     @property
     def anchors(self) -> Path:

@@ -3,7 +3,8 @@ two-way roads, with lane centrelines and their connectivity.
 
 Lanes are directed centrelines. ``road`` lanes run between two intersections; ``connector`` lanes
 run through an intersection from an incoming road lane to an outgoing one and carry the turn
-(straight / left / right). The network is written as the lane file documented in docs/formats.md.
+(straight / left / right). The network is written as a nuScenes map expansion file by
+:mod:`fsbench.synth.hdmap` (docs/formats.md, "HD map").
 """
 
 from __future__ import annotations
@@ -90,46 +91,6 @@ class RoadNetwork:
         """Axis (0/1) that has green at intersection(s) ``node`` at time ``t`` (s)."""
         phase = (t + self.signal_offset_s[node]) % self.signal_cycle_s[node]
         return (phase >= 0.5 * self.signal_cycle_s[node]).astype(np.int64)
-
-    def to_json(self) -> dict:
-        """The lane file content (docs/formats.md, 'Lane file')."""
-        return {
-            "format": "fsbench-lanes",
-            "format_version": 1,
-            "location": self.location,
-            "frame": "global",
-            "units": "metres",
-            "left_hand_traffic": self.left_hand,
-            "lane_width_m": LANE_WIDTH_M,
-            "intersections": [
-                {
-                    "id": i,
-                    "center": [round(float(v), 3) for v in self.nodes[i]],
-                    "radius_m": round(float(self.node_radius[i]), 3),
-                    "signal_cycle_s": float(self.signal_cycle_s[i]),
-                    "signal_offset_s": float(self.signal_offset_s[i]),
-                }
-                for i in range(len(self.nodes))
-            ],
-            "lanes": [
-                {
-                    "id": lane.id,
-                    "kind": lane.kind,
-                    "centerline": [[round(float(x), 3), round(float(y), 3)] for x, y in lane.points],
-                    "width_m": LANE_WIDTH_M,
-                    "speed_limit_mps": lane.speed_limit_mps,
-                    "intersection": lane.node if lane.kind == "connector" else None,
-                    "ends_at_intersection": lane.node if lane.kind == "road" else None,
-                    "signal_axis": (self.roads[lane.road].axis if lane.kind == "road" else None),
-                    "turn": lane.turn,
-                    "successors": lane.successors,
-                    "predecessors": lane.predecessors,
-                    "left_neighbor": lane.left_neighbor,
-                    "right_neighbor": lane.right_neighbor,
-                }
-                for lane in self.lanes
-            ],
-        }
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,11 +1,12 @@
-"""Write a synthetic world as the real nuScenes tables, plus lane files, map rasters and the
+"""Write a synthetic world as the real nuScenes tables, plus HD maps, map rasters and the
 simulated detector's submissions.
 
 Layout under DATAROOT (docs/formats.md):
 
 - ``<version>/*.json``: the 13 nuScenes tables;
 - ``maps/<token>.png``: a coarse drivable-area raster per map (the devkit's ``map.filename``);
-- ``maps/fsbench/<location>.json``: the lane file (centrelines and connectivity);
+- ``maps/expansion/<location>.json``: the HD map as a nuScenes map expansion v1.3 file
+  (:mod:`fsbench.synth.hdmap`);
 - ``detections/<preset>_<split>.json``: nuScenes detection submissions per official split;
 - ``synth_meta.json``: fsbench version, configuration, counts and checksums.
 """
@@ -42,6 +43,7 @@ from fsbench.synth.config import (
     split_of_scenes,
 )
 from fsbench.synth.detector import Detections, detect_scene
+from fsbench.synth.hdmap import expansion_json
 from fsbench.synth.roads import LANE_WIDTH_M, RoadNetwork, build_network
 from fsbench.synth.tokens import make_tokens, stream_seed
 from fsbench.synth.world import LIDAR_OFFSET_M, SceneData, generate_scene
@@ -378,6 +380,16 @@ def network(seed: int, location_index: int) -> RoadNetwork:
     return build_network(np.random.default_rng(stream_seed(seed, "map", location_index)), loc, left_hand)
 
 
+def map_file(location_index: int) -> str:
+    """The map expansion file of a location, relative to DATAROOT."""
+    return f"maps/expansion/{LOCATIONS[location_index][0]}.json"
+
+
+def map_bytes(seed: int, location_index: int) -> bytes:
+    """The map expansion v1.3 file of location ``location_index`` of the world ``seed``."""
+    return orjson.dumps(expansion_json(network(seed, location_index), seed, location_index))
+
+
 def _simulate(config: SynthConfig, k: int) -> _SceneOutput:
     """Simulate scene ``k``, run every detector preset on it and serialise its records (runs in a
     worker process; the result depends only on the config and ``k``)."""
@@ -428,7 +440,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
     for m in sorted({writer.location_of_scene(k) for k in indices}):
         net = network(config.seed, m)
         put(f"maps/{writer.map_tokens[m]}.png", grey_png(drivable_raster(net)))
-        put(f"maps/fsbench/{LOCATIONS[m][0]}.json", orjson.dumps(net.to_json(), option=JSON_OPTIONS))
+        put(map_file(m), map_bytes(config.seed, m))
     (out / "detections").mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".detections.", suffix=".tmp", dir=out / "detections"))
     try:
@@ -475,7 +487,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
         "scenes_per_split": {s: split_of_scene.count(s) for s in splits_present},
         "table_counts": dict(sorted(counts.items())),
         "files": dict(sorted(files.items())),
-        "frames": {"tables": "global (nuScenes conventions)", "lanes": "global", "detections": "global"},
+        "frames": {"tables": "global (nuScenes conventions)", "maps": "global (x east, y north, yaw counter-clockwise from +x)", "detections": "global"},
     }
     atomic_write_bytes(out / "synth_meta.json", orjson.dumps(meta, option=JSON_OPTIONS | orjson.OPT_SORT_KEYS))
     log.info("wrote %d scenes to %s: %s", config.scenes, out, counts)

@@ -100,6 +100,7 @@ def test_streaming_order_lanes_and_torch_plugin(world: tuple[Path, Path], monkey
     work, det = world
     made: list[plugin_model.TorchForecaster] = []
     seen_lanes: list[object] = []
+    near: list[tuple[np.ndarray, np.ndarray]] = []
 
     def recording(config: dict) -> plugin_model.TorchForecaster:
         model = plugin_model.TorchForecaster(config)
@@ -107,6 +108,7 @@ def test_streaming_order_lanes_and_torch_plugin(world: tuple[Path, Path], monkey
 
         def step(frame):  # type: ignore[no-untyped-def]
             seen_lanes.append(frame.lanes)
+            near.append(frame.nearby_lanes(30.0))
             return original(frame)
 
         model.step = step  # type: ignore[method-assign]
@@ -124,7 +126,9 @@ def test_streaming_order_lanes_and_torch_plugin(world: tuple[Path, Path], monkey
         steps = calls[at + 1:at + 1 + len(group)]
         assert [c[2] for c in steps] == list(range(len(group)))  # every sample, in time order
         assert [c[1] for c in steps] == group.sort_values("index_in_scene")["sample_token"].tolist()
-    assert all(lanes is not None and len(lanes.points) > 0 for lanes in seen_lanes)
+    assert all(lanes is not None and len(lanes.poses) > 0 for lanes in seen_lanes)
+    # the ego drives on a lane: nodes within 30 m, nearest first, the nearest within a lane width
+    assert all(len(ids) and (np.diff(d) >= 0).all() and d[0] < 3.0 and d[-1] <= 30.0 for ids, d in near)
     pred, meta = read_run(work, "torch-run")
     assert meta["model"]["kind"] == "plugin" and meta["model"]["config"]["tensor"] is True
     assert pred.trajs.shape[1:] == (2, 12, 2)
@@ -238,7 +242,8 @@ def test_bad_boxes_from_a_model(fresh: tuple[Path, Path], monkeypatch: pytest.Mo
 def test_no_lane_map_without_lane_files(fresh: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch) -> None:
     work, det = fresh
     meta = json.loads((work / "gt" / "meta.json").read_text())
-    meta["dataroot"] = str(work / "elsewhere")  # as on real nuScenes: no maps/fsbench lane files
+    assert meta["map"]["scene_location"]
+    meta["map"] = None  # as build-gt writes it for a dataroot without maps/expansion
     (work / "gt" / "meta.json").write_text(json.dumps(meta))
     seen: list[object] = []
     model = plugin_model.TorchForecaster({})

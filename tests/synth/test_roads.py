@@ -56,10 +56,39 @@ def test_routes_are_long_enough_and_smooth(network) -> None:
     assert path.speed_cap.min() > 2.0
 
 
-def test_lane_file_is_plain_json(network) -> None:
-    doc = network.to_json()
-    assert doc["format"] == "fsbench-lanes" and doc["frame"] == "global"
-    lane = doc["lanes"][0]
-    assert set(lane) >= {"id", "kind", "centerline", "successors", "predecessors", "turn", "width_m"}
-    ids = {lane["id"] for lane in doc["lanes"]}
-    assert all(s in ids for lane in doc["lanes"] for s in lane["successors"])
+def test_map_expansion_document_follows_the_network(network) -> None:
+    """Every v1.3 key; straight road lanes as one LSR path; connectors as arcs through every
+    Bezier point the traffic drives, within 5 cm of its polyline; connectivity = the network's."""
+    from fsbench.map.arcline import discretize_paths, segment_signs
+    from fsbench.map.expansion import TOP_LEVEL_KEYS
+    from fsbench.synth.hdmap import expansion_json
+
+    doc = expansion_json(network, 3, 0)
+    assert set(doc) == set(TOP_LEVEL_KEYS) and doc["version"] == "1.3"
+    tokens = [r["token"] for r in doc["lane"]] + [r["token"] for r in doc["lane_connector"]]
+    assert len(tokens) == len(set(tokens)) == len(network.lanes)
+    roads = [lane for lane in network.lanes if lane.kind == "road"]
+    assert len(doc["lane"]) == len(roads)
+    worst = 0.0
+    for lane, token in zip(network.lanes, doc["connectivity"]):  # written in the network's lane order
+        paths = doc["arcline_path_3"][token]
+        links = doc["connectivity"][token]
+        assert len(links["outgoing"]) == len(lane.successors) and len(links["incoming"]) == len(lane.predecessors)
+        start = np.array([p["start_pose"] for p in paths])
+        kappa = np.array([segment_signs(p["shape"]) for p in paths]) / np.array([[p["radius"]] for p in paths])
+        seg = np.array([p["segment_length"] for p in paths])
+        poses, _ = discretize_paths(start, kappa, seg, 0.25)
+        if lane.kind == "road":
+            assert len(paths) == 1 and paths[0]["shape"] == "LSR" and paths[0]["radius"] == 999.999
+            assert paths[0]["segment_length"][0] == paths[0]["segment_length"][2] == 0.0
+            np.testing.assert_allclose(poses[[0, -1], :2], lane.points[[0, -1]], atol=1e-9)
+        else:
+            assert len(paths) == len(lane.points) - 1
+            np.testing.assert_allclose(start[:, :2], lane.points[:-1], atol=1e-12)
+            np.testing.assert_allclose(np.array([p["end_pose"][:2] for p in paths]), lane.points[1:], atol=1e-9)
+            a, b = lane.points[:-1], lane.points[1:]
+            d = b - a
+            t = np.clip(((poses[:, None, :2] - a) * d).sum(-1) / (d * d).sum(-1), 0, 1)
+            dist = np.linalg.norm(poses[:, None, :2] - (a + t[..., None] * d), axis=-1).min(axis=1)
+            worst = max(worst, float(dist.max()))
+    assert 0 < worst < 0.05

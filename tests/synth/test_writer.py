@@ -77,8 +77,11 @@ def test_map_files_exist(small_world: Path) -> None:
     tables = NuScenesTables(small_world, SMALL.version)
     for filename in tables.table("map")["filename"]:
         assert (small_world / filename).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    lanes = sorted((small_world / "maps" / "fsbench").glob("*.json"))
-    assert lanes and json.loads(lanes[0].read_text())["format"] == "fsbench-lanes"
+    maps = sorted((small_world / "maps" / "expansion").glob("*.json"))
+    locations = set(tables.table("log")["location"])
+    assert [m.stem for m in maps] == sorted(locations)
+    assert all(json.loads(m.read_text())["version"] == "1.3" for m in maps)
+    assert not (small_world / "maps" / "fsbench").exists()  # the retired lane file
 
 
 def test_detection_submissions(small_world: Path) -> None:
