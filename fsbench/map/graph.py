@@ -155,7 +155,8 @@ def node_statistics(pose_node: IntArray, poses: FloatArray, n: int) -> tuple[Flo
     atan2(sum sin, sum cos), bounding box (N, 4) and length (N,) (sum of |p_{i+1} - p_i| within
     the node), for poses sorted by node."""
     count = np.bincount(pose_node, minlength=n).astype(np.float64)
-    centroid = np.stack([np.bincount(pose_node, poses[:, 0], n), np.bincount(pose_node, poses[:, 1], n)], 1) / count[:, None]
+    sums = np.stack([np.bincount(pose_node, poses[:, 0], n), np.bincount(pose_node, poses[:, 1], n)], 1)
+    centroid = sums / count[:, None]
     yaw = np.arctan2(np.bincount(pose_node, np.sin(poses[:, 2]), n), np.bincount(pose_node, np.cos(poses[:, 2]), n))
     starts = np.concatenate([[0], np.cumsum(count.astype(np.int64))[:-1]])
     bbox = np.stack([np.minimum.reduceat(poses[:, 0], starts), np.minimum.reduceat(poses[:, 1], starts),
@@ -326,7 +327,8 @@ def read_lane_graph(folder: Path) -> LaneGraph:
             pose_node=col(poses, "node_id"), pose_k=col(poses, "k"),
             poses=np.stack([col(poses, c, np.float64) for c in ("x", "y", "yaw")], 1).reshape(-1, 3),
             on_stop_line=col(poses, "on_stop_line", bool), on_ped_crossing=col(poses, "on_ped_crossing", bool),
-            edge_src=e_src, edge_dst=e_dst, edge_type=col(edges, "edge_type"), intra_lane=col(edges, "intra_lane", bool),
+            edge_src=e_src, edge_dst=e_dst, edge_type=col(edges, "edge_type"),
+            intra_lane=col(edges, "intra_lane", bool),
             meta=meta)
     except (KeyError, ValueError, IndexError, pa.ArrowInvalid) as exc:
         raise DataError(f"{folder}: not a lane graph as docs/formats.md describes it ({exc}); {hint}") from None

@@ -51,7 +51,8 @@ def expansion_doc(lanes: dict[str, list[dict]], connectors: dict[str, list[dict]
             poly = _rect(doc, token, min(xs) - 1, min(ys) - 1, max(xs) + 1, max(ys) + 1)
             rec: dict[str, Any] = {"token": token, "polygon_token": poly}
             if layer == "lane":
-                rec |= {"lane_type": "CAR", "from_edge_line_token": f"{token}-from", "to_edge_line_token": f"{token}-to",
+                rec |= {"lane_type": "CAR", "from_edge_line_token": f"{token}-from",
+                        "to_edge_line_token": f"{token}-to",
                         "left_lane_divider_segments": [], "right_lane_divider_segments": []}
                 doc["line"] += [{"token": f"{token}-from", "node_tokens": [f"{token}-n0", f"{token}-n1"]},
                                 {"token": f"{token}-to", "node_tokens": [f"{token}-n2", f"{token}-n3"]}]
