@@ -305,3 +305,38 @@ class DenoisingConfig:
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+# ---- map
+
+
+@dataclasses.dataclass(frozen=True)
+class MapConfig:
+    """The HD-map branch of the forecast decoder (model.md D "Map cross-attn" and "Map encoder"; ablation
+    row "full" of model.md G). ``enabled`` false: no map input, no map cross-attention. ``nodes`` V lane
+    nodes nearest the ego per frame (``fsbench.map.query.nearest_nodes``), each cut to its first
+    ``poses_per_node`` poses; every agent's tokens attend to the ``n_nearest`` nodes of nearest centroid;
+    ``gru_hidden`` the pose GRU's width; ``gat_layers`` graph-attention layers over successor and proximal
+    edges. Needs WORK/gt/map (``fsbench build-gt`` writes it where the dataroot has maps/expansion)."""
+
+    enabled: bool = False
+    nodes: int = 64
+    poses_per_node: int = 20
+    n_nearest: int = 16
+    gru_hidden: int = 64
+    gat_layers: int = 2
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"map.enabled must be true or false, got {self.enabled!r}")
+        for name in ("nodes", "poses_per_node", "n_nearest", "gru_hidden"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"map.{name} must be an integer >= 1, got {value!r}")
+        if isinstance(self.gat_layers, bool) or not isinstance(self.gat_layers, int) or self.gat_layers < 0:
+            raise ConfigError(f"map.gat_layers must be an integer >= 0, got {self.gat_layers!r}")
+        if self.n_nearest > self.nodes:
+            raise ConfigError(f"map.n_nearest ({self.n_nearest}) must be at most map.nodes ({self.nodes})")
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

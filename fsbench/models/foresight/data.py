@@ -33,7 +33,13 @@ from torch import Tensor
 from fsbench.errors import ConfigError, DataError
 from fsbench.geometry import quaternion_to_matrix
 from fsbench.io.parquet import read_table
-from fsbench.models.foresight.config import BOX_CODE_SIZE
+from fsbench.map.build import MapStore
+from fsbench.models.foresight.config import BOX_CODE_SIZE, MapConfig
+from fsbench.models.foresight.map_encoder import (
+    MapInput,
+    lane_node_arrays,
+    stack_map_arrays,
+)
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
 from fsbench.models.foresight.targets import encode_boxes
 from fsbench.nuscenes.categories import DETECTION_CLASSES
@@ -171,7 +177,8 @@ class StreamBatch:
     sample (B,) long row of the streams (-1 inactive); gt_boxes (B, G, 10), gt_class (B, G) long
     (-1 padding), gt_valid (B, G), gt_future (B, G, T_f, 2) displacement from the GT centre (ego
     frame; 0 where invalid), gt_future_valid (B, G, T_f), G the largest count of the step; None
-    without targets.
+    without targets; lanes the lane nodes of each sample (``map_encoder.MapInput``) when the streams read
+    the map (``map_config``), else None.
     """
 
     perception: PerceptionFrame
@@ -185,6 +192,7 @@ class StreamBatch:
     gt_valid: Tensor | None = None
     gt_future: Tensor | None = None
     gt_future_valid: Tensor | None = None
+    lanes: MapInput | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,11 +253,18 @@ class SceneStreams:
     """
 
     def __init__(self, work: Path | Workspace, detections: Path, *, max_boxes: int = 200, targets: bool = True,
-                 dtype: torch.dtype = torch.float32) -> None:
+                 dtype: torch.dtype = torch.float32, map_config: MapConfig | None = None) -> None:
         if max_boxes < 1:
             raise ConfigError(f"max_boxes {max_boxes}: keep at least 1 detection per sample")
         ws = workspace(work)
         ws.require_gt()
+        self.map_config = map_config if map_config is not None and map_config.enabled else None
+        self.maps: MapStore | None = None
+        if self.map_config is not None:
+            self.maps = MapStore(ws.gt_maps, ws.gt_meta)
+            if not self.maps.locations:
+                raise DataError(f"{ws.gt_maps}: map.enabled needs the lane graphs of `fsbench build-gt` (a dataroot "
+                                f"with maps/expansion, without --no-maps), or set map.enabled false")
         self.dtype, self.max_boxes = dtype, max_boxes
         hint = f"run `fsbench build-gt --work {ws.root}` first"
         t = read_table(ws.gt_samples, hint=hint)
@@ -260,6 +275,7 @@ class SceneStreams:
         t = t.take(pa.array(order))
         self.sample_tokens: list[str] = t.column("sample_token").to_pylist()
         self.scene: np.ndarray = scene_rank[order].astype(np.int64)
+        self.scene_tokens: list[str] = t.column("scene_token").to_pylist()
         s = len(self.sample_tokens)
 
         def cols(prefix: str, comps: str) -> np.ndarray:
@@ -354,6 +370,11 @@ class SceneStreams:
             batch.update(gt_boxes=t(self.gt_boxes[:, :g], 0.0, self.dtype), gt_class=gt_class,
                          gt_valid=gt_class >= 0, gt_future=t(self.gt_future[:, :g], 0.0, self.dtype),
                          gt_future_valid=t(self.gt_future_valid[:, :g], False, None))
+        if self.map_config is not None and self.maps is not None:
+            mc = self.map_config
+            batch["lanes"] = stack_map_arrays(
+                [lane_node_arrays(self.maps.for_scene(self.scene_tokens[i]) if ok else None, self.ego_pose[i],
+                                  mc.nodes, mc.poses_per_node) for i, ok in zip(r, active, strict=True)], self.dtype)
         return StreamBatch(**batch)
 
     def clips(self, seq_split: int) -> list[np.ndarray]:

@@ -25,6 +25,7 @@ from torch import Tensor, nn
 
 from fsbench.errors import DataError
 from fsbench.models.foresight.config import ForecastDecoderConfig
+from fsbench.models.foresight.map_encoder import MapTokens, nearest_map_nodes
 from fsbench.models.foresight.memory import TemporalTokens
 from fsbench.models.foresight.pe import PositionMLP
 
@@ -63,20 +64,26 @@ def masked_attention(attn: nn.MultiheadAttention, query: Tensor, key: Tensor, va
 class ForecastLayer(nn.Module):
     """One post-norm decoder layer on tokens (B, A, M * S, D) (see the module docstring)."""
 
-    def __init__(self, config: ForecastDecoderConfig) -> None:
+    def __init__(self, config: ForecastDecoderConfig, use_map: bool = False) -> None:
         super().__init__()
         d, h, p, pa = config.width, config.heads, config.dropout, config.attn_dropout
         self.self_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
         self.temporal_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
+        self.map_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True) if use_map else None
+        self.map_norm = nn.LayerNorm(d) if use_map else None
+        self.map_drop = nn.Dropout(p) if use_map else None
         self.det_attn = nn.MultiheadAttention(d, h, dropout=pa, batch_first=True)
         self.ffn = nn.Sequential(nn.Linear(d, config.ffn), nn.ReLU(), nn.Dropout(p), nn.Linear(config.ffn, d))
         self.norms = nn.ModuleList([nn.LayerNorm(d) for _ in range(4)])
         self.drops = nn.ModuleList([nn.Dropout(p) for _ in range(4)])
 
     def forward(self, h: Tensor, pos: Tensor, temporal: tuple[Tensor, Tensor, Tensor] | None,
-                det: tuple[Tensor, Tensor, Tensor | None]) -> Tensor:
+                det: tuple[Tensor, Tensor, Tensor | None],
+                lanes: tuple[Tensor, Tensor, Tensor] | None = None) -> Tensor:
         """h, pos (B, A, T, D) with T = M * S; temporal (keys + PE (B, n, D), values (B, n, D), invalid (B, n));
-        det (keys + PE (B, A, D), values (B, A, D), invalid (B, A) or None). Returns (B, A, T, D)."""
+        det (keys + PE (B, A, D), values (B, A, D), invalid (B, A) or None); lanes: each agent's own map keys
+        + PE (B, A, n_map, D), values (B, A, n_map, D), invalid (B, A, n_map), or None (no map CA).
+        Returns (B, A, T, D)."""
         b, a, t, d = h.shape
         x = (h + pos).reshape(b * a, t, d)
         out = self.self_attn(x, x, h.reshape(b * a, t, d), need_weights=False)[0].reshape(b, a, t, d)
@@ -85,6 +92,12 @@ class ForecastLayer(nn.Module):
             q = (h + pos).reshape(b, a * t, d)
             out = masked_attention(self.temporal_attn, q, temporal[0], temporal[1], temporal[2])
             h = self.norms[1](h + self.drops[1](out.reshape(b, a, t, d)))
+        if lanes is not None and self.map_attn is not None and self.map_norm is not None and self.map_drop is not None:
+            n_map = lanes[0].shape[2]
+            q = (h + pos).reshape(b * a, t, d)
+            out = masked_attention(self.map_attn, q, lanes[0].reshape(b * a, n_map, d),
+                                   lanes[1].reshape(b * a, n_map, d), lanes[2].reshape(b * a, n_map))
+            h = self.map_norm(h + self.map_drop(out.reshape(b, a, t, d)))
         q = (h + pos).reshape(b, a * t, d)
         out = masked_attention(self.det_attn, q, det[0], det[1], det[2])
         h = self.norms[2](h + self.drops[2](out.reshape(b, a, t, d)))
@@ -123,9 +136,10 @@ class ForecastOutput:
 class ForecastDecoder(nn.Module):
     """The forecast decoder of model.md D (see the module docstring), for either query layout."""
 
-    def __init__(self, config: ForecastDecoderConfig) -> None:
+    def __init__(self, config: ForecastDecoderConfig, use_map: bool = False) -> None:
         super().__init__()
         self.config = c = config
+        self.use_map = use_map
         d, t_f = c.width, c.future_steps
         per_mode = c.query_layout == "per_mode"
         self.query_pos = (PositionMLP(2 * t_f, d, c.mode_pe_freqs) if per_mode
@@ -137,7 +151,9 @@ class ForecastDecoder(nn.Module):
         self.det_pos = PositionMLP(2, d, c.waypoint_pe_freqs)
         self.temporal_proj = nn.Linear(d, d)                          # temporal tokens hold forecast features
         self.temporal_pos = PositionMLP(2, d, c.waypoint_pe_freqs)
-        self.layers = nn.ModuleList([ForecastLayer(c) for _ in range(c.layers)])
+        self.layers = nn.ModuleList([ForecastLayer(c, use_map) for _ in range(c.layers)])
+        self.map_proj = nn.Linear(c.width, c.width) if use_map else None      # keys / values of the map CA
+        self.map_pos = PositionMLP(2, c.width, c.waypoint_pe_freqs) if use_map else None
         out = 2 * t_f if per_mode else 2
         self.waypoint_heads = nn.ModuleList([mlp([d, d, d, out]) for _ in range(c.layers)])
         self.mode_heads = nn.ModuleList([mlp([d, d, 1]) for _ in range(c.layers)])
@@ -157,13 +173,16 @@ class ForecastDecoder(nn.Module):
 
     def forward(self, det_feat: Tensor, det_centre: Tensor, anchors: Tensor,
                 temporal: TemporalTokens | None = None, det_valid: Tensor | None = None,
-                mode_types: Tensor | None = None) -> ForecastOutput:
+                mode_types: Tensor | None = None, lanes: MapTokens | None = None, n_nearest: int = 16
+                ) -> ForecastOutput:
         """det_feat H_det (B, A, D_det); det_centre (B, A, 2+) metres (x, y used, detached); anchors
         (B, A, M, T_f, 2) (``anchors.forecast_anchors``, detached); temporal: the K * T_h temporal tokens
         (feat (B, n, D) forecast features, centre (B, n, 3), valid (B, n)) or None (no memory: no temporal CA);
         det_valid (B, A) bool or None (False: not a key of the detection CA); mode_types (M',) long, 0 k-means
         / 1 temporal anchor, the modes' types when they are not the config's M (forecast denoising decodes one
-        temporal-type mode per agent). Returns ``ForecastOutput``."""
+        temporal-type mode per agent); lanes: the encoded lane nodes (``map_encoder.MapTokens``, B x V) when the
+        decoder was built with ``use_map``: each agent attends to its ``n_nearest`` nodes of nearest centroid
+        (keys Linear(F_M) + PE(centroid), values Linear(F_M)). Returns ``ForecastOutput``."""
         c = self.config
         b, a = det_feat.shape[:2]
         types = self.mode_type if mode_types is None else mode_types.to(self.mode_type.device)
@@ -188,10 +207,21 @@ class ForecastDecoder(nn.Module):
             values = self.temporal_proj(temporal.feat)
             keys = values + self.temporal_pos(normalise_xy(temporal.centre[..., :2], c.xy_range))
             tem = (keys, values, ~temporal.valid)
+        lane_kv = None
+        if self.use_map and lanes is not None and self.map_proj is not None and self.map_pos is not None:
+            index, ok = nearest_map_nodes(centre, lanes, n_nearest)                       # (B, A, n)
+            values = self.map_proj(lanes.features)                                        # (B, V, D)
+            keys = values + self.map_pos(normalise_xy(lanes.centroid, c.xy_range))
+
+            def take(x: Tensor) -> Tensor:
+                flat = index.reshape(b, -1)
+                return torch.gather(x, 1, flat[..., None].expand(-1, -1, x.shape[-1])).reshape(*index.shape, -1)
+
+            lane_kv = (take(keys), take(values), ~ok)
         w = anchors.detach()
         all_w, all_logits = [], []
         for layer, wp_head, mode_head in zip(self.layers, self.waypoint_heads, self.mode_heads):
-            h = layer(h, self._positions(w), tem, det)
+            h = layer(h, self._positions(w), tem, det, lane_kv)
             tokens = h.reshape(b, a, m, s, -1)
             delta = wp_head(tokens).reshape(b, a, m, t_f, 2)
             w = w.detach() + delta

@@ -35,6 +35,11 @@ from fsbench.models.foresight.data import (
     points_to_global,
     pose_matrices,
 )
+from fsbench.models.foresight.map_encoder import (
+    MapInput,
+    lane_node_arrays,
+    stack_map_arrays,
+)
 from fsbench.models.foresight.model import ForeSight, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
 from fsbench.models.foresight.train import CHECKPOINT, load_checkpoint, sha256
@@ -183,10 +188,20 @@ class ForeSightForecaster:
         stamp = torch.tensor([frame.timestamp * 1e-6], dtype=torch.float64, device=dev)
         return perception, torch.from_numpy(pose).to(dev), stamp, torch.tensor([self._first], device=dev)
 
+    def lanes(self, frame: Frame, pose: torch.Tensor) -> MapInput | None:
+        """The frame's lane nodes (``map_encoder.lane_node_arrays`` of ``frame.lanes``, the scene's lane graph;
+        all invalid without one) when the model reads the map, else None: the same cut as training's."""
+        mc = self.model.config.map
+        if not mc.enabled:
+            return None
+        arrays = lane_node_arrays(frame.lanes, pose[0].cpu().numpy(), mc.nodes, mc.poses_per_node)
+        return stack_map_arrays([arrays]).to(self.device)
+
     def forward(self, frame: Frame) -> ForeSightOutput:
         perception, pose, stamp, new = self.inputs(frame)
+        lanes = self.lanes(frame, pose)
         with torch.inference_mode():
-            out = self.model(perception, pose, stamp, new)
+            out = self.model(perception, pose, stamp, new, lanes=lanes)
         self._first = False
         return out
 

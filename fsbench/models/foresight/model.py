@@ -25,11 +25,13 @@ from fsbench.models.foresight.config import (
     DetectionDecoderConfig,
     ForecastDecoderConfig,
     LossConfig,
+    MapConfig,
     MemoryConfig,
 )
 from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
+from fsbench.models.foresight.map_encoder import MapEncoder, MapInput, MapTokens
 from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory, TemporalTokens
 from fsbench.models.foresight.scene_encoder import (
     PerceptionFrame,
@@ -42,7 +44,7 @@ PROPAGATION = ("none", "forecast")
 ablation, are not built yet.)"""
 
 SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "forecast": ForecastDecoderConfig,
-            "loss": LossConfig, "dn": DenoisingConfig}
+            "loss": LossConfig, "dn": DenoisingConfig, "map": MapConfig}
 
 
 def _section(name: str, cls: type, raw: Any, source: str) -> Any:
@@ -58,7 +60,7 @@ def _section(name: str, cls: type, raw: Any, source: str) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class ForeSightConfig:
-    """The whole model: the five sub-configs (``dn``: training-time denoising) plus the ablation switches of model.md G built today.
+    """The whole model: the six sub-configs (``dn``: training-time denoising; ``map``: the HD-map branch) plus the ablation switches of model.md G built today.
 
     ``propagation`` none | forecast; ``forecast_enabled`` (JSON ``forecast.enabled``; false: detection
     only, which needs propagation none); ``temporal_select`` is ``memory.temporal_select``. The shared
@@ -72,6 +74,7 @@ class ForeSightConfig:
     forecast: ForecastDecoderConfig = dataclasses.field(default_factory=ForecastDecoderConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
     dn: DenoisingConfig = dataclasses.field(default_factory=DenoisingConfig)
+    map: MapConfig = dataclasses.field(default_factory=MapConfig)
     propagation: str = "forecast"
     forecast_enabled: bool = True
     name: str = "custom"
@@ -82,6 +85,8 @@ class ForeSightConfig:
             raise ConfigError(f"propagation must be one of {', '.join(PROPAGATION)}, got {self.propagation!r}")
         if not isinstance(self.forecast_enabled, bool):
             raise ConfigError(f"forecast.enabled must be true or false, got {self.forecast_enabled!r}")
+        if self.map.enabled and not self.forecast_enabled:
+            raise ConfigError("map.enabled needs forecast.enabled true (the map feeds the forecast decoder)")
         if self.propagation == "forecast":
             if not self.forecast_enabled:
                 raise ConfigError("propagation forecast needs forecast.enabled true (or set propagation none)")
@@ -110,7 +115,7 @@ class ForeSightConfig:
         forecast = {"enabled": self.forecast_enabled} | self.forecast.to_json()
         return {"name": self.name, "propagation": self.propagation, "memory": self.memory.to_json(),
                 "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json(),
-                "dn": self.dn.to_json()}
+                "dn": self.dn.to_json(), "map": self.map.to_json()}
 
     @classmethod
     def from_json(cls, raw: Any, source: str = "config") -> ForeSightConfig:
@@ -191,7 +196,8 @@ def memory_entry(code: Tensor, logits: Tensor, feat: Tensor, waypoints: Tensor, 
 
 
 def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, valid: Tensor, anchor_disp: Tensor,
-                       groups: int, temporal: TemporalTokens | None) -> tuple[Tensor, Tensor]:
+                       groups: int, temporal: TemporalTokens | None, lanes: MapTokens | None = None,
+                       n_nearest: int = 16) -> tuple[Tensor, Tensor]:
     """Forecast denoising (model.md E): the n = R * P denoising queries' features (B, n, D), final boxes
     (B, n, 10), valid (B, n) and anchor displacements (B, n, T_f, 2) (GT displacement + noise) -> waypoints
     (B, L_f, n, T_f, 2) of one temporal-type mode anchored at centre + anchor_disp, and the centres (B, n, 2)
@@ -203,8 +209,11 @@ def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, va
     anchors = (centre[:, :, None] + anchor_disp)[:, :, None]                              # (B, n, 1, T_f, 2)
     rep = None if temporal is None else TemporalTokens(
         *(getattr(temporal, f.name).repeat_interleave(r, 0) for f in dataclasses.fields(TemporalTokens)))
+    lanes_rep = None if lanes is None else MapTokens(
+        *(getattr(lanes, f.name).repeat_interleave(r, 0) for f in dataclasses.fields(MapTokens)))
     fc = decoder(feat.reshape(b * r, p, -1), centre.reshape(b * r, p, 2), anchors.reshape(b * r, p, 1, t_f, 2), rep,
-                 valid.reshape(b * r, p), mode_types=torch.ones(1, dtype=torch.long, device=feat.device))
+                 valid.reshape(b * r, p), mode_types=torch.ones(1, dtype=torch.long, device=feat.device),
+                 lanes=lanes_rep, n_nearest=n_nearest)
     layers = fc.waypoints.shape[1]
     wp = fc.waypoints[:, :, :, 0].reshape(b, r, layers, p, t_f, 2).transpose(1, 2).reshape(b, layers, n, t_f, 2)
     return wp, centre
@@ -275,7 +284,9 @@ class ForeSight(nn.Module):
         d = c.detection
         self.encoder = PerceptionTokenEncoder(d.width, d.classes, d.pc_range, d.pe_freqs)
         self.detection = DetectionDecoder(d)
-        self.forecast = ForecastDecoder(c.forecast) if c.forecast_enabled else None
+        self.forecast = ForecastDecoder(c.forecast, use_map=c.map.enabled) if c.forecast_enabled else None
+        self.map_encoder = (MapEncoder(c.map, c.forecast.width, c.forecast.heads, c.forecast.xy_range)
+                            if c.map.enabled and c.forecast_enabled else None)
         if c.forecast_enabled:
             f = c.forecast
             want = (d.classes, f.kmeans_modes, f.future_steps, 2)
@@ -298,12 +309,14 @@ class ForeSight(nn.Module):
         return self.memory
 
     def forward(self, frame: PerceptionFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
-                new_scene: Tensor, dn: DenoisingQueries | None = None) -> ForeSightOutput:
+                new_scene: Tensor, dn: DenoisingQueries | None = None, lanes: MapInput | None = None
+                ) -> ForeSightOutput:
         """frame (B, P, ...) perception tokens (current ego frame); ego_pose ego -> global (B, 4, 4) or
         (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool; dn the
         training-time denoising queries (``denoising.make_denoising``) or None: encoded by the scene
         encoder as perception tokens and decoded beside the matching queries (``detection.dn_boxes``);
-        they reach neither the forecast decoder nor memory."""
+        they reach neither the forecast decoder nor memory; lanes the frame's lane nodes (``MapInput``, current
+        ego frame) for the map cross-attention (``map.enabled``; None: no map this frame)."""
         c = self.config
         scene = self.encoder(frame)
         dn_tokens = None if dn is None else self.encoder(PerceptionFrame(dn.boxes, dn.scores, dn.valid))
@@ -330,12 +343,14 @@ class ForeSight(nn.Module):
         anchors = forecast_anchors(centre[..., :2], yaw, cls, velocity, self.anchors, f.future_steps, f.step_dt_s,
                                    f.temporal_anchor, old_traj, tau_now, det.from_memory if old_traj is not None
                                    else None)
-        fc = self.forecast(det.features, centre, anchors, temporal)
+        map_tokens = None if self.map_encoder is None or lanes is None else self.map_encoder(lanes)
+        fc = self.forecast(det.features, centre, anchors, temporal, lanes=map_tokens, n_nearest=c.map.n_nearest)
         dn_wp = dn_centre = None
         if dn is not None and dn.future is not None and dn.traj_noise is not None and det.dn_features is not None \
                 and det.dn_boxes is not None:
             dn_wp, dn_centre = forecast_denoising(self.forecast, det.dn_features, det.dn_boxes[:, -1], dn.valid,
-                                                  dn.future + dn.traj_noise, dn.groups, temporal)
+                                                  dn.future + dn.traj_noise, dn.groups, temporal, map_tokens,
+                                                  c.map.n_nearest)
         if memory is not None:
             _, best_feat, best_wp = fc.best()
             memory.push(memory_entry(det.boxes[:, -1], det.logits[:, -1], best_feat, best_wp,

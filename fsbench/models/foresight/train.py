@@ -420,7 +420,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
            out_dir: Path, progress: bool, resume: bool, stop_after_epoch: int | None, rank: int, world: int,
            device: torch.device) -> TrainResult:
     inputs = _inputs(work, detections, anchors_file)
-    streams = SceneStreams(work, detections, max_boxes=tc.max_boxes)
+    streams = SceneStreams(work, detections, max_boxes=tc.max_boxes, map_config=model_config.map)
     if len(streams) == 0:
         raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
     schedules = [streams.schedule(tc.batch, tc.seq_split, tc.seed, e) for e in range(tc.epochs)]
@@ -491,7 +491,8 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                 dn = make_denoising(gt.labels, gt.code, gt.mask & pick[:, None], model.config.detection.classes,
                                     model.config.dn, future=gt.future, future_valid=gt.future_valid)
                 with torch.autocast("cuda", dtype=torch.float16) if amp else nullcontext():
-                    out = net(frame, pose, stamp, new, dn)
+                    lanes = None if batch.lanes is None else batch.lanes.to(device, frame.boxes.dtype)
+                    out = net(frame, pose, stamp, new, dn, lanes)
                     out, gt, dn = active_rows(out, gt, pick, dn)
                     loss, terms = frame_loss(out, gt, model.config.loss, dn, model.config.dn)
                 if world > 1:  # every parameter in the graph on every rank: DDP needs no find_unused_parameters

@@ -3,6 +3,7 @@ decoding, the CLI, byte-identical reruns, a checkpoint round trip and the bad-in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import shutil
@@ -22,6 +23,7 @@ from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
 from fsbench.geometry import quaternion_to_yaw
 from fsbench.gt.build import build_gt
+from fsbench.models.foresight.config import MapConfig
 from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
     ForeSightForecaster,
@@ -31,6 +33,7 @@ from fsbench.models.foresight.forecaster import (
     inherited_attributes,
     keep_rows,
 )
+from fsbench.models.foresight.map_encoder import MapInput
 from fsbench.models.foresight.train import (
     TrainConfig,
     batch_inputs,
@@ -339,3 +342,41 @@ def test_cv_does_not_import_torch() -> None:
 def test_threads_must_be_positive(world: dict[str, Path]) -> None:
     with pytest.raises(ConfigError, match="threads must be an integer >= 1, got 0"):
         load_model("foresight", {"checkpoint": str(world["model"]), "threads": 0}, _ctx(world))
+
+
+def test_map_model_trains_and_predicts_on_the_lanes_training_read(world: dict[str, Path], tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """map.enabled: training reads WORK/gt/map through SceneStreams; predict --model foresight cuts the same lane
+    nodes from Frame.lanes (compared sample by sample), and the checkpoint carries the map encoder."""
+    cfg = dataclasses.replace(tiny_config(), map=MapConfig(enabled=True, nodes=8, poses_per_node=6, n_nearest=4,
+                                                           gru_hidden=8, gat_layers=1))
+    out_dir = tmp_path / "map"
+    train(world["work"], world["dets"], world["anchors"], cfg, TrainConfig(epochs=1, batch=2, seq_split=1, lr=2e-3,
+                                                                            warmup_steps=1, seed=3, max_boxes=P),
+          out_dir, progress=False)
+    model, _ = load_checkpoint(out_dir / "checkpoint", world["anchors"])
+    assert model.map_encoder is not None and model.config.map.enabled
+    streams = SceneStreams(world["work"], world["dets"], max_boxes=P, targets=False, map_config=cfg.map)
+    loaded = load_model("foresight", {"checkpoint": str(out_dir)}, _ctx(world))
+    fc = loaded.model
+    seen: dict[str, MapInput] = {}
+    plain = fc.lanes
+
+    def spy(frame: Any, pose: torch.Tensor) -> MapInput | None:
+        m = plain(frame, pose)
+        assert m is not None
+        seen[frame.sample_token] = m
+        return m
+
+    monkeypatch.setattr(fc, "lanes", spy)
+    monkeypatch.setitem(predict_models.BUILTINS, "maprec", lambda config, ctx: (fc, {}, {}))
+    run_predict(world["work"], world["dets"], "maprec", "maprec", progress=False)
+    assert len(seen) == len(streams)
+    for i in range(0, len(streams), 7):
+        want = streams.frames(np.array([i])).lanes
+        assert want is not None and bool(want.node_valid.any())
+        got = seen[streams.sample_tokens[i]]
+        for f in dataclasses.fields(MapInput):
+            torch.testing.assert_close(getattr(got, f.name), getattr(want, f.name), atol=1e-5, rtol=0)
+    pred, _ = read_predictions(world["work"] / "runs" / "maprec" / "predictions.parquet", 500)
+    assert len(pred.sample_tokens) == len(streams) and np.isfinite(pred.trajs).all()
