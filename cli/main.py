@@ -152,6 +152,8 @@ def check(dataroot: Path, version: str, split: str | None) -> None:
 
 
 DEFAULT_WORK = Path("fsbench-work")
+_FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscenes-prediction")
+"""fsbench.formats.FORMAT_NAMES, spelled here so that --help does not import the readers."""
 
 
 @main.command("build-gt", epilog="""\b
@@ -224,6 +226,9 @@ Example:
               help="A results file to import as run --name, then score: a nuScenes detection submission JSON "
                    "(boxes may carry trajs / trajs_prob forecasts) or a .parquet predictions table.")
 @click.option("--name", help="Run name for --pred.")
+@click.option("--format", "pred_format", type=click.Choice(list(_FORMAT_NAMES)), default=None,
+              help="--pred is a result file of this tool's layout (see `fsbench import`), not a submission.")
+@click.option("--allow-pickle", is_flag=True, help="Let --pred --format read a pickle (unpickling runs code).")
 @click.option("--runs", "runs", multiple=True, help="Score these runs under WORK/runs (`--runs a b` or "
                                                     "`--runs a --runs b`; with --compare, default: every run).")
 @click.argument("more_runs", nargs=-1, metavar="[NAME]...")
@@ -245,8 +250,9 @@ Example:
 @click.option("--progress/--no-progress", default=True, show_default=True,
               help="A progress bar over the runs' scoring, writing and the comparison.")
 @reports_errors
-def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str, ...], more_runs: tuple[str, ...],
-          profile: str, baseline: str | None, resamples: int, seed: int, missing_samples_empty: bool,
+def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str | None, allow_pickle: bool,
+          runs: tuple[str, ...], more_runs: tuple[str, ...], profile: str, baseline: str | None, resamples: int,
+          seed: int, missing_samples_empty: bool,
           breakdowns: bool, strict: bool, progress: bool) -> None:
     """Score runs under a protocol profile: nuScenes mAP / TP errors / NDS identical to the official
     devkit, and the profile's forecast metrics (EPA, minADE, minFDE, MR, ...).
@@ -275,6 +281,8 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         raise click.UsageError("--pred needs --name NAME (the run to import it as)")
     if name and pred_file is None:
         raise click.UsageError("--name goes with --pred FILE")
+    if (pred_format or allow_pickle) and pred_file is None:
+        raise click.UsageError("--format and --allow-pickle go with --pred FILE")
     ws = Workspace(work)
     ws.require_gt()  # before anything is written (or WORK/runs created)
     with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
@@ -288,8 +296,20 @@ def score(work: Path, pred_file: Path | None, name: str | None, runs: tuple[str,
         try:
             if pred_file is not None:
                 check_name(name)
-                pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
-                run_meta = imported_meta(name, pred_file, sha256, pred)
+                if pred_format is not None:
+                    from fsbench.formats import read_formatted
+
+                    pred, run_meta = read_formatted(ws, name, pred_file, pred_format, allow_pickle)
+                else:
+                    pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
+                    if pred.trajs is None and options.profile.forecast is not None:
+                        from fsbench.formats import forecast_fields_format
+
+                        found = forecast_fields_format(pred_file)
+                        if found is not None:
+                            raise ConfigError(f"{pred_file}: its boxes carry forecasts in the {found} layout, which a "
+                                              f"submission does not read; pass --format {found} to score them")
+                    run_meta = imported_meta(name, pred_file, sha256, pred)
                 staged = StagedRun(ws, name, pred, run_meta)  # written meanwhile, published once scored
                 todo.append((name, pred, run_meta))
             for run in runs:
@@ -362,6 +382,63 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
 def _gate_digits(gate: float) -> int:
     """Decimals that print a score gate exactly enough: 2 for the grid's gates, up to 6 otherwise."""
     return next((d for d in range(2, 7) if abs(round(gate, d) - gate) < 1e-12), 6)
+
+
+@main.command("import", epilog="""\b
+Example:
+  fsbench import --format uniad results_nusc.json --work fsbench-work --name uniad
+  fsbench import --format uniad-pkl results.pkl --allow-pickle --name uniad-raw
+  fsbench import predictions.json --name mine      (the format found from the file's fields)
+""")
+@click.argument("file", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(list(_FORMAT_NAMES)), default=None,
+              help="The tool whose layout FILE has [default: the one format its fields fit].")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ (the sample frames); writes WORK/runs/NAME/.")
+@click.option("--name", required=True, help="Run name (WORK/runs/NAME; replaced if it exists).")
+@click.option("--allow-pickle", is_flag=True, help="Read a pickle (uniad-pkl, sparsedrive): unpickling runs code "
+                                                   "from the file, so only for files you trust.")
+@reports_errors
+def import_command(file: Path, fmt: str | None, work: Path, name: str, allow_pickle: bool) -> None:
+    """Import a result file of another tool (UniAD, SparseDrive, ViP3D, MFEval, the nuScenes
+    prediction challenge) as run NAME: boxes and forecasts moved to the global frame, mode
+    probabilities from the tool's scores (docs/formats.md, "Importers")."""
+    from fsbench.formats import import_file
+    from fsbench.runs import Workspace
+
+    ws = Workspace(work)
+    ws.require_gt()
+    with ws.lock("fsbench import"):
+        pred, folder = import_file(ws, name, file, fmt, allow_pickle)
+    m, t = pred.trajs.shape[1:3] if pred.trajs is not None else (0, 0)
+    click.echo(f"{name}: {len(pred)} boxes of {len(pred.sample_tokens)} samples, {m} modes x {t} steps (global)")
+    click.echo(f"wrote {folder}")
+
+
+@main.command(epilog="""\b
+Example:
+  fsbench export --format uniad --work fsbench-work --run baseline --out baseline_uniad.json
+  fsbench export --format nuscenes-prediction --run baseline --out baseline_prediction.json
+""")
+@click.option("--format", "fmt", type=click.Choice(list(_FORMAT_NAMES)), required=True,
+              help="The tool layout to write.")
+@click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
+              show_default=True, help="Working directory with gt/ and runs/NAME.")
+@click.option("--run", "run", required=True, help="The run to write (WORK/runs/NAME).")
+@click.option("--out", "out", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="The file to write (replaced atomically).")
+@reports_errors
+def export(fmt: str, work: Path, run: str, out: Path) -> None:
+    """Write a run in another tool's result layout, so that its evaluation can score it; `fsbench
+    import` reads the file back to the same run."""
+    from fsbench.formats import export_run
+    from fsbench.runs import Workspace
+
+    ws = Workspace(work)
+    ws.require_gt()
+    with ws.lock("fsbench export"):
+        pred, path = export_run(ws, run, fmt, out)
+    click.echo(f"{run}: {len(pred)} boxes of {len(pred.sample_tokens)} samples as {fmt}; wrote {path}")
 
 
 @main.command(epilog="""\b

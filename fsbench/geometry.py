@@ -46,6 +46,21 @@ def quaternion_to_matrix(q: FloatArray) -> FloatArray:
     )
 
 
+def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton products a * b (N, 4) of quaternions (N, 4) (w, x, y, z): the rotation b, then a,
+    as pyquaternion's ``a * b``."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def quaternion_conjugate(q: FloatArray) -> FloatArray:
+    """Conjugates (N, 4) of quaternions (N, 4): the inverse rotation of unit quaternions."""
+    return np.asarray(q, dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def rotate_2d(xy: FloatArray, yaw: FloatArray) -> FloatArray:
     """Rotate points (..., 2) by ``yaw`` (broadcast to ...) counter-clockwise."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -85,6 +100,8 @@ def points_in_boxes(points: FloatArray, center: FloatArray, size: FloatArray,
 __all__ = [
     "box_corners_2d",
     "points_in_boxes",
+    "quaternion_conjugate",
+    "quaternion_multiply",
     "quaternion_to_matrix",
     "quaternion_to_yaw",
     "rotate_2d",

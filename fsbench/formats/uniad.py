@@ -1,0 +1,87 @@
+"""UniAD's ``results_nusc.json`` (``nuscenes_e2e_dataset.py`` ``_format_bbox``).
+
+``{"meta": ..., "results": {token: [{translation, size, rotation, velocity, detection_name,
+detection_score, attribute_name?, tracking_id, predict_traj (M, T, 2), predict_traj_score (M,)}]}}``:
+boxes global, ``predict_traj`` absolute positions in the sample's LIDAR_TOP frame, scores
+log-softmax. Read: trajs = L2G(predict_traj), probability = exp(predict_traj_score).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fsbench.errors import DataError
+from fsbench.formats import base
+from fsbench.runs.predictions import Predictions
+
+
+def looks_like(data: Any) -> bool:
+    box = base.first_box(data)
+    return box is not None and "predict_traj" in box and "predict_traj_score" in box
+
+
+def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = "detection_score"
+                   ) -> dict[str, Any]:
+    """The nuScenes box fields of every box (global): translation, size, rotation, velocity
+    (NaN allowed), class, score, attribute ('' when absent)."""
+    names = bl.strings(name)
+    attrs = bl.strings("attribute_name", "")
+    tokens = bl.strings("sample_token", "") if bl.has("sample_token") else None
+    if tokens is not None:
+        bad = [i for i, t in enumerate(tokens) if t and t != bl.tokens[bl.sample[i]]]
+        if bad:
+            raise DataError(f"{bl.where(bad[0], 'sample_token')} is {tokens[bad[0]]!r}, not the sample it is "
+                            "listed under")
+    return {"translation": bl.array("translation", (3,)), "size": bl.array("size", (3,)),
+            "rotation": bl.array("rotation", (4,)), "velocity": bl.array("velocity", (2,), [np.nan, np.nan]),
+            "detection_class": base.class_indices(names, lambda r: bl.where(r, name)),
+            "score": bl.array(score, ()),
+            "attribute": base.attribute_indices(attrs, lambda r: bl.where(r, "attribute_name"))}
+
+
+def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name", score: str = "detection_score",
+                ) -> list[dict[str, Any]]:
+    """The nuScenes box fields of the rows of one sample, as JSON records."""
+    tok = pred.sample_tokens[int(pred.sample[rows[0]])] if len(rows) else ""
+    names, attrs = base.class_names(pred.detection_class[rows]), base.attribute_names(pred.attribute[rows])
+    t, s, q, v = (pred.translation[rows].tolist(), pred.size[rows].tolist(), pred.rotation[rows].tolist(),
+                  pred.velocity[rows].tolist())
+    sc = pred.score[rows].tolist()
+    return [{"sample_token": tok, "translation": t[i], "size": s[i], "rotation": q[i], "velocity": v[i],
+             name: names[i], score: sc[i], "attribute_name": attrs[i], "tracking_id": str(int(r))}
+            for i, r in enumerate(rows.tolist())]
+
+
+def read(data: Any, ctx: base.Context) -> Predictions:
+    bl = base.box_list(ctx.path, data.get("results"))
+    cols = nuscenes_boxes(bl)
+    sample = ctx.frames.positions(bl.tokens, ctx.path)[bl.sample]
+    local = bl.array("predict_traj", (-1, -1, 2))
+    m = local.shape[1]
+    logp = bl.array("predict_traj_score", (m,))
+    trajs = base.lidar_trajs_to_global(local, sample, cols["translation"], ctx.frames)
+    return base.predictions(ctx.path, bl.tokens, bl.sample, **cols, trajs=trajs, trajs_prob=np.exp(logp),
+                            where=bl.where, meta=data.get("meta") if isinstance(data.get("meta"), dict) else {})
+
+
+def write(pred: Predictions, ctx: base.Context) -> Any:
+    trajs, prob = base.global_trajs(pred)
+    sample = ctx.frames.positions(pred.sample_tokens, ctx.path)[pred.sample]
+    local = base.global_trajs_to_lidar(trajs, sample, pred.translation, ctx.frames)
+    logp = base.log_prob(prob)
+    results: dict[str, Any] = {}
+    for token, rows in zip(pred.sample_tokens, base.by_sample(pred)):
+        recs = box_records(pred, rows)
+        lt, lp = local[rows].tolist(), logp[rows].tolist()
+        for i, rec in enumerate(recs):
+            rec["predict_traj"], rec["predict_traj_score"] = lt[i], lp[i]
+        results[token] = recs
+    return {"meta": {k: v for k, v in pred.meta.items() if k != "forecast_frame"}, "results": results}
+
+
+FORMAT = base.Format("uniad", "UniAD results_nusc.json",
+                     "results.<token>[]: translation, size, rotation, velocity, detection_name, detection_score, "
+                     "tracking_id, predict_traj (M x T x 2, LIDAR_TOP), predict_traj_score (M, log-softmax)",
+                     False, looks_like, read, write)

@@ -1,0 +1,51 @@
+"""ViP3D's ``results_nusc.json`` (``plugin/vip3d/dataset.py`` ``_format_bbox``).
+
+``{"results": {token: [{translation, size, rotation, velocity, tracking_name, tracking_score,
+tracking_id, pred_outputs (M, T, 2), pred_probs (M,)}]}}``: everything global (ViP3D moves its
+ego-frame forecasts by ego2global before writing), ``pred_probs`` log-softmax. Read: positions
+as they are, probability = exp(pred_probs).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fsbench.formats import base
+from fsbench.formats.uniad import box_records, nuscenes_boxes
+from fsbench.runs.predictions import Predictions
+
+
+def looks_like(data: Any) -> bool:
+    box = base.first_box(data)
+    return box is not None and "pred_outputs" in box and "pred_probs" in box
+
+
+def read(data: Any, ctx: base.Context) -> Predictions:
+    bl = base.box_list(ctx.path, data.get("results"))
+    cols = nuscenes_boxes(bl, "tracking_name", "tracking_score")
+    ctx.frames.positions(bl.tokens, ctx.path)
+    trajs = bl.array("pred_outputs", (-1, -1, 2))
+    logp = bl.array("pred_probs", (trajs.shape[1],))
+    return base.predictions(ctx.path, bl.tokens, bl.sample, **cols, trajs=trajs, trajs_prob=np.exp(logp),
+                            where=bl.where, meta=data.get("meta") if isinstance(data.get("meta"), dict) else {})
+
+
+def write(pred: Predictions, ctx: base.Context) -> Any:
+    trajs, prob = base.global_trajs(pred)
+    logp = base.log_prob(prob)
+    results: dict[str, Any] = {}
+    for token, rows in zip(pred.sample_tokens, base.by_sample(pred)):
+        recs = box_records(pred, rows, "tracking_name", "tracking_score")
+        gt_, lp = trajs[rows].tolist(), logp[rows].tolist()
+        for i, rec in enumerate(recs):
+            rec["pred_outputs"], rec["pred_probs"] = gt_[i], lp[i]
+        results[token] = recs
+    return {"meta": {k: v for k, v in pred.meta.items() if k != "forecast_frame"}, "results": results}
+
+
+FORMAT = base.Format("vip3d", "ViP3D results_nusc.json",
+                     "results.<token>[]: translation, size, rotation, velocity, tracking_name, tracking_score, "
+                     "tracking_id, pred_outputs (M x T x 2, global), pred_probs (M, log-softmax)",
+                     False, looks_like, read, write)
