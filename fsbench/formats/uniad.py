@@ -70,13 +70,20 @@ def write(pred: Predictions, ctx: base.Context) -> Any:
     trajs, prob = base.global_trajs(pred)
     sample = ctx.frames.positions(pred.sample_tokens, ctx.path)[pred.sample]
     local = base.global_trajs_to_lidar(trajs, sample, pred.translation, ctx.frames)
-    logp = base.log_prob(prob)
+    return results_document(pred, local, base.log_prob(prob), ("predict_traj", "predict_traj_score"))
+
+
+def results_document(pred: Predictions, trajs: np.ndarray, logp: np.ndarray, keys: tuple[str, str],
+                     names: tuple[str, str] = ("detection_name", "detection_score")) -> dict[str, Any]:
+    """``{"meta", "results": {token: [box record + keys[0]: trajs (M x T x 2), keys[1]: logp (M,)]}}``, the
+    results_nusc.json layout UniAD and ViP3D share (box fields by ``box_records`` with the name / score keys
+    ``names``); the run's meta without ``forecast_frame``."""
     results: dict[str, Any] = {}
     for token, rows in zip(pred.sample_tokens, base.by_sample(pred)):
-        recs = box_records(pred, rows)
-        lt, lp = local[rows].tolist(), logp[rows].tolist()
+        recs = box_records(pred, rows, *names)
+        lt, lp = trajs[rows].tolist(), logp[rows].tolist()
         for i, rec in enumerate(recs):
-            rec["predict_traj"], rec["predict_traj_score"] = lt[i], lp[i]
+            rec[keys[0]], rec[keys[1]] = lt[i], lp[i]
         results[token] = recs
     return {"meta": {k: v for k, v in pred.meta.items() if k != "forecast_frame"}, "results": results}
 

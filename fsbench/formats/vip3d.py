@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from fsbench.formats import base
-from fsbench.formats.uniad import box_records, nuscenes_boxes
+from fsbench.formats.uniad import nuscenes_boxes, results_document
 from fsbench.runs.predictions import Predictions
 
 
@@ -34,15 +34,8 @@ def read(data: Any, ctx: base.Context) -> Predictions:
 
 def write(pred: Predictions, ctx: base.Context) -> Any:
     trajs, prob = base.global_trajs(pred)
-    logp = base.log_prob(prob)
-    results: dict[str, Any] = {}
-    for token, rows in zip(pred.sample_tokens, base.by_sample(pred)):
-        recs = box_records(pred, rows, "tracking_name", "tracking_score")
-        gt_, lp = trajs[rows].tolist(), logp[rows].tolist()
-        for i, rec in enumerate(recs):
-            rec["pred_outputs"], rec["pred_probs"] = gt_[i], lp[i]
-        results[token] = recs
-    return {"meta": {k: v for k, v in pred.meta.items() if k != "forecast_frame"}, "results": results}
+    return results_document(pred, trajs, base.log_prob(prob), ("pred_outputs", "pred_probs"),
+                            ("tracking_name", "tracking_score"))
 
 
 FORMAT = base.Format("vip3d", "ViP3D results_nusc.json",
