@@ -267,6 +267,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
         GroundTruthLoader,
         ScoreOptions,
         compute_scores,
+        gt_agents,
         write_scores,
     )
     from fsbench.runs import (
@@ -286,6 +287,9 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
         raise click.UsageError("--name goes with --pred FILE")
     if (pred_format or allow_pickle) and pred_file is None:
         raise click.UsageError("--format and --allow-pickle go with --pred FILE")
+    if baseline and gt_agents(options.profile):
+        raise click.UsageError(f"--compare: profile {options.profile.name} scores given ground-truth agents, which the "
+                               "comparison's bootstrap (detections, EPA) does not cover yet")
     ws = Workspace(work)
     ws.require_gt()  # before anything is written (or WORK/runs created)
     with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
@@ -359,6 +363,18 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
     from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
 
     result = scores.detection
+    if result is None:  # given ground-truth agents: the devkit's prediction metrics
+        from fsbench.eval.score import prediction_metrics
+
+        click.echo(f"{scores.name}: detection not scored (profile {options.profile.name} scores forecasts of given "
+                   "ground-truth agents)")
+        if scores.forecast is not None:
+            cfg = options.profile.forecast
+            ks = sorted({1, cfg.modes, *cfg.extra_modes})
+            for metric, agg in prediction_metrics(scores.forecast, cfg).items():
+                vals = "  ".join(f"k={k} {v:.4f}" for k, v in zip(ks, agg["RowMean"]))
+                click.echo(f"  {metric}: {vals}  ({int(scores.forecast.pairs.num_rows)} agents)")
+        return
     errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)
     click.echo(f"{scores.name}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
     if detail:

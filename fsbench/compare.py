@@ -62,6 +62,9 @@ def _load(ws: Workspace, name: str, profile: str) -> RunData:
     folder = folder.resolve()  # every file from one version
     hint = f"score run {name} again"
     meta = read_json_object(folder / "meta.json", hint)
+    if meta.get("detection_scored") is False:
+        raise ConfigError(f"{ws.score(name, profile)}: profile {meta.get('profile')!r} scores given ground-truth "
+                          "agents, which the comparison's bootstrap (detections, EPA) does not cover yet")
     summary = read_json_object(folder / "metrics_summary.json", hint)
     if not all(isinstance(summary.get(k), (int, float)) for k in ("mean_ap", "nd_score")):
         raise DataError(f"{folder / 'metrics_summary.json'}: no numeric mean_ap / nd_score; {hint}")

@@ -31,7 +31,7 @@ import pyarrow.compute as pc
 from fsbench import plots
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
-from fsbench.eval.profiles import Profile
+from fsbench.eval.profiles import Agents, Profile
 from fsbench.geometry import box_corners_2d, quaternion_to_yaw, rotate_2d
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table
@@ -230,8 +230,11 @@ class Marks:
 def read_marks(ws: Workspace, run: str, profile: Profile, pred: Predictions, pred_gt_sample: IntArray,
                gt: EvalGroundTruth) -> Marks | None:
     """The run's matches under ``profile`` (WORK/scores/PROFILE/NAME/matches.parquet) at the TP
-    threshold of its detection config; None (and a warning) when the run was not scored there.
+    threshold of its detection config; None (and a warning) when the run was not scored there, None
+    under a profile of given ground-truth agents (nothing matched).
     ``pred_gt_sample`` (P,): each prediction's row of WORK/gt/samples.parquet (-1: none)."""
+    if profile.forecast is not None and profile.forecast.agents is Agents.GT_AGENTS:
+        return None  # given ground-truth agents: nothing is matched, no marks
     folder = ws.score(run, profile.name)
     path = folder / "matches.parquet"
     rescore = f"`fsbench score --work {ws.root} --runs {run} --profile {profile.name}`"

@@ -7,6 +7,10 @@ detection.parquet, breakdown.parquet, matches.parquet, samples.parquet, the fore
 the EPA curve over the score gate, epa_curve.parquet), the figures (:mod:`fsbench.plots`) and
 meta.json into a stage that it publishes in one rename. Runs are read and written by
 :mod:`fsbench.runs`.
+
+A profile of given ground-truth agents (``forecast.agents: gt_agents``, ``nuscenes-prediction``)
+has no detection part: nothing is matched or scored as a detection, and its folder holds the
+forecast tables, prediction_metrics.json (the devkit's ``compute_metrics`` layout) and meta.json.
 """
 
 from __future__ import annotations
@@ -32,10 +36,12 @@ from fsbench.eval.detection.evaluate import (
     distance_breakdown,
     evaluate,
     load_ground_truth,
+    pred_ego_dist,
     recall_breakdowns,
+    sample_index,
 )
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
-from fsbench.eval.profiles import DEFAULT_PROFILE, Profile, load_profile
+from fsbench.eval.profiles import DEFAULT_PROFILE, Agents, Profile, load_profile
 from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
 from fsbench.io.parquet import write_table
 from fsbench.nuscenes.jsonio import sha256_of
@@ -77,7 +83,7 @@ class RunScores:
     one and the run carries forecasts."""
 
     name: str
-    detection: DetectionResult
+    detection: DetectionResult | None  # None under a profile of given ground-truth agents
     forecast: ForecastResult | None
     submission_meta: dict[str, Any]
     meta: dict[str, Any]  # the scores' meta.json
@@ -116,11 +122,26 @@ def check_frame(trajs: np.ndarray, translation: np.ndarray, frame: ForecastFrame
     return median
 
 
-def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: EvalGroundTruth,
-              detection: DetectionResult, options: ScoreOptions, source: str) -> ForecastResult | None:
+def gt_agents(profile: Profile) -> bool:
+    """Whether the profile scores forecasts of given ground-truth agents (no detection part)."""
+    return profile.forecast is not None and profile.forecast.agents is Agents.GT_AGENTS
+
+
+DETECTION_SKIPPED: Final[str] = ("not scored: the profile scores forecasts of given ground-truth agents "
+                                 "(forecast.agents gt_agents), whose boxes are the ground truth itself; mAP / NDS "
+                                 "would be trivially perfect on them and are neither computed nor written")
+
+
+def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: EvalGroundTruth, p_sample: np.ndarray,
+              p_dist: np.ndarray, options: ScoreOptions, source: str) -> ForecastResult | None:
+    """The forecast part; ``p_sample`` (P,) each box's sample in the ground truth, ``p_dist`` (P,)
+    its ego distance."""
     cfg = options.profile.forecast
     if cfg is None:
         return None
+    if (pred.trajs is None or pred.trajs_prob is None) and gt_agents(options.profile):
+        raise DataError(f"{source}: the run has no forecasts (trajs, trajs_prob); profile {options.profile.name} "
+                        "scores nothing but forecasts of given agents")
     if pred.trajs is None or pred.trajs_prob is None:
         log.warning("%s: the run has no forecasts (trajs, trajs_prob); profile %s scores its detection part only",
                     source, options.profile.name)
@@ -131,7 +152,6 @@ def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: Ev
     )
 
     fgt = load_forecast_ground_truth(ws, gt)
-    _, _, p_sample, p_dist, _ = detection.context  # each box's sample and ego distance, as the detection part found
     frame = forecast_frame(run_meta, source)
     trajs = to_global(pred.trajs, frame, p_sample, pred.translation, fgt.to_sensor, fgt.sensor_origin)
     check_frame(trajs, pred.translation, frame, source, options.strict)
@@ -186,21 +206,30 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
         gt = load_ground_truth(ws)
     with Task("gt-sha256", sha256_of, ws.gt_boxes) as gt_sha256:  # while scoring (no GIL)
         source = str(run_meta.get("source", {}).get("path", name))
-        result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
-        fc = _forecast(ws, pred, run_meta, gt, result, options, source)
+        result: DetectionResult | None = None
+        if gt_agents(profile):  # no detection part: the boxes' samples and ego distances only
+            p_sample = sample_index(pred, gt, source, allow_missing=True)
+            p_dist = pred_ego_dist(pred, p_sample, gt)
+        else:
+            result = evaluate(pred, gt, options.detection, source=source, allow_missing=options.missing_samples_empty)
+            _, _, p_sample, p_dist, _ = result.context  # each box's sample and ego distance, as the detection found
+        fc = _forecast(ws, pred, run_meta, gt, p_sample, p_dist, options, source)
         gt_meta = ws.gt_meta
         meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": profile.name,
                 "profile_version": profile.version, "resolved_profile": profile.to_json(),
                 "detection_config": options.detection.to_json(),
                 "missing_samples_empty": options.missing_samples_empty,
                 "forecast_scored": fc is not None,
+                "detection_scored": result is not None,
+                **({} if result is not None else {"detection": DETECTION_SKIPPED}),
                 "inputs": {"run": run_meta.get("source", {"path": str(ws.run(name))}),
                            "gt_boxes_sha256": gt_sha256.result(),
                            "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
                 "matches_thresholds_m": list(options.detection.dist_ths_m),
                 "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",
                            "forecasts": "global (converted from the run's declared forecast_frame)"}}
-    return RunScores(name, result, fc, pred.meta, meta, _samples(ws, gt, result, fc, profile))
+    samples = None if result is None else _samples(ws, gt, result, fc, profile)
+    return RunScores(name, result, fc, pred.meta, meta, samples)
 
 
 def _samples(ws: Workspace, gt: EvalGroundTruth, result: DetectionResult, fc: ForecastResult | None,
@@ -218,6 +247,14 @@ def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOption
     name, profile, result, fc = scores.name, options.profile, scores.detection, scores.forecast
     with stopwatch(log, "writing scores"), StagedDirectory(ws.score(name, profile.name), overwrite=True) as stage:
         tmp = stage.tmp
+        if result is None:  # given ground-truth agents: the forecast part alone
+            if fc is not None and profile.forecast is not None:
+                _write_forecast(tmp, fc, name, profile, options.breakdowns)
+                atomic_write_bytes(tmp / "prediction_metrics.json",
+                                   json.dumps(prediction_metrics(fc, profile.forecast), indent=2).encode())
+            atomic_write_bytes(tmp / "meta.json",
+                               orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+            return stage.publish()
         # the biggest table is encoded in a thread (releasing the GIL) while the breakdowns are computed
         with Task("scores-matches", write_table, result.matches, tmp / "matches.parquet",
                   dictionary=["detection_class"]) as matches:
@@ -234,18 +271,32 @@ def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOption
                 _write_forecast(tmp, fc, name, profile, options.breakdowns)
             if scores.samples is not None:
                 write_table(scores.samples, tmp / "samples.parquet")
-            _write_figures(tmp, scores, options)
+            _write_figures(tmp, scores, result, options)
             atomic_write_bytes(tmp / "meta.json",
                                orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
             matches.result()
         return stage.publish()
 
 
-def _write_figures(tmp: Path, scores: RunScores, options: ScoreOptions) -> None:
-    """pr_curves.png (detection) and, with forecasts, forecast_pr_curves.png (forecasting AP)."""
+def prediction_metrics(fc: ForecastResult, cfg: Any) -> dict[str, dict[str, list[float]]]:
+    """The forecast metrics of unit ``all`` in the layout of nuscenes-devkit's prediction
+    ``compute_metrics``: {MinFDEK, MinADEK, MissRateTopK_<tolerance>: {RowMean: [value per k]}},
+    k ascending over 1, the profile's ``modes`` and its ``extra_modes`` (the devkit's
+    ``k_to_report`` [1, 5, 10] under nuscenes-prediction)."""
+    ks = sorted({1, cfg.modes, *cfg.extra_modes})
+
+    def values(metric: str) -> list[float]:
+        return [fc.summary[f"{metric if k == cfg.modes else f'{metric}_k{k}'}/all"] for k in ks]
+
+    return {"MinFDEK": {"RowMean": values("min_fde")}, "MinADEK": {"RowMean": values("min_ade")},
+            f"MissRateTopK_{cfg.miss_threshold_m:g}": {"RowMean": values("miss_rate")}}
+
+
+def _write_figures(tmp: Path, scores: RunScores, result: DetectionResult, options: ScoreOptions) -> None:
+    """pr_curves.png (detection: ``result``) and, with forecasts, forecast_pr_curves.png (forecasting AP)."""
     from fsbench import plots
 
-    cfg, result, where = options.detection, scores.detection, f"run {scores.name}, profile {options.profile.name}"
+    cfg, where = options.detection, f"run {scores.name}, profile {options.profile.name}"
     curves = {k: (md.recall, md.precision) for k, md in result.metric_data.items()}
     fig = plots.pr_curves_figure(curves, cfg.class_names, cfg.dist_ths_m, f"Detection precision-recall ({where})",
                                  ap=result.mean_dist_aps)

@@ -110,7 +110,8 @@ def test_undeclared_frame_and_unknown_profile(world, tmp_path: Path) -> None:
     assert code == 1 and "does not declare their frame" in out and "forecast_frame" in out
     assert not (work / "scores" / "foresight" / "noframe").exists()
     code, out = _score(["--work", str(work), "--pred", str(path), "--name", "x", "--profile", "unaid"])
-    assert code == 1 and "unknown profile 'unaid'; known: foresight, nuscenes-detection, sparsedrive, uniad, vip3d" in out
+    assert code == 1 and ("unknown profile 'unaid'; known: foresight, nuscenes-detection, nuscenes-prediction, "
+                          "sparsedrive, uniad, vip3d") in out
 
 
 def test_detection_only_run_under_a_forecast_profile(world) -> None:
@@ -211,3 +212,39 @@ def test_epa_curve_equals_scoring_with_the_gate_overridden(world, tmp_path: Path
                 np.testing.assert_allclose(curve.loc[(g, "all", "all"), m], value, rtol=0, atol=1e-12)
         epas.append(curve.loc[(g, "all", "all"), "epa"])
     assert len(set(epas)) > 1
+
+
+def test_nuscenes_prediction_scores_given_agents_without_detection(world, tmp_path: Path) -> None:
+    _, work, sub = world
+    boxes = pq.read_table(work / "gt" / "boxes.parquet").to_pandas()
+    boxes = boxes[boxes["detection_class"].notna()].head(20)
+    future = np.nan_to_num(np.stack(boxes["future_xy"].to_numpy()).reshape(len(boxes), -1, 2)[:, :12])
+    recs = [{"instance": i, "sample": s, "prediction": [f.tolist(), (f + 3.0).tolist()], "probabilities": [0.4, 0.6]}
+            for i, s, f in zip(boxes["instance_token"], boxes["sample_token"], future)]
+    path = tmp_path / "challenge.json"
+    path.write_text(json.dumps(recs))
+    args = ["--work", str(work), "--pred", str(path), "--format", "nuscenes-prediction", "--profile",
+            "nuscenes-prediction"]
+    code, out = _score([*args, "--name", "given"])  # no --missing-samples-empty: no detection part
+    assert code == 0, out
+    assert "detection not scored" in out and "MinADEK: k=1" in out and "(20 agents)" in out
+    folder = work / "scores" / "nuscenes-prediction" / "given"
+    metrics = json.loads((folder / "prediction_metrics.json").read_text())
+    # k = 1 takes the 0.6 mode (3 m off on both axes where the future is valid), k = 5 and 10 both modes
+    assert metrics["MissRateTopK_2"]["RowMean"][1:] == [0.0, 0.0] and metrics["MinADEK"]["RowMean"][1] == 0.0
+    for f in ("metrics_summary.json", "detection.parquet", "matches.parquet", "samples.parquet", "pr_curves.png"):
+        assert not (folder / f).exists(), f
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["detection_scored"] is False and "not scored" in meta["detection"] and meta["forecast_scored"]
+    code, out = _score([*args, "--name", "again", "--compare", "given"])
+    assert code == 2 and "does not cover yet" in out
+    from fsbench.compare import compare
+    from fsbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="scores given ground-truth agents"):
+        compare(work, ["given"], "given", "nuscenes-prediction")
+    # detections are no given agents: refused, naming the box
+    det = tmp_path / "det.json"
+    det.write_text(json.dumps(with_trajs(sub, ForecastFrame.GLOBAL, work)))
+    code, out = _score(["--work", str(work), "--pred", str(det), "--name", "det", "--profile", "nuscenes-prediction"])
+    assert code == 1 and "lies on no evaluated ground-truth box" in out

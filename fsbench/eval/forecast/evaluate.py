@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 from pathlib import Path
 from typing import Any, Final
 
@@ -32,6 +33,7 @@ from fsbench.eval.forecast import algo
 from fsbench.eval.forecast import gates as gm
 from fsbench.eval.forecast import matching as mt
 from fsbench.eval.profiles import (
+    Agents,
     Aggregation,
     Endpoint,
     EpaConfig,
@@ -51,10 +53,13 @@ from fsbench.runs.predictions import Predictions
 from fsbench.runs.workspace import Workspace, workspace
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
+log = logging.getLogger(__name__)
+
 ALL: Final[str] = "all"
 PAIR_METRICS: Final[tuple[str, ...]] = ("min_ade", "min_fde", "miss_rate", "min_ade_k1", "min_fde_k1",
                                         "miss_rate_k1", "brier_min_fde")
-"""Per matched agent; ``_k1``: the most probable mode only. The K of the others is the profile's."""
+"""Per matched agent; ``_k1``: the most probable mode only. The K of the others is the profile's
+(``_kK`` columns for the profile's ``extra_modes`` come beside them)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +127,8 @@ def _group_index(cfg: ForecastConfig) -> IntArray:
 
 def _in_range(cls: IntArray, ego_dist: FloatArray, local_xy: FloatArray, cfg: ForecastConfig,
               ranges: dict[str, float]) -> BoolArray:
+    if cfg.range_filter is RangeFilter.NONE:
+        return np.ones(len(cls), dtype=bool)
     if cfg.range_filter is RangeFilter.SQUARE:
         return (np.abs(local_xy[:, 0]) < cfg.square_half_m) & (np.abs(local_xy[:, 1]) < cfg.square_half_m)
     if cfg.range_filter is RangeFilter.CLASS:
@@ -204,12 +211,14 @@ def endpoint_steps(valid: BoolArray, rule: Endpoint) -> IntArray:
 def pair_errors(trajs: FloatArray, prob: FloatArray, gt_xy: FloatArray, valid: BoolArray,
                 cfg: ForecastConfig, *, basic: bool = False) -> dict[str, FloatArray]:
     """The per-agent metrics (n,) of matched pairs: forecasts (n, M, T, 2) with probabilities
-    (n, M) against the ground truth (n, T, 2) / (n, T); plus ADE/FDE per horizon. ``basic``:
-    min_ade, min_fde and miss_rate only (the EPA curve's)."""
+    (n, M) against the ground truth (n, T, 2) / (n, T); plus ADE/FDE per horizon and the
+    ``_kK`` metrics of ``cfg.extra_modes``. ``basic``: min_ade, min_fde and miss_rate only (the
+    EPA curve's)."""
     out: dict[str, FloatArray] = {}
     step = endpoint_steps(valid, cfg.endpoint)
     has = valid.any(axis=1)
-    for suffix, k in (("", cfg.modes),) + ((("_k1", 1),) if not basic else ()):
+    extra = (("_k1", 1),) + tuple((f"_k{k}", k) for k in cfg.extra_modes)
+    for suffix, k in (("", cfg.modes),) + (extra if not basic else ()):
         if k >= trajs.shape[1]:  # every mode: no gather (the minima do not depend on the order)
             kept_t, kept_p = trajs, prob
         else:
@@ -314,6 +323,8 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     trajs = trajs[:, :, :cfg.future_steps]
     gk = gt_selection(gt, fgt, cfg, ranges)
     pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
+    if cfg.agents is Agents.GT_AGENTS:
+        return _evaluate_gt_agents(pred, trajs, prob, p_sample, gt, fgt, cfg, gk, pk_all)
     gated = passes_gate(pred.score[pk_all], cfg)
     pk = pk_all[gated]
     gates = gm.gate_grid(cfg.score_gate)
@@ -368,11 +379,7 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
                 rows.append({"class": name, "level": level, "metric": m, "value": float(v),
                              "count": int(is_tp.sum())})
         else:
-            for m in metric_names:
-                x = errs[m][in_unit_pairs]
-                ok = ~np.isnan(x)
-                rows.append({"class": name, "level": level, "metric": m,
-                             "value": float(x[ok].mean()) if ok.any() else float("nan"), "count": int(ok.sum())})
+            rows += _mean_rows(errs, in_unit_pairs, name, level)
         rows.append({"class": name, "level": level, "metric": "matched_recall",
                      "value": float(in_unit_pairs.sum() / npos) if npos else float("nan"), "count": npos})
     # -- EPA (at the profile's gate and over the gate grid)
@@ -396,6 +403,55 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
     return ForecastResult(rows, pairs, stats, summary, resampling, curve,
                           gate_summary(curve, cfg.score_gate, summary[f"epa/{ALL}"]), sample_epa)
+
+
+def _mean_rows(errs: dict[str, FloatArray], in_unit: BoolArray, name: str, level: str) -> list[dict[str, Any]]:
+    """The plain mean and count of every per-agent metric (n,) over the pairs ``in_unit`` (n,)
+    where it is defined (NaN: no value, e.g. no future under ``no_future: ignore``)."""
+    rows = []
+    for m, v in errs.items():
+        x = v[in_unit]
+        ok = ~np.isnan(x)
+        rows.append({"class": name, "level": level, "metric": m,
+                     "value": float(x[ok].mean()) if ok.any() else float("nan"), "count": int(ok.sum())})
+    return rows
+
+
+def _evaluate_gt_agents(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray,
+                        gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, gk: IntArray,
+                        pk: IntArray) -> ForecastResult:
+    """``agents: gt_agents`` (the nuScenes prediction challenge, devkit ``compute_metrics``): each
+    evaluated prediction pk is the forecast of the evaluated ground truth at its centre
+    (:func:`mt.at_centre`: same sample, nearest within ``match.threshold_m``), every prediction
+    one agent (a repeated one counts again, as in the devkit); the per-agent metrics of
+    :func:`pair_errors` and their plain means per unit over the predictions (the devkit's RowMean).
+    No detection scores, so no EPA, EPA curve or forecasting AP; a prediction that is not on a
+    ground-truth box is an error."""
+    g_pos = mt.at_centre(p_sample[pk], pred.translation[pk, :2], gt.sample[gk], gt.translation[gk, :2],
+                         cfg.match.threshold_m)
+    if (g_pos < 0).any():
+        r = int(pk[np.argmax(g_pos < 0)])
+        raise DataError(f"box {r} (sample {pred.sample_tokens[pred.sample[r]]}) lies on no evaluated ground-truth box "
+                        f"(none within {cfg.match.threshold_m:g} m of its centre); agents 'gt_agents' scores forecasts "
+                        "of given ground-truth agents (a nuScenes prediction file: --format nuscenes-prediction)")
+    g_rows = gk[g_pos]
+    g_xy, g_valid = gt_future(fgt, g_rows, gt.detection_class[g_rows], cfg)
+    short = int((~g_valid.all(axis=1)).sum())
+    if short:
+        log.warning("%d of %d agents have a future shorter than %g s (%d steps): the devkit's metrics need every step "
+                    "(it fails on them); scored under the profile's rules for missing steps", short, len(pk),
+                    cfg.horizon_s, cfg.future_steps)
+    errs = pair_errors(trajs[pk], prob[pk], g_xy, g_valid, cfg)
+    units = report_units(cfg)
+    g_cls = gt.detection_class[g_rows]
+    rows = [r for name, level, ids in units for r in _mean_rows(errs, np.isin(g_cls, ids), name, level)]
+    pairs = _pairs_table(pred, pk, g_rows, p_sample, gt, fgt, errs, cfg)
+    stats = _scene_stats(pairs, {name: {} for name, _, _ in units}, fgt, list(errs))
+    curve = pa.table({c: pa.array([], pa.string() if c in ("unit", "level") else
+                                   pa.int64() if c in ("hits", "false_positives", "plain_matches", "gt", "matched")
+                                   else pa.float64()) for c in CURVE_COLUMNS})
+    summary = {f"{r['metric']}/{r['class']}": r["value"] for r in rows}
+    return ForecastResult(rows, pairs, stats, summary, {}, curve, {})
 
 
 def _gt_counts(gt: EvalGroundTruth, fgt: ForecastGroundTruth, gk: IntArray, has_future: BoolArray) -> pa.Table:

@@ -7,7 +7,10 @@ Two rules from the published protocols (``fsbench.eval.profiles.Matching``):
   yet taken when it lies within the threshold; optionally conditional on the pair (UniAD's EPA:
   a pair whose forecast misses is rejected and its ground truth stays free);
 - Hungarian (ViP3D): per sample and pool, the assignment of minimum total xy distance
-  (scipy's ``linear_sum_assignment``), then pairs beyond the threshold dropped.
+  (scipy's ``linear_sum_assignment``), then pairs beyond the threshold dropped;
+- at the centre (the prediction challenge's given agents, :func:`at_centre`): each prediction
+  is the forecast of the nearest ground truth of its pool, no assignment (several predictions
+  may share one).
 
 Shapes: P predictions, G ground-truth boxes. Every function returns ``(P,)`` int64: the index
 of the ground truth each prediction is paired with, -1 for none.
@@ -53,6 +56,20 @@ def greedy(score: FloatArray, pred_pool: IntArray, pred_xy: FloatArray, gt_pool:
     cands = det.candidate_pairs_in_strips(pred_pool, pred_xy, gt_pool, gt_xy, limit)
     ok = None if accept is None else np.asarray(accept(cands.pred, cands.gt), dtype=bool)
     return det.greedy_match(rank, pred_pool, cands, np.array([limit]), len(gt_pool), accept=ok)[0]
+
+
+def at_centre(pred_pool: IntArray, pred_xy: FloatArray, gt_pool: IntArray, gt_xy: FloatArray,
+              threshold_m: float) -> IntArray:
+    """The ground truth (P,) at each prediction's centre: argmin_g |pred_xy[p] - gt_xy[g]| over
+    the ground truth of the same pool within ``threshold_m`` (<=), ties to the lower index, -1
+    for none. Not an assignment: predictions of one agent all take it."""
+    out = np.full(len(pred_pool), -1, dtype=np.int64)
+    c = near_pairs(pred_pool, pred_xy, gt_pool, gt_xy, threshold_m, inclusive=True)
+    if len(c.pred):
+        order = np.lexsort((c.gt, c.dist, c.pred))  # per prediction: nearest first, then the lower index
+        first = order[np.r_[True, c.pred[order][1:] != c.pred[order][:-1]]]
+        out[c.pred[first]] = c.gt[first]
+    return out
 
 
 def hungarian(pred_pool: IntArray, pred_xy: FloatArray, gt_pool: IntArray, gt_xy: FloatArray, threshold_m: float,

@@ -52,6 +52,18 @@ class RangeFilter(str, enum.Enum):
     CLASS = "class"  # devkit rule 4, range of the detection class
     GROUP = "group"  # devkit rule 4, range of the group's name read as a class (UniAD: 'car' 50 m)
     SQUARE = "square"  # |x|, |y| < square_half_m in the sample's LIDAR_TOP frame (ViP3D)
+    NONE = "none"  # every box (the prediction challenge scores every given agent)
+
+
+class Agents(str, enum.Enum):
+    """Which boxes carry the forecasts that are scored."""
+
+    DETECTIONS = "detections"
+    """The run's detections, paired with the ground truth by the t0 matching (``match``)."""
+    GT_AGENTS = "gt_agents"
+    """Given ground-truth agents (the nuScenes prediction challenge): each prediction is the
+    forecast of the ground-truth box of its sample at its centre (the nearest within
+    ``match.threshold_m``); no matching, no detection metrics, no EPA or forecasting AP."""
 
 
 class FutureSteps(str, enum.Enum):
@@ -213,6 +225,9 @@ class ForecastConfig:
     step_s: float = 0.5
     future: FutureSteps = FutureSteps.CHAIN
     modes: int = 6
+    extra_modes: tuple[int, ...] = ()
+    """Further K reported as ``min_ade_kK``, ``min_fde_kK``, ``miss_rate_kK`` (K = 1 always is)."""
+    agents: Agents = Agents.DETECTIONS
     miss_threshold_m: float = 2.0
     miss_rule: MissRule = MissRule.MAX_ANY_STEP
     miss_inclusive: bool = False
@@ -228,7 +243,8 @@ class ForecastConfig:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         for name, kind in (("range_filter", RangeFilter), ("future", FutureSteps), ("miss_rule", MissRule),
-                           ("endpoint", Endpoint), ("aggregation", Aggregation), ("no_future", NoFuture)):
+                           ("endpoint", Endpoint), ("aggregation", Aggregation), ("no_future", NoFuture),
+                           ("agents", Agents)):
             set_(self, name, _enum(kind, getattr(self, name), f"forecast.{name}"))
         if isinstance(self.match, Mapping):
             set_(self, "match", MatchConfig(**self.match))
@@ -242,6 +258,14 @@ class ForecastConfig:
                 raise ConfigError(f"forecast.prediction_classes {bad} must be among forecast.classes")
         set_(self, "groups", MappingProxyType({k: tuple(v) for k, v in dict(self.groups).items()}))
         set_(self, "horizons_s", tuple(float(h) for h in self.horizons_s))
+        set_(self, "extra_modes", tuple(int(k) for k in self.extra_modes))
+        bad_k = [k for k in self.extra_modes if not 2 <= k <= 64 or k == self.modes]
+        if bad_k or len(set(self.extra_modes)) != len(self.extra_modes):
+            raise ConfigError(f"forecast.extra_modes {list(self.extra_modes)}: distinct K in [2, 64] other than "
+                              f"modes ({self.modes}); K = 1 is always reported")
+        if self.agents is Agents.GT_AGENTS and self.aggregation is not Aggregation.MEAN:
+            raise ConfigError("forecast.agents 'gt_agents' scores given agents without detection scores: "
+                              "aggregation must be 'mean'")
         set_(self, "forecast_map_thresholds_m", tuple(float(t) for t in self.forecast_map_thresholds_m))
         unknown = [c for c in self.classes if c not in DETECTION_CLASSES]
         if unknown or not self.classes:
