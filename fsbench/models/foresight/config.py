@@ -16,6 +16,10 @@ TEMPORAL_SELECT = ("all_frames", "last_frame")
 """``all_frames``: top-K over all K*T_h forecast-to-now candidates (paper); ``last_frame``: only the
 newest entry's K queries (StreamPETR's ``memory[:, :K]``)."""
 
+MEMORY_LOGITS = ("stored", "decayed")
+"""How a memory query's anchor logits start (``query_init: tokens``): its stored logits, or shifted so that
+their highest sigmoid is the token's decayed score (Sparse4D's confidence decay carried into the logits)."""
+
 BOX_CODE_SIZE = 10
 """(cx, cy, cz, log w, log l, log h, sin yaw, cos yaw, vx, vy), StreamPETR's ``normalize_bbox``."""
 
@@ -147,12 +151,17 @@ class DetectionDecoderConfig:
     pe_freqs: int = 64               # F
     cls_prior: float = 0.01          # initial sigmoid of the classification bias (mmdet bias_init_with_prob)
     query_init: str = "learned"      # learned (N learnable reference points) | tokens (top-N scene tokens)
+    memory_logits: str = "stored"    # tokens: a memory query's anchor logits, stored | decayed (by its age)
 
     def __post_init__(self) -> None:
         if self.query_init not in QUERY_INITS:
             raise ConfigError(f"query_init must be one of {', '.join(QUERY_INITS)} (learned: the paper's N "
                               f"learnable reference points; tokens: the N most confident scene tokens), got "
                               f"{self.query_init!r}")
+        if self.memory_logits not in MEMORY_LOGITS:
+            raise ConfigError(f"memory_logits must be one of {', '.join(MEMORY_LOGITS)} (stored: a memory query "
+                              f"starts at its stored logits; decayed: shifted to its decayed score), got "
+                              f"{self.memory_logits!r}")
         for name, lo in (("width", 1), ("heads", 1), ("ffn", 1), ("layers", 1), ("queries", 1),
                          ("temporal_queries", 0), ("classes", 1), ("pe_freqs", 1)):
             value = getattr(self, name)

@@ -271,12 +271,17 @@ class DetectionDecoder(nn.Module):
         logits = reference.new_full(reference.shape[:2] + (c.classes,), math.log(c.cls_prior / (1 - c.cls_prior)))
         return box, logits
 
-    @staticmethod
-    def _memory_anchors(selected: TemporalTokens) -> tuple[Tensor, Tensor]:
+    def _memory_anchors(self, selected: TemporalTokens) -> tuple[Tensor, Tensor]:
         """Anchors (B, K, 10) of the selected temporal tokens (their forecast-to-now centre, stored size,
-        yaw pair and velocity in the code of ``encode_boxes``) and their stored class logits (B, K, C)."""
+        yaw pair and velocity in the code of ``encode_boxes``) and class logits (B, K, C): the stored logits
+        (``memory_logits: stored``), or (``decayed``) the stored logits shifted by one constant per token so
+        that their highest sigmoid is the token's decayed score s gamma^(a-1):
+        l' = l + logit(s gamma^(a-1)) - logit(max sigmoid(l)) (``probability_logit``)."""
         box = torch.cat([selected.centre, selected.size.clamp_min(1e-3).log(), selected.yaw, selected.velocity], -1)
-        return box, selected.cls
+        if self.config.memory_logits == "stored":
+            return box, selected.cls
+        shift = probability_logit(selected.score) - probability_logit(selected.cls.sigmoid().amax(-1))
+        return box, selected.cls + shift[..., None]
 
     def queries(self, scene: SceneTokens, selected: TemporalTokens | None) -> Queries:
         """The Q = N + K queries [q_det ; q_prop] (``Queries``).

@@ -309,6 +309,32 @@ def test_token_queries_anchor_memory_queries_on_their_stored_boxes() -> None:
     assert (mem[~k][:, 3:] == 0).all()                                # empty slots: stand-ins
 
 
+def test_decayed_memory_logits_start_at_the_decayed_score() -> None:
+    dec = decoder(cfg=dataclasses.replace(TOKEN_CFG, memory_logits="decayed"))
+    sc, _, selected = inputs(2)
+    sc = SceneTokens(sc.tokens, sc.positions, sc.valid, torch.zeros(2, 6, 10), torch.rand(2, 6, CFG.classes))
+    # a token of stored logits (0, 1, -1) (max sigmoid 0.731) whose decayed score is 0.25: shifted by
+    # logit(0.25) - logit(0.731) = -1.0986 - 1 per class, so the order of the classes is kept
+    cls = selected.cls.clone()
+    cls[0, 0] = torch.tensor([0.0, 1.0, -1.0])
+    score = selected.score.clone()
+    score[0, 0] = 0.25
+    valid = selected.valid.clone()
+    valid[0, 0] = True
+    picked = dataclasses.replace(selected, cls=cls, score=score, valid=valid)
+    qs = dec.queries(sc, picked)
+    assert qs.anchor_logits is not None
+    shift = math.log(0.25 / 0.75) - 1.0
+    torch.testing.assert_close(qs.anchor_logits[0, CFG.queries], torch.tensor([shift, 1.0 + shift, -1.0 + shift]))
+    k = picked.valid
+    torch.testing.assert_close(qs.anchor_logits[:, CFG.queries:][k].sigmoid().amax(-1),
+                               picked.score[k].clamp(1e-4, 1 - 1e-4))
+    stored = decoder(cfg=TOKEN_CFG).queries(sc, picked).anchor_logits
+    assert stored is not None and torch.equal(stored[:, :CFG.queries], qs.anchor_logits[:, :CFG.queries])
+    with pytest.raises(ConfigError, match="memory_logits"):
+        dataclasses.replace(TOKEN_CFG, memory_logits="fresh")
+
+
 def test_token_queries_need_token_boxes_and_a_known_init() -> None:
     sc = scene(1, 3, seed=0)
     with pytest.raises(DataError, match="no token boxes and scores"):
