@@ -27,14 +27,7 @@ from fsbench.errors import DataError
 from fsbench.models.foresight.config import ForecastDecoderConfig
 from fsbench.models.foresight.map_encoder import MapTokens, nearest_map_nodes
 from fsbench.models.foresight.memory import TemporalTokens
-from fsbench.models.foresight.pe import PositionMLP
-
-
-def normalise_xy(xy: Tensor, xy_range: tuple[float, float, float, float]) -> Tensor:
-    """(xy - min) / (max - min) per axis: (..., 2) metres -> (..., 2), [0, 1] inside the range."""
-    lo = torch.tensor(xy_range[:2], dtype=xy.dtype, device=xy.device)
-    hi = torch.tensor(xy_range[2:], dtype=xy.dtype, device=xy.device)
-    return (xy - lo) / (hi - lo)
+from fsbench.models.foresight.pe import PositionMLP, normalise_xy
 
 
 def mlp(dims: list[int]) -> nn.Sequential:

@@ -121,15 +121,18 @@ def frame_loss(output: ForeSightOutput, gt: FrameTargets, config: LossConfig, dn
                 terms[f"forecast.l{layer}.{key}"] = part[key].detach()
             terms["forecast_agents"] = part["agents"]
     terms["forecast"] = fc_sum.detach()
-    if output.waypoints is not None and (report and dn_config is not None and dn_config.forecast
-                                         or dn is not None and output.dn_waypoints is not None):
+    dn_wp, dn_centre = output.dn_waypoints, output.dn_centre
+    dn_future = None if dn is None else dn.future
+    dn_future_valid = None if dn is None else dn.future_valid
+    has_dnf = dn is not None and dn_wp is not None and dn_centre is not None and dn_future is not None \
+        and dn_future_valid is not None
+    if output.waypoints is not None and (has_dnf or report and dn_config is not None and dn_config.forecast):
         dnf_sum = output.boxes.new_zeros(())
         for layer in range(output.waypoints.shape[1]):
             part = output.boxes.new_zeros(())
-            if dn is not None and output.dn_waypoints is not None and output.dn_centre is not None \
-                    and dn.future is not None and dn.future_valid is not None:
-                disp = output.dn_waypoints[:, layer] - output.dn_centre[:, :, None]
-                part = trajectory_ade(disp, dn.future, dn.future_valid, dn.forecast_rows)
+            if has_dnf:
+                part = trajectory_ade(dn_wp[:, layer] - dn_centre[:, :, None], dn_future, dn_future_valid,
+                                      dn.forecast_rows)
             dnf_sum = dnf_sum + part
             terms[f"dn.forecast.l{layer}.ade"] = part.detach()
         terms["dn_forecast"] = dnf_sum.detach()

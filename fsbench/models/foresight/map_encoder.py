@@ -19,6 +19,7 @@ from fsbench.errors import DataError
 from fsbench.map.graph import PROXIMAL, SUCCESSOR, LaneGraph
 from fsbench.map.query import nearest_nodes, ragged_ranges
 from fsbench.models.foresight.config import MapConfig
+from fsbench.models.foresight.pe import normalise_xy
 
 POSE_FEATURES = 6
 """x, y (normalised to the map range), sin yaw, cos yaw, on_stop_line, on_ped_crossing."""
@@ -97,13 +98,6 @@ def stack_map_arrays(items: list[dict[str, np.ndarray]], dtype: torch.dtype = to
 
     return MapInput(poses=t("poses", dtype), flags=t("flags", dtype), pose_valid=t("pose_valid", torch.bool),
                     node_valid=t("node_valid", torch.bool), centroid=t("centroid", dtype), edges=t("edges", torch.int8))
-
-
-def normalise_xy(xy: Tensor, xy_range: tuple[float, float, float, float]) -> Tensor:
-    """(xy - min) / (max - min) (..., 2)."""
-    lo = torch.tensor(xy_range[:2], dtype=xy.dtype, device=xy.device)
-    hi = torch.tensor(xy_range[2:], dtype=xy.dtype, device=xy.device)
-    return (xy - lo) / (hi - lo)
 
 
 def pose_features(m: MapInput, xy_range: tuple[float, float, float, float]) -> Tensor:

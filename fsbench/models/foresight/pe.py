@@ -13,6 +13,13 @@ import torch
 from torch import Tensor, nn
 
 
+def normalise_xy(xy: Tensor, xy_range: tuple[float, float, float, float]) -> Tensor:
+    """(xy - min) / (max - min) per axis: (..., 2) metres -> (..., 2), [0, 1] inside the range."""
+    lo = torch.tensor(xy_range[:2], dtype=xy.dtype, device=xy.device)
+    hi = torch.tensor(xy_range[2:], dtype=xy.dtype, device=xy.device)
+    return (xy - lo) / (hi - lo)
+
+
 def sine_embedding(coords: Tensor, num_freqs: int, temperature: float = 10000.0) -> Tensor:
     """Sine embedding (..., d * 2F) of coordinates (..., d) normalised to [0, 1].
 
