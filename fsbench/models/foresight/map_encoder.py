@@ -110,9 +110,9 @@ def pose_features(m: MapInput, xy_range: tuple[float, float, float, float]) -> T
 
 class GraphAttentionLayer(nn.Module):
     """Multi-head attention of each node over itself and its neighbours by successor and proximal edges
-    (in either direction), GAT-style: x = LN(x + MHA(x, x, x; mask = no edge)) then LN(x + FFN(x)); an edge
-    type embedding is added to the keys' side per relation class (self / successor / predecessor /
-    proximal), as PGP's separate GAT per edge type, merged."""
+    (in either direction), GAT-style: x = LN(x + MHA(x, x, x; mask = no edge)) then LN(x + FFN(x)); each
+    head adds a learned bias per relation class (self / successor / predecessor / proximal) to its attention
+    logits, in place of PGP's separate GAT per edge type."""
 
     def __init__(self, width: int, heads: int) -> None:
         super().__init__()
