@@ -20,6 +20,13 @@ MEMORY_LOGITS = ("stored", "decayed")
 """How a memory query's anchor logits start (``query_init: tokens``): its stored logits, or shifted so that
 their highest sigmoid is the token's decayed score (Sparse4D's confidence decay carried into the logits)."""
 
+CLS_TARGETS = ("hard", "quality")
+"""The classification target of a matched query: ``hard`` 1 at its GT class (focal loss, StreamPETR);
+``quality`` the fraction of nuScenes' centre-distance thresholds its centre meets (quality focal loss, GFL)."""
+
+QUALITY_THRESHOLDS_M = (0.5, 1.0, 2.0, 4.0)
+"""The centre-distance thresholds of nuScenes detection AP; ``quality`` targets average their hits."""
+
 BOX_CODE_SIZE = 10
 """(cx, cy, cz, log w, log l, log h, sin yaw, cos yaw, vx, vy), StreamPETR's ``normalize_bbox``."""
 
@@ -80,6 +87,7 @@ class LossConfig:
 
     L = lambda_det * L_det + lambda_forecast * L_forecast, with
     L_det = cls_weight * focal + l1_weight * L1(code_weights) and
+    (``cls_target`` ``quality``: quality focal loss with exponent focal_gamma in place of the focal term)
     L_forecast = forecast_ce_weight * CE + forecast_ade_weight * ADE + forecast_fde_weight * FDE.
     The Hungarian cost is match_cls_cost * FocalLossCost + match_l1_cost * L1 over the first 8 code
     values (StreamPETR HungarianAssigner3D).
@@ -98,8 +106,13 @@ class LossConfig:
     forecast_ce_weight: float = 0.5
     forecast_ade_weight: float = 0.5
     forecast_fde_weight: float = 0.25
+    cls_target: str = "hard"
 
     def __post_init__(self) -> None:
+        if self.cls_target not in CLS_TARGETS:
+            raise ConfigError(f"cls_target must be one of {', '.join(CLS_TARGETS)} (hard: StreamPETR's focal loss; "
+                              f"quality: GFL's quality focal loss on the centre-distance quality), "
+                              f"got {self.cls_target!r}")
         if not (isinstance(self.focal_alpha, (int, float)) and 0 <= self.focal_alpha <= 1):
             raise ConfigError(f"focal_alpha must be in [0, 1] (0.25 by default), got {self.focal_alpha!r}")
         _non_negative("focal_gamma", self.focal_gamma, "2 by default")

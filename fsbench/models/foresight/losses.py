@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
-from fsbench.models.foresight.config import LossConfig
+from fsbench.models.foresight.config import QUALITY_THRESHOLDS_M, LossConfig
 
 MATCH_CODE_DIMS = 8
 """The Hungarian L1 cost uses the first 8 code values (no velocity), as StreamPETR's assigner."""
@@ -35,6 +35,38 @@ def sigmoid_focal_loss(logits: Tensor, labels: Tensor, alpha: float, gamma: floa
     p_t = p * target + (1 - p) * (1 - target)
     alpha_t = alpha * target + (1 - alpha) * (1 - target)
     loss = alpha_t * (1 - p_t).pow(gamma) * ce
+    positive = labels < c
+    if query_mask is not None:
+        loss = loss * query_mask[..., None].to(loss.dtype)
+        positive = positive & query_mask
+    return loss.sum() / positive.sum().clamp_min(1).to(loss.dtype)
+
+
+def centre_quality(pred_xy: Tensor, target_xy: Tensor) -> Tensor:
+    """Quality (...,) in {0, 1/4, ..., 1} of predicted centres against their GT centres: the fraction of
+    the thresholds T in ``QUALITY_THRESHOLDS_M`` (nuScenes AP's 0.5, 1, 2, 4 m) with ||pred - gt|| < T,
+    i.e. the share of the AP thresholds at which the box would be a true positive (a non-finite
+    target counts as quality 1). pred_xy, target_xy (..., 2) m; no gradient flows through it."""
+    d = torch.linalg.vector_norm(pred_xy.detach() - target_xy.to(pred_xy.dtype), dim=-1)
+    d = torch.nan_to_num(d, nan=0.0, posinf=0.0)
+    hits = torch.stack([(d < t).to(pred_xy.dtype) for t in QUALITY_THRESHOLDS_M], -1)
+    return hits.mean(-1)
+
+
+def quality_focal_loss(logits: Tensor, labels: Tensor, quality: Tensor, beta: float,
+                       query_mask: Tensor | None = None) -> Tensor:
+    """Quality focal loss (Li et al., Generalized Focal Loss, NeurIPS 2020) summed over queries and
+    classes, divided by max(#positives, 1) (scalar).
+
+    logits (..., Q, C); labels (..., Q) long in [0, C], C = background; quality (..., Q) in [0, 1] (read
+    at the positives only); query_mask (..., Q) bool. With p = sigmoid(x) and the soft target y = quality
+    at the label's class and 0 elsewhere: loss = |y - p|^beta * BCE(x, y).
+    """
+    c = logits.shape[-1]
+    onehot = F.one_hot(labels.long(), c + 1)[..., :c].to(logits.dtype)
+    target = onehot * quality.to(logits.dtype)[..., None]
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    loss = (target - logits.sigmoid()).abs().pow(beta) * ce
     positive = labels < c
     if query_mask is not None:
         loss = loss * query_mask[..., None].to(loss.dtype)
@@ -105,12 +137,18 @@ def detection_targets(logits: Tensor, pred_code: Tensor, gt_labels: Tensor, gt_c
 def detection_loss(logits: Tensor, pred_code: Tensor, labels: Tensor, target_code: Tensor, config: LossConfig,
                    query_mask: Tensor | None = None) -> dict[str, Tensor]:
     """One decoder layer's detection loss: cls_weight * focal + l1_weight * L1 (scalars in a dict with
-    ``loss``, ``cls``, ``l1``, the last two unweighted). Shapes as ``sigmoid_focal_loss`` and ``box_l1_loss``."""
+    ``loss``, ``cls``, ``l1``, the last two unweighted). Shapes as ``sigmoid_focal_loss`` and ``box_l1_loss``;
+    with ``cls_target`` ``quality`` the focal term is ``quality_focal_loss`` on ``centre_quality`` of the
+    layer's own centres."""
     c = logits.shape[-1]
     positive = labels < c
     if query_mask is not None:
         positive = positive & query_mask
-    cls = sigmoid_focal_loss(logits, labels, config.focal_alpha, config.focal_gamma, query_mask)
+    if config.cls_target == "quality":
+        quality = centre_quality(pred_code[..., :2], target_code[..., :2])
+        cls = quality_focal_loss(logits, labels, quality, config.focal_gamma, query_mask)
+    else:
+        cls = sigmoid_focal_loss(logits, labels, config.focal_alpha, config.focal_gamma, query_mask)
     l1 = box_l1_loss(pred_code, target_code, positive, torch.tensor(config.code_weights, device=pred_code.device))
     return {"loss": config.cls_weight * cls + config.l1_weight * l1, "cls": cls, "l1": l1}
 

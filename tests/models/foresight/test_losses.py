@@ -7,14 +7,17 @@ import math
 import pytest
 import torch
 
+from fsbench.errors import ConfigError
 from fsbench.models.foresight.config import LossConfig
 from fsbench.models.foresight.losses import (
     box_l1_loss,
+    centre_quality,
     detection_loss,
     detection_targets,
     forecast_loss,
     hungarian_assign,
     match_cost,
+    quality_focal_loss,
     sigmoid_focal_loss,
     total_loss,
 )
@@ -37,6 +40,50 @@ def test_focal_loss_by_hand(b: int) -> None:
     # No positives: divided by 1.
     torch.testing.assert_close(sigmoid_focal_loss(torch.zeros(1, 1, 2), torch.tensor([[2]]), 0.25, 2.0),
                                torch.tensor(0.375 * LN2))
+
+
+def test_centre_quality_by_hand() -> None:
+    # Distances 0, 0.5, 0.7, 1.5, 3, 4, 10 m: thresholds met (< 0.5, 1, 2, 4) 4, 3, 3, 2, 1, 0, 0.
+    d = torch.tensor([0.0, 0.5, 0.7, 1.5, 3.0, 4.0, 10.0])
+    pred = torch.stack([torch.ones(7), d], -1) + torch.tensor([0.0, -2.0])  # exact distances along y
+    target = torch.tensor([1.0, -2.0]).expand(7, 2)
+    torch.testing.assert_close(centre_quality(pred, target), torch.tensor([1.0, 0.75, 0.75, 0.5, 0.25, 0.0, 0.0]))
+    # A non-finite target counts as quality 1; batch dims carry through.
+    assert centre_quality(torch.zeros(2, 3, 2), torch.full((2, 3, 2), float("nan"))).tolist() == [[1.0] * 3] * 2
+
+
+@pytest.mark.parametrize("b", (1, 2, 3))
+def test_quality_focal_loss_by_hand(b: int) -> None:
+    # Logits 0 -> p = 0.5. Query 0 is class 0 with quality 0.5: target 0.5 at class 0 -> |0.5 - 0.5|^2 = 0,
+    # class 1 target 0 -> 0.25 ln2. Query 1 is class 1 with quality 1: class 1 -> 0.25 ln2, class 0 ->
+    # 0.25 ln2. Query 2 is background: 2 * 0.25 ln2. Sum 1.25 ln2 over 2 positives -> 0.625 ln2.
+    logits = torch.zeros(b, 3, 2)
+    labels = torch.tensor([0, 1, 2]).expand(b, 3)
+    quality = torch.tensor([0.5, 1.0, 0.3]).expand(b, 3)  # the background's quality is not read
+    torch.testing.assert_close(quality_focal_loss(logits, labels, quality, 2.0), torch.tensor(0.625 * LN2))
+    # A confident, perfectly calibrated positive (p = quality) costs only its BCE-weighted zero.
+    x = math.log(0.75 / 0.25)
+    one = quality_focal_loss(torch.tensor([[[x, -30.0]]]), torch.tensor([[0]]), torch.tensor([[0.75]]), 2.0)
+    assert float(one) < 1e-12
+    # Masking query 2 out leaves 0.75 ln2 over 2 positives.
+    mask = torch.tensor([True, True, False]).expand(b, 3)
+    torch.testing.assert_close(quality_focal_loss(logits, labels, quality, 2.0, mask), torch.tensor(0.375 * LN2))
+
+
+def test_detection_loss_with_quality_target() -> None:
+    # One positive query 3 m from its GT (quality 0.25, class 1 of 2), one background query; logits 0.
+    # QFL: positive class 1 |0.25 - 0.5|^2 * BCE(0, 0.25) = 0.0625 ln2, its class 0 0.25 ln2, background
+    # 2 * 0.25 ln2 -> 0.8125 ln2 over 1 positive. L1 = 3 * 2 = 6.
+    cfg = LossConfig(cls_target="quality")
+    pred = torch.zeros(1, 2, 10)
+    pred[0, 0, 0] = 3.0
+    codes = torch.zeros(1, 2, 10)
+    labels = torch.tensor([[1, 2]])
+    out = detection_loss(torch.zeros(1, 2, 2), pred, labels, codes, cfg)
+    torch.testing.assert_close(out["cls"], torch.tensor(0.8125 * LN2))
+    torch.testing.assert_close(out["loss"], torch.tensor(2 * 0.8125 * LN2 + 0.25 * 6.0))
+    with pytest.raises(ConfigError, match="cls_target must be one of hard, quality"):
+        LossConfig(cls_target="soft")
 
 
 def test_box_l1_by_hand() -> None:
