@@ -22,6 +22,8 @@ from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
 DEFAULT_PRESET: Final[str] = "centerpoint"
+GREEDY_ORDERS: Final[tuple[str, ...]] = ("score", "distance")
+"""How the greedy assignment orders the candidate pairs (see :class:`TrackerConfig`)."""
 
 CENTERPOINT_MAX_DIST_M: Final[Mapping[str, float]] = MappingProxyType({
     "car": 4.0, "truck": 4.0, "bus": 5.5, "trailer": 3.0, "pedestrian": 1.0, "motorcycle": 13.0, "bicycle": 3.0})
@@ -31,7 +33,8 @@ construction vehicles, traffic cones and barriers are not tracked."""
 CENTERPOINT_SOURCE: Final[str] = (
     "CenterPoint (Yin et al., CVPR 2021), tools/nusc_tracking/pub_tracker.py: NUSCENE_CLS_VELOCITY_ERROR as the "
     "per-class gates, the 7 nuScenes tracking classes, max_age 3 (a track kept while age < 3: up to 2 missed "
-    "frames), every detection tracked and born; history_frames is ForeSight's T_h")
+    "frames), every detection tracked and born, the greedy assignment walking the detections by decreasing score; "
+    "history_frames is ForeSight's T_h")
 
 
 def _number(key: str, v: Any) -> float:
@@ -60,6 +63,8 @@ class TrackerConfig:
       detection (it coasts on its last velocity) and dies when it misses one more; 0 ends a
       track at its first missed frame. CenterPoint's ``max_age`` 3 is 2 here.
     - ``history_frames`` (T_h): the observed positions kept per track for a history encoder.
+    - ``greedy_order``: ``distance`` (allowed pairs by increasing distance) or ``score``
+      (detections by decreasing score, each taking its nearest free track; CenterPoint's order).
     """
 
     name: str = DEFAULT_PRESET
@@ -68,6 +73,7 @@ class TrackerConfig:
     min_score: float = 0.0
     max_age_frames: int = 2
     history_frames: int = 4
+    greedy_order: str = "score"
     source: str = CENTERPOINT_SOURCE
 
     def __post_init__(self) -> None:
@@ -99,6 +105,9 @@ class TrackerConfig:
                                                             "consecutive missed frames a track survives"))
         object.__setattr__(self, "history_frames", _integer("history_frames", self.history_frames, 1,
                                                             "T_h, positions kept per track"))
+        if self.greedy_order not in GREEDY_ORDERS:
+            raise ConfigError(f"tracker: greedy_order must be one of {', '.join(GREEDY_ORDERS)}, got "
+                              f"{self.greedy_order!r}")
         if not isinstance(self.name, str) or not isinstance(self.source, str):
             raise ConfigError("tracker: name and source must be strings")
 
@@ -110,7 +119,7 @@ class TrackerConfig:
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "max_dist_m": dict(self.max_dist_m), "birth_score": self.birth_score,
                 "min_score": self.min_score, "max_age_frames": self.max_age_frames,
-                "history_frames": self.history_frames, "source": self.source}
+                "history_frames": self.history_frames, "greedy_order": self.greedy_order, "source": self.source}
 
     @classmethod
     def from_json(cls, raw: Any, source: str = "tracker config") -> TrackerConfig:

@@ -9,8 +9,11 @@ previous step of the scene):
 3. distance matrix (detections x live tracks) from those positions to each track's last position
    (its last detection, or where it has coasted to); a pair is allowed when the classes are equal
    and the distance is at most the class's gate ``max_dist_m`` (inclusive);
-4. greedy assignment: allowed pairs in increasing distance (ties: lower detection row, then the
-   older track), each taken when neither side is taken yet;
+4. greedy assignment over the allowed pairs, each taken when neither side is taken yet, in the
+   order of ``greedy_order``: ``distance``, increasing distance (ties: lower detection row,
+   then the older track); ``score``, the detections by decreasing score (ties: lower row), each
+   taking its nearest free track (CenterPoint walks the detections in its detector's order,
+   which is by decreasing score);
 5. a matched track takes the detection's position, velocity and time (appended to its history);
    an unmatched detection with score >= ``birth_score`` starts a new track (a fresh id), one
    below it gets id -1;
@@ -19,7 +22,7 @@ previous step of the scene):
 
 :meth:`Tracker.reset` (a new scene) forgets every track; ids are never reused by one tracker, so
 a track id names one track in a whole run. Only the assignment loops in Python (over allowed
-pairs, in distance order, stopping once one side is used up); the distances, gates, births,
+pairs, in priority order, stopping once one side is used up); the distances, gates, births,
 deaths and histories are array operations over all boxes.
 """
 
@@ -109,7 +112,11 @@ class Tracker:
             d = np.hypot(back[:, None, 0] - self._pos[None, :, 0], back[:, None, 1] - self._pos[None, :, 1])
             allowed = (cls[eligible][:, None] == self._cls[None, :]) & (d <= gate[eligible][:, None])
             e_idx, t_idx = np.nonzero(allowed)  # row-major: detection row, then track row
-            order = np.argsort(d[e_idx, t_idx], kind="stable")
+            pair_d = d[e_idx, t_idx]
+            if self.config.greedy_order == "score":
+                order = np.lexsort((pair_d, -score[eligible][e_idx]))  # stable: equal keys keep row order
+            else:
+                order = np.argsort(pair_d, kind="stable")
             rows, cols = _greedy(eligible[e_idx[order]].tolist(), t_idx[order].tolist(), n, k)
             det_track[rows] = cols
 

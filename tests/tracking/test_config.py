@@ -17,6 +17,7 @@ def test_centerpoint_preset_is_the_default():
     assert dict(config.max_dist_m) == {"car": 4.0, "truck": 4.0, "bus": 5.5, "trailer": 3.0, "pedestrian": 1.0,
                                        "motorcycle": 13.0, "bicycle": 3.0}
     assert config.max_age_frames == 2 and config.birth_score == 0.0 and config.history_frames == 4
+    assert config.greedy_order == "score"
     assert config.gates().tolist() == [4.0, 4.0, 5.5, 3.0, 0.0, 1.0, 13.0, 3.0, 0.0, 0.0]
 
 
@@ -39,6 +40,7 @@ def test_json_round_trip(tmp_path):
     ({"max_age_frames": -1}, "max_age_frames must be an integer >= 0"),
     ({"max_age_frames": 1.5}, "max_age_frames must be an integer"),
     ({"history_frames": 0}, "history_frames must be an integer >= 1"),
+    ({"greedy_order": "hungarian"}, "greedy_order must be one of score, distance"),
 ])
 def test_validation(kwargs, message):
     with pytest.raises(ConfigError, match=message):

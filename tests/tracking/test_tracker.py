@@ -188,3 +188,12 @@ def test_track_detections_over_scenes():
     ids = track_detections(sample, xy, np.zeros((4, 2)), np.full(4, CAR), np.full(4, 0.9),
                            sample_scene=np.array([7, 3, 7]), sample_time_s=np.array([0.5, 0.0, 0.0]))
     assert ids.tolist() == [1, 0, 1, 2]
+
+
+@pytest.mark.parametrize(("order", "expected"), [("score", [1, 0]), ("distance", [0, 1])])
+def test_greedy_order(order, expected):
+    # track 0 at x 0; detection A at x 0.5 (score 0.4), B at x 1.0 (score 0.9): by score B takes
+    # the track first and A starts track 1; by distance A (0.5 m) takes it and B starts track 1
+    tracker = Tracker(TrackerConfig(greedy_order=order))
+    step(tracker, 0, [[0, 0]])
+    assert step(tracker, 1, [[0.5, 0], [1.0, 0]], score=[0.4, 0.9]).tolist() == expected
