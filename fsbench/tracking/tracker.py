@@ -6,14 +6,15 @@ previous step of the scene):
 1. detections below ``min_score`` or of a class without a gate are ignored (track id -1);
 2. each remaining detection is moved back by its velocity x dt (a NaN velocity counts as 0): where
    it was at the previous step;
-3. distance matrix (detections x live tracks) from those positions to each track's last position
-   (its last detection, or where it has coasted to); a pair is allowed when the classes are equal
-   and the distance is at most the class's gate ``max_dist_m`` (inclusive);
+3. distance matrices (detections x live tracks, one block per class) from those positions to
+   each track's last position (its last detection, or where it has coasted to); a pair is
+   allowed when the classes are equal and the distance is at most the class's gate
+   ``max_dist_m`` (inclusive);
 4. greedy assignment over the allowed pairs, each taken when neither side is taken yet, in the
-   order of ``greedy_order``: ``distance``, increasing distance (ties: lower detection row,
-   then the older track); ``score``, the detections by decreasing score (ties: lower row), each
-   taking its nearest free track (CenterPoint walks the detections in its detector's order,
-   which is by decreasing score);
+   order of ``greedy_order``: ``distance``, increasing distance; ``score``, the detections by
+   decreasing score, each taking its nearest free track (CenterPoint walks the detections in
+   its detector's order, which is by decreasing score); ties by distance, then the lower
+   detection row, then the older track;
 5. a matched track takes the detection's position, velocity and time (appended to its history);
    an unmatched detection with score >= ``birth_score`` starts a new track (a fresh id), one
    below it gets id -1;
@@ -108,16 +109,13 @@ class Tracker:
         eligible = np.flatnonzero((gate > 0) & (score >= self.config.min_score))
         det_track = np.full(n, -1, np.int64)  # the track row each detection takes
         if len(eligible) and k:
-            back = xy[eligible] - vel0[eligible] * dt  # (E, 2) where the detections were at the previous step
-            d = np.hypot(back[:, None, 0] - self._pos[None, :, 0], back[:, None, 1] - self._pos[None, :, 1])
-            allowed = (cls[eligible][:, None] == self._cls[None, :]) & (d <= gate[eligible][:, None])
-            e_idx, t_idx = np.nonzero(allowed)  # row-major: detection row, then track row
-            pair_d = d[e_idx, t_idx]
+            back = xy - vel0 * dt  # (N, 2) where the detections were at the previous step
+            d_rows, t_rows, pair_d = self._candidates(back, cls, gate, eligible)
             if self.config.greedy_order == "score":
-                order = np.lexsort((pair_d, -score[eligible][e_idx]))  # stable: equal keys keep row order
+                order = np.lexsort((t_rows, d_rows, pair_d, -score[d_rows]))
             else:
-                order = np.argsort(pair_d, kind="stable")
-            rows, cols = _greedy(eligible[e_idx[order]].tolist(), t_idx[order].tolist(), n, k)
+                order = np.lexsort((t_rows, d_rows, pair_d))
+            rows, cols = _greedy(d_rows[order].tolist(), t_rows[order].tolist(), n, k)
             det_track[rows] = cols
 
         matched = det_track >= 0
@@ -165,6 +163,22 @@ class Tracker:
         ids = np.full(len(rows), -1, np.int64)
         ids[rows >= 0] = self._id[rows[rows >= 0]]
         return ids
+
+    def _candidates(self, back: np.ndarray, cls: np.ndarray, gate: np.ndarray,
+                    eligible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The allowed (detection row, track row, distance) pairs: one distance block per class
+        (detections x tracks of that class), pairs within the class's gate."""
+        out_d, out_t, out_dist = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0)]
+        e_cls = cls[eligible]
+        for c in np.intersect1d(e_cls, self._cls).tolist():  # at most C blocks
+            dets, trks = eligible[e_cls == c], np.flatnonzero(self._cls == c)
+            p, q = back[dets], self._pos[trks]
+            d = np.hypot(p[:, None, 0] - q[None, :, 0], p[:, None, 1] - q[None, :, 1])
+            i, j = np.nonzero(d <= self._gate[c])
+            out_d.append(dets[i])
+            out_t.append(trks[j])
+            out_dist.append(d[i, j])
+        return np.concatenate(out_d), np.concatenate(out_t), np.concatenate(out_dist)
 
     def _push(self, rows: np.ndarray, xy: np.ndarray, time_s: float) -> None:
         """Append one observation to the histories of ``rows`` (oldest dropped at T_h)."""
