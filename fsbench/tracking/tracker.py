@@ -110,7 +110,7 @@ class Tracker:
         det_track = np.full(n, -1, np.int64)  # the track row each detection takes
         if len(eligible) and k:
             back = xy - vel0 * dt  # (N, 2) where the detections were at the previous step
-            d_rows, t_rows, pair_d = self._candidates(back, cls, gate, eligible)
+            d_rows, t_rows, pair_d = self._candidates(back, cls, eligible)
             if self.config.greedy_order == "score":
                 order = np.lexsort((t_rows, d_rows, pair_d, -score[d_rows]))
             else:
@@ -121,7 +121,7 @@ class Tracker:
         matched = det_track >= 0
         track_matched = np.zeros(k, bool)
         track_matched[det_track[matched]] = True
-        # coast the unmatched tracks, kill those that missed too many frames
+        # the unmatched tracks coast (they die below, once they have missed too many frames)
         self._pos[~track_matched] += self._vel[~track_matched] * dt
         self._misses[~track_matched] += 1
         # matched tracks take their detection
@@ -164,7 +164,7 @@ class Tracker:
         ids[rows >= 0] = self._id[rows[rows >= 0]]
         return ids
 
-    def _candidates(self, back: np.ndarray, cls: np.ndarray, gate: np.ndarray,
+    def _candidates(self, back: np.ndarray, cls: np.ndarray,
                     eligible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The allowed (detection row, track row, distance) pairs: one distance block per class
         (detections x tracks of that class), pairs within the class's gate."""
