@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from fsbench.tracking import mot_counts
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.tracking import Tracker, mot_counts
 
 
 def counts(gt, tracks, radius_m=2.0):
@@ -68,3 +70,36 @@ def test_fragment_needs_a_resumed_match():
     assert counts(gt, [(0, 3, 0, 0, "car")]).fragments == 0
     gt = [(0, 1, 0, 0, "car"), (2, 1, 0, 0, "car")]
     assert counts(gt, [(0, 3, 0, 0, "car"), (2, 3, 0, 0, "car")]).fragments == 0
+
+
+def test_tracker_output_after_a_long_gap_is_one_switch_and_one_fragment():
+    # a car at 8 m/s detected at frames 0-1 and 5-7 (a 3-frame gap > max_age_frames 2): the tracker
+    # starts a new track after the gap, so the object (present in all 8 frames) has 3 misses,
+    # 1 ID switch and 1 fragment: MOTA = 1 - (3 + 0 + 1) / 8
+    car = DETECTION_CLASSES.index("car")
+    tracker = Tracker()
+    gt, tracks = [], []
+    for f in range(8):
+        x = 4.0 * f
+        gt.append((f, 1, x, 0, car))
+        if f in (0, 1, 5, 6, 7):
+            (tid,) = tracker.step(np.array([[x, 0.0]]), np.array([[8.0, 0.0]]), np.array([car]), np.array([0.9]),
+                                  0.5 * f)
+            tracks.append((f, tid, x, 0, car))
+        else:
+            tracker.step(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0), 0.5 * f)
+    assert [t[1] for t in tracks] == [0, 0, 1, 1, 1]
+    c = counts(gt, tracks)
+    assert (c.matches, c.misses, c.false_positives, c.id_switches, c.fragments) == (5, 3, 0, 1, 1)
+    assert math.isclose(c.mota, 1 - 4 / 8)
+
+
+def test_row_order_does_not_matter():
+    rng = np.random.default_rng(0)
+    gt = [(f, o, o * 10 + 0.1 * f, 0, "car") for f in range(5) for o in range(4)]
+    tracks = [(f, o + 100 * (f > 2 and o == 1), o * 10 + 0.1 * f + 0.3, 0, "car") for f in range(5) for o in range(4)]
+    a = counts(gt, tracks)
+    b = counts([gt[i] for i in rng.permutation(len(gt))], [tracks[i] for i in rng.permutation(len(tracks))])
+    assert dataclasses.replace(a, distance_sum_m=0.0) == dataclasses.replace(b, distance_sum_m=0.0)
+    assert math.isclose(a.distance_sum_m, b.distance_sum_m)
+    assert a.id_switches == 1 and a.matches == 20
