@@ -129,6 +129,8 @@ def _in_range(cls: IntArray, ego_dist: FloatArray, local_xy: FloatArray, cfg: Fo
               ranges: dict[str, float]) -> BoolArray:
     if cfg.range_filter is RangeFilter.NONE:
         return np.ones(len(cls), dtype=bool)
+    if cfg.range_filter is RangeFilter.RADIUS:
+        return ego_dist < cfg.radius_m
     if cfg.range_filter is RangeFilter.SQUARE:
         return (np.abs(local_xy[:, 0]) < cfg.square_half_m) & (np.abs(local_xy[:, 1]) < cfg.square_half_m)
     if cfg.range_filter is RangeFilter.CLASS:
@@ -187,6 +189,12 @@ def gt_future(fgt: ForecastGroundTruth, rows: IntArray, gt_cls: IntArray, cfg: F
                           f"{fgt.future_valid.shape[1]}; rebuild it with `fsbench build-gt` (--future-steps)")
     if cfg.future is FutureSteps.CHAIN:
         return fgt.future_xy[rows, :n_steps], fgt.future_valid[rows, :n_steps]
+    if cfg.future is FutureSteps.CONSECUTIVE:
+        # step i valid while every chain step up to i is the next sample: cut at the first gap
+        step_ok = fgt.future_valid[rows, :n_steps] & (fgt.future_offset[rows, :n_steps] == np.arange(1, n_steps + 1))
+        valid = np.cumprod(step_ok, axis=1).astype(bool)
+        xy = np.where(valid[..., None], fgt.future_xy[rows, :n_steps], np.nan)
+        return xy, valid
     # ViP3D slots: slot i holds the object's position i + 1 samples ahead
     off, val = fgt.future_offset[rows], fgt.future_valid[rows]
     local = fgt.future_local_xy[rows]
@@ -396,6 +404,15 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     fmap_rows, fmap_preds, has_future = _forecast_map(pred, trajs, prob, p_sample, pk_all, gt, gk, g_xy_all,
                                                       g_valid_all, fgt, cfg, order_all)
     rows += fmap_rows
+    if cfg.av2 is not None:  # Argoverse 2's rules (the av2 profile)
+        from fsbench.eval.forecast.av2 import av2_rows
+
+        rows += av2_rows(pred, trajs, prob, p_sample, pk_all, gt, gk, g_xy_all, g_valid_all, cfg)
+    if cfg.mfeval is not None:  # MFEval's rules (the mfeval profile)
+        from fsbench.eval.forecast.mfeval import mfeval_rows
+
+        steps = cfg.future_steps
+        rows += mfeval_rows(pred, trajs, prob, p_sample, gt, fgt.future_xy[:, :steps], fgt.future_valid[:, :steps], cfg)
     resampling["forecast_ap_preds"] = fmap_preds
     resampling["forecast_gt_counts"] = _gt_counts(gt, fgt, gk, has_future)
     pairs = _pairs_table(pred, p_rows, g_rows, p_sample, gt, fgt, errs, cfg)

@@ -52,6 +52,7 @@ class RangeFilter(str, enum.Enum):
     CLASS = "class"  # devkit rule 4, range of the detection class
     GROUP = "group"  # devkit rule 4, range of the group's name read as a class (UniAD: 'car' 50 m)
     SQUARE = "square"  # |x|, |y| < square_half_m in the sample's LIDAR_TOP frame (ViP3D)
+    RADIUS = "radius"  # ego distance < radius_m for every class (Argoverse 2: max_range_m 50)
     NONE = "none"  # every box (the prediction challenge scores every given agent)
 
 
@@ -74,6 +75,9 @@ class FutureSteps(str, enum.Enum):
     SLOTS = "slots"
     """ViP3D: slot i is the i-th next sample of the scene; valid when the object is annotated
     there with points, inside the LIDAR_TOP square of that sample, and of a movable class."""
+    CONSECUTIVE = "consecutive"
+    """Argoverse 2: step i is the object in the i-th next sample of the scene, the future cut
+    at the first sample where it is not annotated (a chain step that skips a sample ends it)."""
 
 
 class Endpoint(str, enum.Enum):
@@ -126,10 +130,10 @@ def _to_json(config: Any) -> dict[str, Any]:
         v = getattr(config, f.name)
         if isinstance(v, enum.Enum):
             v = v.value
-        elif isinstance(v, (MatchConfig, EpaConfig)):
+        elif isinstance(v, (MatchConfig, EpaConfig, Av2Config, MfevalConfig)):
             v = v.to_json()
         elif isinstance(v, Mapping):
-            v = {k: list(m) for k, m in v.items()}
+            v = {k: list(m) if isinstance(m, tuple) else m for k, m in v.items()}
         elif isinstance(v, tuple):
             v = list(v)
         out[f.name] = v
@@ -193,6 +197,94 @@ class EpaConfig:
     to_json = _to_json
 
 
+AV2_MOTION_PROFILES: Final[tuple[str, ...]] = ("static", "linear", "non_linear")
+"""Argoverse 2's motion profiles of a ground-truth future (its ``VELOCITY_TYPES``, with
+``non-linear`` spelled ``non_linear`` in fsbench's metric names)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Av2Config:
+    """Argoverse 2's end-to-end forecasting evaluation (av2 0.3.6,
+    ``av2.evaluation.forecasting.eval.evaluate``), reported next to the profile's own metrics as
+    ``av2_map_f``, ``av2_ade``, ``av2_fde`` (:mod:`fsbench.eval.forecast.av2`)."""
+
+    categories: Mapping[str, str] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """The Argoverse 2 category of every forecast class (one category per class)."""
+    category_speed_m_s: Mapping[str, float] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
+    """Mean speed per category (av2's ``CATEGORY_TO_VELOCITY_M_PER_S``): widens the thresholds."""
+    top_k: int = 5
+    """Modes ranked by probability; a matched prediction is scored with the mode of smallest ADE
+    among the first ``top_k`` (1: the most probable)."""
+    thresholds_m: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    tp_threshold_m: float = 2.0
+    """The threshold whose matches give ADE and FDE."""
+    profile_threshold_m: float = 1.0
+    """Base distance of the static / linear motion-profile tests."""
+    max_displacement_m: float = 50.0
+    """ADE / FDE cap, and their value when no prediction is a true positive."""
+    max_modes: int = 6
+    """The most modes an av2 0.3.6 submission may store (its prediction motion profile indexes
+    the per-step scalars by the mode count): the run's most probable modes up to this many."""
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "categories", MappingProxyType({str(k): str(v) for k, v in dict(self.categories).items()}))
+        set_(self, "category_speed_m_s",
+             MappingProxyType({str(k): float(v) for k, v in dict(self.category_speed_m_s).items()}))
+        set_(self, "thresholds_m", tuple(float(t) for t in self.thresholds_m))
+        cats = list(self.categories.values())
+        if len(cats) != len(set(cats)):
+            raise ConfigError(f"av2.categories: each class needs its own Argoverse 2 category, got {dict(self.categories)}")
+        missing = sorted(set(cats) - set(self.category_speed_m_s))
+        if missing:
+            raise ConfigError(f"av2.category_speed_m_s has no mean speed for {missing}")
+        if any(not v >= 0 for v in self.category_speed_m_s.values()):
+            raise ConfigError("av2.category_speed_m_s: speeds must be >= 0 m/s")
+        if not self.thresholds_m or any(not t > 0 for t in self.thresholds_m):
+            raise ConfigError(f"av2.thresholds_m must be positive distances (av2: 0.5, 1, 2, 4), got {self.thresholds_m}")
+        if self.tp_threshold_m not in self.thresholds_m:
+            raise ConfigError(f"av2.tp_threshold_m {self.tp_threshold_m} must be one of av2.thresholds_m {self.thresholds_m}")
+        if not 1 <= self.top_k <= self.max_modes:
+            raise ConfigError(f"av2.top_k must be in [1, max_modes = {self.max_modes}] (av2: 5), got {self.top_k}")
+        if not self.profile_threshold_m > 0 or not self.max_displacement_m > 0:
+            raise ConfigError("av2.profile_threshold_m and av2.max_displacement_m must be > 0 (av2: 1 and 50)")
+
+    to_json = _to_json
+
+
+@dataclasses.dataclass(frozen=True)
+class MfevalConfig:
+    """valeoai/MFEval's evaluation (ICRA 2024, eval.py at 9c41e1f), reported next to the
+    profile's own metrics as ``mfeval_*`` (:mod:`fsbench.eval.forecast.mfeval`). K is the
+    profile's ``modes`` (MFEval's ``--modes``), the horizon its ``future_steps``."""
+
+    prefilter_classes: tuple[str, ...] = ("car", "truck", "bus", "construction_vehicle")
+    """Classes of the ground truth (and the predictions) of the pre-filter: a prediction paired
+    (Hungarian, <= match_threshold_m) with a ground truth of these classes that is not evaluated
+    is dropped."""
+    match_threshold_m: float = 2.0
+    miss_threshold_m: float = 4.0
+    """A forecast ending farther (its best mode, at the last valid step) is a false positive for
+    the AP and a miss for MR."""
+    min_precision: float = 0.1
+    f1_epsilon: float = 1e-5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "prefilter_classes", tuple(self.prefilter_classes))
+        bad = [c for c in self.prefilter_classes if c not in DETECTION_CLASSES]
+        if bad or not self.prefilter_classes:
+            raise ConfigError(f"mfeval.prefilter_classes: {bad or 'empty'}; use detection classes")
+        if not self.match_threshold_m > 0 or not self.miss_threshold_m > 0:
+            raise ConfigError(f"mfeval.match_threshold_m and miss_threshold_m must be > 0 m (MFEval: 2 and 4), got "
+                              f"{self.match_threshold_m}, {self.miss_threshold_m}")
+        if not 0 <= self.min_precision < 1:
+            raise ConfigError(f"mfeval.min_precision must be in [0, 1) (MFEval: 0.1), got {self.min_precision}")
+        if self.f1_epsilon < 0:
+            raise ConfigError(f"mfeval.f1_epsilon must be >= 0 (MFEval: 1e-5), got {self.f1_epsilon}")
+
+    to_json = _to_json
+
+
 _VEHICLE_GROUP: Final[tuple[str, ...]] = ("car", "truck", "bus", "trailer", "construction_vehicle",
                                           "motorcycle", "bicycle")
 
@@ -218,6 +310,8 @@ class ForecastConfig:
     """Also drop predictions farther than the range of their own detection class (kept when
     <=): the filter UniAD's and ViP3D's result writers apply before their evaluators."""
     square_half_m: float = 51.2
+    radius_m: float = 50.0
+    """The ego distance of ``range_filter: radius`` (strict <)."""
     bike_rack_filter: bool = True
     gt_min_points: int = 1
     match: MatchConfig = dataclasses.field(default_factory=lambda: MatchConfig(threshold_m=1.0))
@@ -239,6 +333,10 @@ class ForecastConfig:
     epa: EpaConfig = dataclasses.field(default_factory=EpaConfig)
     horizons_s: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     forecast_map_thresholds_m: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    av2: Av2Config | None = None
+    """Also report Argoverse 2's forecasting metrics (the ``av2`` profile)."""
+    mfeval: MfevalConfig | None = None
+    """Also report MFEval's metrics (the ``mfeval`` profile)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -250,6 +348,10 @@ class ForecastConfig:
             set_(self, "match", MatchConfig(**self.match))
         if isinstance(self.epa, Mapping):
             set_(self, "epa", EpaConfig(**self.epa))
+        if isinstance(self.av2, Mapping):
+            set_(self, "av2", Av2Config(**self.av2))
+        if isinstance(self.mfeval, Mapping):
+            set_(self, "mfeval", MfevalConfig(**self.mfeval))
         set_(self, "classes", tuple(self.classes))
         if self.prediction_classes is not None:
             set_(self, "prediction_classes", tuple(self.prediction_classes))
@@ -311,6 +413,23 @@ class ForecastConfig:
                               f"within the horizon ({horizon:g} s)")
         if not self.forecast_map_thresholds_m or any(not t > 0 for t in self.forecast_map_thresholds_m):
             raise ConfigError(f"forecast.forecast_map_thresholds_m must be positive distances, got {self.forecast_map_thresholds_m}")
+        if not self.radius_m > 0:
+            raise ConfigError(f"forecast.radius_m must be > 0 (Argoverse 2: 50), got {self.radius_m}")
+        if (self.av2 is not None or self.mfeval is not None) and self.agents is not Agents.DETECTIONS:
+            raise ConfigError("forecast.av2 / forecast.mfeval score detections: forecast.agents must be 'detections'")
+        if self.av2 is not None:
+            unmapped = [c for c in self.classes if c not in self.av2.categories]
+            extra = [c for c in self.av2.categories if c not in self.classes]
+            if unmapped or extra:
+                raise ConfigError(f"forecast.av2.categories must map exactly forecast.classes to Argoverse 2 categories; "
+                                  f"unmapped {unmapped}, not a forecast class {extra}")
+            if self.av2.max_modes > self.future_steps:
+                raise ConfigError(f"forecast.av2.max_modes ({self.av2.max_modes}) must be <= future_steps "
+                                  f"({self.future_steps}): av2 indexes its per-step scalars by the mode count")
+        if self.mfeval is not None:
+            outside = [c for c in self.classes if c not in self.mfeval.prefilter_classes]
+            if outside:
+                raise ConfigError(f"forecast.mfeval.prefilter_classes must include every forecast class; missing {outside}")
 
     @property
     def horizon_s(self) -> float:
