@@ -73,6 +73,9 @@ class EvalGroundTruth:
     visibility: np.ndarray  # (N,) visibility token ('' none)
     motion_label: np.ndarray
     checksum_source: Path
+    category: np.ndarray | None = None
+    """(N,) nuScenes category names (object), where a protocol reads them (MFEval's pre-filter
+    pairs predictions with police cars, which are no detection class); None in hand-made ground truth."""
 
 
 def load_ground_truth(work: Path | Workspace, *, threads: bool = True) -> EvalGroundTruth:
@@ -115,6 +118,7 @@ def load_ground_truth(work: Path | Workspace, *, threads: bool = True) -> EvalGr
         visibility=col("visibility_token").astype(object),
         motion_label=col("motion_label").astype(object),
         checksum_source=ws.gt,
+        category=col("category_name").astype(object),
     )
 
 

@@ -259,18 +259,25 @@ class MfevalConfig:
     profile's ``modes`` (MFEval's ``--modes``), the horizon its ``future_steps``."""
 
     prefilter_classes: tuple[str, ...] = ("car", "truck", "bus", "construction_vehicle")
-    """Classes of the ground truth (and the predictions) of the pre-filter: a prediction paired
-    (Hungarian, <= match_threshold_m) with a ground truth of these classes that is not evaluated
-    is dropped."""
+    """Classes of the predictions of the pre-filter (and of its ground truth where the ground
+    truth carries no category names): a prediction paired (Hungarian, <= match_threshold_m)
+    with a pre-filter ground truth that is not evaluated is dropped."""
+    prefilter_categories: tuple[str, ...] = ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid", "vehicle.bus.bendy",
+                                             "vehicle.construction", "vehicle.emergency.police")
+    """nuScenes categories of the pre-filter's ground truth (MFEval's ``kept_classes``)."""
     match_threshold_m: float = 2.0
     miss_threshold_m: float = 4.0
     """A forecast ending farther (its best mode, at the last valid step) is a false positive for
     the AP and a miss for MR."""
     min_precision: float = 0.1
     f1_epsilon: float = 1e-5
+    future_float32: bool = True
+    """MFEval stores the ground-truth futures as float32 (``v.astype(np.float32)`` in
+    ``get_gt_agents``; the current positions stay float64): errors against futures rounded so."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "prefilter_classes", tuple(self.prefilter_classes))
+        object.__setattr__(self, "prefilter_categories", tuple(self.prefilter_categories))
         bad = [c for c in self.prefilter_classes if c not in DETECTION_CLASSES]
         if bad or not self.prefilter_classes:
             raise ConfigError(f"mfeval.prefilter_classes: {bad or 'empty'}; use detection classes")

@@ -19,13 +19,13 @@ from fsbench.eval.profiles import (
 
 
 def test_presets():
-    assert profile_names() == ["av2", "foresight", "nuscenes-detection", "nuscenes-prediction", "sparsedrive",
-                               "uniad", "vip3d"]
+    assert profile_names() == ["av2", "foresight", "mfeval", "nuscenes-detection", "nuscenes-prediction",
+                               "sparsedrive", "uniad", "vip3d"]
     assert DEFAULT_PROFILE == "foresight"
 
 
-@pytest.mark.parametrize("name", ["av2", "foresight", "nuscenes-detection", "nuscenes-prediction", "sparsedrive",
-                                  "uniad", "vip3d"])
+@pytest.mark.parametrize("name", ["av2", "foresight", "mfeval", "nuscenes-detection", "nuscenes-prediction",
+                                  "sparsedrive", "uniad", "vip3d"])
 def test_round_trip(name, tmp_path):
     p = load_profile(name)
     assert p.name == name and p.cites
@@ -43,7 +43,7 @@ def test_foresight_states_every_open_choice():
 
 
 def test_unknown_profile_lists_known():
-    with pytest.raises(ConfigError, match="unknown profile 'unaid'; known: av2, foresight, nuscenes-detection, "
+    with pytest.raises(ConfigError, match="unknown profile 'unaid'; known: av2, foresight, mfeval, nuscenes-detection, "
                                           "nuscenes-prediction, sparsedrive"):
         load_profile("unaid")
 
