@@ -236,7 +236,8 @@ Example:
                                                     "`--runs a --runs b`; with --compare, default: every run).")
 @click.argument("more_runs", nargs=-1, metavar="[NAME]...")
 @click.option("--profile", default="foresight", show_default=True,
-              help="Scoring profile: foresight, uniad, sparsedrive, vip3d, nuscenes-detection, or a profile .json.")
+              help="Scoring profile: foresight, uniad, sparsedrive, vip3d, av2, mfeval, nuscenes-detection, "
+                   "nuscenes-prediction, or a profile .json.")
 @click.option("--compare", "baseline", metavar="BASELINE",
               help="Compare the scored runs with run BASELINE: WORK/scores/PROFILE/comparison.parquet, "
                    "sample_deltas.parquet, report.md, horizons.png, epa_curve.png.")
@@ -394,6 +395,12 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
                 g = best["best_gate"]
                 vals += f"  (best EPA {best['best_epa']:.4f} at gate {g:.{_gate_digits(g)}f})"
             click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
+        for key, title, metrics in (("av2", "Argoverse 2", (("map_f", "mAP_F"), ("ade", "ADE"), ("fde", "FDE"))),
+                                    ("mfeval", "MFEval", (("map_f", "mAPf"), ("min_ade", "minADE"),
+                                                          ("min_fde", "minFDE"), ("mr", "MR")))):
+            if f"{key}_map_f/all" in s:
+                vals = "  ".join(f"{label} {s[f'{key}_{m}/all']:.4f}" for m, label in metrics)
+                click.echo(f"  {title} ({options.profile.name}) all: {vals}")
     elif options.profile.forecast is not None:
         click.echo(f"  no forecasts in run {scores.name}: profile {options.profile.name} scored its detection part only")
 

@@ -248,3 +248,46 @@ def test_nuscenes_prediction_scores_given_agents_without_detection(world, tmp_pa
     det.write_text(json.dumps(with_trajs(sub, ForecastFrame.GLOBAL, work)))
     code, out = _score(["--work", str(work), "--pred", str(det), "--name", "det", "--profile", "nuscenes-prediction"])
     assert code == 1 and "lies on no evaluated ground-truth box" in out
+
+
+def _modes(sub: dict, n: int) -> dict:
+    """Global constant-velocity forecasts with n modes (the velocity scaled 0.5..1.5), probabilities
+    falling with the mode index."""
+    t = 0.5 * np.arange(1, 13)
+    scale = np.linspace(0.5, 1.5, n)
+    prob = (np.arange(n, 0, -1) / np.arange(n, 0, -1).sum()).tolist()
+    out = {"meta": dict(sub["meta"], forecast_frame="global"), "results": {}}
+    for token, boxes in sub["results"].items():
+        out["results"][token] = []
+        for b in boxes:
+            xy, vel = np.array(b["translation"][:2]), np.nan_to_num(np.array(b["velocity"], dtype=float))
+            modes = xy[None, None] + scale[:, None, None] * vel[None, None] * t[None, :, None]
+            out["results"][token].append(dict(b, trajs=modes.tolist(), trajs_prob=prob))
+    return out
+
+
+@pytest.mark.parametrize(("profile", "title", "metrics"), [
+    ("av2", "Argoverse 2 (av2) all: mAP_F", ["av2_map_f", "av2_ade", "av2_fde", "av2_map_f_linear"]),
+    ("mfeval", "MFEval (mfeval) all: mAPf", ["mfeval_map_f", "mfeval_min_ade", "mfeval_mr", "mfeval_total_gt"]),
+])
+def test_av2_and_mfeval_profiles_score(world, tmp_path: Path, profile: str, title: str, metrics: list[str]) -> None:
+    _, work, sub = world
+    path = tmp_path / "ten.json"
+    path.write_text(json.dumps(_modes(sub, 10)))
+    code, out = _score(["--work", str(work), "--pred", str(path), "--name", "ten", "--profile", profile])
+    assert code == 0, out
+    assert title in out and f"forecast ({profile}) all: EPA" in out
+    folder = work / "scores" / profile / "ten"
+    rows = pq.read_table(folder / "forecast.parquet").to_pandas().set_index(["class", "metric"])["value"]
+    for m in metrics:
+        assert np.isfinite(rows[("all", m)]), m
+    assert 0 < rows[("all", metrics[0])] < 1
+    summary = json.loads((folder / "forecast_summary.json").read_text())["metrics"]
+    assert summary[f"{metrics[0]}/all"] == rows[("all", metrics[0])]
+    code, out = _score(["--work", str(work), "--runs", "ten", "--profile", profile, "--compare", "ten",
+                        "--bootstrap", "20"])
+    assert code == 0, out
+    if profile == "mfeval":  # MFEval needs k >= K modes
+        path.write_text(json.dumps(_modes(sub, 6)))
+        code, out = _score(["--work", str(work), "--pred", str(path), "--name", "six", "--profile", profile])
+        assert code == 1 and "keeps the 10 most probable modes" in out and "have 6" in out

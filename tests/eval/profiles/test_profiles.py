@@ -68,3 +68,52 @@ def test_bad_match_and_unknown_fields():
     data["forecast"]["typo"] = 1
     with pytest.raises(ConfigError, match="unknown forecast fields"):
         Profile.from_json(data)
+
+
+def test_av2_and_mfeval_presets():
+    a = load_profile("av2").forecast
+    assert a.av2 is not None and a.future_steps == 6 and a.future.value == "consecutive"
+    assert a.av2.categories["car"] == "REGULAR_VEHICLE" and a.av2.category_speed_m_s["PEDESTRIAN"] == 0.80
+    assert set(a.av2.categories) == set(a.classes)
+    m = load_profile("mfeval").forecast
+    assert m.mfeval is not None and m.classes == ("car", "truck", "bus") and m.modes == 10
+    assert (m.mfeval.match_threshold_m, m.mfeval.miss_threshold_m) == (2.0, 4.0)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"categories": {"car": "REGULAR_VEHICLE", "truck": "REGULAR_VEHICLE"}}, "each class needs its own"),
+    ({"category_speed_m_s": {"REGULAR_VEHICLE": 2.36}}, r"no mean speed for \['BICYCLE', 'BUS'"),
+    ({"tp_threshold_m": 3.0}, "tp_threshold_m 3.0 must be one of"),
+    ({"top_k": 7}, r"top_k must be in \[1, max_modes = 6\]"),
+    ({"thresholds_m": (0.5, -1.0)}, "positive distances"),
+])
+def test_bad_av2_fields(change, message):
+    data = load_profile("av2").to_json()
+    data["forecast"]["av2"].update(change)
+    with pytest.raises(ConfigError, match=message):
+        Profile.from_json(data, "mine.json")
+
+
+def test_bad_av2_and_mfeval_combinations(tmp_path):
+    data = load_profile("av2").to_json()
+    data["forecast"]["classes"] = ["car", "pedestrian"]
+    with pytest.raises(ConfigError, match=r"map exactly forecast.classes .* not a forecast class \['truck'"):
+        Profile.from_json(data)
+    data = load_profile("av2").to_json()
+    data["forecast"]["future_steps"], data["forecast"]["horizons_s"] = 4, [1.0, 2.0]
+    with pytest.raises(ConfigError, match=r"max_modes \(6\) must be <= future_steps \(4\)"):
+        Profile.from_json(data)
+    data = load_profile("mfeval").to_json()
+    data["forecast"]["mfeval"]["miss_threshold_m"] = 0
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"bad.json: mfeval.match_threshold_m and miss_threshold_m must be > 0"):
+        load_profile(str(path))
+    data = load_profile("mfeval").to_json()
+    data["forecast"]["classes"] = ["car", "pedestrian"]
+    with pytest.raises(ConfigError, match=r"prefilter_classes must include every forecast class; missing \['pedestrian'"):
+        Profile.from_json(data)
+    data = load_profile("mfeval").to_json()
+    data["forecast"]["mfeval"]["typo"] = 1
+    with pytest.raises(ConfigError, match="unexpected keyword argument 'typo'"):
+        Profile.from_json(data)
