@@ -9,8 +9,9 @@ with a full 6 s future) for the prediction challenge's val split.
 
 The result file: detections near most vehicles (cars, trucks, buses, construction vehicles, police
 cars: the pre-filter drops those paired with a box that is not evaluated) up to ~2.5 m off, their
-12 modes the true future plus an error reaching 0-8 m at the end (the 4 m rule straddled),
-distinct scores and Dirichlet probabilities; false positives in between. Scored by
+12 modes the true future plus an error reaching 0-10 m at the end, the best 0-8 m (the 4 m rule
+straddled), scores in 0.2-1 and Dirichlet probabilities; false positives in between scoring
+0-0.6 (the best-F1 score cuts some of them). Scored by
 ``fsbench score --pred FILE --format mfeval --profile mfeval`` (K = 10) and a profile file with
 K = 6; every value of MFEval's summary (per class and ``all``) equal to 1e-12.
 """
@@ -75,13 +76,13 @@ def _inputs(work: Path, seed: int, n_modes: int = 12) -> tuple[dict, list[str]]:
         true = fut[r].copy()
         n = int(valid[r].sum())
         true[n:] = true[n - 1] if n else xy[r]
-        end = rng.uniform(0, 8, n_modes)
+        end = rng.uniform(0, 8) + rng.uniform(0, 2, n_modes)  # the best mode ends 0-8 m off
         drift = rng.normal(0, 1, (n_modes, 2))
         drift *= (end / np.linalg.norm(drift, axis=1))[:, None]
         modes = true[None] + drift[:, None, :] * np.linspace(0.1, 1, 12)[None, :, None]
         results[t["sample_token"].iloc[r]].append({
             "sample_token": t["sample_token"].iloc[r], "class_name": VEHICLES[t["category_name"].iloc[r]],
-            "translation": c.tolist(), "detection_score": float(rng.random()), "traj": modes.tolist(),
+            "translation": c.tolist(), "detection_score": float(rng.uniform(0.2, 1.0)), "traj": modes.tolist(),
             "traj_prob": rng.dirichlet(np.ones(n_modes)).tolist()})
     for s in samples:  # false positives
         for _ in range(int(rng.integers(0, 3))):
@@ -89,7 +90,7 @@ def _inputs(work: Path, seed: int, n_modes: int = 12) -> tuple[dict, list[str]]:
             vel = rng.normal(0, 2, 2)
             modes = c[None, None] + vel * 0.5 * np.arange(1, 13)[None, :, None] * rng.uniform(0.5, 1.5, (n_modes, 1, 1))
             results[s].append({"sample_token": s, "class_name": str(rng.choice(["car", "truck", "bus"])),
-                               "translation": c.tolist(), "detection_score": float(rng.random()),
+                               "translation": c.tolist(), "detection_score": float(rng.uniform(0.0, 0.6)),
                                "traj": modes.tolist(), "traj_prob": rng.dirichlet(np.ones(n_modes)).tolist()})
     return {"results": results}, agents
 
@@ -128,4 +129,5 @@ def test_mfeval_profile_matches_mfeval(world, mfeval_py, tmp_path: Path, seed: i
                 assert np.isnan(value), (unit, key)
             else:
                 assert value == pytest.approx(want, abs=1e-12), (unit, key)
-    assert 0 < ref["all"]["mAPf"] < 1 and 0 < ref["all"]["MR_matched"] < 1
+    assert 0 < ref["all"]["mAPf"] < 1 and 0.2 < ref["all"]["MR_matched"] < 0.8
+    assert ref["car"]["best_score"] > 0.1  # the best-F1 score cuts the low-score pairs
