@@ -442,7 +442,17 @@ class ForecastConfig:
     def horizon_s(self) -> float:
         return self.future_steps * self.step_s
 
-    to_json = _to_json
+    def to_json(self) -> dict[str, Any]:
+        """The preset form; the fields added for the av2 and mfeval profiles are left out where
+        unused, so the resolved form of the other profiles (meta.json, which ``--compare``
+        checks) is what it was before them."""
+        out = _to_json(self)
+        for name in ("av2", "mfeval"):
+            if out[name] is None:
+                del out[name]
+        if self.range_filter is not RangeFilter.RADIUS and self.radius_m == 50.0:
+            del out["radius_m"]
+        return out
 
 
 @dataclasses.dataclass(frozen=True)

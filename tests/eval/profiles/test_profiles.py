@@ -78,6 +78,8 @@ def test_av2_and_mfeval_presets():
     m = load_profile("mfeval").forecast
     assert m.mfeval is not None and m.classes == ("car", "truck", "bus") and m.modes == 10
     assert (m.mfeval.match_threshold_m, m.mfeval.miss_threshold_m) == (2.0, 4.0)
+    # the other profiles' resolved form (meta.json, checked by --compare) has none of their fields
+    assert not {"av2", "mfeval", "radius_m"} & set(load_profile("foresight").to_json()["forecast"])
 
 
 @pytest.mark.parametrize(("change", "message"), [
