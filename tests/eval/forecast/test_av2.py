@@ -1,7 +1,7 @@
 """The ``av2`` profile's rules (``fsbench.eval.forecast.av2``) on hand-worked values: step
 scalars, motion profiles of ground truth and predictions, the min-ADE mode, and one scene scored
 end to end (speed-widened thresholds, the first five modes only, false positives counted in
-their own motion profile)."""
+their own motion profile); the consecutive future and the 50 m radius."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from fsbench.eval.detection.evaluate import pred_ego_dist
 from fsbench.eval.forecast import av2
-from fsbench.eval.forecast.evaluate import evaluate_forecast
+from fsbench.eval.forecast.evaluate import evaluate_forecast, gt_future, gt_selection
 from fsbench.eval.profiles import load_profile
 from tests.helpers.forecast_world import STEPS, Box, Pred, line, predictions, world
 
@@ -100,6 +100,9 @@ def test_av2_rows_by_hand():
     assert v[("all", "av2_map_f")] == pytest.approx(0.1875 / 2, abs=1e-12)
     assert v[("all", "av2_ade")] == pytest.approx((50 + 3) / 2, abs=1e-12)
     assert v[("car", "av2_map_f")] == pytest.approx(0.1875 / 2, abs=1e-12)
+    # the profile's score gate is for fsbench's other metrics: the av2 values take every score
+    gated = _score(dataclasses.replace(cfg, score_gate=0.99))
+    assert gated.keys() == v.keys() and all(np.isclose(gated[k], v[k], rtol=0, atol=0, equal_nan=True) for k in v)
     # all six modes: the exact sixth one is chosen, a true positive at every threshold
     six = _score(dataclasses.replace(cfg, av2=dataclasses.replace(cfg.av2, top_k=6)))
     assert six[("car", "av2_map_f_linear")] == pytest.approx(0.25, abs=1e-12)
@@ -108,3 +111,19 @@ def test_av2_rows_by_hand():
     flat = _score(dataclasses.replace(cfg, av2=dataclasses.replace(
         cfg.av2, category_speed_m_s={k: 0.0 for k in cfg.av2.category_speed_m_s})))
     assert flat[("car", "av2_map_f_linear")] == pytest.approx(0.25 / 4, abs=1e-12)
+
+
+def test_consecutive_future_stops_at_the_first_skipped_sample():
+    gt, fgt = world([Box(0, "car", (0.0, 0.0), line(0.0, 0.0, 1.0, n=6))], 1)
+    fgt.future_offset[0, :6] = [1, 2, 4, 5, 6, 7]  # the chain skips the third sample
+    cfg = load_profile("av2").forecast
+    xy, valid = gt_future(fgt, np.array([0]), gt.detection_class, cfg)
+    assert valid[0].tolist() == [True, True, False, False, False, False]
+    assert xy[0, :2].tolist() == [[1.0, 0.0], [2.0, 0.0]] and np.isnan(xy[0, 2:]).all()
+    _, chain = gt_future(fgt, np.array([0]), gt.detection_class, dataclasses.replace(cfg, future="chain"))
+    assert chain[0].all()
+
+
+def test_radius_filter_is_strict():
+    gt, fgt = world([Box(0, "car", (49.9, 0.0)), Box(0, "pedestrian", (0.0, 50.0)), Box(0, "barrier", (30.0, 0.0))], 1)
+    assert gt_selection(gt, fgt, load_profile("av2").forecast, {}).tolist() == [0, 2]

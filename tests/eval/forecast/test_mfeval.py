@@ -84,6 +84,8 @@ def test_mfeval_rows_by_hand():
     assert np.isnan(v[("bus", "mfeval_min_ade")]) and v[("bus", "mfeval_best_score")] == 0.0
     assert v[("all", "mfeval_map_f")] == pytest.approx(0.2 / 3, abs=1e-12)
     assert (v[("all", "mfeval_min_ade")], v[("all", "mfeval_mr")], v[("all", "mfeval_total_gt")]) == (3.75, 0.5, 2)
+    gated = _score(dataclasses.replace(cfg, score_gate=0.99))
+    assert gated.keys() == v.keys() and all(np.isclose(gated[k], v[k], rtol=0, atol=0, equal_nan=True) for k in v)  # the gate is for fsbench's other metrics
     # K = 3 keeps the detection's exact mode: minADE 0
     assert _score(dataclasses.replace(cfg, modes=3))[("car", "mfeval_min_ade")] == 0.0
 
