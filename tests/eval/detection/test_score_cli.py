@@ -161,7 +161,7 @@ def test_score_pred_then_runs(world, tmp_path: Path) -> None:
     res3 = runner.invoke(main, ["score", "--work", str(work), "--runs", "nope"])
     assert res3.exit_code == 1 and "runs under" in res3.output and "weak" in res3.output
     res4 = runner.invoke(main, ["score", "--work", str(work), "--runs", "weak", "--profile", "x"])
-    assert res4.exit_code == 1 and "unknown profile 'x'; known: foresight, nuscenes-detection" in res4.output
+    assert res4.exit_code == 1 and "unknown profile 'x'; known: av2, foresight, mfeval, nuscenes-detection" in res4.output
 
 
 def test_parquet_predictions_score_like_the_json(world, tmp_path: Path) -> None:
