@@ -2,16 +2,16 @@
 later) into the arrays a lane graph needs (docs/formats.md, "HD map").
 
 msgspec decodes the file against a typed model of the layers used (``lane``, ``lane_connector``,
-``arcline_path_3``, ``connectivity``, ``polygon``, ``node``, ``stop_line``, ``ped_crossing``; the
-other layers are skipped without being built). Then the references the graph needs are checked,
-each refusal a one-line :class:`DataError` naming the file, the layer and the token:
+``arcline_path_3``, ``connectivity``, ``polygon``, ``node``, ``stop_line``, ``ped_crossing``,
+``drivable_area``; the other layers are skipped without being built). Then the references the
+graph needs are checked, each refusal a one-line :class:`DataError` naming the file, the layer and the token:
 
 - ``version`` below 1.3 (the devkit refuses such a file too);
 - a lane or lane connector whose ``polygon_token`` has no polygon, or without an arcline path;
 - an ``arcline_path_3`` key that is no lane or lane connector, a path whose ``shape`` is not one
   of the six Dubins words, a radius that is not finite and > 0, a segment length that is not
   finite and >= 0;
-- a stop line or pedestrian crossing whose polygon, or one of its nodes, is missing.
+- a stop line, pedestrian crossing or drivable area whose polygon, or one of its nodes, is missing.
 
 ``connectivity`` naming a token that has no lane or lane-connector record (known defects of the
 real maps, devkit issues #415, #722, #885) is tolerated: that edge is dropped and counted.
@@ -69,6 +69,11 @@ class _PolygonRecord(msgspec.Struct, gc=False):
     polygon_token: str
 
 
+class _DrivableArea(msgspec.Struct, gc=False):
+    token: str
+    polygon_tokens: list[str] = []
+
+
 class _Path(msgspec.Struct, gc=False):
     start_pose: tuple[float, float, float]
     shape: str
@@ -92,6 +97,7 @@ class _Expansion(msgspec.Struct):
     connectivity: dict[str, _Links]
     stop_line: list[_PolygonRecord] = []
     ped_crossing: list[_PolygonRecord] = []
+    drivable_area: list[_DrivableArea] = []
 
 
 _DECODER: Final = msgspec.json.Decoder(_Expansion)
@@ -128,6 +134,7 @@ class MapExpansion:
     dropped_links: int  # connectivity entries naming a token without a lane or connector record
     stop_lines: Polygons
     ped_crossings: Polygons
+    drivable_area: Polygons  # every polygon of every drivable_area record, in file order (the devkit's)
 
     @property
     def n_lanes(self) -> int:
@@ -258,7 +265,9 @@ def _assemble(doc: _Expansion, path: Path, location: str, sha256: str) -> MapExp
         segment_length=np.array(segs, dtype=np.float64).reshape(n_paths, 3),
         links=link_arr, dropped_links=dropped,
         stop_lines=_polygons(doc.stop_line, "stop_line", polygons, nodes, path),
-        ped_crossings=_polygons(doc.ped_crossing, "ped_crossing", polygons, nodes, path))
+        ped_crossings=_polygons(doc.ped_crossing, "ped_crossing", polygons, nodes, path),
+        drivable_area=_polygons([_PolygonRecord(r.token, t) for r in doc.drivable_area for t in r.polygon_tokens],
+                                "drivable_area", polygons, nodes, path))
 
 
 def _polygons(records: list[_PolygonRecord], layer: str, polygons: dict[str, _Polygon],

@@ -75,6 +75,7 @@ class LaneGraph:
     edge_type: IntArray  # (E,) 1 successor, 2 proximal
     intra_lane: BoolArray  # (E,)
     meta: dict[str, object]
+    drivable_area: Polygons | None = None  # the map's drivable-area polygons (written beside the graph)
 
     @property
     def n_nodes(self) -> int:
@@ -249,7 +250,8 @@ def build_lane_graph(exp: MapExpansion, config: GraphConfig | None = None) -> La
         bbox=bbox, pose_node=pose_node, pose_k=np.arange(len(pose_node)) - pose_start[pose_node], poses=poses,
         on_stop_line=in_polygons(poses[:, :2], exp.stop_lines),
         on_ped_crossing=in_polygons(poses[:, :2], exp.ped_crossings),
-        edge_src=src[order], edge_dst=dst[order], edge_type=etype[order], intra_lane=intra_lane[order], meta=meta)
+        edge_src=src[order], edge_dst=dst[order], edge_type=etype[order], intra_lane=intra_lane[order], meta=meta,
+        drivable_area=exp.drivable_area)
 
 
 # ---------------------------------------------------------------------------- tables
@@ -289,10 +291,15 @@ def graph_tables(g: LaneGraph) -> dict[str, pa.Table]:
 
 
 def write_lane_graph(g: LaneGraph, folder: Path) -> None:
-    """Write the four tables of ``g`` into ``folder`` (created)."""
+    """Write the four tables of ``g`` into ``folder`` (created), and its drivable area
+    (``drivable_area.parquet``) when it has one."""
+    from fsbench.map.drivable import write_drivable_area
+
     folder.mkdir(parents=True, exist_ok=True)
     for file, table in graph_tables(g).items():
         write_table(table, folder / file)
+    if g.drivable_area is not None:
+        write_drivable_area(g.drivable_area, folder)
 
 
 def read_lane_graph(folder: Path) -> LaneGraph:

@@ -4,6 +4,7 @@
 WORK/.fsbench.lock               held by the command that uses WORK (flock; freed when it exits)
 WORK/gt/                         build-gt: samples.parquet, boxes.parquet, meta.json
 WORK/gt/map/LOCATION/            build-gt: the HD map's lane graph (lane_nodes, lane_poses, lane_edges, map_meta)
+                                 and its drivable area (drivable_area.parquet)
 WORK/anchors/                    anchors: anchors.parquet, meta.json
 WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
@@ -40,6 +41,8 @@ _NAME: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 MAP_DIR = "map"
 """The folder of WORK/gt holding one lane-graph folder per map location."""
+DRIVABLE_AREA_FILE = "drivable_area.parquet"
+"""The drivable-area polygons of a map, in its lane-graph folder (fsbench.map.drivable)."""
 
 
 def check_name(name: str, what: str = "run name") -> str:
@@ -79,6 +82,10 @@ class Workspace:
     def gt_map(self, location: str) -> Path:
         """WORK/gt/map/LOCATION/: the lane-graph tables of one map (fsbench.map.graph)."""
         return self.gt_maps / location
+
+    def gt_drivable_area(self, location: str) -> Path:
+        """WORK/gt/map/LOCATION/drivable_area.parquet: the map's drivable-area polygons."""
+        return self.gt_map(location) / DRIVABLE_AREA_FILE
 
     @property
     def anchors(self) -> Path:
