@@ -373,7 +373,8 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
             cfg = options.profile.forecast
             ks = sorted({1, cfg.modes, *cfg.extra_modes})
             for metric, agg in prediction_metrics(scores.forecast, cfg).items():
-                vals = "  ".join(f"k={k} {v:.4f}" for k, v in zip(ks, agg["RowMean"]))
+                vals = ("  ".join(f"k={k} {v:.4f}" for k, v in zip(ks, agg["RowMean"])) if metric != "OffRoadRate"
+                        else f"{agg['RowMean'][0]:.4f}")  # every mode: no k
                 click.echo(f"  {metric}: {vals}  ({int(scores.forecast.pairs.num_rows)} agents)")
         return
     errors = "  ".join(f"{TP_METRIC_NAMES[m]} {result.tp_errors[m]:.4f}" for m in TP_METRICS)

@@ -155,9 +155,14 @@ def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: Ev
     frame = forecast_frame(run_meta, source)
     trajs = to_global(pred.trajs, frame, p_sample, pred.translation, fgt.to_sensor, fgt.sensor_origin)
     check_frame(trajs, pred.translation, frame, source, options.strict)
+    off_road = None
+    if cfg.off_road:
+        from fsbench.map.drivable import OffRoad
+
+        off_road = OffRoad(ws, fgt.sample_scene, fgt.scene_tokens)
     with stopwatch(log, "forecast metrics"):
         return evaluate_forecast(pred, trajs, pred.trajs_prob, p_sample, p_dist, gt, fgt, cfg,
-                                 dict(options.detection.class_range_m))
+                                 dict(options.detection.class_range_m), off_road)
 
 
 class GroundTruthLoader:
@@ -282,14 +287,18 @@ def prediction_metrics(fc: ForecastResult, cfg: Any) -> dict[str, dict[str, list
     """The forecast metrics of unit ``all`` in the layout of nuscenes-devkit's prediction
     ``compute_metrics``: {MinFDEK, MinADEK, MissRateTopK_<tolerance>: {RowMean: [value per k]}},
     k ascending over 1, the profile's ``modes`` and its ``extra_modes`` (the devkit's
-    ``k_to_report`` [1, 5, 10] under nuscenes-prediction)."""
+    ``k_to_report`` [1, 5, 10] under nuscenes-prediction); with ``forecast.off_road`` also
+    OffRoadRate {RowMean: [value]} (the devkit's config order: it comes last)."""
     ks = sorted({1, cfg.modes, *cfg.extra_modes})
 
     def values(metric: str) -> list[float]:
         return [fc.summary[f"{metric if k == cfg.modes else f'{metric}_k{k}'}/all"] for k in ks]
 
-    return {"MinFDEK": {"RowMean": values("min_fde")}, "MinADEK": {"RowMean": values("min_ade")},
-            f"MissRateTopK_{cfg.miss_threshold_m:g}": {"RowMean": values("miss_rate")}}
+    out = {"MinFDEK": {"RowMean": values("min_fde")}, "MinADEK": {"RowMean": values("min_ade")},
+           f"MissRateTopK_{cfg.miss_threshold_m:g}": {"RowMean": values("miss_rate")}}
+    if cfg.off_road:
+        out["OffRoadRate"] = {"RowMean": [fc.summary["off_road_rate/all"]]}
+    return out
 
 
 def _write_figures(tmp: Path, scores: RunScores, result: DetectionResult, options: ScoreOptions) -> None:

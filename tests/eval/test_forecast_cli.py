@@ -250,6 +250,43 @@ def test_nuscenes_prediction_scores_given_agents_without_detection(world, tmp_pa
     assert code == 1 and "lies on no evaluated ground-truth box" in out
 
 
+def test_nuscenes_prediction_off_road_needs_the_agents_drivable_area(world, tmp_path: Path) -> None:
+    """OffRoadRate is in the outputs; without the drivable area of an agent's location (a WORK/gt
+    built before it was kept, or without maps) the profile stops, naming the location and the file."""
+    import shutil
+
+    _, work, _ = world
+    boxes = pq.read_table(work / "gt" / "boxes.parquet").to_pandas()
+    boxes = boxes[boxes["detection_class"].notna()].head(10)
+    future = np.nan_to_num(np.stack(boxes["future_xy"].to_numpy()).reshape(len(boxes), -1, 2)[:, :12])
+    # mode 0 on the agent's own future (on the road), mode 1 off the canvas: 0.5 each
+    recs = [{"instance": i, "sample": s, "prediction": [f.tolist(), (f - 1e5).tolist()], "probabilities": [0.4, 0.6]}
+            for i, s, f in zip(boxes["instance_token"], boxes["sample_token"], future)]
+    path = tmp_path / "challenge.json"
+    path.write_text(json.dumps(recs))
+    copy = tmp_path / "work"
+    shutil.copytree(work / "gt", copy / "gt")
+    args = ["--pred", str(path), "--format", "nuscenes-prediction", "--profile", "nuscenes-prediction"]
+    code, out = _score(["--work", str(copy), *args, "--name", "ok"])
+    assert code == 0, out
+    assert "OffRoadRate: " in out
+    metrics = json.loads((copy / "scores" / "nuscenes-prediction" / "ok" / "prediction_metrics.json").read_text())
+    assert list(metrics)[-1] == "OffRoadRate" and 0.5 <= metrics["OffRoadRate"]["RowMean"][0] <= 1.0
+    pairs = pq.read_table(copy / "scores" / "nuscenes-prediction" / "ok" / "forecast_pairs.parquet").to_pandas()
+    assert ((pairs["off_road_rate"] == 0.5) | (pairs["off_road_rate"] == 1.0)).all()
+    meta = json.loads((copy / "gt" / "meta.json").read_text())
+    for location in meta["map"]["locations"]:
+        (copy / "gt" / "map" / location / "drivable_area.parquet").unlink()
+    code, out = _score(["--work", str(copy), *args, "--name", "old"])
+    assert code == 1
+    assert any(f"map/{loc}/drivable_area.parquet: no drivable area for location '{loc}'" in out
+               for loc in meta["map"]["locations"]), out
+    meta["map"] = None  # a ground truth built without maps
+    (copy / "gt" / "meta.json").write_text(json.dumps(meta))
+    code, out = _score(["--work", str(copy), *args, "--name", "nomap"])
+    assert code == 1 and "has no HD map for its location" in out and "maps/expansion/<location>.json" in out
+
+
 def _modes(sub: dict, n: int) -> dict:
     """Global constant-velocity forecasts with n modes (the velocity scaled 0.5..1.5), probabilities
     falling with the mode index."""

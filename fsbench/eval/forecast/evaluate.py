@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Final
 
@@ -306,10 +307,12 @@ def report_units(cfg: ForecastConfig) -> list[tuple[str, str, list[int]]]:
 
 def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray, p_dist: FloatArray,
                       gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig,
-                      ranges: dict[str, float]) -> ForecastResult:
+                      ranges: dict[str, float], off_road: Callable[[FloatArray, IntArray], FloatArray] | None = None
+                      ) -> ForecastResult:
     """All forecast metrics of one run: forecasts ``trajs`` (P, M, T', 2), global, T' >= the
     profile's steps, with probabilities ``prob`` (P, M); ``p_sample`` (P,) the ground truth's
-    sample of each box, ``p_dist`` (P,) its ego distance.
+    sample of each box, ``p_dist`` (P,) its ego distance. ``off_road`` (``forecast.off_road``,
+    given agents only): the per-agent OffRoadRate (n,) of forecasts (n, M, T, 2) at samples (n,).
 
     The EPA curve (``curve``) has every unit at every gate of :func:`gm.gate_grid`, from one pass:
     a prediction passes the gates j < n (:func:`gm.gates_passed`, with the profile's >= or >).
@@ -332,7 +335,7 @@ def evaluate_forecast(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_
     gk = gt_selection(gt, fgt, cfg, ranges)
     pk_all = pred_selection(pred, p_sample, p_dist, gt, fgt, cfg, ranges)
     if cfg.agents is Agents.GT_AGENTS:
-        return _evaluate_gt_agents(pred, trajs, prob, p_sample, gt, fgt, cfg, gk, pk_all)
+        return _evaluate_gt_agents(pred, trajs, prob, p_sample, gt, fgt, cfg, gk, pk_all, off_road)
     gated = passes_gate(pred.score[pk_all], cfg)
     pk = pk_all[gated]
     gates = gm.gate_grid(cfg.score_gate)
@@ -436,12 +439,14 @@ def _mean_rows(errs: dict[str, FloatArray], in_unit: BoolArray, name: str, level
 
 def _evaluate_gt_agents(pred: Predictions, trajs: FloatArray, prob: FloatArray, p_sample: IntArray,
                         gt: EvalGroundTruth, fgt: ForecastGroundTruth, cfg: ForecastConfig, gk: IntArray,
-                        pk: IntArray) -> ForecastResult:
+                        pk: IntArray, off_road: Callable[[FloatArray, IntArray], FloatArray] | None = None
+                        ) -> ForecastResult:
     """``agents: gt_agents`` (the nuScenes prediction challenge, devkit ``compute_metrics``): each
     evaluated prediction pk is the forecast of the evaluated ground truth at its centre
     (:func:`mt.at_centre`: same sample, nearest within ``match.threshold_m``), every prediction
     one agent (a repeated one counts again, as in the devkit); the per-agent metrics of
-    :func:`pair_errors` and their plain means per unit over the predictions (the devkit's RowMean).
+    :func:`pair_errors` and their plain means per unit over the predictions (the devkit's RowMean);
+    with ``off_road`` also ``off_road_rate`` (the devkit's OffRoadRate, over every mode).
     No detection scores, so no EPA, EPA curve or forecasting AP; a prediction that is not on a
     ground-truth box is an error."""
     g_pos = mt.at_centre(p_sample[pk], pred.translation[pk, :2], gt.sample[gk], gt.translation[gk, :2],
@@ -459,6 +464,8 @@ def _evaluate_gt_agents(pred: Predictions, trajs: FloatArray, prob: FloatArray, 
                     "(it fails on them); scored under the profile's rules for missing steps", short, len(pk),
                     cfg.horizon_s, cfg.future_steps)
     errs = pair_errors(trajs[pk], prob[pk], g_xy, g_valid, cfg)
+    if off_road is not None:
+        errs["off_road_rate"] = off_road(trajs[pk], p_sample[pk])
     units = report_units(cfg)
     g_cls = gt.detection_class[g_rows]
     rows = [r for name, level, ids in units for r in _mean_rows(errs, np.isin(g_cls, ids), name, level)]

@@ -344,6 +344,10 @@ class ForecastConfig:
     """Also report Argoverse 2's forecasting metrics (the ``av2`` profile)."""
     mfeval: MfevalConfig | None = None
     """Also report MFEval's metrics (the ``mfeval`` profile)."""
+    off_road: bool = False
+    """Also report ``off_road_rate``, the devkit's OffRoadRate (``agents: gt_agents`` only; the
+    ``nuscenes-prediction`` profile): the fraction of each agent's modes that leave the drivable
+    area of its map (:mod:`fsbench.map.drivable`)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -433,6 +437,9 @@ class ForecastConfig:
             if self.av2.max_modes > self.future_steps:
                 raise ConfigError(f"forecast.av2.max_modes ({self.av2.max_modes}) must be <= future_steps "
                                   f"({self.future_steps}): av2 indexes its per-step scalars by the mode count")
+        if self.off_road and self.agents is not Agents.GT_AGENTS:
+            raise ConfigError("forecast.off_road (the prediction challenge's OffRoadRate) scores given agents: "
+                              "forecast.agents must be 'gt_agents'")
         if self.mfeval is not None:
             outside = [c for c in self.classes if c not in self.mfeval.prefilter_classes]
             if outside:
@@ -450,6 +457,8 @@ class ForecastConfig:
         for name in ("av2", "mfeval"):
             if out[name] is None:
                 del out[name]
+        if not self.off_road:
+            del out["off_road"]
         if self.range_filter is not RangeFilter.RADIUS and self.radius_m == 50.0:
             del out["radius_m"]
         return out

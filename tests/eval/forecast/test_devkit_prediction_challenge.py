@@ -6,9 +6,11 @@ and ``fsbench score --pred SUB --format nuscenes-prediction --profile nuscenes-p
 value equal to 1e-12.
 
 The submission's agents have full 6 s futures (the devkit fails on shorter ones) and distinct
-mode probabilities (its order of equal probabilities is not defined). OffRoadRate is left out:
-its constructor loads the map of every nuScenes location (``load_all_maps``), and a synthetic
-world writes the maps of its scenes' locations only (docs/protocols.md).
+mode probabilities (its order of equal probabilities is not defined). OffRoadRate is left out of
+the devkit's config here: its constructor loads the map of every nuScenes location
+(``load_all_maps``), and a synthetic world writes the maps of its scenes' locations only; fsbench
+reports it all the same (the world has its agents' maps), and ``test_devkit_offroad.py`` checks it
+against the devkit on a world given the other maps.
 """
 
 from __future__ import annotations
@@ -76,7 +78,8 @@ def test_compute_metrics_equals_the_devkit(world, tmp_path: Path, modes: int) ->
     assert res.exit_code == 0, res.output
     assert "detection not scored" in res.output
     got = json.loads((work / "scores" / "nuscenes-prediction" / name / "prediction_metrics.json").read_text())
-    assert list(got) == list(ref) == ["MinFDEK", "MinADEK", "MissRateTopK_2"]
+    assert list(ref) == ["MinFDEK", "MinADEK", "MissRateTopK_2"]
+    assert list(got) == [*ref, "OffRoadRate"]
     for metric, agg in ref.items():
         assert list(got[metric]) == ["RowMean"]
         np.testing.assert_allclose(got[metric]["RowMean"], agg["RowMean"], rtol=1e-12, atol=1e-12, err_msg=metric)
