@@ -30,7 +30,7 @@ from typing import Final
 import numpy as np
 import pyarrow as pa
 
-from fsbench.errors import DataError
+from fsbench.errors import ConfigError, DataError
 from fsbench.io.parquet import read_table, write_table
 from fsbench.map.expansion import Polygons
 from fsbench.runs.workspace import DRIVABLE_AREA_FILE, Workspace
@@ -188,7 +188,12 @@ class DrivableMask:
 
     def raster(self, box: IntArray) -> tuple[IntArray, np.ndarray]:
         """The devkit's mask (uint8, 1 drivable) over :meth:`window` of ``box``, and the window."""
-        import cv2
+        try:
+            import cv2
+        except ImportError as exc:
+            raise ConfigError(f"OffRoadRate rasterises the drivable area with cv2.fillPoly, as the devkit does: "
+                              f"install opencv-python-headless (a dependency of fsbench: `pip install -e .`) ({exc})"
+                              ) from exc
 
         win, hit = self.window(box)
         r0, c0, r1, c1 = (int(v) for v in win)
