@@ -259,12 +259,15 @@ def _set_rng(rng: dict[str, Tensor], rank: int, world: int, device: torch.device
         torch.cuda.set_rng_state_all([rng[f"cuda{i}"] for i in range(torch.cuda.device_count()) if f"cuda{i}" in rng])
 
 
-def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer, meta: dict[str, Any],
+def write_checkpoint(out_dir: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, meta: dict[str, Any],
                      losses: pa.Table, *, rng: dict[str, Tensor] | None = None,
-                     scaler: dict[str, Any] | None = None) -> Path:
+                     scaler: dict[str, Any] | None = None, plot_title: str = "ForeSight training losses",
+                     plot_terms: tuple[str, ...] = ("total", "det", "forecast")) -> Path:
     """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``
-    and its plot ``out_dir/losses.png``.
-    ``rng``: the generator states to keep (default: this process's); ``scaler``: the GradScaler state."""
+    and its plot ``out_dir/losses.png``. ``model``: a module with a ``config`` holding ``to_json()`` and
+    ``name`` (ForeSight, or TF's ``TrackingForecaster``).
+    ``rng``: the generator states to keep (default: this process's); ``scaler``: the GradScaler state;
+    ``plot_title`` / ``plot_terms``: the loss plot's title and the loss-table columns it draws."""
     opt_tensors, opt_meta = _optimizer_tensors(opt)
     weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     dump = orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS
@@ -278,7 +281,8 @@ def write_checkpoint(out_dir: Path, model: ForeSight, opt: torch.optim.Optimizer
         (tmp / "meta.json").write_bytes(orjson.dumps(meta, option=dump))
         write_table(losses, tmp / LOSSES)
     write_table(losses, Path(out_dir) / LOSSES)
-    atomic_write_bytes(Path(out_dir) / LOSS_PLOT, loss_plot(losses, model.config.name or Path(out_dir).name))
+    name = model.config.name or Path(out_dir).name
+    atomic_write_bytes(Path(out_dir) / LOSS_PLOT, loss_plot(losses, name, title=plot_title, terms=plot_terms))
     return Path(out_dir) / CHECKPOINT
 
 
@@ -286,20 +290,21 @@ LOSS_PLOT = "losses.png"
 SMOOTH_STEPS = 50
 
 
-def loss_plot(losses: pa.Table, name: str) -> bytes:
-    """PNG of the total, detection and forecast losses against the step, each the running mean of the last
-    ``SMOOTH_STEPS`` steps (fewer at the start)."""
+def loss_plot(losses: pa.Table, name: str, *, title: str = "ForeSight training losses",
+              terms: tuple[str, ...] = ("total", "det", "forecast")) -> bytes:
+    """PNG of the loss-table columns ``terms`` (by default the total, detection and forecast losses) against
+    the step, each the running mean of the last ``SMOOTH_STEPS`` steps (fewer at the start)."""
     from fsbench.plots import loss_figure, png_bytes
 
-    terms = {}
-    for key in ("total", "det", "forecast"):
+    curves = {}
+    for key in terms:
         if key in losses.column_names:
             v = np.asarray(losses.column(key).to_numpy(zero_copy_only=False), float)
             c = np.concatenate([[0.0], np.cumsum(v)])
             lo = np.maximum(np.arange(1, len(v) + 1) - SMOOTH_STEPS, 0)
-            terms[key] = (c[1:] - c[lo]) / (np.arange(1, len(v) + 1) - lo)
+            curves[key] = (c[1:] - c[lo]) / (np.arange(1, len(v) + 1) - lo)
     step = np.asarray(losses.column("step").to_numpy(zero_copy_only=False)) if losses.num_rows else np.zeros(0)
-    return png_bytes(loss_figure(step, terms, f"ForeSight training losses, {name}\n"
+    return png_bytes(loss_figure(step, curves, f"{title}, {name}\n"
                                               f"(running mean of the last {SMOOTH_STEPS} steps)"))
 
 
