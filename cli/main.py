@@ -473,13 +473,15 @@ Example:
 @click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help="Detector results: a nuScenes detection submission JSON or a .parquet predictions table.")
 @click.option("--model", "model", required=True,
-              help="cv, stationary, anchors, foresight (a trained ForeSight: its own boxes), or a plug-in "
+              help="cv, stationary, anchors, foresight (a trained ForeSight: its own boxes), tf (the trained "
+                   "tracking baseline: the boxes kept, a track_id column added), or a plug-in "
                    "pkg.module:factory (factory(config) -> Forecaster).")
 @click.option("--name", required=True, help="Run name (WORK/runs/NAME; replaced if it exists).")
 @click.option("--config", "config", metavar="JSON",
               help="Model configuration: a JSON object, or the path of a .json file holding one.")
 @click.option("--checkpoint", "checkpoint", type=click.Path(path_type=Path),
-              help='foresight: the model directory WORK/models/NAME (shorthand for --config \'{"checkpoint": DIR}\').')
+              help='foresight, tf: the model directory WORK/models/NAME (shorthand for --config '
+                   '\'{"checkpoint": DIR}\').')
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
 def predict(work: Path, detections: Path, model: str, name: str, config: str | None, checkpoint: Path | None,
@@ -507,48 +509,86 @@ Example:
       --name small --epochs 4
   fsbench train --work fsbench-work --detections dets.json --name small --resume
   torchrun --nproc_per_node 2 -m cli.main train --work fsbench-work --detections dets.json --name small
+  fsbench train --model tf --work fsbench-work --preset tf-small --name tf --epochs 10
 """)
+@click.option("--model", "model_kind", type=click.Choice(["foresight", "tf"]), default="foresight", show_default=True,
+              help="foresight (detections -> boxes + forecasts) or tf (the tracking baseline, trained on "
+                   "ground-truth histories; no --detections).")
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
               show_default=True, help="Working directory with gt/ and anchors/; writes WORK/models/NAME/.")
-@click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Detector results of the gt split: a submission JSON or a .parquet predictions table.")
-@click.option("--preset", default="foresight-small", show_default=True,
-              help="ForeSight model config: a preset name (foresight-small, foresight-paper) or a .json path.")
+@click.option("--detections", type=click.Path(path_type=Path, dir_okay=False),
+              help="foresight (required): detector results of the gt split, a submission JSON or a .parquet "
+                   "predictions table. Not used by tf.")
+@click.option("--preset", default=None,
+              help="Model config: a preset name or a .json path [default: foresight-small; tf-small for --model tf]; "
+                   "foresight presets: foresight-small, foresight-paper; tf: tf-small.")
 @click.option("--anchors", "anchors_file", type=click.Path(path_type=Path, dir_okay=False),
               help="k-means anchors file (default WORK/anchors/anchors.parquet from `fsbench anchors`).")
 @click.option("--name", required=True, help="Model name (WORK/models/NAME).")
 @click.option("--config", "config", metavar="JSON",
-              help="Train config (epochs, batch, seq_split, lr, weight_decay, warmup_steps, warmup_ratio, "
-                   "min_lr_ratio, grad_clip, seed, max_boxes, device, amp): a JSON object or a .json file; batch is "
-                   "the global batch of all torchrun processes.")
+              help="Train config (foresight: epochs, batch, seq_split, lr, weight_decay, warmup_steps, warmup_ratio, "
+                   "min_lr_ratio, grad_clip, seed, max_boxes, device, amp; batch is the global batch of all torchrun "
+                   "processes. tf: the preset's train section, epochs, batch (samples per step), lr, weight_decay, "
+                   "warmup_steps, warmup_ratio, min_lr_ratio, grad_clip, seed, device, threads): a JSON object or a "
+                   ".json file.")
 @click.option("--epochs", type=int, help="Overrides the config's epochs.")
 @click.option("--seed", type=int, help="Overrides the config's seed.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), help="Overrides the config's device.")
 @click.option("--resume", is_flag=True, help="Continue WORK/models/NAME/checkpoint (same configs and inputs).")
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
-def train(work: Path, detections: Path, preset: str, anchors_file: Path | None, name: str, config: str | None,
-          epochs: int | None, seed: int | None, device: str | None, resume: bool, progress: bool) -> None:
-    """Train the ForeSight model on WORK's split (streaming clips, safetensors checkpoints per epoch)."""
-    from fsbench.models.foresight.model import load_preset
-    from fsbench.models.foresight.train import TrainConfig
-    from fsbench.models.foresight.train import train as run_train
+def train(model_kind: str, work: Path, detections: Path | None, preset: str | None, anchors_file: Path | None,
+          name: str, config: str | None, epochs: int | None, seed: int | None, device: str | None, resume: bool,
+          progress: bool) -> None:
+    """Train ForeSight (default) or the tracking baseline TF (--model tf) on WORK's split (safetensors
+    checkpoints per epoch)."""
     from fsbench.predict import parse_config
     from fsbench.runs import Workspace
 
     ws = Workspace(work)
     raw = parse_config(config) | {k: v for k, v in (("epochs", epochs), ("seed", seed), ("device", device))
                                   if v is not None}
+    if model_kind == "tf":
+        _train_tf(ws, detections, preset, anchors_file, name, raw, resume, progress)
+        return
+    from fsbench.models.foresight.model import load_preset
+    from fsbench.models.foresight.train import TrainConfig
+    from fsbench.models.foresight.train import train as run_train
+
+    if detections is None:
+        raise click.UsageError("--detections is required for --model foresight (the detector results of the gt "
+                               "split, its perception input)")
     tc = TrainConfig.from_json(raw, "--config")
     rank = int(os.environ.get("RANK", "0"))  # under torchrun: rank 0 holds WORK's lock and reports
     with locked("fsbench train", work) if rank == 0 else contextlib.nullcontext():
-        result = run_train(work, detections, anchors_file or ws.anchors_file, load_preset(preset), tc,
-                           ws.model(name), progress=progress, resume=resume)
+        result = run_train(work, detections, anchors_file or ws.anchors_file, load_preset(preset or "foresight-small"),
+                           tc, ws.model(name), progress=progress, resume=resume)
     if rank != 0:
         return
     last = result.losses.column("total")[-1].as_py() if result.losses.num_rows else float("nan")
     click.echo(f"{name}: {result.epochs} epochs, {result.steps} steps, last loss {last:.4f}; {result.samples} samples "
                f"in {result.seconds:.1f} s ({result.samples_per_s:.1f} samples/s)")
+    click.echo(f"wrote {result.out_dir}")
+
+
+def _train_tf(ws: Any, detections: Path | None, preset: str | None, anchors_file: Path | None, name: str,
+              overrides: dict[str, Any], resume: bool, progress: bool) -> None:
+    """``fsbench train --model tf``: the preset's TFConfig with ``overrides`` in its train section."""
+    from fsbench.models.tf.config import load_preset
+    from fsbench.models.tf.train import train as run_train
+
+    if detections is not None:
+        raise click.UsageError("--detections does not apply to --model tf: it trains on ground-truth histories "
+                               "(the tracker runs on detections only in `fsbench predict --model tf`)")
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise click.UsageError("--model tf trains in one process; run it without torchrun")
+    tf_config = load_preset(preset or "tf-small").with_train(overrides)
+    with locked("fsbench train", ws.root):
+        result = run_train(ws.root, anchors_file or ws.anchors_file, tf_config, ws.model(name), progress=progress,
+                           resume=resume)
+    last = result.losses.column("total")[-1].as_py() if result.losses.num_rows else float("nan")
+    click.echo(f"{name}: tf, {result.epochs} epochs, {result.steps} steps, last loss {last:.4f}; {result.samples} "
+               f"samples in {result.seconds:.1f} s ({result.samples_per_s:.1f} samples/s)")
     click.echo(f"wrote {result.out_dir}")
 
 

@@ -21,6 +21,13 @@ Built-ins (``--model NAME``; configuration keys in brackets, ``--config '{"key":
   M_km + 1 modes x T_f steps and softmax mode probabilities. [checkpoint (required; or
   ``--checkpoint``), anchors, device, score_threshold, max_boxes, threads]
 
+- ``tf``: the tracking-based baseline TF (``fsbench train --model tf``; ``fsbench.models.tf.forecaster``):
+  a greedy centre-distance tracker over the detections, each track's T_h-step history through a GRU
+  encoder and the ForeSight forecast decoder (no temporal attention, no temporal anchor); every box
+  unchanged with M_km modes x T_f steps, softmax probabilities and its track id (the run's
+  ``track_id`` column, -1 untracked). [checkpoint (required; or ``--checkpoint``), anchors, tracker,
+  device, threads]
+
 Plug-ins: ``--model pkg.module:factory``, where ``factory(config: dict) -> Forecaster`` (the
 ``--config`` object, ``{}`` without one). The module is imported from ``sys.path`` with the
 current directory first. A plug-in that loads weights should do so safely:
@@ -237,8 +244,15 @@ def _foresight(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, d
     return build(config, ctx)
 
 
+def _tf(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
+    from fsbench.models.tf.forecaster import build  # torch only for this model
+
+    return build(config, ctx)
+
+
 BUILTINS: Final[dict[str, Callable[[dict[str, Any], ModelContext], tuple[Forecaster, dict[str, Any], dict[str, Any]]]]] = {
-    "cv": _cv, "stationary": _stationary, "anchors": _anchors, "foresight": _foresight}
+    "cv": _cv, "stationary": _stationary, "anchors": _anchors, "foresight": _foresight,
+    "tf": _tf}
 """Built-in model name -> builder(config, context) -> (model, resolved config, inputs)."""
 
 

@@ -116,12 +116,15 @@ class Output:
     ``trajs`` (N, M, T, 2): M future paths per box, absolute global xy at T steps of
     :data:`STEP_S` after the sample; ``probs`` (N, M): finite, >= 0 (need not sum to 1).
     ``boxes``: None keeps the frame's boxes (N = their number); a :class:`Boxes` replaces them,
-    so a model may refine, drop or add boxes (N = its length).
+    so a model may refine, drop or add boxes (N = its length). ``track_id`` (N,) int64, optional:
+    the track of each box (-1: untracked), kept in the run's ``track_id`` column; a model gives it
+    for every sample or for none.
     """
 
     trajs: Any
     probs: Any
     boxes: Boxes | None = None
+    track_id: Any = None
 
 
 @runtime_checkable

@@ -110,6 +110,7 @@ class _Checker:
 
     def __init__(self, spec: str, modes: int, steps: int) -> None:
         self.spec, self.modes, self.steps = spec, modes, steps
+        self.tracks: bool | None = None  # whether the outputs carry track ids (set by the first one)
 
     def fail(self, frame: Frame, field: str, what: str) -> DataError:
         return DataError(f"model {self.spec}: sample {frame.sample_token} (scene {frame.scene_name}, index "
@@ -173,8 +174,8 @@ class _Checker:
             raise self.fail(frame, "boxes.score", f"holds {out['score'][out['score'] < 0][0]}; scores must be >= 0")
         return Boxes(**out)
 
-    def output(self, frame: Frame, out: Any) -> tuple[Boxes, np.ndarray, np.ndarray]:
-        if isinstance(out, tuple) and len(out) in (2, 3):
+    def output(self, frame: Frame, out: Any) -> tuple[Boxes, np.ndarray, np.ndarray, np.ndarray | None]:
+        if isinstance(out, tuple) and len(out) in (2, 3, 4):
             out = Output(*out)
         if not isinstance(out, Output):
             raise self.fail(frame, "output", f"must be a fsbench.predict.Output (trajs, probs, boxes=None), got "
@@ -185,7 +186,16 @@ class _Checker:
         probs = self.float_array(frame, "probs", out.probs, (n, m), "boxes, modes")
         if (probs < 0).any():
             raise self.fail(frame, "probs", f"holds {probs[probs < 0][0]}; probabilities must be >= 0")
-        return boxes, trajs, probs
+        track = None
+        if out.track_id is not None:
+            track = self.int_array(frame, "track_id", out.track_id, n, -1, np.iinfo(np.int64).max,
+                                   "track ids (-1 for untracked)")
+        if self.tracks is None:
+            self.tracks = track is not None
+        elif self.tracks != (track is not None):
+            raise self.fail(frame, "track_id", "is given for some samples but not for others; give it for every "
+                            "sample (-1 for untracked boxes) or for none")
+        return boxes, trajs, probs, track
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -243,7 +253,7 @@ class _Run:
 
     def _batches(self, bar: tqdm) -> Iterator[pa.RecordBatch]:
         model, spec = self.loaded.model, self.loaded.spec
-        pending: list[tuple[int, Boxes, np.ndarray, np.ndarray]] = []
+        pending: list[tuple[int, Boxes, np.ndarray, np.ndarray, np.ndarray | None]] = []
         rows = 0
         schema: pa.Schema | None = None
         for scene in bar:
@@ -261,10 +271,10 @@ class _Run:
                     raise DataError(f"model {spec}: step() at sample {frame.sample_token} (scene {frame.scene_name}, "
                                     f"index {frame.index_in_scene}) raised {type(exc).__name__}: {exc}") from exc
                 t1 = time.perf_counter()
-                boxes, trajs, probs = self.checker.output(frame, out)
+                boxes, trajs, probs, track = self.checker.output(frame, out)
                 self.model_s += t1 - t0
                 self.check_s += time.perf_counter() - t1
-                pending.append((r, boxes, trajs, probs))
+                pending.append((r, boxes, trajs, probs, track))
                 rows += len(boxes)
                 self.n_samples += 1
                 if rows >= BATCH_ROWS:
@@ -276,15 +286,19 @@ class _Run:
         if pending or schema is None:
             yield self._batch(pending)
 
-    def _batch(self, pending: list[tuple[int, Boxes, np.ndarray, np.ndarray]]) -> pa.RecordBatch:
+    def _batch(self, pending: list[tuple[int, Boxes, np.ndarray, np.ndarray, np.ndarray | None]]) -> pa.RecordBatch:
         m, t = self.checker.modes, self.checker.steps
         empty = Boxes(**{f: c[:0] for f, c in self.cols.items()})  # 0 boxes: widths and dtypes when none is pending
-        boxes = [empty, *(b for _, b, _, _ in pending)]
+        boxes = [empty, *(b for _, b, _, _, _ in pending)]
+        track = None
+        if self.checker.tracks:  # every output carries track ids (the checker refuses a mix)
+            track = np.concatenate([np.zeros(0, np.int64), *(k for *_, k in pending if k is not None)])
         pred = Predictions(
             sample_tokens=self.samples.tokens, meta={},
-            sample=np.concatenate([np.zeros(0, np.int64), *(np.full(len(b), r, np.int64) for r, b, _, _ in pending)]),
-            trajs=np.concatenate([np.zeros((0, m, t, 2)), *(x for _, _, x, _ in pending)]),
-            trajs_prob=np.concatenate([np.zeros((0, m)), *(p for _, _, _, p in pending)]),
+            sample=np.concatenate([np.zeros(0, np.int64),
+                                   *(np.full(len(b), r, np.int64) for r, b, *_ in pending)]),
+            trajs=np.concatenate([np.zeros((0, m, t, 2)), *(x for _, _, x, _, _ in pending)]),
+            trajs_prob=np.concatenate([np.zeros((0, m)), *(p for _, _, _, p, _ in pending)]), track_id=track,
             **{f: np.concatenate([getattr(b, f) for b in boxes]) for f in BOX_FIELDS})
         self.n_boxes += len(pred)
         table = predictions_table(pred)

@@ -40,6 +40,7 @@ class Predictions:
     meta: dict[str, Any]
     trajs: np.ndarray | None = None  # (P, M, T, 2) forecast positions (or offsets, as the meta says)
     trajs_prob: np.ndarray | None = None  # (P, M) mode probabilities, finite and >= 0
+    track_id: np.ndarray | None = None  # (P,) int64 track of each box, -1 untracked (runs of tracking models)
 
     def __len__(self) -> int:
         return len(self.score)

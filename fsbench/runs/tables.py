@@ -2,7 +2,8 @@
 
 One row per box in input order: ``sample_token``, ``translation_{x,y,z}``, ``size_{w,l,h}``,
 ``rotation_{w,x,y,z}``, ``velocity_{x,y}``, ``detection_name``, ``detection_score``,
-``attribute_name``, optionally ``num_pts``, and with forecasts ``trajs`` (FixedSizeBinary of
+``attribute_name``, optionally ``num_pts`` and ``track_id`` (int64, -1 or null for untracked boxes;
+written for models that track, read back, ignored by scoring), and with forecasts ``trajs`` (FixedSizeBinary of
 2 M T little-endian float64 per row, or a FixedSizeList<double>) and ``trajs_prob``
 (FixedSizeList<double> of M). A Parquet file given to ``--pred`` / ``--detections`` is read by
 the same code and checked like a submission JSON (:func:`fsbench.runs.predictions.check_values`),
@@ -54,6 +55,8 @@ def predictions_table(pred: Predictions) -> pa.Table:
     cols["attribute_name"] = attrs.take(pa.array(np.where(pred.attribute == NO_ATTRIBUTE, len(ATTRIBUTES),
                                                           pred.attribute)))
     cols["num_pts"] = pa.array(pred.num_pts, pa.int64())
+    if pred.track_id is not None:
+        cols["track_id"] = pa.array(np.asarray(pred.track_id, np.int64), pa.int64())
     if pred.trajs is None or pred.trajs_prob is None:
         return pa.table(cols)
     n, m, t = pred.trajs.shape[:3]
@@ -120,6 +123,10 @@ def _check_columns(table: pa.Table, path: Path) -> None:
                or (pa.types.is_dictionary(t) and pa.types.is_string(t.value_type))) for c in STRING_COLUMNS]
     if "num_pts" in table.column_names:
         kinds.append(("num_pts", "integer", pa.types.is_integer))
+    if "track_id" in table.column_names and not pa.types.is_integer(table.column("track_id").type) \
+            and not pa.types.is_null(table.column("track_id").type):
+        raise DataError(f"{path}: column track_id must hold integers (-1 or null for untracked boxes), found "
+                        f"{table.column('track_id').type}")
     for name, kind, ok in kinds:
         col = table.column(name)
         if not ok(col.type):
@@ -156,13 +163,17 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
         bad = attr_names.filter(unknown)[0].as_py()
         raise DataError(f"{path}: attribute_name {bad!r} is not a nuScenes attribute; known: '', {', '.join(ATTRIBUTES)}")
     num_pts = col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, NO_NUM_PTS)
+    track_id = None
+    if "track_id" in table.column_names:  # nullable: null = untracked (-1)
+        track_id = table.column("track_id").cast(pa.int64()).fill_null(-1).combine_chunks().to_numpy(
+            zero_copy_only=False).astype(np.int64)
     pred = Predictions(
         sample_tokens=tokens, sample=s.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         **{f: np.stack([col(f"{f}_{c}") for c in comps], 1).astype(np.float64) for f, comps in VECTORS},
         detection_class=cls.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         score=col("detection_score").astype(np.float64),
         attribute=attr.fill_null(NO_ATTRIBUTE).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
-        num_pts=num_pts, meta=meta, **_forecast_columns(table, path, trajs_values))
+        num_pts=num_pts, meta=meta, track_id=track_id, **_forecast_columns(table, path, trajs_values))
     check_values(pred, lambda row, field: f"{path}: row {row} {field}")
     return pred
 
