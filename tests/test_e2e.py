@@ -47,7 +47,7 @@ def test_every_command(tmp_path: Path) -> None:
     # predict's errors: one line, exit status 1, no run left
     res = runner.invoke(main, ["predict", "--work", str(work), "--detections", det, "--model", "kalman", "--name", "x"])
     assert res.exit_code == 1
-    assert "Error: unknown model 'kalman'; known: anchors, cv, foresight, stationary, or a plug-in pkg.module:factory" in res.output
+    assert "Error: unknown model 'kalman'; known: anchors, cv, foresight, stationary, tf, or a plug-in pkg.module:factory" in res.output
     res = runner.invoke(main, ["predict", "--work", str(work), "--detections", det, "--model",
                                "tests.predict.plugin_model:factory", "--name", "x", "--config", '{"fail_at": 2}'])
     assert res.exit_code == 1 and "raised RuntimeError: the tracker lost its state" in res.output

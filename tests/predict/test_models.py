@@ -107,7 +107,7 @@ def test_anchor_file_errors_and_unknown_models(tmp_path: Path) -> None:
     ctx = ModelContext(work=tmp_path, steps=12)
     with pytest.raises(DataError, match=r"anchors\.parquet does not exist.*run `fsbench anchors --work"):
         load_model("anchors", {}, ctx)
-    with pytest.raises(ConfigError, match=r"unknown model 'kalman'; known: anchors, cv, foresight, stationary, or a plug-in"):
+    with pytest.raises(ConfigError, match=r"unknown model 'kalman'; known: anchors, cv, foresight, stationary, tf, or a plug-in"):
         load_model("kalman", {}, ctx)
     with pytest.raises(ConfigError, match=r"model cv: unknown configuration keys \['speed'\]; known: steps, step_s"):
         load_model("cv", {"speed": 1}, ctx)

@@ -169,7 +169,7 @@ def test_bad_plugin_outputs(fresh: tuple[Path, Path], config: dict, message: str
 def test_bad_models(fresh: tuple[Path, Path]) -> None:
     work, det = fresh
     cases = [
-        ("kalman", ConfigError, r"unknown model 'kalman'; known: anchors, cv, foresight, stationary, or a plug-in pkg\.module:factory"),
+        ("kalman", ConfigError, r"unknown model 'kalman'; known: anchors, cv, foresight, stationary, tf, or a plug-in pkg\.module:factory"),
         ("no_such_pkg.mod:factory", ConfigError, r"model no_such_pkg\.mod:factory: cannot import module 'no_such_pkg\.mod'"),
         ("tests.predict.plugin_model:nothing", ConfigError, r"has no callable 'nothing'"),
         ("tests.predict.plugin_model:broken_factory", DataError,

@@ -8,8 +8,10 @@ import dataclasses
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -26,7 +28,11 @@ from fsbench.models.tf.config import TFConfig, TFTrainConfig
 from fsbench.models.tf.data import GTAgents
 from fsbench.models.tf.model import TrackingForecaster
 from fsbench.models.tf.train import load_checkpoint, tf_loss, train
+from fsbench.predict.protocol import Output
+from fsbench.predict.runner import run_predict
 from fsbench.runs import read_predictions
+from fsbench.runs.predictions import Predictions
+from fsbench.runs.tables import predictions_from_table, predictions_table
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 
@@ -205,3 +211,50 @@ def test_train_cli_tf(world: dict[str, Path], tmp_path: Path) -> None:
     config = json.loads((world["work"] / "models" / "cli" / "checkpoint" / "config.json").read_text())
     assert config["name"] == "tiny" and config["model"] == "tf"
     assert dataclasses.asdict(TFConfig.from_json(config).train)["epochs"] == 1
+
+
+class _SomeTracks:
+    """A plug-in that gives track ids on the first sample only (refused by the runner)."""
+
+    modes, steps = 1, 12
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def reset(self, scene_token: str) -> None:
+        pass
+
+    def step(self, frame: Any) -> Output:
+        b = frame.boxes
+        self.n += 1
+        trajs = np.broadcast_to(b.translation[:, None, None, :2], (len(b), 1, 12, 2))
+        return Output(trajs, np.ones((len(b), 1)), track_id=np.zeros(len(b), np.int64) if self.n == 1 else None)
+
+
+def some_tracks(config: dict) -> _SomeTracks:
+    return _SomeTracks()
+
+
+def test_track_ids_for_some_samples_only_are_refused(world: dict[str, Path]) -> None:
+    with pytest.raises(DataError, match="field 'track_id' is given for some samples but not for others"):
+        run_predict(world["work"], world["dets"], "tests.models.tf.test_train:some_tracks", "mixed", progress=False)
+
+
+def test_track_id_column_round_trip_and_nulls(tmp_path: Path) -> None:
+    n = 3
+    pred = Predictions(sample_tokens=["s0", "s1"], sample=np.array([0, 0, 1]), translation=np.zeros((n, 3)),
+                       size=np.ones((n, 3)), rotation=np.tile([1.0, 0, 0, 0], (n, 1)), velocity=np.zeros((n, 2)),
+                       detection_class=np.zeros(n, np.int64), score=np.ones(n), attribute=np.full(n, -1),
+                       num_pts=np.full(n, -1), meta={}, track_id=np.array([4, -1, 4]))
+    table = predictions_table(pred)
+    assert table.schema.field("track_id").type == pa.int64()
+    back = predictions_from_table(table, tmp_path / "t.parquet", None, {})
+    assert back.track_id.tolist() == [4, -1, 4]
+    nullable = table.set_column(table.column_names.index("track_id"), "track_id", pa.array([4, None, 5], pa.int64()))
+    assert predictions_from_table(nullable, tmp_path / "t.parquet", None, {}).track_id.tolist() == [4, -1, 5]
+    without = predictions_table(dataclasses.replace(pred, track_id=None))
+    assert "track_id" not in without.column_names
+    assert predictions_from_table(without, tmp_path / "t.parquet", None, {}).track_id is None
+    bad = table.set_column(table.column_names.index("track_id"), "track_id", pa.array(["a", "b", "c"]))
+    with pytest.raises(DataError, match="column track_id must hold integers"):
+        predictions_from_table(bad, tmp_path / "t.parquet", None, {})
