@@ -14,6 +14,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 import torch
 from torch import Tensor
@@ -32,7 +33,7 @@ GT_COLUMNS = ["sample_token", "detection_class", "translation_x", "translation_y
               "future_valid"]
 
 
-def _fixed(table, name: str, width: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _fixed(table: pa.Table, name: str, width: int) -> np.ndarray:
     col = table.column(name).combine_chunks()
     return col.flatten().to_numpy(zero_copy_only=False).reshape(len(table), width)
 
@@ -59,7 +60,7 @@ class GTAgents:
         self.sample_tokens: list[str] = s.column("sample_token").to_pylist()
         index = {tok: i for i, tok in enumerate(self.sample_tokens)}
 
-        def cols(t, prefix: str, comps: str) -> np.ndarray:  # type: ignore[no-untyped-def]
+        def cols(t: pa.Table, prefix: str, comps: str) -> np.ndarray:
             return np.stack([t.column(f"{prefix}_{c}").to_numpy() for c in comps], 1).astype(np.float64)
 
         self.ego_pose = pose_matrices(cols(s, "ego_translation", "xyz"), cols(s, "ego_rotation", "wxyz"))
