@@ -13,6 +13,7 @@ class, and to the nearest of its own class.
 from __future__ import annotations
 
 import argparse
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,9 @@ def _nearest(sample_q: np.ndarray, xy_q: np.ndarray, sample_r: np.ndarray, xy_r:
     """Distance (Q,) from each query point to the nearest reference point of the same sample (inf for none)."""
     if len(xy_r) == 0:
         return np.full(len(xy_q), np.inf)
-    offset = lambda s: np.column_stack([s * SEPARATION_M, np.zeros(len(s))])  # noqa: E731
+    def offset(s: np.ndarray) -> np.ndarray:
+        return np.column_stack([s * SEPARATION_M, np.zeros(len(s))])
+
     d, _ = cKDTree(xy_r + offset(sample_r)).query(xy_q + offset(sample_q))
     return np.where(d < SEPARATION_M / 2, d, np.inf)
 
@@ -75,7 +78,7 @@ def main() -> None:
             d_same[rows] = _nearest(sample[fp][rows], xy[fp][rows], g_sample[ref], g_xy[ref])
         h_any, _ = np.histogram(d_any, BINS_M)
         h_same, _ = np.histogram(d_same, BINS_M)
-        labels = [f"{a:g}-{b:g} m" for a, b in zip(BINS_M[:-1], BINS_M[1:])]
+        labels = [f"{a:g}-{b:g} m" for a, b in itertools.pairwise(BINS_M)]
         cells = " ".join(f"{lab}: {a} | {s}" for lab, a, s in zip(labels, h_any, h_same))
         print(f"{run}: paired {int(paired.sum())}, false positives {int(fp.sum())}; {cells}")
 
