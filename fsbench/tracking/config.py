@@ -8,16 +8,15 @@ CenterPoint's nuScenes values and is also the dataclass's default.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Final
 
 import numpy as np
 
+from fsbench import presets
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
@@ -138,25 +137,10 @@ class TrackerConfig:
 
 def preset_names() -> list[str]:
     """Names of the shipped presets (``fsbench/tracking/presets/<name>.json``)."""
-    folder = resources.files("fsbench.tracking").joinpath("presets")
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+    return presets.preset_names("fsbench.tracking")
 
 
 def load_tracker_config(name_or_path: str | Path = DEFAULT_PRESET) -> TrackerConfig:
     """A shipped preset by name (``centerpoint``) or a JSON file by path."""
-    path = Path(name_or_path)
-    if path.suffix == ".json" or path.is_file():
-        if not path.is_file():
-            raise ConfigError(f"{path}: no such tracker config file")
-        text, source = path.read_text(), str(path)
-    else:
-        if str(name_or_path) not in preset_names():
-            raise ConfigError(f"unknown tracker preset {str(name_or_path)!r} (known: {', '.join(preset_names())}; "
-                              "or give a .json path)")
-        source = f"tracker preset {name_or_path}"
-        text = resources.files("fsbench.tracking").joinpath(f"presets/{name_or_path}.json").read_text()
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{source}: not valid JSON ({exc})") from None
+    raw, source = presets.read_preset("fsbench.tracking", name_or_path, "tracker")
     return TrackerConfig.from_json(raw, source)

@@ -228,21 +228,25 @@ class ForeSightForecaster:
 
 
 # ---------------------------------------------------------------------------- the builtin
-def _checkpoint_dir(value: Any) -> Path:
+def checkpoint_dir(value: Any, model: str = "foresight", kind: str = "ForeSight",
+                   train: str = "fsbench train") -> Path:
+    """The checkpoint directory named by a predict model's ``checkpoint`` config value (WORK/models/NAME
+    or its ``checkpoint/`` folder), checked to hold safetensors weights; errors name the model
+    (``model``), the checkpoint ``kind`` and the command that trains one (``train``)."""
     if not isinstance(value, str) or not value:
-        raise ConfigError('model foresight: config key checkpoint is required: the trained model directory, '
+        raise ConfigError(f'model {model}: config key checkpoint is required: the trained model directory, '
                           'e.g. --checkpoint WORK/models/NAME (or --config \'{"checkpoint": "WORK/models/NAME"}\')')
     path = Path(value)
     if path.is_file():
-        raise ConfigError(f"model foresight: checkpoint {path} is a file; give the model directory WORK/models/NAME "
-                          "written by `fsbench train` (safetensors weights; .pt / pickle files are never loaded)")
+        raise ConfigError(f"model {model}: checkpoint {path} is a file; give the model directory WORK/models/NAME "
+                          f"written by `{train}` (safetensors weights; .pt / pickle files are never loaded)")
     if not path.is_dir():
-        raise DataError(f"model foresight: checkpoint {path} does not exist (train one with `fsbench train`)")
+        raise DataError(f"model {model}: checkpoint {path} does not exist (train one with `{train}`)")
     ckpt = path / CHECKPOINT if (path / CHECKPOINT).is_dir() else path
     weights = ckpt / "model.safetensors"
     if not weights.is_file():
-        raise DataError(f"model foresight: {weights} does not exist: {path} is not a ForeSight checkpoint "
-                        "(`fsbench train` writes WORK/models/NAME/checkpoint/model.safetensors)")
+        raise DataError(f"model {model}: {weights} does not exist: {path} is not a {kind} checkpoint "
+                        f"(`{train}` writes WORK/models/NAME/checkpoint/model.safetensors)")
     return ckpt
 
 
@@ -269,7 +273,7 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     unknown = sorted(set(config) - set(known))
     if unknown:
         raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
-    ckpt = _checkpoint_dir(config.get("checkpoint"))
+    ckpt = checkpoint_dir(config.get("checkpoint"))
     anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
     device = config.get("device", "cpu")
     if device not in ("cpu", "cuda"):

@@ -10,14 +10,13 @@ forecast layers, Q = A = N + K queries (agents), C classes, M modes, T_f steps, 
 from __future__ import annotations
 
 import dataclasses
-import json
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from fsbench import presets
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.anchors import forecast_anchors, source_forecasts
 from fsbench.models.foresight.config import (
@@ -137,27 +136,12 @@ class ForeSightConfig:
 
 def preset_names() -> list[str]:
     """Names of the shipped presets (``fsbench/models/foresight/presets/<name>.json``)."""
-    folder = resources.files("fsbench.models.foresight").joinpath("presets")
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+    return presets.preset_names("fsbench.models.foresight")
 
 
 def load_preset(name_or_path: str | Path) -> ForeSightConfig:
     """A shipped preset by name (``foresight-small``, ``foresight-paper``) or a JSON file by path."""
-    path = Path(name_or_path)
-    if path.suffix == ".json" or path.is_file():
-        if not path.is_file():
-            raise ConfigError(f"{path}: no such model config file")
-        text, source = path.read_text(), str(path)
-    else:
-        if str(name_or_path) not in preset_names():
-            raise ConfigError(f"unknown ForeSight preset {str(name_or_path)!r} (known: {', '.join(preset_names())}; "
-                              f"or give a .json path)")
-        source = f"preset {name_or_path}"
-        text = resources.files("fsbench.models.foresight").joinpath(f"presets/{name_or_path}.json").read_text()
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{source}: not valid JSON ({exc})") from None
+    raw, source = presets.read_preset("fsbench.models.foresight", name_or_path, "ForeSight")
     return ForeSightConfig.from_json(raw, source)
 
 

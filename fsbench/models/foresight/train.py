@@ -308,9 +308,11 @@ def loss_plot(losses: pa.Table, name: str, *, title: str = "ForeSight training l
                                               f"(running mean of the last {SMOOTH_STEPS} steps)"))
 
 
-def _read_json(path: Path) -> Any:
+def read_checkpoint_json(path: Path, kind: str = "ForeSight", hint: str = "") -> Any:
+    """A checkpoint's JSON file; a missing or invalid one is a DataError naming the file (``kind``: the
+    checkpoint's model in the message, ``hint``: what writes one)."""
     if not path.is_file():
-        raise DataError(f"{path} does not exist: not a complete ForeSight checkpoint")
+        raise DataError(f"{path} does not exist: not a complete {kind} checkpoint{hint}")
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -332,8 +334,8 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     the anchors file's sha256 must equal the one trained with (and every entry of ``inputs`` {name: {path,
     sha256}} when given); weights read only as safetensors (never unpickled) and fitted to the config."""
     checkpoint = Path(checkpoint)
-    meta = _read_json(checkpoint / "meta.json")
-    config = ForeSightConfig.from_json(_read_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
+    meta = read_checkpoint_json(checkpoint / "meta.json")
+    config = ForeSightConfig.from_json(read_checkpoint_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
     if config.forecast_enabled and not Path(anchors_file).is_file():
         raise DataError(f"anchors file {anchors_file} does not exist; pass the anchors the model was trained with "
                         "or run `fsbench anchors`")
@@ -462,9 +464,9 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                               f"{world}; resume with the same count (torchrun --nproc_per_node)")
         opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
         opt.load_state_dict(_optimizer_state(st_load((ckpt / "optimizer.safetensors").read_bytes()),
-                                             _read_json(ckpt / "optimizer.json")))
+                                             read_checkpoint_json(ckpt / "optimizer.json")))
         _set_rng(st_load((ckpt / "rng.safetensors").read_bytes()), rank, world, device)
-        if amp and (ckpt / "scaler.json").is_file() and (state := _read_json(ckpt / "scaler.json")):
+        if amp and (ckpt / "scaler.json").is_file() and (state := read_checkpoint_json(ckpt / "scaler.json")):
             scaler.load_state_dict(state)
         start_epoch, step = int(meta["epoch"]), int(meta["step"])
         rows = read_table(ckpt / LOSSES).to_pylist()

@@ -12,12 +12,11 @@ the ``loss`` weights and the ``train`` section (``TFTrainConfig``).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fsbench import presets
 from fsbench.errors import ConfigError
 from fsbench.models.foresight.config import ForecastDecoderConfig, LossConfig
 from fsbench.tracking import load_tracker_config
@@ -195,27 +194,12 @@ class TFConfig:
 
 def preset_names() -> list[str]:
     """Names of the shipped presets (``fsbench/models/tf/presets/<name>.json``)."""
-    folder = resources.files("fsbench.models.tf").joinpath("presets")
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+    return presets.preset_names("fsbench.models.tf")
 
 
 def load_preset(name_or_path: str | Path) -> TFConfig:
     """A shipped preset by name (``tf-small``) or a JSON file by path."""
-    path = Path(name_or_path)
-    if path.suffix == ".json" or path.is_file():
-        if not path.is_file():
-            raise ConfigError(f"{path}: no such TF config file")
-        text, source = path.read_text(), str(path)
-    else:
-        if str(name_or_path) not in preset_names():
-            raise ConfigError(f"unknown TF preset {str(name_or_path)!r} (known: {', '.join(preset_names())}; or give "
-                              "a .json path)")
-        source = f"preset {name_or_path}"
-        text = resources.files("fsbench.models.tf").joinpath(f"presets/{name_or_path}.json").read_text()
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{source}: not valid JSON ({exc})") from None
+    raw, source = presets.read_preset("fsbench.models.tf", name_or_path, "TF")
     return TFConfig.from_json(raw, source)
 
 

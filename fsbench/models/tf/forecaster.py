@@ -26,7 +26,7 @@ import torch
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.data import boxes_to_ego, points_to_global, pose_matrices
-from fsbench.models.foresight.forecaster import _checkpoint_dir
+from fsbench.models.foresight.forecaster import checkpoint_dir
 from fsbench.models.foresight.train import CHECKPOINT, sha256
 from fsbench.models.tf.history import ego_offsets, tracker_history
 from fsbench.models.tf.model import TFInputs, TrackingForecaster
@@ -95,11 +95,7 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[TFForecaster, dict
     unknown = sorted(set(config) - set(known))
     if unknown:
         raise ConfigError(f"model tf: unknown configuration keys {unknown}; known: {', '.join(known)}")
-    try:
-        ckpt = _checkpoint_dir(config.get("checkpoint"))
-    except (ConfigError, DataError) as exc:
-        msg = str(exc).replace("model foresight", "model tf").replace("`fsbench train`", "`fsbench train --model tf`")
-        raise type(exc)(msg.replace("not a ForeSight checkpoint", "not a TF checkpoint")) from None
+    ckpt = checkpoint_dir(config.get("checkpoint"), "tf", "TF", "fsbench train --model tf")
     anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
     device = config.get("device", "cpu")
     if device not in ("cpu", "cuda"):

@@ -13,7 +13,6 @@ gt/samples.parquet and the anchors file), ``optimizer.safetensors`` + ``optimize
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from fsbench.models.foresight.train import (
     load_anchors,
     loss_table,
     lr_schedule,
+    read_checkpoint_json,
     sha256,
     world_size,
     write_checkpoint,
@@ -102,12 +102,7 @@ def inputs_of(work: Path, anchors_file: Path) -> dict[str, dict[str, str]]:
 
 
 def _read_json(path: Path) -> Any:
-    if not path.is_file():
-        raise DataError(f"{path} does not exist: not a complete TF checkpoint (`fsbench train --model tf` writes one)")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc})") from None
+    return read_checkpoint_json(path, "TF", " (`fsbench train --model tf` writes one)")
 
 
 def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, dict[str, str]] | None = None,
