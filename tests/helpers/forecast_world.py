@@ -101,3 +101,15 @@ def predictions(preds: list[Pred], n_samples: int) -> tuple[Predictions, np.ndar
         detection_class=np.array([DETECTION_CLASSES.index(p.cls) for p in preds], dtype=np.int64),
         score=np.array([p.score for p in preds]), attribute=np.full(n, -1), num_pts=np.full(n, -1), meta={}, **kw)
     return pred, trajs, prob
+
+
+def metric_rows(boxes: list[Box], preds: list[Pred], cfg: Any, prefix: str) -> dict[tuple[str, str], float]:
+    """{(class, metric): value} of the forecast rows whose metric starts with ``prefix``, scoring
+    ``preds`` against the one-sample world of ``boxes`` under the forecast config ``cfg``."""
+    from fsbench.eval.detection.evaluate import pred_ego_dist
+    from fsbench.eval.forecast.evaluate import evaluate_forecast
+
+    gt, fgt = world(boxes, 1)
+    pr, trajs, prob = predictions(preds, 1)
+    res = evaluate_forecast(pr, trajs, prob, pr.sample, pred_ego_dist(pr, pr.sample, gt), gt, fgt, cfg, {})
+    return {(r["class"], r["metric"]): r["value"] for r in res.rows if r["metric"].startswith(prefix)}

@@ -10,11 +10,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fsbench.eval.detection.evaluate import pred_ego_dist
 from fsbench.eval.forecast import av2
-from fsbench.eval.forecast.evaluate import evaluate_forecast, gt_future, gt_selection
+from fsbench.eval.forecast.evaluate import gt_future, gt_selection
 from fsbench.eval.profiles import load_profile
-from tests.helpers.forecast_world import STEPS, Box, Pred, line, predictions, world
+from tests.helpers.forecast_world import (
+    STEPS,
+    Box,
+    Pred,
+    line,
+    metric_rows,
+    world,
+)
 
 CAR, PED = 2.36, 0.80  # av2's mean speeds of REGULAR_VEHICLE and PEDESTRIAN
 
@@ -76,11 +82,7 @@ def _scene():
 
 
 def _score(cfg):
-    boxes, preds = _scene()
-    gt, fgt = world(boxes, 1)
-    pr, trajs, prob = predictions(preds, 1)
-    res = evaluate_forecast(pr, trajs, prob, pr.sample, pred_ego_dist(pr, pr.sample, gt), gt, fgt, cfg, {})
-    return {(r["class"], r["metric"]): r["value"] for r in res.rows if r["metric"].startswith("av2_")}
+    return metric_rows(*_scene(), cfg, "av2_")
 
 
 def test_av2_rows_by_hand():

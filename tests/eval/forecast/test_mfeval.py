@@ -11,11 +11,15 @@ import numpy as np
 import pytest
 
 from fsbench.errors import DataError
-from fsbench.eval.detection.evaluate import pred_ego_dist
 from fsbench.eval.forecast import mfeval
-from fsbench.eval.forecast.evaluate import evaluate_forecast
 from fsbench.eval.profiles import load_profile
-from tests.helpers.forecast_world import STEPS, Box, Pred, line, predictions, world
+from tests.helpers.forecast_world import (
+    STEPS,
+    Box,
+    Pred,
+    line,
+    metric_rows,
+)
 
 
 def test_best_f1_score():
@@ -60,11 +64,7 @@ def _scene():
 
 
 def _score(cfg):
-    boxes, preds = _scene()
-    gt, fgt = world(boxes, 1)
-    pr, trajs, prob = predictions(preds, 1)
-    res = evaluate_forecast(pr, trajs, prob, pr.sample, pred_ego_dist(pr, pr.sample, gt), gt, fgt, cfg, {})
-    return {(r["class"], r["metric"]): r["value"] for r in res.rows if r["metric"].startswith("mfeval_")}
+    return metric_rows(*_scene(), cfg, "mfeval_")
 
 
 def test_mfeval_rows_by_hand():
