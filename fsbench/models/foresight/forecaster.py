@@ -250,6 +250,22 @@ def checkpoint_dir(value: Any, model: str = "foresight", kind: str = "ForeSight"
     return ckpt
 
 
+def device_and_threads(config: dict[str, Any], model: str) -> tuple[str, int]:
+    """The checked ``device`` (cpu | cuda, cuda only where torch sees one) and ``threads`` (an integer >= 1,
+    default 1) of a predict model's config, applying ``torch.set_num_threads``: B = 1 frames are small
+    matrices, so intra-op threads only contend (2.3 s against 68 ms per frame measured). Errors name ``model``."""
+    device = config.get("device", "cpu")
+    if device not in ("cpu", "cuda"):
+        raise ConfigError(f"model {model}: device must be cpu or cuda, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"model {model}: device cuda asked for, but torch sees no CUDA device (use cpu)")
+    threads = config.get("threads", 1)
+    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+        raise ConfigError(f"model {model}: threads must be an integer >= 1, got {threads!r}")
+    torch.set_num_threads(threads)
+    return device, threads
+
+
 def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeSight, dict[str, Any]]:
     """(model, meta) of a checkpoint directory by ``train.load_checkpoint``, which must forecast at the
     scored step; errors name the model."""
@@ -275,21 +291,13 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
         raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
     ckpt = checkpoint_dir(config.get("checkpoint"))
     anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
-    device = config.get("device", "cpu")
-    if device not in ("cpu", "cuda"):
-        raise ConfigError(f"model foresight: device must be cpu or cuda, got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("model foresight: device cuda asked for, but torch sees no CUDA device (use cpu)")
+    device, threads = device_and_threads(config, "foresight")
     threshold = config.get("score_threshold", 0.0)
     if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not 0 <= threshold <= 1:
         raise ConfigError(f"model foresight: score_threshold must be a number in [0, 1], got {threshold!r}")
     nms = config.get("nms_radius_m", 0.0)
     if not isinstance(nms, (int, float)) or isinstance(nms, bool) or not 0 <= nms < 1e3:
         raise ConfigError(f"model foresight: nms_radius_m must be a number >= 0 (0: no NMS), got {nms!r}")
-    threads = config.get("threads", 1)
-    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ConfigError(f"model foresight: threads must be an integer >= 1, got {threads!r}")
-    torch.set_num_threads(threads)  # B = 1 and small matrices: intra-op threads only contend (2.3 s vs 68 ms/frame)
     model, meta = load_forecaster_model(ckpt, anchors, device)
     max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
     if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
@@ -306,5 +314,6 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     return forecaster, resolved, inputs
 
 
-__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "decode_output", "fast_nms",
+__all__ = ["DEFAULT_ATTRIBUTE", "ForeSightForecaster", "box_attributes", "build", "checkpoint_dir", "decode_output",
+           "device_and_threads", "fast_nms",
            "frame_perception", "inherited_attributes", "keep_rows", "load_forecaster_model"]

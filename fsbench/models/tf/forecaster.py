@@ -26,7 +26,7 @@ import torch
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.data import boxes_to_ego, points_to_global, pose_matrices
-from fsbench.models.foresight.forecaster import checkpoint_dir
+from fsbench.models.foresight.forecaster import checkpoint_dir, device_and_threads
 from fsbench.models.foresight.train import CHECKPOINT, sha256
 from fsbench.models.tf.history import ego_offsets, tracker_history
 from fsbench.models.tf.model import TFInputs, TrackingForecaster
@@ -97,15 +97,7 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[TFForecaster, dict
         raise ConfigError(f"model tf: unknown configuration keys {unknown}; known: {', '.join(known)}")
     ckpt = checkpoint_dir(config.get("checkpoint"), "tf", "TF", "fsbench train --model tf")
     anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
-    device = config.get("device", "cpu")
-    if device not in ("cpu", "cuda"):
-        raise ConfigError(f"model tf: device must be cpu or cuda, got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("model tf: device cuda asked for, but torch sees no CUDA device (use cpu)")
-    threads = config.get("threads", 1)
-    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ConfigError(f"model tf: threads must be an integer >= 1, got {threads!r}")
-    torch.set_num_threads(threads)
+    device, threads = device_and_threads(config, "tf")
     try:
         model, meta = load_checkpoint(ckpt, anchors, device=device)
     except (ConfigError, DataError) as exc:
