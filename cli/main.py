@@ -602,6 +602,58 @@ def _train_tf(ws: Any, detections: Path | None, preset: str | None, anchors_file
 
 @main.command(epilog="""\b
 Example:
+  fsbench ablate --work-train wt --work-val wv --detections-train data/detections/weak_train.json \\
+      --detections-val data/detections/weak_val.json --table 3 --jobs 2
+  fsbench ablate ... --table 5 --epochs 8
+  fsbench ablate ... --table 3 --rows tf --rows df
+""")
+@click.option("--work-train", "work_train", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="WORK of the training split (gt/, anchors/); the models go to WORK_TRAIN/models/abl-*.")
+@click.option("--work-val", "work_val", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="WORK of the validation split (gt/); runs, scores and ablations/tableN.* go there.")
+@click.option("--detections-train", "detections_train", type=click.Path(path_type=Path, dir_okay=False),
+              required=True, help="Detector results of the training split (the ForeSight rows' input).")
+@click.option("--detections-val", "detections_val", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Detector results of the validation split.")
+@click.option("--table", "table", default="3", show_default=True,
+              help="3 (tab:val_abl1: TF / DF / DP / FP / map), 5 (history length), 6 (propagation), or a table .json.")
+@click.option("--rows", "rows", multiple=True, help="Only these rows (and the rows they read), e.g. --rows df.")
+@click.option("--epochs", type=click.IntRange(min=1), default=None,
+              help="ForeSight rows' epochs [default: 5]; TF rows train as their preset says.")
+@click.option("--train-config", "train_config", metavar="JSON",
+              help="ForeSight rows' train config over {\"epochs\": 5, \"warmup_steps\": 100}: a JSON object or a .json file.")
+@click.option("--anchors", "anchors_file", type=click.Path(path_type=Path, dir_okay=False),
+              help="k-means anchors (default WORK_TRAIN/anchors/anchors.parquet).")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Trainings at once, each its own process with one torch thread.")
+@click.option("--bootstrap", "resamples", type=click.IntRange(min=0), default=1000, show_default=True,
+              help="Scene resamples for the intervals (0: none).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the resampling.")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@reports_errors
+def ablate(work_train: Path, work_val: Path, detections_train: Path, detections_val: Path, table: str,
+           rows: tuple[str, ...], epochs: int | None, train_config: str | None, anchors_file: Path | None, jobs: int,
+           resamples: int, seed: int, progress: bool) -> None:
+    """Reproduce one of the paper's ablation tables: train every row on WORK_TRAIN, predict and score on
+    WORK_VAL, compare against the first row, and write WORK_VAL/ablations/tableN.md and .parquet with the
+    paper's numbers and whether each of its orderings holds. Reruns keep unchanged models and runs and
+    resume interrupted trainings."""
+    from fsbench.ablate.run import AblateOptions
+    from fsbench.ablate.run import ablate as run_ablate
+    from fsbench.predict import parse_config
+
+    options = AblateOptions(work_train, work_val, detections_train, detections_val, table=table, rows=rows,
+                            train_config=parse_config(train_config), epochs=epochs, anchors=anchors_file, jobs=jobs,
+                            resamples=resamples, seed=seed, progress=progress)
+    with locked("fsbench ablate", work_train), locked("fsbench ablate", work_val):
+        result = run_ablate(options)
+    click.echo(result.markdown)
+    click.echo(f"wrote {result.folder}/table{result.table.id}.md, table{result.table.id}.parquet, "
+               f"table{result.table.id}_orderings.parquet")
+
+
+@main.command(epilog="""\b
+Example:
   fsbench render --work fsbench-demo --run anchors --scene scene-0003
   fsbench render --run baseline --sample 9a68d6d107abe3d1e82eee596e35c1e2 --range-m 30 --all-boxes
   fsbench render --run baseline --worst 10 --profile uniad --out /tmp/worst

@@ -212,20 +212,41 @@ def _point_values(run: RunData) -> dict[tuple[str, str], tuple[float, int]]:
     return vals
 
 
-def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name: str,
-            n_resamples: int = bs.DEFAULT_RESAMPLES, seed: int = bs.DEFAULT_SEED) -> pa.Table:
-    """The comparison table of ``runs`` against ``baseline`` (all scored already under the
-    profile ``profile_name``); writes comparison.parquet, report.md, horizons.png and epa_curve.png under
-    WORK/scores/PROFILE/ and returns the table."""
+@dataclasses.dataclass(frozen=True)
+class Resampled:
+    """Scored runs under one profile and their metrics on the same scene resamples: ``points``
+    {run: {(metric, unit): (value, count)}}, ``resampled`` {run: {(metric, unit): (B,) values}} for the
+    decomposable metrics (B = ``n_resamples``; empty with 0). A difference between any two runs reads
+    its interval off the same resamples (:meth:`interval`)."""
+
+    data: list[RunData]
+    profile: Profile
+    points: dict[str, dict[tuple[str, str], tuple[float, int]]]
+    resampled: dict[str, dict[tuple[str, str], np.ndarray]]
+    n_resamples: int
+    seed: int
+
+    def interval(self, run: str, baseline: str, key: tuple[str, str]) -> tuple[float, float]:
+        """95 % percentile interval of value(run) - value(baseline) for ``key`` (metric, unit); NaNs
+        where either run lacks resamples of it."""
+        a, b = self.resampled[run], self.resampled[baseline]
+        if key not in a or key not in b:
+            return float("nan"), float("nan")
+        return bs.percentile_interval(a[key] - b[key])
+
+
+def resample(work: Path | Workspace, runs: list[str], profile_name: str, n_resamples: int = bs.DEFAULT_RESAMPLES,
+             seed: int = bs.DEFAULT_SEED, reference: str | None = None) -> Resampled:
+    """Read ``runs`` (scored already under the profile ``profile_name``; the resolved profile of
+    ``reference`` (default the first run) is the reference, a run scored under another is refused) and
+    resample every one over the same scene weights (``bootstrap.scene_weights``)."""
     ws = workspace(work)
-    if baseline not in runs:
-        runs = [baseline] + list(runs)
     data = [_load(ws, r, profile_name) for r in runs]
-    base = next(d for d in data if d.name == baseline)
+    base = next(d for d in data if d.name == (reference or runs[0]))
     ref = base.meta.get("resolved_profile")
     for d in data:
         if d.meta.get("resolved_profile") != ref:
-            raise ConfigError(f"run {d.name} was scored under profile {d.meta.get('profile')!r} and baseline {baseline} "
+            raise ConfigError(f"run {d.name} was scored under profile {d.meta.get('profile')!r} and baseline {base.name} "
                               f"under {base.meta.get('profile')!r} (or another version of it): runs scored under "
                               "different profiles are never compared; score them again with one --profile")
     profile = Profile.from_json(ref, f"{base.folder / 'meta.json'}")
@@ -249,19 +270,41 @@ def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name
         resampled[d.name] = ({(m, ALL): v for m, v in with_det.items()} | _forecast_stats(d, profile, w)
                              | (_forecast_curve_stats(d, profile, w) if n_resamples else {}))
     points = {d.name: _point_values(d) for d in data}
+    return Resampled(data, profile, points, resampled, n_resamples, seed)
+
+
+def better_direction(metric: str) -> str:
+    """'higher' or 'lower': which way ``metric`` improves."""
+    return "higher" if metric in HIGHER_IS_BETTER or metric.startswith("forecast_ap") else "lower"
+
+
+def comparison_table(res: Resampled, baseline: str) -> pa.Table:
+    """The long-form comparison (run, metric, class, value, baseline value, delta, 95 % interval) of every
+    run of ``res`` against ``baseline``."""
     rows: list[dict[str, Any]] = []
-    for d in data:
-        for key, (value, count) in points[d.name].items():
+    for d in res.data:
+        for key, (value, count) in res.points[d.name].items():
             metric, unit = key
-            bval = points[baseline].get(key, (float("nan"), 0))[0]
-            lo = hi = float("nan")
-            if key in resampled[d.name] and key in resampled[baseline]:
-                lo, hi = bs.percentile_interval(resampled[d.name][key] - resampled[baseline][key])
-            rows.append({"run": d.name, "baseline": baseline, "profile": profile.name, "metric": metric, "class": unit,
-                         "value": value, "baseline_value": bval, "delta": value - bval, "ci_low": lo, "ci_high": hi,
-                         "better": "higher" if metric in HIGHER_IS_BETTER or metric.startswith("forecast_ap") else "lower",
-                         "count": count, "resamples": n_resamples, "seed": seed})
-    table = pa.Table.from_pylist(rows)
+            bval = res.points[baseline].get(key, (float("nan"), 0))[0]
+            lo, hi = res.interval(d.name, baseline, key)
+            rows.append({"run": d.name, "baseline": baseline, "profile": res.profile.name, "metric": metric,
+                         "class": unit, "value": value, "baseline_value": bval, "delta": value - bval, "ci_low": lo,
+                         "ci_high": hi, "better": better_direction(metric), "count": count,
+                         "resamples": res.n_resamples, "seed": res.seed})
+    return pa.Table.from_pylist(rows)
+
+
+def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name: str,
+            n_resamples: int = bs.DEFAULT_RESAMPLES, seed: int = bs.DEFAULT_SEED) -> pa.Table:
+    """The comparison table of ``runs`` against ``baseline`` (all scored already under the
+    profile ``profile_name``); writes comparison.parquet, report.md, horizons.png and epa_curve.png under
+    WORK/scores/PROFILE/ and returns the table."""
+    ws = workspace(work)
+    if baseline not in runs:
+        runs = [baseline] + list(runs)
+    res = resample(ws, runs, profile_name, n_resamples, seed, reference=baseline)
+    table = comparison_table(res, baseline)
+    data, profile = res.data, res.profile
     folder = ws.scores(profile_name)
     write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
     deltas = sample_deltas(data, baseline, profile.name)
@@ -384,8 +427,8 @@ def report_markdown(table: pa.Table, profile: Profile, baseline: str) -> str:
     header, cells = ablation_rows(table, profile)
     n = table.column("resamples")[0].as_py() if table.num_rows else 0
     lines = [f"# Comparison against `{baseline}` (profile `{profile.name}` v{profile.version})", "",
-             f"Values for the unit 'all' (EPA also per group). `*`: the best value of the column. In parentheses: "
-             f"the difference to `{baseline}` and its 95 % paired bootstrap interval over scenes ({n} resamples).",
+             (f"Values for the unit 'all' (EPA also per group). `*`: the best value of the column. In parentheses: "
+              f"the difference to `{baseline}` and its 95 % paired bootstrap interval over scenes ({n} resamples)."),
              "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(c) + " |" for c in cells]

@@ -11,6 +11,7 @@ WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder pe
 WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
 WORK/models/NAME/                train: weights and losses
 WORK/renders/NAME/               render: bird's-eye pictures of run NAME (PNG per sample, GIF per scene)
+WORK/ablations/                  ablate (in --work-val): tableN.md, tableN.parquet, tableN_orderings.parquet
 ```
 
 Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
@@ -112,6 +113,11 @@ class Workspace:
     def renders(self, name: str) -> Path:
         """WORK/renders/NAME/: ``fsbench render``'s pictures of run NAME (the default --out)."""
         return self.root / "renders" / check_name(name)
+
+    @property
+    def ablations(self) -> Path:
+        """WORK/ablations/: ``fsbench ablate``'s tables (tableN.md, tableN.parquet, tableN_orderings.parquet)."""
+        return self.root / "ablations"
 
     def model(self, name: str) -> Path:
         """WORK/models/NAME/: a trained model (weights, resolved config, losses)."""

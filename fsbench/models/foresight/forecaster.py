@@ -6,7 +6,9 @@
 the sample's ego frame by ``boxes_to_ego``), runs one frame under ``torch.inference_mode`` (ego pose from
 ``pose_matrices``, stamp in seconds, new_scene on a scene's first frame; gaps > max_gap_s reset inside the
 memory as in training) and returns the model's own final-layer boxes in the global frame with their
-forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits. ForeSight predicts no
+forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits (a detection-only checkpoint,
+``forecast.enabled`` false, forecasts one constant-velocity mode from its own box velocities,
+``constant_velocity_waypoints``, so its run scores like ``--model cv`` on its boxes). ForeSight predicts no
 attribute: a box takes the attribute of the nearest upstream box of its class within 2 m
 (``inherited_attributes``), else mmdet3d's class-and-speed rule (``box_attributes``).
 
@@ -160,6 +162,15 @@ def fast_nms(xy: np.ndarray, score: np.ndarray, cls: np.ndarray, radius_m: float
     return ~above.any(0)
 
 
+def constant_velocity_waypoints(code: np.ndarray, steps: int, step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """One constant-velocity mode per box of a detection-only model (``forecast.enabled`` false): waypoints
+    (A, 1, T, 2) = centre + v (k + 1) step_s for k = 0 .. T-1 from box codes (A, 10) (centre code[:, :2], velocity
+    code[:, 8:10], ego frame) and its mode logits (A, 1) zeros."""
+    t = step_s * np.arange(1, steps + 1, dtype=np.float64)
+    wp = code[:, None, None, :2] + code[:, None, None, 8:10] * t[None, None, :, None]
+    return wp, np.zeros((len(code), 1))
+
+
 # ---------------------------------------------------------------------------- the forecaster
 class ForeSightForecaster:
     """A loaded ``ForeSight`` as a streaming ``Forecaster`` (see the module docstring)."""
@@ -170,7 +181,8 @@ class ForeSightForecaster:
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.max_boxes, self.score_threshold, self.nms_radius_m = max_boxes, score_threshold, nms_radius_m
-        self.modes, self.steps = c.forecast.modes, c.forecast.future_steps
+        self.modes = c.forecast.modes if c.forecast_enabled else 1
+        self.steps = c.forecast.future_steps
         self._first = True
 
     def reset(self, scene_token: str) -> None:
@@ -207,8 +219,6 @@ class ForeSightForecaster:
 
     def step(self, frame: Frame) -> Output:
         out = self.forward(frame)
-        if out.final_waypoints is None or out.final_mode_logits is None:
-            raise DataError("model foresight: the checkpoint has forecast.enabled false (detection only)")
 
         def arr(x: torch.Tensor) -> np.ndarray:
             return x[0].detach().to("cpu", torch.float64).numpy()
@@ -218,8 +228,11 @@ class ForeSightForecaster:
         score = 1.0 / (1.0 + np.exp(-logits.max(1)))
         rows = keep_rows(score, self.score_threshold)
         rows = rows[fast_nms(code[rows, :2], score[rows], logits[rows].argmax(1), self.nms_radius_m)]
-        boxes, trajs, probs = decode_output(code[rows], logits[rows], arr(out.final_waypoints)[rows],
-                                            arr(out.final_mode_logits)[rows], pose)
+        if out.final_waypoints is None or out.final_mode_logits is None:  # detection only: its own velocity
+            waypoints, mode_logits = constant_velocity_waypoints(code[rows], self.steps, STEP_S)
+        else:
+            waypoints, mode_logits = arr(out.final_waypoints)[rows], arr(out.final_mode_logits)[rows]
+        boxes, trajs, probs = decode_output(code[rows], logits[rows], waypoints, mode_logits, pose)
         up = frame.boxes
         boxes = dataclasses.replace(boxes, attribute=inherited_attributes(
             boxes.translation[:, :2], boxes.detection_class, boxes.attribute, up.translation[:, :2],
@@ -274,10 +287,7 @@ def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeS
     except (ConfigError, DataError) as exc:
         raise type(exc)(f"model foresight: {exc}") from None
     config = model.config
-    if not config.forecast_enabled:
-        raise ConfigError(f"model foresight: {ckpt / 'config.json'} has forecast.enabled false; predict needs "
-                          "forecasts")
-    if config.forecast.step_dt_s != STEP_S:
+    if config.forecast_enabled and config.forecast.step_dt_s != STEP_S:
         raise ConfigError(f"model foresight: {ckpt / 'config.json'} forecasts every {config.forecast.step_dt_s} s; "
                           f"runs are scored at {STEP_S} s steps")
     return model, meta

@@ -28,6 +28,7 @@ from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
     ForeSightForecaster,
     box_attributes,
+    constant_velocity_waypoints,
     decode_output,
     fast_nms,
     inherited_attributes,
@@ -380,3 +381,13 @@ def test_map_model_trains_and_predicts_on_the_lanes_training_read(world: dict[st
             torch.testing.assert_close(getattr(got, f.name), getattr(want, f.name), atol=1e-5, rtol=0)
     pred, _ = read_predictions(world["work"] / "runs" / "maprec" / "predictions.parquet", 500)
     assert len(pred.sample_tokens) == len(streams) and np.isfinite(pred.trajs).all()
+
+
+def test_constant_velocity_waypoints_by_hand() -> None:
+    code = np.zeros((2, 10))
+    code[0, :2], code[0, 8:10] = (1.0, 2.0), (2.0, -1.0)
+    code[1, :2] = (-3.0, 0.5)  # at rest
+    wp, logits = constant_velocity_waypoints(code, 3, 0.5)
+    assert wp.shape == (2, 1, 3, 2) and logits.shape == (2, 1) and not logits.any()
+    np.testing.assert_allclose(wp[0, 0], [[2.0, 1.5], [3.0, 1.0], [4.0, 0.5]])
+    np.testing.assert_allclose(wp[1, 0], [[-3.0, 0.5]] * 3)
