@@ -18,7 +18,8 @@ Built-ins (``--model NAME``; configuration keys in brackets, ``--config '{"key":
   min_speed_mps]
 - ``foresight``: the trained ForeSight model (``fsbench train``; ``fsbench.models.foresight.forecaster``):
   its own detections (they replace the upstream boxes, which are its perception input) with
-  M_km + 1 modes x T_f steps and softmax mode probabilities. [checkpoint (required; or
+  M_km + 1 modes x T_f steps and softmax mode probabilities (a detection-only checkpoint: 1 mode, the
+  constant-velocity path of each of its boxes). [checkpoint (required; or
   ``--checkpoint``), anchors, device, score_threshold, max_boxes, threads]
 
 - ``tf``: the tracking-based baseline TF (``fsbench train --model tf``; ``fsbench.models.tf.forecaster``):

@@ -6,7 +6,10 @@
 the sample's ego frame by ``boxes_to_ego``), runs one frame under ``torch.inference_mode`` (ego pose from
 ``pose_matrices``, stamp in seconds, new_scene on a scene's first frame; gaps > max_gap_s reset inside the
 memory as in training) and returns the model's own final-layer boxes in the global frame with their
-forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits. ForeSight predicts no
+forecasts: trajs (N, M, T_f, 2) global, probs (N, M) = softmax of the mode logits. A detection-only checkpoint
+(``forecast.enabled`` false: propagation none, or the DP ablation ``direct_*`` with its memory) gives its boxes
+the constant-velocity path of their own velocity (1 mode, probability 1, ``steps`` steps of ``STEP_S``: the
+StreamPETR + CV baseline on the model's detections), so its detection metrics can be scored. ForeSight predicts no
 attribute: a box takes the attribute of the nearest upstream box of its class within 2 m
 (``inherited_attributes``), else mmdet3d's class-and-speed rule (``box_attributes``).
 
@@ -165,12 +168,17 @@ class ForeSightForecaster:
     """A loaded ``ForeSight`` as a streaming ``Forecaster`` (see the module docstring)."""
 
     def __init__(self, model: ForeSight, max_boxes: int, score_threshold: float = 0.0, device: str = "cpu",
-                 nms_radius_m: float = 0.0) -> None:
+                 nms_radius_m: float = 0.0, steps: int | None = None) -> None:
+        """``steps``: the constant-velocity steps of a detection-only model (default its memory.future_steps);
+        a forecasting model has its own M modes x T_f steps."""
         c = model.config
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.max_boxes, self.score_threshold, self.nms_radius_m = max_boxes, score_threshold, nms_radius_m
-        self.modes, self.steps = c.forecast.modes, c.forecast.future_steps
+        if c.forecast_enabled:
+            self.modes, self.steps = c.forecast.modes, c.forecast.future_steps
+        else:
+            self.modes, self.steps = 1, c.memory.future_steps if steps is None else steps
         self._first = True
 
     def reset(self, scene_token: str) -> None:
@@ -207,8 +215,6 @@ class ForeSightForecaster:
 
     def step(self, frame: Frame) -> Output:
         out = self.forward(frame)
-        if out.final_waypoints is None or out.final_mode_logits is None:
-            raise DataError("model foresight: the checkpoint has forecast.enabled false (detection only)")
 
         def arr(x: torch.Tensor) -> np.ndarray:
             return x[0].detach().to("cpu", torch.float64).numpy()
@@ -218,8 +224,13 @@ class ForeSightForecaster:
         score = 1.0 / (1.0 + np.exp(-logits.max(1)))
         rows = keep_rows(score, self.score_threshold)
         rows = rows[fast_nms(code[rows, :2], score[rows], logits[rows].argmax(1), self.nms_radius_m)]
-        boxes, trajs, probs = decode_output(code[rows], logits[rows], arr(out.final_waypoints)[rows],
-                                            arr(out.final_mode_logits)[rows], pose)
+        if out.final_waypoints is None or out.final_mode_logits is None:       # detection only: constant velocity
+            t = STEP_S * np.arange(1, self.steps + 1, dtype=np.float64)
+            waypoints = (code[rows, None, None, :2] + code[rows, None, None, 8:10] * t[None, None, :, None])
+            mode_logits = np.zeros((len(rows), 1))
+        else:
+            waypoints, mode_logits = arr(out.final_waypoints)[rows], arr(out.final_mode_logits)[rows]
+        boxes, trajs, probs = decode_output(code[rows], logits[rows], waypoints, mode_logits, pose)
         up = frame.boxes
         boxes = dataclasses.replace(boxes, attribute=inherited_attributes(
             boxes.translation[:, :2], boxes.detection_class, boxes.attribute, up.translation[:, :2],
@@ -268,16 +279,13 @@ def device_and_threads(config: dict[str, Any], model: str) -> tuple[str, int]:
 
 def load_forecaster_model(ckpt: Path, anchors: Path, device: str) -> tuple[ForeSight, dict[str, Any]]:
     """(model, meta) of a checkpoint directory by ``train.load_checkpoint``, which must forecast at the
-    scored step; errors name the model."""
+    scored step (or be detection only, ``forecast.enabled`` false); errors name the model."""
     try:
         model, meta = load_checkpoint(ckpt, anchors, device=device)
     except (ConfigError, DataError) as exc:
         raise type(exc)(f"model foresight: {exc}") from None
     config = model.config
-    if not config.forecast_enabled:
-        raise ConfigError(f"model foresight: {ckpt / 'config.json'} has forecast.enabled false; predict needs "
-                          "forecasts")
-    if config.forecast.step_dt_s != STEP_S:
+    if config.forecast_enabled and config.forecast.step_dt_s != STEP_S:
         raise ConfigError(f"model foresight: {ckpt / 'config.json'} forecasts every {config.forecast.step_dt_s} s; "
                           f"runs are scored at {STEP_S} s steps")
     return model, meta
@@ -302,7 +310,7 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
     if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
         raise ConfigError(f"model foresight: max_boxes must be an integer >= 1, got {max_boxes!r}")
-    forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device, float(nms))
+    forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device, float(nms), steps=ctx.steps)
     weights = ckpt / "model.safetensors"
     resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,
                 "score_threshold": float(threshold), "nms_radius_m": float(nms), "max_boxes": max_boxes,

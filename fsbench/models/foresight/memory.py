@@ -1,7 +1,8 @@
 """The joint streaming memory queue (shared/docs/model.md section B).
 
 One entry per past frame, newest first (age a = 1 .. T_h), each holding the K queries pushed at
-that frame: best-mode forecast features and positions, the box, class logits and score. At every new
+that frame: best-mode forecast features and positions, the box, class logits and score (the DP
+ablation stores the detection feature at every step and the box's extrapolation as positions). At every new
 frame the stored geometry is moved into the current ego frame (paper Eq. 1), each entry is read at
 the forecast step that is "now" for it, and the top-K of the K*T_h candidates become the frame's
 temporal queries. Everything stored is detached. The maths are pure functions; ``StreamingMemory``
@@ -145,7 +146,8 @@ class TemporalTokens:
 
 
 def forecast_to_now(traj: Tensor, feat: Tensor, box: Tensor, cls: Tensor, score: Tensor, valid: Tensor,
-                    tau: Tensor, conf_decay: float, step_dt_s: float, static_min_disp_m: float) -> TemporalTokens:
+                    tau: Tensor, conf_decay: float, step_dt_s: float, static_min_disp_m: float,
+                    box_motion: bool = False) -> TemporalTokens:
     """Read every stored query at the forecast step that is now for its entry (model.md B).
 
     Inputs: traj (B, T_h, K, T_f+1, 3) best-mode positions for tau = 0 .. T_f (current ego frame),
@@ -157,6 +159,11 @@ def forecast_to_now(traj: Tensor, feat: Tensor, box: Tensor, cls: Tensor, score:
     (there is no feature at tau = 0); tangent g = traj[s] - traj[s - 1]; yaw = atan2(g_y, g_x), the
     stored yaw where |g_xy| < static_min_disp_m; velocity = g_xy / step_dt_s; size stored;
     score = score * conf_decay ** (a - 1); valid &= tau <= T_f. Output: K*T_h tokens, age-major.
+
+    ``box_motion`` (the DP ablation, ``propagation: direct_*``): yaw and velocity are the stored box's
+    (already in the current ego frame, ``StreamingMemory.pre_update``), not the tangent's: the traj is
+    then an extrapolation of the box, and a static or reversing object keeps its heading and the
+    detector's velocity estimate.
     """
     b, t_h, k, s1, _ = traj.shape
     t_f = s1 - 1
@@ -176,8 +183,11 @@ def forecast_to_now(traj: Tensor, feat: Tensor, box: Tensor, cls: Tensor, score:
     tangent = (_at_step(traj, seg) - _at_step(traj, seg - 1))[..., :2]
     length = tangent.norm(dim=-1, keepdim=True)
     moving = length >= static_min_disp_m
-    yaw = torch.where(moving, tangent.flip(-1) / length.clamp_min(1e-12), box[..., 3:5])
-    velocity = tangent / step_dt_s
+    if box_motion:
+        yaw, velocity = box[..., 3:5], box[..., 5:7]
+    else:
+        yaw = torch.where(moving, tangent.flip(-1) / length.clamp_min(1e-12), box[..., 3:5])
+        velocity = tangent / step_dt_s
     decay = (conf_decay ** torch.arange(t_h, dtype=torch.float64)).to(score.dtype).to(dev)
     ok = valid & in_range.to(dev).view(1, t_h, 1)
     age = torch.arange(1, t_h + 1, device=dev).view(1, t_h, 1).expand(b, t_h, k)
@@ -230,14 +240,17 @@ class StreamingMemory:
     Per frame: ``pre_update`` (resets, Eq. 1), ``temporal_tokens`` / ``select`` (forecast-to-now,
     top-K), then ``push`` of the frame's kept queries. A slot resets (every entry invalid) on a new
     scene or clip, on its first frame, or when the time since its previous frame is above
-    ``max_gap_s`` or negative.
+    ``max_gap_s`` or negative. ``box_motion``: ``forecast_to_now`` reads yaw and velocity from the stored
+    box (the DP ablation, whose entries hold a box extrapolation instead of a forecast).
     """
 
     FIELDS = ("feat", "traj", "box", "cls", "score", "valid")
 
     def __init__(self, config: MemoryConfig, batch: int, width: int, classes: int,
-                 dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> None:
+                 dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu",
+                 box_motion: bool = False) -> None:
         self.config = config
+        self.box_motion = box_motion
         c, b, t_h, k, t_f = config, batch, config.history_frames, config.temporal_queries, config.future_steps
         self.shapes = {"feat": (b, k, t_f, width), "traj": (b, k, t_f + 1, 3), "box": (b, k, BOX_FIELDS),
                        "cls": (b, k, classes), "score": (b, k), "valid": (b, k)}
@@ -278,7 +291,7 @@ class StreamingMemory:
         """The K*T_h forecast-to-now tokens of the current frame (``forecast_to_now``)."""
         d, c = self.data, self.config
         return forecast_to_now(d["traj"], d["feat"], d["box"], d["cls"], d["score"], d["valid"], self.tau,
-                               c.conf_decay, c.step_dt_s, c.static_min_disp_m)
+                               c.conf_decay, c.step_dt_s, c.static_min_disp_m, self.box_motion)
 
     def select(self, tokens: TemporalTokens | None = None) -> TemporalTokens:
         """The K temporal queries q_prop: top-K of the tokens by decayed score (``select_top_k``), each with

@@ -3,8 +3,10 @@
 One ``forward`` call is one frame of B streams: memory pre-update (resets, Eq. 1) -> the K*T_h
 forecast-to-now tokens and their top-K -> detection decoder -> forecast anchors from the final-layer
 boxes (argmax class, yaw = atan2(sin, cos), velocity) -> forecast decoder -> push of the top-K outputs
-by detection score (best mode's features and waypoints, detached). Shapes: B batch, L / L_f detection /
-forecast layers, Q = A = N + K queries (agents), C classes, M modes, T_f steps, D width.
+by detection score (best mode's features and waypoints, detached; the DP ablation ``propagation: direct_*``
+pushes the detection features and the box extrapolation instead, with the forecast decoder on or off).
+Shapes: B batch, L / L_f detection / forecast layers, Q = A = N + K queries (agents), C classes, M modes,
+T_f steps, D width.
 """
 
 from __future__ import annotations
@@ -18,7 +20,11 @@ from torch import Tensor, nn
 
 from fsbench import presets
 from fsbench.errors import ConfigError, DataError
-from fsbench.models.foresight.anchors import forecast_anchors, source_forecasts
+from fsbench.models.foresight.anchors import (
+    constant_velocity,
+    forecast_anchors,
+    source_forecasts,
+)
 from fsbench.models.foresight.config import (
     DenoisingConfig,
     DetectionDecoderConfig,
@@ -37,10 +43,18 @@ from fsbench.models.foresight.scene_encoder import (
     PerceptionTokenEncoder,
 )
 
-PROPAGATION = ("none", "forecast")
+PROPAGATION = ("none", "direct_static", "direct_velocity", "forecast")
 """``none``: no memory (every temporal slot takes its learnable first-frame query, no temporal CA);
-``forecast``: the joint streaming memory of model.md B. (``direct_static`` / ``direct_velocity``, the DP
-ablation, are not built yet.)"""
+``forecast``: the joint streaming memory of model.md B (best-mode forecast features and waypoints);
+``direct_static`` / ``direct_velocity``: the DP ablation (StreamPETR-like direct propagation, model.md B
+"DP ablation", G): the entry holds the final detection-layer feature of each kept query (the same at every
+step) and its box extrapolated at constant position / constant velocity (``direct_waypoints``), and a
+temporal token's yaw and velocity are the stored box's (``forecast_to_now(box_motion=True)``). Works with
+the forecast decoder off (Table 3 "4-frame DP") or on (Table 6 "Constant Pos."; the temporal-anchor mode
+then shifts the extrapolation, i.e. stationary / constant stored velocity)."""
+
+DIRECT = ("direct_static", "direct_velocity")
+"""The direct-propagation (DP) values of ``propagation``."""
 
 SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "forecast": ForecastDecoderConfig,
             "loss": LossConfig, "dn": DenoisingConfig, "map": MapConfig}
@@ -61,11 +75,13 @@ def _section(name: str, cls: type, raw: Any, source: str) -> Any:
 class ForeSightConfig:
     """The whole model: the six sub-configs (``dn``: training-time denoising; ``map``: the HD-map branch) plus the ablation switches of model.md G built today.
 
-    ``propagation`` none | forecast; ``forecast_enabled`` (JSON ``forecast.enabled``; false: detection
-    only, which needs propagation none); ``temporal_select`` is ``memory.temporal_select``. The shared
-    sizes must agree: K (detection.temporal_queries = memory.temporal_queries with propagation forecast),
-    T_f and the step (forecast = memory), D (forecast.width = forecast.det_width = detection.width, since
-    the stored forecast features become detection query content).
+    ``propagation`` none | direct_static | direct_velocity | forecast (``PROPAGATION``); ``forecast_enabled``
+    (JSON ``forecast.enabled``; false: detection only, with propagation none or direct_*; propagation
+    forecast needs it true); ``temporal_select`` is ``memory.temporal_select``. Every propagation but none
+    uses the memory and needs memory.history_frames >= 1. The shared sizes must agree: K
+    (detection.temporal_queries = memory.temporal_queries with memory), T_f and the step (forecast = memory,
+    with forecast enabled), D (forecast.width = forecast.det_width = detection.width, since the stored
+    forecast features become detection query content; the memory width is detection.width).
     """
 
     memory: MemoryConfig = dataclasses.field(default_factory=MemoryConfig)
@@ -86,14 +102,17 @@ class ForeSightConfig:
             raise ConfigError(f"forecast.enabled must be true or false, got {self.forecast_enabled!r}")
         if self.map.enabled and not self.forecast_enabled:
             raise ConfigError("map.enabled needs forecast.enabled true (the map feeds the forecast decoder)")
-        if self.propagation == "forecast":
-            if not self.forecast_enabled:
-                raise ConfigError("propagation forecast needs forecast.enabled true (or set propagation none)")
+        if self.propagation == "forecast" and not self.forecast_enabled:
+            raise ConfigError("propagation forecast needs forecast.enabled true (or set propagation none, "
+                              "direct_static or direct_velocity)")
+        if self.propagation != "none":
             if m.history_frames == 0:
-                raise ConfigError("propagation forecast needs memory.history_frames >= 1 (or set propagation none)")
+                raise ConfigError(f"propagation {self.propagation} needs memory.history_frames >= 1 "
+                                  "(or set propagation none)")
             if d.temporal_queries != m.temporal_queries:
                 raise ConfigError(f"detection.temporal_queries ({d.temporal_queries}) must equal "
-                                  f"memory.temporal_queries ({m.temporal_queries})")
+                                  f"memory.temporal_queries ({m.temporal_queries}) with propagation "
+                                  f"{self.propagation}: set both to the same K")
         if self.forecast_enabled:
             if f.future_steps != m.future_steps or f.step_dt_s != m.step_dt_s:
                 raise ConfigError(f"forecast.future_steps / step_dt_s ({f.future_steps}, {f.step_dt_s}) must equal "
@@ -108,7 +127,13 @@ class ForeSightConfig:
 
     @property
     def uses_memory(self) -> bool:
-        return self.propagation == "forecast"
+        """True for every propagation but none."""
+        return self.propagation != "none"
+
+    @property
+    def direct(self) -> bool:
+        """The DP ablation (``propagation`` direct_static | direct_velocity)."""
+        return self.propagation in DIRECT
 
     def to_json(self) -> dict[str, Any]:
         forecast = {"enabled": self.forecast_enabled} | self.forecast.to_json()
@@ -177,6 +202,27 @@ def memory_entry(code: Tensor, logits: Tensor, feat: Tensor, waypoints: Tensor, 
     kept_score = take(score)
     return MemoryEntry(feat=take(feat), traj=take(traj), box=take(box), cls=take(logits.detach()), score=kept_score,
                        valid=torch.ones_like(kept_score, dtype=torch.bool))
+
+
+def direct_waypoints(centre: Tensor, velocity: Tensor, steps: int, step_dt_s: float, moving: bool) -> Tensor:
+    """The DP ablation's stored trajectory (B, A, T_f, 2) for tau = 1 .. T_f: the box extrapolated from its
+    centre (B, A, 2) at constant position (``moving`` False, direct_static: every step = centre) or constant
+    velocity (``moving`` True, direct_velocity: centre + v tau step_dt_s, velocity (B, A, 2) m/s). Detached."""
+    centre, velocity = centre.detach(), velocity.detach()
+    disp = (constant_velocity(velocity, steps, step_dt_s) if moving
+            else centre.new_zeros(centre.shape[:-1] + (steps, 2)))
+    return centre[..., None, :] + disp
+
+
+def direct_entry(code: Tensor, logits: Tensor, features: Tensor, k: int, steps: int, step_dt_s: float,
+                 moving: bool) -> MemoryEntry:
+    """The DP ablation's memory entry: ``memory_entry`` of the top-K by score with feat = the final
+    detection-layer features (B, A, D) broadcast to every step (B, A, T_f, D) and waypoints =
+    ``direct_waypoints`` of the decoded centre and velocity (z stays the centre's). code (B, A, 10),
+    logits (B, A, C). Detached."""
+    centre, _, _, velocity, _ = box_geometry(code, logits)
+    feat = features.detach()[:, :, None].expand(-1, -1, steps, -1)
+    return memory_entry(code, logits, feat, direct_waypoints(centre[..., :2], velocity, steps, step_dt_s, moving), k)
 
 
 def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, valid: Tensor, anchor_disp: Tensor,
@@ -259,7 +305,11 @@ class ForeSight(nn.Module):
 
     ``anchors`` is the per-class k-means table (C, M_km, T_f, 2) (``anchors.class_anchor_table``), kept
     as a non-persistent buffer (checkpoints store it apart, model.md H); None only with forecast disabled.
-    ``reset_memory()`` forgets every stream; a change of batch size starts a fresh memory.
+    ``reset_memory()`` forgets every stream; a change of batch size starts a fresh memory. The memory
+    (``StreamingMemory``, width detection.width) exists for every propagation but none; with the DP
+    ablation (``propagation: direct_*``) it is filled with ``direct_entry`` and read with the stored box's
+    yaw and velocity, with or without the forecast decoder; with the forecast decoder on, the temporal-anchor
+    mode then shifts the stored extrapolation (constant position / velocity) as it shifts a forecast.
     """
 
     def __init__(self, config: ForeSightConfig, anchors: Tensor | None = None) -> None:
@@ -288,9 +338,14 @@ class ForeSight(nn.Module):
     def _memory(self, batch: int, like: Tensor) -> StreamingMemory:
         if self.memory is None or self.memory.prev_pose.shape[0] != batch:
             c = self.config
-            self.memory = StreamingMemory(c.memory, batch, c.forecast.width, c.detection.classes, dtype=like.dtype,
-                                          device=like.device)
+            self.memory = StreamingMemory(c.memory, batch, c.detection.width, c.detection.classes, dtype=like.dtype,
+                                          device=like.device, box_motion=c.direct)
         return self.memory
+
+    def _direct_entry(self, det: DetectionOutput) -> MemoryEntry:
+        m = self.config.memory
+        return direct_entry(det.boxes[:, -1], det.logits[:, -1], det.features, m.temporal_queries, m.future_steps,
+                            m.step_dt_s, self.config.propagation == "direct_velocity")
 
     def forward(self, frame: PerceptionFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
                 new_scene: Tensor, dn: DenoisingQueries | None = None, lanes: MapInput | None = None
@@ -315,6 +370,8 @@ class ForeSight(nn.Module):
         det = self.detection(scene, temporal, selected, dn_tokens, 0 if dn is None else dn.groups)
         centre, yaw, cls, velocity, _ = box_geometry(det.boxes[:, -1], det.logits[:, -1])
         if self.forecast is None:
+            if memory is not None:
+                memory.push(self._direct_entry(det))
             return ForeSightOutput(boxes=det.boxes, logits=det.logits, waypoints=None, mode_logits=None,
                                    centre=centre, anchors=None, reset=reset, detection=det, forecast=None)
         f = c.forecast
@@ -335,7 +392,9 @@ class ForeSight(nn.Module):
             dn_wp, dn_centre = forecast_denoising(self.forecast, det.dn_features, det.dn_boxes[:, -1], dn.valid,
                                                   dn.future + dn.traj_noise, dn.groups, temporal, map_tokens,
                                                   c.map.n_nearest)
-        if memory is not None:
+        if memory is not None and c.direct:
+            memory.push(self._direct_entry(det))
+        elif memory is not None:
             _, best_feat, best_wp = fc.best()
             memory.push(memory_entry(det.boxes[:, -1], det.logits[:, -1], best_feat, best_wp,
                                      c.memory.temporal_queries))
