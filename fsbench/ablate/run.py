@@ -421,8 +421,9 @@ def _value(res: Resampled, run: str, metric: str) -> float:
 
 
 def metrics_table(table: Table, rows: tuple[Row, ...], res: Resampled) -> pa.Table:
-    """Long form: one line per (row, metric): our value, its delta to the first row with the 95 % interval,
-    the paper's value and the paper's delta to its first row."""
+    """Long form: one line per (row, metric): our value, its delta to the first row with the 95 % interval
+    (NaN for a forecast metric when either row is detection only), the paper's value and the paper's delta
+    to its first row."""
     base_row = rows[0]
     base = run_name(base_row, rows)
     comp = {(r["run"], r["metric"]): r for r in comparison_table(res, base).to_pylist() if r["class"] == ALL}
@@ -431,15 +432,17 @@ def metrics_table(table: Table, rows: tuple[Row, ...], res: Resampled) -> pa.Tab
         run = run_name(row, rows)
         for metric in METRICS:
             rec = comp.get((run, metric))
-            if metric not in DETECTION_METRICS and not forecasts(row):
+            measured = metric in DETECTION_METRICS or forecasts(row)
+            if not measured:
                 rec = None  # a detection-only row: its run's constant-velocity modes are not the row's forecasts
+            relative = rec is not None and (metric in DETECTION_METRICS or forecasts(base_row))
             paper = row.paper.get(metric)
             paper_base = base_row.paper.get(metric)
             out.append({"table": table.id, "row": row.id, "label": row.label, "run": run, "metric": metric,
                         "value": np.nan if rec is None else rec["value"], "baseline_row": base_row.id,
-                        "delta": np.nan if rec is None else rec["delta"],
-                        "ci_low": np.nan if rec is None else rec["ci_low"],
-                        "ci_high": np.nan if rec is None else rec["ci_high"],
+                        "delta": rec["delta"] if relative else np.nan,
+                        "ci_low": rec["ci_low"] if relative else np.nan,
+                        "ci_high": rec["ci_high"] if relative else np.nan,
                         "better": better_direction(metric),
                         "paper": np.nan if paper is None else float(paper),
                         "paper_delta": np.nan if paper is None or paper_base is None else float(paper) - paper_base,

@@ -128,6 +128,7 @@ def test_ablate_trains_predicts_scores_and_tabulates(world: dict[str, Path]) -> 
     assert m.loc[("tfa", "mAP"), "value"] == m.loc[("tfb", "mAP"), "value"] > 0  # both keep the upstream boxes
     assert m.loc[("df", "mAP"), "paper_delta"] == 0.0 and m.loc[("fp", "mAP"), "paper_delta"] == pytest.approx(0.102)
     assert m.loc[("det1", "mAP"), "delta"] == 0.0
+    assert np.isnan(m.loc[("tfa", "min_ade"), "delta"])  # the baseline det1 has no forecasts of its own
     d = m.loc[("fp", "mAP")]
     assert d["delta"] == pytest.approx(d["value"] - m.loc[("det1", "mAP"), "value"])
     assert d["ci_low"] <= d["ci_high"]
