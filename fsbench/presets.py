@@ -1,8 +1,10 @@
 """Named JSON presets shipped inside a package (``<package>/presets/<name>.json``), or a JSON file by path:
-one reader for the model, TF and tracker configs (each parses the dict it returns)."""
+one reader for the model, TF and tracker configs (each parses the dict it returns), and ``section``, the
+parser of one JSON section of a config into its dataclass (ForeSight's and TF's)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from importlib import resources
 from pathlib import Path
@@ -40,4 +42,19 @@ def read_preset(package: str, name_or_path: str | Path, kind: str) -> tuple[Any,
         raise ConfigError(f"{source}: not valid JSON ({exc})") from None
 
 
-__all__ = ["preset_names", "read_preset"]
+def section(name: str, cls: type, raw: Any, source: str, defaults: dict[str, Any] | None = None) -> Any:
+    """``cls(**raw)`` for the JSON section ``name`` of a config (a frozen dataclass ``cls``): ``raw`` must be
+    an object whose keys are fields of ``cls`` (ConfigError naming ``source`` and the first unknown
+    ``name.key`` otherwise); JSON lists become tuples; ``defaults`` (field values) fill the keys ``raw``
+    leaves out (else the dataclass defaults do)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: {name} must be a JSON object, got {type(raw).__name__}")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - fields)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {name}.{unknown[0]} (known: {', '.join(sorted(fields))})")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in ((defaults or {}) | raw).items()}
+    return cls(**values)
+
+
+__all__ = ["preset_names", "read_preset", "section"]

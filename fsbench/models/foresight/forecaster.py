@@ -42,7 +42,8 @@ from fsbench.models.foresight.map_encoder import (
 )
 from fsbench.models.foresight.model import ForeSight, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
-from fsbench.models.foresight.train import CHECKPOINT, load_checkpoint, sha256
+from fsbench.models.foresight.train import load_checkpoint
+from fsbench.models.training import CHECKPOINT, sha256
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.predict.models import ModelContext
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output

@@ -46,17 +46,6 @@ SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "foreca
             "loss": LossConfig, "dn": DenoisingConfig, "map": MapConfig}
 
 
-def _section(name: str, cls: type, raw: Any, source: str) -> Any:
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{source}: {name} must be an object, got {type(raw).__name__}")
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(raw) - fields)
-    if unknown:
-        raise ConfigError(f"{source}: unknown key {name}.{unknown[0]} (known: {', '.join(sorted(fields))})")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
-    return cls(**values)
-
-
 @dataclasses.dataclass(frozen=True)
 class ForeSightConfig:
     """The whole model: the six sub-configs (``dn``: training-time denoising; ``map``: the HD-map branch) plus the ablation switches of model.md G built today.
@@ -130,7 +119,7 @@ class ForeSightConfig:
             part = dict(raw.get(name, {})) if isinstance(raw.get(name, {}), dict) else raw[name]
             if name == "forecast" and isinstance(part, dict) and "enabled" in part:
                 values["forecast_enabled"] = part.pop("enabled")
-            values[name] = _section(name, section, part, source)
+            values[name] = presets.section(name, section, part, source)
         return cls(**values)
 
 

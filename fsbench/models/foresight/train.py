@@ -8,7 +8,7 @@ Layout of ``out_dir`` (``Workspace.model(name)``): ``losses.parquet`` (one row p
 sha256 of gt/boxes.parquet, the anchors file and the detections), ``optimizer.safetensors`` +
 ``optimizer.json``, ``rng.safetensors`` (torch's generator states; under W > 1 processes every rank's as
 ``cpu.rank{r}``), ``scaler.json`` (the CUDA fp16 GradScaler state, ``{}`` without AMP) and ``losses.parquet``
-(the table up to that epoch: what ``resume`` continues).
+(the table up to that epoch: what ``resume`` continues); written by ``fsbench.models.training.write_checkpoint``.
 
 Scale-out (model.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
 (gloo on CPU, nccl on CUDA), wraps the model in ``DistributedDataParallel`` and deals the slots of the
@@ -19,8 +19,6 @@ same seeded global schedule (``TrainConfig.batch`` B = W x b slots) so that rank
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import time
 from contextlib import nullcontext
@@ -28,29 +26,40 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 import pyarrow as pa
 import torch
 import torch.distributed as dist
-from safetensors import SafetensorError
-from safetensors.torch import load as st_load
-from safetensors.torch import save as st_save
 from torch import Tensor
 from tqdm import tqdm
 
 from fsbench.errors import ConfigError, DataError
-from fsbench.io.atomic import atomic_directory, atomic_write_bytes
-from fsbench.io.parquet import read_table, write_table
-from fsbench.models.foresight.anchors import class_anchor_table, class_group_index
+from fsbench.io.parquet import read_table
+from fsbench.models.foresight.anchors import load_anchors
 from fsbench.models.foresight.data import SceneStreams, StreamBatch
 from fsbench.models.foresight.denoising import DenoisingQueries, make_denoising
 from fsbench.models.foresight.loss import FrameTargets, frame_loss
 from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
+from fsbench.models.training import (
+    CHECKPOINT,
+    LOSS_PLOT,
+    LOSSES,
+    SMOOTH_STEPS,
+    check_inputs,
+    load_weights,
+    loss_plot,
+    loss_table,
+    lr_schedule,
+    read_checkpoint_json,
+    read_optimizer,
+    read_rng,
+    rng_tensors,
+    set_rng,
+    sha256,
+    world_size,
+    write_checkpoint,
+)
 from fsbench.runs.workspace import workspace
-
-CHECKPOINT = "checkpoint"
-LOSSES = "losses.parquet"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,17 +137,6 @@ class TrainResult:
 
 
 # ---------------------------------------------------------------------------- pure functions
-def lr_schedule(step: np.ndarray, total: int, config: TrainConfig) -> np.ndarray:
-    """The learning rate (S,) at the steps (S,) of a run of ``total`` steps (``TrainConfig``'s formula)."""
-    i = np.asarray(step, np.float64)
-    lo = config.lr * config.min_lr_ratio
-    lr = lo + (config.lr - lo) * (1 + np.cos(np.pi * i / max(total, 1))) / 2
-    if config.warmup_steps:
-        k = (1 - i / config.warmup_steps) * (1 - config.warmup_ratio)
-        lr = np.where(i < config.warmup_steps, lr * (1 - k), lr)
-    return lr
-
-
 def batch_inputs(batch: StreamBatch, device: torch.device | str = "cpu"
                  ) -> tuple[PerceptionFrame, Tensor, Tensor, Tensor, FrameTargets | None]:
     """(frame, ego_pose, stamp_s, new_scene, targets) of one ``StreamBatch`` for ``ForeSight.forward`` and
@@ -176,31 +174,6 @@ def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor, 
 
 
 # ---------------------------------------------------------------------------- files
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def load_anchors(path: Path, config: ForeSightConfig) -> Tensor:
-    """The per-class k-means table (C, M_km, T_f, 2) from an ``fsbench anchors`` file (its meta.json's
-    groups, or the default groups); ConfigError when its modes / steps differ from the model's."""
-    from fsbench.predict.models import load_anchor_table
-
-    path = Path(path)
-    table, _, group_index = load_anchor_table(path)
-    meta = path.parent / "meta.json"
-    groups = json.loads(meta.read_text()).get("config", {}).get("groups", {}) if meta.is_file() else {}
-    if not groups:
-        from fsbench.anchors.config import DEFAULT_GROUPS
-
-        groups = {k: list(v) for k, v in DEFAULT_GROUPS.items()}
-    f = config.forecast
-    if table.shape[1:3] != (f.kmeans_modes, f.future_steps):
-        raise ConfigError(f"{path}: {table.shape[1]} modes x {table.shape[2]} steps, the model wants "
-                          f"forecast.kmeans_modes {f.kmeans_modes} x future_steps {f.future_steps}; run "
-                          f"`fsbench anchors --modes {f.kmeans_modes}` or change the config")
-    return class_anchor_table(table, class_group_index(groups, group_index))
-
-
 def _inputs(work: Path, detections: Path, anchors_file: Path) -> dict[str, dict[str, str]]:
     ws = workspace(work)
     ws.require_gt()
@@ -212,120 +185,6 @@ def _inputs(work: Path, detections: Path, anchors_file: Path) -> dict[str, dict[
             raise DataError(f"{path} does not exist: {hint}")
     return {name: {"path": str(p), "sha256": sha256(p)} for name, p in
             (("gt_boxes", gt), ("anchors", Path(anchors_file)), ("detections", Path(detections)))}
-
-
-def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, Tensor], dict[str, Any]]:
-    sd = opt.state_dict()
-    tensors = {f"{i}.{k}": v.detach().cpu().contiguous() for i, st in sd["state"].items() for k, v in st.items()}
-    return tensors, {"param_groups": sd["param_groups"], "state": {str(i): sorted(st) for i, st in sd["state"].items()}}
-
-
-def _optimizer_state(tensors: dict[str, Tensor], meta: dict[str, Any]) -> dict[str, Any]:
-    state = {int(i): {k: tensors[f"{i}.{k}"] for k in keys} for i, keys in meta["state"].items()}
-    return {"state": state, "param_groups": meta["param_groups"]}
-
-
-def _gather(x: Tensor, world: int, device: torch.device) -> list[Tensor]:
-    """Every rank's copy of ``x`` (same shape on all ranks), on the CPU; a collective call."""
-    y = x.to(device)
-    out = [torch.empty_like(y) for _ in range(world)]
-    dist.all_gather(out, y)
-    return [o.cpu() for o in out]
-
-
-def _rng_tensors(world: int = 1, device: torch.device | None = None) -> dict[str, Tensor]:
-    """torch's generator states: ``cpu`` (and ``cuda{i}``); under W > 1 processes (a collective call) also
-    each rank's ``cpu.rank{r}`` (and ``cuda.rank{r}`` of its device), ``cpu`` being rank 0's."""
-    out = {"cpu": torch.get_rng_state()}
-    if world > 1 and device is not None:
-        out = {f"cpu.rank{r}": t for r, t in enumerate(_gather(torch.get_rng_state(), world, device))}
-        out["cpu"] = out["cpu.rank0"].clone()
-        if device.type == "cuda":
-            out |= {f"cuda.rank{r}": t for r, t in enumerate(_gather(torch.cuda.get_rng_state(device), world,
-                                                                      device))}
-    elif torch.cuda.is_available():
-        out |= {f"cuda{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())}
-    return out
-
-
-def _set_rng(rng: dict[str, Tensor], rank: int, world: int, device: torch.device) -> None:
-    if world > 1:
-        torch.set_rng_state(rng[f"cpu.rank{rank}"])
-        if device.type == "cuda" and f"cuda.rank{rank}" in rng:
-            torch.cuda.set_rng_state(rng[f"cuda.rank{rank}"], device)
-        return
-    torch.set_rng_state(rng["cpu"])
-    if device.type == "cuda" and "cuda0" in rng:
-        torch.cuda.set_rng_state_all([rng[f"cuda{i}"] for i in range(torch.cuda.device_count()) if f"cuda{i}" in rng])
-
-
-def write_checkpoint(out_dir: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, meta: dict[str, Any],
-                     losses: pa.Table, *, rng: dict[str, Tensor] | None = None,
-                     scaler: dict[str, Any] | None = None, plot_title: str = "ForeSight training losses",
-                     plot_terms: tuple[str, ...] = ("total", "det", "forecast")) -> Path:
-    """``out_dir/checkpoint/`` (see the module docstring), replaced atomically; then ``out_dir/losses.parquet``
-    and its plot ``out_dir/losses.png``. ``model``: a module with a ``config`` holding ``to_json()`` and
-    ``name`` (ForeSight, or TF's ``TrackingForecaster``).
-    ``rng``: the generator states to keep (default: this process's); ``scaler``: the GradScaler state;
-    ``plot_title`` / ``plot_terms``: the loss plot's title and the loss-table columns it draws."""
-    opt_tensors, opt_meta = _optimizer_tensors(opt)
-    weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    dump = orjson.OPT_INDENT_2 | orjson.OPT_SORT_KEYS
-    with atomic_directory(Path(out_dir) / CHECKPOINT, overwrite=True) as tmp:
-        (tmp / "model.safetensors").write_bytes(st_save(weights))
-        (tmp / "optimizer.safetensors").write_bytes(st_save(opt_tensors))
-        (tmp / "optimizer.json").write_bytes(orjson.dumps(opt_meta, option=dump))
-        (tmp / "rng.safetensors").write_bytes(st_save(_rng_tensors() if rng is None else rng))
-        (tmp / "scaler.json").write_bytes(orjson.dumps(scaler or {}, option=dump))
-        (tmp / "config.json").write_bytes(orjson.dumps(model.config.to_json(), option=dump))
-        (tmp / "meta.json").write_bytes(orjson.dumps(meta, option=dump))
-        write_table(losses, tmp / LOSSES)
-    write_table(losses, Path(out_dir) / LOSSES)
-    name = model.config.name or Path(out_dir).name
-    atomic_write_bytes(Path(out_dir) / LOSS_PLOT, loss_plot(losses, name, title=plot_title, terms=plot_terms))
-    return Path(out_dir) / CHECKPOINT
-
-
-LOSS_PLOT = "losses.png"
-SMOOTH_STEPS = 50
-
-
-def loss_plot(losses: pa.Table, name: str, *, title: str = "ForeSight training losses",
-              terms: tuple[str, ...] = ("total", "det", "forecast")) -> bytes:
-    """PNG of the loss-table columns ``terms`` (by default the total, detection and forecast losses) against
-    the step, each the running mean of the last ``SMOOTH_STEPS`` steps (fewer at the start)."""
-    from fsbench.plots import loss_figure, png_bytes
-
-    curves = {}
-    for key in terms:
-        if key in losses.column_names:
-            v = np.asarray(losses.column(key).to_numpy(zero_copy_only=False), float)
-            c = np.concatenate([[0.0], np.cumsum(v)])
-            lo = np.maximum(np.arange(1, len(v) + 1) - SMOOTH_STEPS, 0)
-            curves[key] = (c[1:] - c[lo]) / (np.arange(1, len(v) + 1) - lo)
-    step = np.asarray(losses.column("step").to_numpy(zero_copy_only=False)) if losses.num_rows else np.zeros(0)
-    return png_bytes(loss_figure(step, curves, f"{title}, {name}\n"
-                                              f"(running mean of the last {SMOOTH_STEPS} steps)"))
-
-
-def read_checkpoint_json(path: Path, kind: str = "ForeSight", hint: str = "") -> Any:
-    """A checkpoint's JSON file; a missing or invalid one is a DataError naming the file (``kind``: the
-    checkpoint's model in the message, ``hint``: what writes one)."""
-    if not path.is_file():
-        raise DataError(f"{path} does not exist: not a complete {kind} checkpoint{hint}")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc})") from None
-
-
-def check_inputs(checkpoint: Path, meta: dict[str, Any], current: dict[str, dict[str, str]]) -> None:
-    """DataError naming the first input whose sha256 differs from the one the checkpoint was trained on."""
-    for name, now in current.items():
-        was = meta.get("inputs", {}).get(name, {}).get("sha256")
-        if was != now["sha256"]:
-            raise DataError(f"{checkpoint}: trained with {name} sha256 {str(was)[:12]}, but {now['path']} has "
-                            f"{now['sha256'][:12]}; use the same {name} file or train a new model")
 
 
 def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, dict[str, str]] | None = None,
@@ -342,16 +201,7 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     current = inputs or {"anchors": {"path": str(anchors_file), "sha256": sha256(anchors_file)}}
     check_inputs(checkpoint, meta, current)
     model = ForeSight(config, load_anchors(anchors_file, config) if config.forecast_enabled else None)
-    weights = checkpoint / "model.safetensors"
-    try:
-        state = st_load(weights.read_bytes())
-    except (SafetensorError, ValueError) as exc:
-        raise DataError(f"{weights} is not a safetensors file ({exc}); pickles are never loaded") from None
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise DataError(f"{weights} does not fit {checkpoint / 'config.json'} ({first})") from None
+    load_weights(model, checkpoint)
     return model.to(device), meta
 
 
@@ -363,13 +213,6 @@ def _device(name: str, local_rank: int = 0, world: int = 1) -> torch.device:
         torch.cuda.set_device(local_rank)
         return torch.device("cuda", local_rank)
     return torch.device(name)
-
-
-def world_size() -> int:
-    """W: the processes of this run (``torch.distributed``'s group when joined, else torchrun's ``WORLD_SIZE``)."""
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_world_size()
-    return int(os.environ.get("WORLD_SIZE", "1"))
 
 
 def _join(device: str, world: int, batch: int) -> tuple[int, bool]:
@@ -463,9 +306,8 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
             raise ConfigError(f"{ckpt / 'meta.json'}: trained by {meta.get('world_size', 1)} processes, resumed by "
                               f"{world}; resume with the same count (torchrun --nproc_per_node)")
         opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
-        opt.load_state_dict(_optimizer_state(st_load((ckpt / "optimizer.safetensors").read_bytes()),
-                                             read_checkpoint_json(ckpt / "optimizer.json")))
-        _set_rng(st_load((ckpt / "rng.safetensors").read_bytes()), rank, world, device)
+        opt.load_state_dict(read_optimizer(ckpt))
+        set_rng(read_rng(ckpt), rank, world, device)
         if amp and (ckpt / "scaler.json").is_file() and (state := read_checkpoint_json(ckpt / "scaler.json")):
             scaler.load_state_dict(state)
         start_epoch, step = int(meta["epoch"]), int(meta["step"])
@@ -528,7 +370,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                     "format": "fsbench-foresight-checkpoint/1"}
             if world > 1:
                 meta["world_size"] = world
-            rng = _rng_tensors(world, device)
+            rng = rng_tensors(world, device)
             if rank == 0:
                 write_checkpoint(out_dir, model, opt, meta, loss_table(rows), rng=rng, scaler=scaler.state_dict())
             if world > 1:
@@ -538,15 +380,8 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
     return TrainResult(out_dir, last, step, loss_table(rows), model, seen, time.perf_counter() - started)
 
 
-def loss_table(rows: list[dict[str, float]]) -> pa.Table:
-    """The per-step loss table: step, epoch (int64), lr, every ``frame_loss`` term and grad_norm (float64)."""
-    if not rows:
-        return pa.table({"step": pa.array([], pa.int64()), "epoch": pa.array([], pa.int64()),
-                         "lr": pa.array([], pa.float64())})
-    names = list(rows[0])
-    cols = {n: pa.array([r[n] for r in rows], pa.int64() if n in ("step", "epoch") else pa.float64()) for n in names}
-    return pa.table(cols)
-
-
-__all__ = ["TrainConfig", "TrainResult", "active_rows", "batch_inputs", "check_inputs", "load_anchors",
-           "load_checkpoint", "loss_table", "lr_schedule", "sha256", "train", "world_size", "write_checkpoint"]
+# The model-agnostic helpers live in fsbench.models.training (load_anchors in fsbench.models.foresight.anchors);
+# they stay importable from here.
+__all__ = ["CHECKPOINT", "LOSSES", "LOSS_PLOT", "SMOOTH_STEPS", "TrainConfig", "TrainResult", "active_rows",
+           "batch_inputs", "check_inputs", "load_anchors", "load_checkpoint", "loss_plot", "loss_table", "lr_schedule",
+           "read_checkpoint_json", "sha256", "train", "world_size", "write_checkpoint"]

@@ -41,7 +41,7 @@ def _number(name: str, value: Any, lo: float, hi: float, hint: str, *, open_lo: 
 class TFTrainConfig:
     """Training on ground-truth histories: ``batch`` samples per step (every GT agent of a movable class
     with a valid future step, in the sample's ego frame), AdamW, linear warm-up then cosine decay
-    (``fsbench.models.foresight.train.lr_schedule``'s formula), gradient clipping, ``seed``ed."""
+    (``fsbench.models.training.lr_schedule``'s formula), gradient clipping, ``seed``ed."""
 
     epochs: int = 20
     batch: int = 8
@@ -162,21 +162,12 @@ class TFConfig:
         values: dict[str, Any] = {k: raw[k] for k in scalars if k in raw}
         try:
             for name, kind in sections.items():
-                part = raw.get(name, {})
-                if not isinstance(part, dict):
-                    raise ConfigError(f"{name} must be a JSON object, got {type(part).__name__}")
-                fields = {fl.name for fl in dataclasses.fields(kind)}
-                bad = sorted(set(part) - fields)
-                if bad:
-                    raise ConfigError(f"unknown key {name}.{bad[0]} (known: {', '.join(sorted(fields))})")
-                if name == "forecast":
-                    part = _default_forecast().to_json() | part
-                    if "xy_range" in part:
-                        part["xy_range"] = tuple(part["xy_range"])
-                values[name] = kind(**part)
+                defaults = _default_forecast().to_json() if name == "forecast" else None
+                values[name] = presets.section(name, kind, raw.get(name, {}), source, defaults)
             return cls(**values)
         except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
+            msg = str(exc)
+            raise ConfigError(msg if msg.startswith(f"{source}: ") else f"{source}: {msg}") from None
 
     def with_train(self, overrides: dict[str, Any], source: str = "--config") -> TFConfig:
         """A copy with train-section fields replaced (``fsbench train --config / --epochs / --seed``)."""

@@ -27,10 +27,10 @@ import torch
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.data import boxes_to_ego, points_to_global, pose_matrices
 from fsbench.models.foresight.forecaster import checkpoint_dir, device_and_threads
-from fsbench.models.foresight.train import CHECKPOINT, sha256
 from fsbench.models.tf.history import ego_offsets, tracker_history
 from fsbench.models.tf.model import TFInputs, TrackingForecaster
 from fsbench.models.tf.train import load_checkpoint
+from fsbench.models.training import CHECKPOINT, sha256
 from fsbench.predict.models import ModelContext
 from fsbench.predict.protocol import STEP_S, Frame, Output
 from fsbench.runs.workspace import Workspace

@@ -1,7 +1,7 @@
 """Training TF on ground-truth histories (shared/docs/model.md G): per-sample batches of the GT agents
 (``data.GTAgents``), ``forecast_loss`` summed over the decoder layers, AdamW with linear warm-up then
-cosine decay (``foresight.train.lr_schedule``), gradient clipping, seeded; a per-step loss table, its
-plot and safetensors checkpoints written atomically after each epoch (``foresight.train.write_checkpoint``).
+cosine decay (``fsbench.models.training.lr_schedule``), gradient clipping, seeded; a per-step loss table, its
+plot and safetensors checkpoints written atomically after each epoch (``fsbench.models.training.write_checkpoint``).
 
 Layout of ``out_dir`` (``Workspace.model(name)``), as ForeSight's: ``losses.parquet``, ``losses.png`` and
 ``checkpoint/`` with ``model.safetensors``, ``config.json`` (the resolved ``TFConfig``, its ``model`` key
@@ -20,33 +20,32 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load as st_load
 from tqdm import tqdm
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.io.parquet import read_table
+from fsbench.models.foresight.anchors import load_anchors
 from fsbench.models.foresight.forecast_decoder import ForecastOutput
 from fsbench.models.foresight.losses import forecast_loss
-from fsbench.models.foresight.train import (
+from fsbench.models.tf.config import TFConfig
+from fsbench.models.tf.data import GTAgents, TFBatch
+from fsbench.models.tf.model import TrackingForecaster
+from fsbench.models.training import (
     CHECKPOINT,
     LOSSES,
-    TrainConfig,
-    _optimizer_state,
-    _rng_tensors,
-    _set_rng,
     check_inputs,
-    load_anchors,
+    load_weights,
     loss_table,
     lr_schedule,
     read_checkpoint_json,
+    read_optimizer,
+    read_rng,
+    rng_tensors,
+    set_rng,
     sha256,
     world_size,
     write_checkpoint,
 )
-from fsbench.models.tf.config import TFConfig, TFTrainConfig
-from fsbench.models.tf.data import GTAgents, TFBatch
-from fsbench.models.tf.model import TrackingForecaster
 from fsbench.runs.workspace import workspace
 
 FORMAT = "fsbench-tf-checkpoint/1"
@@ -67,12 +66,6 @@ class TFTrainResult:
     @property
     def samples_per_s(self) -> float:
         return self.samples / self.seconds if self.seconds > 0 else float("nan")
-
-
-def schedule_config(tc: TFTrainConfig) -> TrainConfig:
-    """The ForeSight ``TrainConfig`` whose ``lr_schedule`` is TF's (lr, warm-up, cosine floor)."""
-    return TrainConfig(lr=tc.lr, warmup_steps=tc.warmup_steps, warmup_ratio=tc.warmup_ratio,
-                       min_lr_ratio=tc.min_lr_ratio)
 
 
 def tf_loss(out: ForecastOutput, batch: TFBatch, config: TFConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -125,17 +118,7 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     current = inputs or {"anchors": {"path": str(anchors_file), "sha256": sha256(anchors_file)}}
     check_inputs(checkpoint, meta, current)
     model = TrackingForecaster(config, load_anchors(anchors_file, config))  # type: ignore[arg-type]
-    weights = checkpoint / "model.safetensors"
-    try:
-        state = st_load(weights.read_bytes())
-    except FileNotFoundError:
-        raise DataError(f"{weights} does not exist: not a complete TF checkpoint") from None
-    except (SafetensorError, ValueError) as exc:
-        raise DataError(f"{weights} is not a safetensors file ({exc}); pickles are never loaded") from None
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        raise DataError(f"{weights} does not fit {checkpoint / 'config.json'} ({str(exc).splitlines()[0]})") from None
+    load_weights(model, checkpoint, "TF")
     return model.to(device), meta
 
 
@@ -176,7 +159,7 @@ def _train(work: Path, anchors_file: Path, config: TFConfig, out_dir: Path, prog
         raise DataError(f"{workspace(work).gt_boxes}: no agent of a movable class with a future to train on")
     schedules = [agents.schedule(tc.batch, tc.seed, e) for e in range(tc.epochs)]
     total = sum(len(s) for s in schedules)
-    lrs = lr_schedule(np.arange(total), total, schedule_config(tc))
+    lrs = lr_schedule(np.arange(total), total, tc)
     torch.manual_seed(tc.seed)
     model = TrackingForecaster(config, load_anchors(anchors_file, config)).to(device)  # type: ignore[arg-type]
     opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
@@ -190,9 +173,8 @@ def _train(work: Path, anchors_file: Path, config: TFConfig, out_dir: Path, prog
             raise ConfigError(f"{ckpt / 'config.json'}: the checkpoint's config differs from the one given; resume "
                               "with the same preset and train settings (device and threads may change)")
         opt = torch.optim.AdamW(model.parameters(), lr=float(lrs[0]), weight_decay=tc.weight_decay)
-        opt.load_state_dict(_optimizer_state(st_load((ckpt / "optimizer.safetensors").read_bytes()),
-                                             _read_json(ckpt / "optimizer.json")))
-        _set_rng(st_load((ckpt / "rng.safetensors").read_bytes()), 0, 1, device)
+        opt.load_state_dict(read_optimizer(ckpt, "TF", " (`fsbench train --model tf` writes one)"))
+        set_rng(read_rng(ckpt), 0, 1, device)
         start_epoch, step = int(meta["epoch"]), int(meta["step"])
         rows = read_table(ckpt / LOSSES).to_pylist()
     last = tc.epochs if stop_after_epoch is None else min(tc.epochs, stop_after_epoch)
@@ -222,11 +204,11 @@ def _train(work: Path, anchors_file: Path, config: TFConfig, out_dir: Path, prog
                 seen += len(samples)
             meta = {"format": FORMAT, "model": "tf", "epoch": epoch + 1, "step": step, "epochs": tc.epochs,
                     "train": tc.to_json(), "inputs": inputs}
-            write_checkpoint(out_dir, model, opt, meta, loss_table(rows), rng=_rng_tensors(),
+            write_checkpoint(out_dir, model, opt, meta, loss_table(rows), rng=rng_tensors(),
                              plot_title="TF training losses", plot_terms=LOSS_TERMS)
     finally:
         bar.close()
     return TFTrainResult(out_dir, last, step, loss_table(rows), model, seen, time.perf_counter() - started)
 
 
-__all__ = ["FORMAT", "TFTrainResult", "inputs_of", "load_checkpoint", "schedule_config", "tf_loss", "train"]
+__all__ = ["FORMAT", "TFTrainResult", "inputs_of", "load_checkpoint", "tf_loss", "train"]

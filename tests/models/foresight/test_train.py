@@ -34,8 +34,6 @@ from fsbench.models.foresight.train import (
     active_rows,
     batch_inputs,
     load_checkpoint,
-    loss_plot,
-    lr_schedule,
     train,
 )
 from fsbench.nuscenes.categories import DETECTION_CLASSES
@@ -80,15 +78,6 @@ def _weights(model: torch.nn.Module) -> dict[str, torch.Tensor]:
 
 def _equal(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-
-def test_lr_schedule_hand_values() -> None:
-    c = TrainConfig(lr=1.0, warmup_steps=2, warmup_ratio=0.5, min_lr_ratio=0.0)
-    lr = lr_schedule(np.arange(5), 4, c)
-    # cosine (1 + cos(pi i / 4)) / 2; warm-up factor 1 - (1 - i / 2) * 0.5 for i < 2
-    assert lr[0] == pytest.approx(0.5)
-    assert lr[1] == pytest.approx((1 + np.cos(np.pi / 4)) / 2 * 0.75)
-    assert lr[2] == pytest.approx(0.5) and lr[4] == pytest.approx(0.0)
 
 
 def test_train_config_refusals() -> None:
@@ -170,27 +159,6 @@ def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
     assert meta["epoch"] == 4 and set(meta["inputs"]) == {"gt_boxes", "anchors", "detections"}
     assert not any(p.suffix in (".pt", ".pkl", ".pth") for p in ckpt.iterdir())
     assert (tmp_path / "m" / "losses.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def test_loss_plot_smooths_each_term(monkeypatch) -> None:
-    from fsbench import plots
-
-    seen = {}
-
-    def spy(step, losses, title):
-        seen.update(step=step, losses=losses, title=title)
-        return real(step, losses, title)
-
-    real = plots.loss_figure
-    monkeypatch.setattr(plots, "loss_figure", spy)
-    n = 60
-    table = pa.table({"step": np.arange(n), "total": np.arange(n, dtype=float), "det": np.ones(n),
-                      "forecast": np.zeros(n)})
-    assert loss_plot(table, "tiny")[:4] == b"\x89PNG"
-    # running mean of the last 50 steps: step 0 -> 0, step 9 -> mean(0..9) = 4.5, step 59 -> mean(10..59) = 34.5
-    np.testing.assert_allclose(seen["losses"]["total"][[0, 9, 59]], [0.0, 4.5, 34.5])
-    assert set(seen["losses"]) == {"total", "det", "forecast"} and "tiny" in seen["title"]
-    np.testing.assert_allclose(seen["losses"]["det"], 1.0)
 
 
 def test_same_seed_same_weights(world, tmp_path) -> None:
