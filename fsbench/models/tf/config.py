@@ -3,7 +3,9 @@ shared/docs/model.md section G) and its JSON presets (``fsbench/models/tf/preset
 
 ``TFConfig``: ``history_frames`` T_h (the tracked positions fed to the history encoder, the current
 one included), ``width`` D (the history feature H, the decoder's ``det_width``), ``gru_hidden``,
-``position_scale_m`` (history offsets are divided by it before the GRU), ``tracker`` (a preset name of
+``position_scale_m`` (history offsets are divided by it before the GRU), ``frame`` (``agent``: each agent is
+encoded and decoded alone in its own frame, centre at the origin and heading along +x, the usual frame of
+trajectory predictors; ``ego``: all agents of a sample together in the ego frame), ``tracker`` (a preset name of
 ``fsbench.tracking`` or a tracker .json path, used by ``fsbench predict --model tf``), the
 ``forecast`` decoder section (``ForecastDecoderConfig`` with ``temporal_anchor`` false: M = kmeans_modes),
 the ``loss`` weights and the ``train`` section (``TFTrainConfig``).
@@ -20,6 +22,11 @@ from fsbench import presets
 from fsbench.errors import ConfigError
 from fsbench.models.foresight.config import ForecastDecoderConfig, LossConfig
 from fsbench.tracking import load_tracker_config
+
+FRAMES = ("agent", "ego")
+"""Where TF works: ``agent`` each agent alone in its own frame (origin at its centre, +x its heading: history
+offsets rotated by -yaw, the k-means anchors unrotated, the waypoints rotated back by yaw); ``ego`` every agent
+of a sample together in the ego frame (the decoder's cross-attention sees the others)."""
 
 
 def _integer(name: str, value: Any, lo: int, hint: str) -> int:
@@ -108,6 +115,7 @@ class TFConfig:
     gru_hidden: int = 64
     position_scale_m: float = 10.0   # history offsets (m) / this before the GRU
     tracker: str = "centerpoint"     # fsbench.tracking preset name or .json path (predict)
+    frame: str = "agent"             # agent | ego: the frame TF encodes histories and decodes waypoints in
     forecast: ForecastDecoderConfig = dataclasses.field(default_factory=_default_forecast)
     loss: TFLossConfig = dataclasses.field(default_factory=TFLossConfig)
     train: TFTrainConfig = dataclasses.field(default_factory=TFTrainConfig)
@@ -131,6 +139,9 @@ class TFConfig:
                               "history feature the decoder attends to; set both to the same value")
         if f.kmeans_modes < 1:
             raise ConfigError("tf config: forecast.kmeans_modes must be >= 1 (the modes come from the k-means anchors)")
+        if self.frame not in FRAMES:
+            raise ConfigError(f"tf config: frame must be one of {', '.join(FRAMES)} (agent: each agent in its own "
+                              f"frame; ego: the sample's ego frame), got {self.frame!r}")
         if not isinstance(self.tracker, str) or not self.tracker:
             raise ConfigError(f"tf config: tracker must be a tracker preset name (e.g. centerpoint) or a .json path, "
                               f"got {self.tracker!r}")
@@ -142,7 +153,7 @@ class TFConfig:
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "model": "tf", "history_frames": self.history_frames, "width": self.width,
                 "gru_hidden": self.gru_hidden, "position_scale_m": self.position_scale_m, "tracker": self.tracker,
-                "forecast": self.forecast.to_json(), "loss": self.loss.to_json(), "train": self.train.to_json()}
+                "frame": self.frame, "forecast": self.forecast.to_json(), "loss": self.loss.to_json(), "train": self.train.to_json()}
 
     @classmethod
     def from_json(cls, raw: Any, source: str = "tf config") -> TFConfig:
@@ -154,7 +165,7 @@ class TFConfig:
         model = raw.pop("model", "tf")
         if model != "tf":
             raise ConfigError(f"{source}: a config of model {model!r}, not a TF config")
-        scalars = ("name", "history_frames", "width", "gru_hidden", "position_scale_m", "tracker")
+        scalars = ("name", "history_frames", "width", "gru_hidden", "position_scale_m", "tracker", "frame")
         sections = {"forecast": ForecastDecoderConfig, "loss": TFLossConfig, "train": TFTrainConfig}
         unknown = sorted(set(raw) - set(scalars) - set(sections))
         if unknown:

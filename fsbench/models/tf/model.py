@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from fsbench.errors import DataError
-from fsbench.models.foresight.anchors import kmeans_anchors
+from fsbench.models.foresight.anchors import kmeans_anchors, rotate
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
 from fsbench.models.tf.config import TFConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
@@ -92,10 +92,35 @@ class TrackingForecaster(nn.Module):
         self.register_buffer("anchors", torch.as_tensor(anchors, dtype=torch.float32).clone(), persistent=False)
 
     def forward(self, inputs: TFInputs) -> ForecastOutput:
-        """Waypoints (B, L, A, M, T_f, 2) absolute ego xy and logits (B, L, A, M) (``ForecastOutput``)."""
-        feat = self.encoder(inputs.offsets, inputs.time_s, inputs.valid, inputs.cls)
-        anchors = kmeans_anchors(inputs.centre, inputs.yaw, inputs.cls, self.anchors)
-        return self.decoder(feat, inputs.centre, anchors, temporal=None, det_valid=inputs.agent_valid)
+        """Waypoints (B, L, A, M, T_f, 2) absolute ego xy and logits (B, L, A, M) (``ForecastOutput``).
+
+        ``frame`` agent: the offsets rotated by -yaw, every agent decoded alone (batch row (b, a) of B * A,
+        centre 0, anchors table[cls] unrotated), then waypoints and anchors mapped back, w_ego = centre + R(yaw) w.
+        ``frame`` ego: the sample's agents decoded together around their ego-frame centres."""
+        if self.config.frame == "ego":
+            feat = self.encoder(inputs.offsets, inputs.time_s, inputs.valid, inputs.cls)
+            anchors = kmeans_anchors(inputs.centre, inputs.yaw, inputs.cls, self.anchors)
+            return self.decoder(feat, inputs.centre, anchors, temporal=None, det_valid=inputs.agent_valid)
+        yaw = inputs.yaw.detach()
+        b, a = yaw.shape
+        local = rotate(inputs.offsets, -yaw[..., None])
+        feat = self.encoder(local, inputs.time_s, inputs.valid, inputs.cls).reshape(b * a, 1, -1)
+        origin = inputs.centre.new_zeros(b * a, 1, 2)
+        anchors = kmeans_anchors(origin, yaw.new_zeros(b * a, 1), inputs.cls.reshape(b * a, 1), self.anchors)
+        out = self.decoder(feat, origin, anchors, temporal=None)
+        centre = inputs.centre.detach()
+
+        def to_ego(w: Tensor, lead: int) -> Tensor:  # (B * A, [L,] 1, M, T_f, 2) -> (B, [L,] A, M, T_f, 2)
+            w = w.squeeze(lead + 1).reshape(b, a, *w.shape[1:lead + 1], *w.shape[lead + 2:])
+            if lead:
+                w = w.transpose(1, 2)
+                return centre[:, None, :, None, None] + rotate(w, yaw[:, None, :, None, None])
+            return centre[:, :, None, None] + rotate(w, yaw[:, :, None, None])
+
+        feats = out.features.squeeze(1).reshape(b, a, *out.features.shape[2:])
+        logits = out.logits.squeeze(2).reshape(b, a, -1, out.logits.shape[-1]).transpose(1, 2)
+        return ForecastOutput(waypoints=to_ego(out.waypoints, 1), logits=logits, features=feats,
+                              anchors=to_ego(out.anchors, 0), centre=centre)
 
 
 __all__ = ["HISTORY_INPUTS", "HistoryEncoder", "TFInputs", "TrackingForecaster"]

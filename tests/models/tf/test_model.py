@@ -72,20 +72,21 @@ def test_current_position_only_gets_a_feature() -> None:
     assert not torch.allclose(out[0, 0], enc.out.bias + enc.cls_embed.weight[0])  # the step ran
 
 
-def tiny() -> TFConfig:
+def tiny(frame: str = "agent") -> TFConfig:
     f = ForecastDecoderConfig(width=16, heads=2, ffn=32, dropout=0.0, attn_dropout=0.0, layers=2, modes=2,
                               kmeans_modes=2, future_steps=3, query_layout="per_mode", temporal_anchor=False,
                               det_width=8, waypoint_pe_freqs=4, mode_pe_freqs=2)
-    return TFConfig(history_frames=T_H, width=8, gru_hidden=HID, forecast=f)
+    return TFConfig(history_frames=T_H, width=8, gru_hidden=HID, forecast=f, frame=frame)
 
 
+@pytest.mark.parametrize("frame", ["agent", "ego"])
 @pytest.mark.parametrize("b, a", [(1, 1), (2, 3), (4, 2)])
-def test_untrained_model_returns_its_rotated_anchors(b: int, a: int) -> None:
+def test_untrained_model_returns_its_rotated_anchors(b: int, a: int, frame: str) -> None:
     table = torch.zeros(10, 2, 3, 2)
     table[:, 0] = torch.tensor([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])      # straight ahead
     table[:, 1] = torch.tensor([[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]])      # to the left
     torch.manual_seed(0)
-    model = TrackingForecaster(tiny(), table).eval()
+    model = TrackingForecaster(tiny(frame), table).eval()
     rng = torch.Generator().manual_seed(b + a)
     offsets, time_s, valid, cls = _history(rng, b, a)
     centre = torch.randn(b, a, 2, generator=rng) * 10
@@ -106,3 +107,62 @@ def test_anchor_table_shape_is_checked() -> None:
 
     with pytest.raises(DataError, match=r"expected a table \(10, 2, 3, 2\)"):
         TrackingForecaster(tiny(), torch.zeros(10, 5, 3, 2))
+
+
+def _trained_like(frame: str) -> TrackingForecaster:
+    """A tiny TF whose waypoint heads do not start at zero (so the outputs move off the anchors)."""
+    torch.manual_seed(1)
+    model = TrackingForecaster(tiny(frame), torch.randn(10, 2, 3, 2, generator=torch.Generator().manual_seed(2)))
+    for head in model.decoder.waypoint_heads:
+        last = [m for m in head.modules() if isinstance(m, nn.Linear)][-1]
+        nn.init.normal_(last.weight, std=0.5)
+    return model.eval()
+
+
+def _scene(seed: int, b: int = 2, a: int = 3) -> TFInputs:
+    rng = torch.Generator().manual_seed(seed)
+    offsets, time_s, valid, cls = _history(rng, b, a)
+    return TFInputs(offsets, time_s, valid, cls, torch.randn(b, a, 2, generator=rng) * 10,
+                    (torch.rand(b, a, generator=rng) - 0.5) * 2 * math.pi, torch.ones(b, a, dtype=torch.bool))
+
+
+def _moved(x: TFInputs, theta: float, shift: tuple[float, float]) -> TFInputs:
+    c, s = math.cos(theta), math.sin(theta)
+    rot = torch.tensor([[c, -s], [s, c]])
+    return TFInputs(x.offsets @ rot.T, x.time_s, x.valid, x.cls, x.centre @ rot.T + torch.tensor(shift),
+                    x.yaw + theta, x.agent_valid)
+
+
+def test_agent_frame_is_equivariant_to_moving_the_scene() -> None:
+    """frame agent: rotating the scene by theta and shifting it moves every waypoint the same way and keeps the
+    mode logits (the ego frame does not promise this: its decoder sees ego-frame positions)."""
+    model, x = _trained_like("agent"), _scene(3)
+    theta, shift = 0.7, (5.0, -2.0)
+    with torch.no_grad():
+        out, moved = model(x), model(_moved(x, theta, shift))
+    c, s = math.cos(theta), math.sin(theta)
+    want = out.waypoints @ torch.tensor([[c, -s], [s, c]]).T + torch.tensor(shift)
+    assert (out.waypoints[:, -1] - out.anchors).abs().max() > 0.1  # the heads do move the waypoints
+    torch.testing.assert_close(moved.waypoints, want, atol=1e-4, rtol=0)
+    torch.testing.assert_close(moved.logits, out.logits, atol=1e-5, rtol=0)
+
+
+def test_agent_frame_decodes_each_agent_alone() -> None:
+    model, x = _trained_like("agent"), _scene(4)
+    other = TFInputs(x.offsets.clone(), x.time_s, x.valid, x.cls.clone(), x.centre.clone(), x.yaw.clone(),
+                     x.agent_valid)
+    other.offsets[:, 1:] += 3.0
+    other.centre[:, 1:] -= 7.0
+    other.cls[:, 1:] = (other.cls[:, 1:] + 1) % 10
+    with torch.no_grad():
+        a, b = model(x), model(other)
+    torch.testing.assert_close(a.waypoints[:, :, 0], b.waypoints[:, :, 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(a.logits[:, :, 0], b.logits[:, :, 0], atol=1e-5, rtol=0)
+    assert (a.waypoints[:, :, 1] - b.waypoints[:, :, 1]).abs().max() > 1.0
+
+
+def test_frame_must_be_known() -> None:
+    from fsbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="frame must be one of agent, ego"):
+        tiny("world")
