@@ -84,12 +84,12 @@ def _fixed_batch_loss(model: TrackingForecaster, config: TFConfig, work: Path) -
 
 
 def test_training_lowers_the_loss(world: dict[str, Path], tmp_path: Path) -> None:
-    config = tiny(epochs=4, lr=3e-3, batch=2)
+    config = tiny(epochs=12, lr=1e-2, batch=2)  # 84 steps (the agent frame moves slowly on 2 scenes at first)
     torch.manual_seed(config.train.seed)
     before = TrackingForecaster(config, load_anchors(world["anchors"], config))
     trained = train(world["work"], world["anchors"], config, tmp_path / "m", progress=False).model
     after, was = _fixed_batch_loss(trained, config, world["work"]), _fixed_batch_loss(before, config, world["work"])
-    assert after < 0.99 * was, (after, was)  # seeded: deterministic; slow at first (zero-initialised waypoint heads)
+    assert after < 0.95 * was, (after, was)  # seeded: deterministic (3.03 against 3.40 when written)
 
 
 def test_training_writes_its_files(world: dict[str, Path]) -> None:
