@@ -619,7 +619,7 @@ Example:
               help="3 (tab:val_abl1: TF / DF / DP / FP / map), 5 (history length), 6 (propagation), or a table .json.")
 @click.option("--rows", "rows", multiple=True, help="Only these rows (and the rows they read), e.g. --rows df.")
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
-              help="ForeSight rows' epochs [default: 5]; TF rows train as their preset says.")
+              help="ForeSight rows' epochs [default: 5]; TF rows train as their row config says (table 3: 5 epochs).")
 @click.option("--train-config", "train_config", metavar="JSON",
               help="ForeSight rows' train config over {\"epochs\": 5, \"warmup_steps\": 100}: a JSON object or a .json file.")
 @click.option("--anchors", "anchors_file", type=click.Path(path_type=Path, dir_okay=False),

@@ -68,7 +68,7 @@ DETECTION_METRICS: Final[frozenset[str]] = frozenset({"mAP", "NDS"})
 class AblateOptions:
     """Inputs of one ``fsbench ablate``. ``rows``: a subset of the table's rows (with the rows they read);
     ``train_config``: ForeSight rows' ``TrainConfig`` JSON (over :data:`DEFAULT_TRAIN`), ``epochs`` over it;
-    TF rows train with their preset's train section; ``jobs`` trainings at once (separate processes of one
+    TF rows train as their row config's train section says; ``jobs`` trainings at once (separate processes of one
     torch thread each)."""
 
     work_train: Path
