@@ -177,11 +177,9 @@ def _identity(row: Row) -> str:
 def model_names(tables: list[Table]) -> dict[tuple[str, str], str]:
     """{(table id, row id): model id}: rows that resolve to the same model (config without its name) share the
     id of the first such row, over every shipped table in order and then ``tables``."""
-    order: list[Table] = [load_table(n) for n in table_names()]
-    order += [t for t in tables if t.id not in {o.id for o in order}]
     first: dict[str, str] = {}
     names: dict[tuple[str, str], str] = {}
-    for t in order + tables:
+    for t in [*(load_table(n) for n in table_names()), *tables]:
         for r in t.rows:
             names[(t.id, r.id)] = first.setdefault(_identity(r), r.id)
     return names

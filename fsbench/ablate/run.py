@@ -137,14 +137,23 @@ def _split(ws: Workspace) -> str:
     return str(ws.gt_meta.get("split", "?"))
 
 
-def check_inputs(options: AblateOptions, wt: Workspace, wv: Workspace) -> Path:
-    """Validate WORK_TRAIN / WORK_VAL and the detections before anything is written; returns the anchors file."""
+@dataclasses.dataclass(frozen=True)
+class _Inputs:
+    """The checked input files and their sha256 (each file hashed once)."""
+
+    anchors: Path
+    sha256: dict[str, str]  # gt_boxes, gt_samples (WORK_TRAIN's), anchors, detections_train, detections_val
+
+
+def check_inputs(options: AblateOptions, wt: Workspace, wv: Workspace) -> _Inputs:
+    """Validate WORK_TRAIN / WORK_VAL and the detections before anything is written."""
     wt.require_gt()
     wv.require_gt()
     if wt.root.resolve() == wv.root.resolve():
         raise ConfigError(f"--work-train and --work-val are the same directory ({wt.root}): build-gt the training "
                           "and the validation split into two")
-    if wt.gt_samples.resolve() == wv.gt_samples.resolve() or sha256_of(wt.gt_samples) == sha256_of(wv.gt_samples):
+    digests = {"gt_boxes": sha256_of(wt.gt_boxes), "gt_samples": sha256_of(wt.gt_samples)}
+    if wt.gt_samples.resolve() == wv.gt_samples.resolve() or digests["gt_samples"] == sha256_of(wv.gt_samples):
         raise ConfigError(f"{wt.gt} and {wv.gt} hold the same samples (split {_split(wt)}): the models would be "
                           "scored on the scenes they were trained on; build-gt the validation split into --work-val")
     anchors = Path(options.anchors) if options.anchors is not None else wt.anchors_file
@@ -152,16 +161,17 @@ def check_inputs(options: AblateOptions, wt: Workspace, wv: Workspace) -> Path:
         raise DataError(f"{anchors} does not exist: run `fsbench anchors --work {wt.root}` first or pass --anchors")
     from fsbench.runs import read_predictions
 
+    digests["anchors"] = sha256_of(anchors)
     for path, ws, option in ((options.detections_train, wt, "--detections-train"),
                              (options.detections_val, wv, "--detections-val")):
-        pred, _ = read_predictions(Path(path))
+        pred, digests[option.removeprefix("--").replace("-", "_")] = read_predictions(Path(path))
         tokens = read_sample_tokens(ws)
         try:
             split_positions(pred, tokens, f"{option} {path}", _split(ws), ws.gt)
         except DataError as exc:
             raise DataError(f"{exc} (the ablation trains on {wt.root} split {_split(wt)} and scores on {wv.root} "
                             f"split {_split(wv)})") from None
-    return anchors
+    return _Inputs(anchors, digests)
 
 
 def read_sample_tokens(ws: Workspace) -> list[str]:
@@ -186,10 +196,11 @@ def _epochs(model: _Model) -> int:
     return model.train.epochs if model.train is not None else model.config.train.epochs
 
 
-def _inputs(model: _Model, wt: Workspace, anchors: Path, detections: Path) -> dict[str, str]:
-    files = {"gt_boxes": wt.gt_boxes, "anchors": anchors}
-    files |= {"detections": detections} if model.kind == "foresight" else {"gt_samples": wt.gt_samples}
-    return {k: sha256_of(p) for k, p in files.items()}
+def _inputs(model: _Model, digests: dict[str, str]) -> dict[str, str]:
+    """The sha256 a model's checkpoint meta must name: ForeSight's inputs, or TF's (no detections)."""
+    own = ({"detections": digests["detections_train"]} if model.kind == "foresight"
+           else {"gt_samples": digests["gt_samples"]})
+    return {"gt_boxes": digests["gt_boxes"], "anchors": digests["anchors"]} | own
 
 
 def model_state(model: _Model, folder: Path, inputs: dict[str, str]) -> tuple[str, int]:
@@ -206,11 +217,8 @@ def model_state(model: _Model, folder: Path, inputs: dict[str, str]) -> tuple[st
         return "stale", 0
     if any(meta.get("inputs", {}).get(k, {}).get("sha256") != v for k, v in inputs.items()):
         return "stale", 0
-    if model.train is not None:
-        free = ("device", "threads")
-        was = {k: v for k, v in (TrainConfig().to_json() | meta.get("train", {})).items() if k not in free}
-        if was != {k: v for k, v in model.train.to_json().items() if k not in free}:
-            return "stale", 0
+    if model.train is not None and model.train.resumable(meta.get("train", {})) is not None:
+        return "stale", 0
     epoch = int(meta.get("epoch", 0))
     return ("done" if epoch >= _epochs(model) else "resume"), epoch
 
@@ -238,7 +246,7 @@ def _train_job(kind: str, work: str, detections: str, anchors: str, config: dict
     return time.perf_counter() - started
 
 
-def _add_seconds(folder: Path, seconds: float, epochs: int) -> float:
+def _add_seconds(folder: Path, seconds: float, epochs: int) -> None:
     path = folder / TIMING_FILE
     was = 0.0
     if path.is_file():
@@ -246,9 +254,7 @@ def _add_seconds(folder: Path, seconds: float, epochs: int) -> float:
             was = float(json.loads(path.read_text()).get("train_seconds", 0.0))
         except (OSError, ValueError, TypeError, AttributeError):
             was = 0.0
-    total = was + seconds
-    atomic_write_bytes(path, json.dumps({"train_seconds": total, "epochs": epochs}, indent=2).encode())
-    return total
+    atomic_write_bytes(path, json.dumps({"train_seconds": was + seconds, "epochs": epochs}, indent=2).encode())
 
 
 def train_seconds(folder: Path) -> float | None:
@@ -269,14 +275,15 @@ def _trained_epochs(folder: Path) -> int:
         return 0
 
 
-def train_models(models: list[_Model], wt: Workspace, anchors: Path, detections: Path, jobs: int,
+def train_models(models: list[_Model], wt: Workspace, inputs: _Inputs, detections: Path, jobs: int,
                  progress: bool) -> dict[str, str]:
     """Train (or resume, or keep) every model; returns {model name: "trained" | "resumed" | "kept"}."""
     todo: list[tuple[_Model, bool, int]] = []
     status: dict[str, str] = {}
+    anchors = inputs.anchors
     for m in models:
         folder = wt.model(m.name)
-        state, epoch = model_state(m, folder, _inputs(m, wt, anchors, detections))
+        state, epoch = model_state(m, folder, _inputs(m, inputs.sha256))
         if state == "done":
             log.info("%s (rows %s): trained already (%d epochs), kept", m.name, ", ".join(m.rows), epoch)
             status[m.name] = "kept"
@@ -292,38 +299,36 @@ def train_models(models: list[_Model], wt: Workspace, anchors: Path, detections:
     bar = tqdm(total=total, initial=sum(e for _, _, e in todo), desc="ablate: train", unit="epoch",
                disable=not progress)
 
-    def args(m: _Model, resume: bool, quiet: bool) -> tuple[Any, ...]:
+    def args(m: _Model, resume: bool) -> tuple[Any, ...]:  # no trainer bar: ablate's bar counts the epochs
         return (m.kind, str(wt.root), str(detections), str(anchors), m.config.to_json(),
-                None if m.train is None else m.train.to_json(), str(wt.model(m.name)), resume, not quiet and progress)
+                None if m.train is None else m.train.to_json(), str(wt.model(m.name)), resume, False)
+
+    def finished(m: _Model, seconds: float) -> None:
+        _add_seconds(wt.model(m.name), seconds, _epochs(m))
+        log.info("%s: trained in %.0f s", m.name, seconds)
 
     try:
         if jobs == 1:
             for m, resume, epoch in todo:
                 bar.set_postfix_str(f"{m.name} ({', '.join(m.rows)})")
-                seconds = _train_job(*args(m, resume, quiet=True))
-                _add_seconds(wt.model(m.name), seconds, _epochs(m))
+                finished(m, _train_job(*args(m, resume)))
                 bar.update(_epochs(m) - epoch)
-                log.info("%s: trained in %.0f s", m.name, seconds)
             return status
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(_train_job, *args(m, resume, quiet=True)): (m, epoch) for m, resume, epoch in todo}
+            futures = {pool.submit(_train_job, *args(m, resume)): m for m, resume, _ in todo}
             shown = {m.name: epoch for m, _, epoch in todo}
             pending = set(futures)
             try:
                 while pending:
                     done, pending = cf.wait(pending, timeout=5.0, return_when=cf.FIRST_COMPLETED)
                     for f in done:
-                        m, _ = futures[f]
-                        seconds = f.result()  # a failed training raises here; finished models stay
-                        _add_seconds(wt.model(m.name), seconds, _epochs(m))
-                        log.info("%s: trained in %.0f s", m.name, seconds)
-                    for m, _ in futures.values():
-                        now = _epochs(m) if any(futures[f][0] is m for f in done) else _trained_epochs(wt.model(m.name))
-                        if now > shown[m.name]:
-                            bar.update(now - shown[m.name])
-                            shown[m.name] = now
-                    bar.set_postfix_str(", ".join(futures[f][0].name for f in pending))
+                        finished(futures[f], f.result())  # a failed training raises here; finished models stay
+                    for m in futures.values():
+                        now = _trained_epochs(wt.model(m.name))
+                        bar.update(max(now - shown[m.name], 0))
+                        shown[m.name] = max(now, shown[m.name])
+                    bar.set_postfix_str(", ".join(futures[f].name for f in pending))
             except BaseException:
                 for f in pending:
                     f.cancel()
@@ -342,7 +347,7 @@ def _predict_config(row: Row, anchors: Path, checkpoint: Path) -> dict[str, Any]
     return {"checkpoint": str(checkpoint), "anchors": str(anchors)} | base
 
 
-def _run_current(wv: Workspace, name: str, checkpoint: Path, detections: Path, config: dict[str, Any]) -> bool:
+def _run_current(wv: Workspace, name: str, checkpoint: Path, source_sha256: str, config: dict[str, Any]) -> bool:
     folder = wv.run(name)
     if not (folder / "meta.json").is_file() or not (folder / "predictions.parquet").is_file():
         return False
@@ -353,11 +358,11 @@ def _run_current(wv: Workspace, name: str, checkpoint: Path, detections: Path, c
     weights = checkpoint / "checkpoint" / "model.safetensors"
     given = meta.get("model", {}).get("config", {})
     same_config = all(given.get(k) == v for k, v in config.items() if k != "checkpoint")
-    return (same_config and meta.get("source", {}).get("sha256") == sha256_of(detections)
+    return (same_config and meta.get("source", {}).get("sha256") == source_sha256
             and meta.get("inputs", {}).get("checkpoint", {}).get("sha256") == sha256_of(weights))
 
 
-def predict_rows(rows: tuple[Row, ...], wt: Workspace, wv: Workspace, anchors: Path, detections: Path,
+def predict_rows(rows: tuple[Row, ...], wt: Workspace, wv: Workspace, inputs: _Inputs, detections: Path,
                  progress: bool) -> dict[str, float | None]:
     """Predict every row's run on WORK_VAL (rows sharing a model share a run); {run name: seconds, None if kept}."""
     from fsbench.predict import run_predict
@@ -369,9 +374,10 @@ def predict_rows(rows: tuple[Row, ...], wt: Workspace, wv: Workspace, anchors: P
             continue
         source = detections if row.input is None else wv.run(run_name(_row(rows, row.input), rows)) / \
             "predictions.parquet"
+        digest = inputs.sha256["detections_val"] if row.input is None else sha256_of(source)
         checkpoint = wt.model(PREFIX + row.config.name)
-        config = _predict_config(row, anchors, checkpoint)
-        if _run_current(wv, name, checkpoint, source, config):
+        config = _predict_config(row, inputs.anchors, checkpoint)
+        if _run_current(wv, name, checkpoint, digest, config):
             log.info("%s: run unchanged, kept", wv.run(name))
             seconds[name] = None
             continue
@@ -555,14 +561,14 @@ def ablate(options: AblateOptions) -> AblateResult:
     rows = select_rows(table, tuple(options.rows))
     train = train_config_of(options)
     wt, wv = Workspace(options.work_train), Workspace(options.work_val)
-    anchors = check_inputs(options, wt, wv)
+    inputs = check_inputs(options, wt, wv)
     models = plan_models(rows, train)
     seconds: dict[str, Any] = {}
-    status = train_models(models, wt, anchors, Path(options.detections_train), options.jobs, options.progress)
+    status = train_models(models, wt, inputs, Path(options.detections_train), options.jobs, options.progress)
     for m in models:
         recorded = train_seconds(wt.model(m.name))
         seconds[f"train {m.name} ({', '.join(m.rows)}; {status[m.name]})"] = recorded
-    predicted = predict_rows(rows, wt, wv, anchors, Path(options.detections_val), options.progress)
+    predicted = predict_rows(rows, wt, wv, inputs, Path(options.detections_val), options.progress)
     seconds |= {f"predict {k}": v for k, v in predicted.items()}
     names = list(predicted)
     seconds["score"] = score_rows(names, wv, options.progress)

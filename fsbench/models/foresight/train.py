@@ -109,6 +109,16 @@ class TrainConfig:
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    RESUME_FREE = ("device", "threads")
+    """Fields a resumed training may change."""
+
+    def resumable(self, trained: dict[str, Any]) -> dict[str, Any] | None:
+        """None when a checkpoint trained with the train config ``trained`` (its meta.json ``train``; missing
+        keys: the defaults) continues under this one (equal but for :attr:`RESUME_FREE`), else the checkpoint's
+        config without those fields (for the message)."""
+        was = {k: v for k, v in (TrainConfig().to_json() | trained).items() if k not in self.RESUME_FREE}
+        return None if was == {k: v for k, v in self.to_json().items() if k not in self.RESUME_FREE} else was
+
     @classmethod
     def from_json(cls, raw: Any, source: str = "train config") -> TrainConfig:
         """From a dict of field values (missing: the defaults); unknown keys are refused."""
@@ -297,10 +307,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
         model, meta = load_checkpoint(ckpt, anchors_file, inputs=inputs, device=str(device))
         if model.config != model_config:
             raise ConfigError(f"{ckpt / 'config.json'}: the checkpoint's model config differs from the one given")
-        defaults = TrainConfig().to_json()
-        free = ("device", "threads")
-        was = {k: v for k, v in (defaults | meta["train"]).items() if k not in free}
-        if was != {k: v for k, v in tc.to_json().items() if k not in free}:
+        if (was := tc.resumable(meta["train"])) is not None:
             raise ConfigError(f"{ckpt / 'meta.json'}: trained with train config {was}; resume with the same one")
         if int(meta.get("world_size", 1)) != world:
             raise ConfigError(f"{ckpt / 'meta.json'}: trained by {meta.get('world_size', 1)} processes, resumed by "

@@ -109,18 +109,12 @@ class TrackingForecaster(nn.Module):
         anchors = kmeans_anchors(origin, yaw.new_zeros(b * a, 1), inputs.cls.reshape(b * a, 1), self.anchors)
         out = self.decoder(feat, origin, anchors, temporal=None)
         centre = inputs.centre.detach()
-
-        def to_ego(w: Tensor, lead: int) -> Tensor:  # (B * A, [L,] 1, M, T_f, 2) -> (B, [L,] A, M, T_f, 2)
-            w = w.squeeze(lead + 1).reshape(b, a, *w.shape[1:lead + 1], *w.shape[lead + 2:])
-            if lead:
-                w = w.transpose(1, 2)
-                return centre[:, None, :, None, None] + rotate(w, yaw[:, None, :, None, None])
-            return centre[:, :, None, None] + rotate(w, yaw[:, :, None, None])
-
-        feats = out.features.squeeze(1).reshape(b, a, *out.features.shape[2:])
-        logits = out.logits.squeeze(2).reshape(b, a, -1, out.logits.shape[-1]).transpose(1, 2)
-        return ForecastOutput(waypoints=to_ego(out.waypoints, 1), logits=logits, features=feats,
-                              anchors=to_ego(out.anchors, 0), centre=centre)
+        layers = out.waypoints.shape[1]
+        in_frame = out.waypoints[:, :, 0].reshape(b, a, layers, *out.waypoints.shape[3:]).transpose(1, 2)  # B L A M T 2
+        waypoints = centre[:, None, :, None, None] + rotate(in_frame, yaw[:, None, :, None, None])
+        return ForecastOutput(waypoints=waypoints, logits=out.logits[:, :, 0].reshape(b, a, layers, -1).transpose(1, 2),
+                              features=out.features[:, 0].reshape(b, a, *out.features.shape[2:]),
+                              anchors=kmeans_anchors(centre, yaw, inputs.cls, self.anchors), centre=centre)
 
 
 __all__ = ["HISTORY_INPUTS", "HistoryEncoder", "TFInputs", "TrackingForecaster"]
