@@ -276,7 +276,7 @@ def test_first_frame_stand_ins_and_waypoint_heads_get_gradients() -> None:
         assert g is not None and bool(torch.isfinite(g).all()) and bool(g.abs().sum() > 0), name
 
 
-def test_optimiser_steps_lower_the_loss() -> None:
+def test_optimiser_steps_lower_the_loss(record_property) -> None:
     # a radius covering the range, so every agent has a forecast target from the first step (with 2 m the
     # forecast term appears only once detections come near a GT box, and the total first rises)
     config = tiny_config(loss=LossConfig(assign_radius_m=100.0))
@@ -293,6 +293,7 @@ def test_optimiser_steps_lower_the_loss() -> None:
         opt.step()
         history.append((total.item(), terms["det"].item(), terms["forecast"].item()))
     first, last = history[0], history[-1]
+    record_property("loss_ratio", last[0] / first[0])
     assert last[0] < 0.8 * first[0] and last[1] < first[1] and last[2] < first[2]
 
 

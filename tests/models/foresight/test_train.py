@@ -136,7 +136,7 @@ def test_active_rows_drops_idle_slots(world) -> None:
     assert o.detection.dn_boxes[0, 0] == 0.0 and torch.equal(d.target, dn.target[:1])
 
 
-def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
+def test_training_lowers_loss_and_writes_table(world, tmp_path, record_property) -> None:
     work, det, anchors = world
     cfg = TrainConfig(epochs=4, batch=2, seq_split=1, lr=1e-2, warmup_steps=1, seed=0, max_boxes=P)
     before = torch.get_num_threads()
@@ -148,6 +148,9 @@ def test_training_lowers_loss_and_writes_table(world, tmp_path) -> None:
                 "forecast.l0.ade", "grad_norm"):
         assert col in t.columns
     per_epoch = t.groupby("epoch")[["total", "det"]].mean()  # each epoch sees every sample once
+    record_property("det_ratio", per_epoch["det"].iloc[-1] / per_epoch["det"].iloc[0])
+    # the margin to 0.9 is several times the spread of this ratio across CPU kernels and thread counts
+    # (benchmarks/train_test_spread.py)
     assert per_epoch["det"].iloc[-1] < 0.9 * per_epoch["det"].iloc[0]
     assert per_epoch["total"].iloc[-1] < per_epoch["total"].iloc[0]
     ckpt = tmp_path / "m" / "checkpoint"

@@ -83,13 +83,42 @@ def _fixed_batch_loss(model: TrackingForecaster, config: TFConfig, work: Path) -
         return float(tf_loss(model.eval()(batch.inputs), batch, config)[0])
 
 
-def test_training_lowers_the_loss(world: dict[str, Path], tmp_path: Path) -> None:
-    config = tiny(epochs=12, lr=1e-2, batch=2)  # 84 steps (the agent frame moves slowly on 2 scenes at first)
+def test_training_lowers_the_loss(world: dict[str, Path], tmp_path: Path, record_property: Any) -> None:
+    # batch 16 holds every sample of the split, so each step sees the same batch and the loss table is that
+    # batch's loss before each update: every update must lower it (descent at a small step, a property of each
+    # machine's own trajectory, not of one recorded on another CPU)
+    config = tiny(epochs=12, lr=1e-2, batch=16)
     torch.manual_seed(config.train.seed)
     before = TrackingForecaster(config, load_anchors(world["anchors"], config))
-    trained = train(world["work"], world["anchors"], config, tmp_path / "m", progress=False).model
-    after, was = _fixed_batch_loss(trained, config, world["work"]), _fixed_batch_loss(before, config, world["work"])
-    assert after < 0.95 * was, (after, was)  # seeded: deterministic (3.03 against 3.40 when written)
+    result = train(world["work"], world["anchors"], config, tmp_path / "m", progress=False)
+    total = result.losses.column("total").to_numpy()
+    after, was = _fixed_batch_loss(result.model, config, world["work"]), _fixed_batch_loss(before, config, world["work"])
+    record_property("loss_ratio", after / was)
+    record_property("smallest_decrease", float(-np.diff(total).max()))
+    assert len(total) == 12 and total[0] == pytest.approx(was, rel=1e-5)
+    assert (np.diff(total) < 0).all(), total
+    assert after < total[-1], (after, total)
+
+
+def test_the_network_overfits_one_batch(world: dict[str, Path], record_property: Any) -> None:
+    # 100 Adam steps on one fixed batch of 2 samples descend smoothly (no plateau to cross), so the ratio barely
+    # moves with the CPU's kernels and the margin to 0.85 holds on any machine (benchmarks/train_test_spread.py)
+    config = tiny()
+    torch.manual_seed(0)
+    model = TrackingForecaster(config, load_anchors(world["anchors"], config))
+    agents = GTAgents(world["work"], config.history_frames, config.forecast.xy_range, 12)
+    batch = agents.batch(agents.samples_with_agents[:2])
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(100):
+        loss = tf_loss(model(batch.inputs), batch, config)[0]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    record_property("loss_ratio", losses[-1] / losses[0])
+    assert losses[-1] < 0.85 * losses[0], (losses[0], losses[-1])
+    assert np.mean(losses[-20:]) < np.mean(losses[40:60]) < np.mean(losses[:20])
 
 
 def test_training_writes_its_files(world: dict[str, Path]) -> None:
