@@ -8,6 +8,7 @@ from collections.abc import Iterable
 from importlib import resources
 from typing import Any, Final
 
+from fsbench.cameras.config import CameraConfig
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.splits import VERSION_SPLITS, official_splits
 
@@ -55,6 +56,8 @@ class SynthConfig:
     """Scenes with official training-split names (None: ``scenes`` chooses the scenes)."""
     val_scenes: int | None = None
     """Scenes with official evaluation-split names (None: ``scenes`` chooses the scenes)."""
+    cameras: CameraConfig | None = None
+    """Render the six key-frame camera images of every sample (None: no images)."""
 
     def __post_init__(self) -> None:
         if self.version not in VERSION_SPLITS:
@@ -80,6 +83,8 @@ class SynthConfig:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
         for name in self.detector_presets:
             load_preset(name)
+        if self.cameras is not None and not isinstance(self.cameras, CameraConfig):
+            raise ConfigError(f"cameras must be a CameraConfig or None, got {type(self.cameras).__name__}")
 
     def _check_split_counts(self) -> None:
         """Validate ``train_scenes`` / ``val_scenes`` (None counts as 0) and set ``scenes``."""
@@ -126,6 +131,10 @@ class SynthConfig:
         if not self.by_split:
             # a world chosen by ``scenes`` records what it always has (synth_meta.json unchanged)
             del out["train_scenes"], out["val_scenes"]
+        if self.cameras is None:  # likewise a world without images
+            del out["cameras"]
+        else:
+            out["cameras"] = self.cameras.to_json()
         return out
 
 

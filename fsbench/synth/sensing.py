@@ -74,5 +74,11 @@ def camera_visibility(rng: np.random.Generator, visible: np.ndarray) -> tuple[np
     # the six cameras look from several points around the car, so they see more of a partly
     # hidden object than the single lidar does: a square-root calibration of the lidar fraction
     cam = np.clip(np.sqrt(visible) + rng.normal(0.0, 0.07, len(visible)), 0.0, 1.0)
-    bins = np.digitize(cam, VISIBILITY_BOUNDS[1:-1], right=False) + 1
-    return cam, bins.astype(str).astype(object)
+    return cam, visibility_tokens(cam)
+
+
+def visibility_tokens(fraction: np.ndarray) -> np.ndarray:
+    """nuScenes visibility tokens (N,) '1'..'4' of visible fractions (N,): [0, 0.4), [0.4, 0.6),
+    [0.6, 0.8), [0.8, 1]."""
+    bins = np.digitize(fraction, VISIBILITY_BOUNDS[1:-1], right=False) + 1
+    return bins.astype(str).astype(object)

@@ -8,6 +8,9 @@ Layout under DATAROOT (docs/formats.md):
 - ``maps/expansion/<location>.json``: the HD map as a nuScenes map expansion v1.3 file
   (:mod:`fsbench.synth.hdmap`);
 - ``detections/<preset>_<split>.json``: nuScenes detection submissions per official split;
+- with cameras (:class:`~fsbench.cameras.config.CameraConfig`): ``samples/CAM_*/*.jpg``, the six
+  key-frame images of every sample, and with masks ``masks/CAM_*/*.png``
+  (:mod:`fsbench.cameras.render`);
 - ``synth_meta.json``: fsbench version, configuration, counts and checksums.
 """
 
@@ -32,8 +35,11 @@ import orjson
 from tqdm import tqdm
 
 import fsbench
+from fsbench.cameras.geometry import pose_matrix
+from fsbench.cameras.render import RenderedScene, SceneViews, render_scene
+from fsbench.cameras.scenery import scene_ground
 from fsbench.geometry import yaw_to_quaternion
-from fsbench.io.atomic import atomic_directory, atomic_write_bytes
+from fsbench.io.atomic import StagedDirectory, atomic_directory, atomic_write_bytes
 from fsbench.nuscenes.categories import ATTRIBUTES, CATEGORIES, VISIBILITY_LEVELS
 from fsbench.synth.config import (
     LOCATIONS,
@@ -44,9 +50,18 @@ from fsbench.synth.config import (
 )
 from fsbench.synth.detector import Detections, detect_scene
 from fsbench.synth.hdmap import expansion_json
+from fsbench.synth.rig import (
+    CAMERA_CHANNELS,
+    SENSORS,
+    camera_intrinsic,
+    ego_pose_values,
+    sensor_key_offsets,
+    sensor_rotations,
+)
 from fsbench.synth.roads import LANE_WIDTH_M, RoadNetwork, build_network
+from fsbench.synth.sensing import visibility_tokens
 from fsbench.synth.tokens import make_tokens, stream_seed
-from fsbench.synth.world import LIDAR_OFFSET_M, SceneData, generate_scene
+from fsbench.synth.world import SceneData, generate_scene
 
 log = logging.getLogger(__name__)
 
@@ -55,22 +70,6 @@ SCENES_PER_LOG: Final[int] = 12
 LOCATION_WEIGHTS: Final[tuple[float, ...]] = (0.45, 0.25, 0.15, 0.15)
 EPOCH_US: Final[int] = 1_533_000_000_000_000  # early August 2018, as in nuScenes
 
-# channel, modality, rate (Hz), translation in the ego frame, yaw of the sensor in the ego frame
-SENSORS: Final[tuple[tuple[str, str, float, tuple[float, float, float], float], ...]] = (
-    ("CAM_FRONT", "camera", 12.0, (1.70, 0.02, 1.51), 0.0),
-    ("CAM_FRONT_RIGHT", "camera", 12.0, (1.55, -0.49, 1.49), -0.96),
-    ("CAM_BACK_RIGHT", "camera", 12.0, (1.04, -0.48, 1.56), -1.96),
-    ("CAM_BACK", "camera", 12.0, (0.03, 0.00, 1.57), np.pi),
-    ("CAM_BACK_LEFT", "camera", 12.0, (1.05, 0.48, 1.56), 1.96),
-    ("CAM_FRONT_LEFT", "camera", 12.0, (1.52, 0.49, 1.51), 0.96),
-    ("LIDAR_TOP", "lidar", 20.0, LIDAR_OFFSET_M, -np.pi / 2),
-    ("RADAR_FRONT", "radar", 13.0, (3.41, 0.0, 0.5), 0.0),
-    ("RADAR_FRONT_LEFT", "radar", 13.0, (2.42, 0.80, 0.78), 1.54),
-    ("RADAR_FRONT_RIGHT", "radar", 13.0, (2.42, -0.80, 0.78), -1.54),
-    ("RADAR_BACK_LEFT", "radar", 13.0, (-0.56, 0.61, 0.53), 3.08),
-    ("RADAR_BACK_RIGHT", "radar", 13.0, (-0.56, -0.61, 0.53), -3.08),
-)
-CAMERA_INTRINSIC: Final[list[list[float]]] = [[1266.42, 0.0, 816.27], [0.0, 1266.42, 491.51], [0.0, 0.0, 1.0]]
 MAP_RESOLUTION_M: Final[float] = 1.0
 
 
@@ -183,9 +182,7 @@ class WorldWriter:
         n_s = len(scene.sample_time_s)
         scene_token = make_tokens(1, seed, "scene", k)[0]
         sample_tokens = make_tokens(n_s, seed, "sample", k)
-        start_us = EPOCH_US + k * 3_600_000_000 + int(
-            np.random.default_rng(stream_seed(seed, "start", k)).integers(0, 1_000_000_000))
-        ts = start_us + np.round(scene.sample_time_s * 1e6).astype(np.int64)
+        ts = self.sample_timestamps(scene)
         prev, nxt = _chain(sample_tokens, np.zeros(n_s))
         self.tables["sample"].add(token=sample_tokens, timestamp=ts, prev=prev, next=nxt,
                                   scene_token=[scene_token] * n_s)
@@ -196,25 +193,32 @@ class WorldWriter:
             description=[scene.description])
         # calibrated sensors of this scene
         cs_tokens = make_tokens(len(SENSORS), seed, "calibrated_sensor", k)
+        scale = cfg.cameras.scale if cfg.cameras is not None else 1.0
         self.tables["calibrated_sensor"].add(
             token=cs_tokens, sensor_token=self.sensor_tokens,
-            translation=[list(s[3]) for s in SENSORS],
-            rotation=[_rounded(yaw_to_quaternion(np.array(s[4])), 8) for s in SENSORS],
-            camera_intrinsic=[CAMERA_INTRINSIC if s[1] == "camera" else [] for s in SENSORS])
+            translation=[list(s[3]) for s in SENSORS], rotation=sensor_rotations(),
+            camera_intrinsic=[camera_intrinsic(s[0], scale) if s[1] == "camera" else [] for s in SENSORS])
         self._add_sample_data(scene, k, ts, sample_tokens, cs_tokens)
         self._add_annotations(scene, k, sample_tokens)
         return sample_tokens
 
+    def sample_timestamps(self, scene: SceneData) -> np.ndarray:
+        """Timestamps (S,) in µs of the scene's samples."""
+        start_us = EPOCH_US + scene.index * 3_600_000_000 + int(
+            np.random.default_rng(stream_seed(self.config.seed, "start", scene.index)).integers(0, 1_000_000_000))
+        return start_us + np.round(scene.sample_time_s * 1e6).astype(np.int64)
+
     def _add_sample_data(self, scene: SceneData, k: int, ts: np.ndarray, sample_tokens: list[str],
                          cs_tokens: list[str]) -> None:
         seed = self.config.seed
-        rng = np.random.default_rng(stream_seed(seed, "sensors", k))
+        offsets = sensor_key_offsets(seed, k)
         logfile = self._logfile(k)
         t0 = scene.sample_time_s
+        cameras = self.config.cameras
         for c, (channel, modality, rate, _, _) in enumerate(SENSORS):
-            if not self.config.dense_sensors and channel != "LIDAR_TOP":
+            if not self.config.dense_sensors and channel != "LIDAR_TOP" and not (cameras and modality == "camera"):
                 continue
-            key_offset = 0.0 if channel == "LIDAR_TOP" else float(rng.uniform(-0.04, 0.04))
+            key_offset = float(offsets[c])
             key_t = t0 + key_offset
             if self.config.dense_sensors:
                 # sweeps between consecutive key frames at the sensor's rate
@@ -235,21 +239,43 @@ class WorldWriter:
             sd_ts[key] = ts[own[key]] + int(round(key_offset * 1e6))
             tokens = make_tokens(n, seed, "sample_data", k, channel)
             ego_tokens = make_tokens(n, seed, "ego_pose", k, channel)
-            xy, yaw = scene.ego_pose_at(t)
-            self.tables["ego_pose"].add(
-                token=ego_tokens, timestamp=sd_ts,
-                translation=np.round(np.column_stack([xy, np.zeros(n)]), 6).tolist(),
-                rotation=_rounded(yaw_to_quaternion(yaw), 9))
+            translation, rotation = ego_pose_values(*scene.ego_pose_at(t))
+            self.tables["ego_pose"].add(token=ego_tokens, timestamp=sd_ts, translation=translation.tolist(),
+                                        rotation=rotation.tolist())
             prev, nxt = _chain(tokens, np.zeros(n))
             folder = np.where(key, "samples", "sweeps")
             ext = {"camera": "jpg", "lidar": "pcd.bin", "radar": "pcd"}[modality]
-            filenames = [f"{f}/{channel}/{logfile}__{channel}__{stamp}.{ext}" for f, stamp in zip(folder, sd_ts)]
+            filenames = [_filename(f, channel, logfile, stamp, ext) for f, stamp in zip(folder, sd_ts)]
+            width, height = (0, 0) if modality != "camera" else (
+                (cameras.width, cameras.height) if cameras else (1600, 900))
             self.tables["sample_data"].add(
                 token=tokens, sample_token=[sample_tokens[i] for i in own], ego_pose_token=ego_tokens,
                 calibrated_sensor_token=[cs_tokens[c]] * n, timestamp=sd_ts,
                 fileformat=["jpg" if modality == "camera" else "pcd"] * n, is_key_frame=key.tolist(),
-                height=[900 if modality == "camera" else 0] * n,
-                width=[1600 if modality == "camera" else 0] * n, filename=filenames, prev=prev, next=nxt)
+                height=[height] * n, width=[width] * n, filename=filenames, prev=prev, next=nxt)
+
+    def camera_views(self, scene: SceneData) -> SceneViews:
+        """What the key-frame cameras of ``scene`` see, from the values its records will hold
+        (rounded as written): each image from the ego pose at its own timestamp, the boxes of
+        the sample's annotations."""
+        cameras = self.config.cameras
+        cams = [c for c, s in enumerate(SENSORS) if s[1] == "camera"]
+        offsets = sensor_key_offsets(self.config.seed, scene.index)[cams]
+        times = scene.sample_time_s[:, None] + offsets[None]  # (S, C)
+        translation, rotation = ego_pose_values(*scene.ego_pose_at(times.ravel()))
+        stamps = self.sample_timestamps(scene)[:, None] + np.round(offsets * 1e6).astype(np.int64)[None]
+        logfile = self._logfile(scene.index)
+        rotations = sensor_rotations()
+        return SceneViews(
+            channels=CAMERA_CHANNELS, width=cameras.width, height=cameras.height,
+            intrinsic=np.array([camera_intrinsic(SENSORS[c][0], cameras.scale) for c in cams]),
+            camera2ego=pose_matrix(np.array([SENSORS[c][3] for c in cams]), np.array([rotations[c] for c in cams])),
+            ego2global=pose_matrix(translation, rotation).reshape(len(times), len(cams), 4, 4),
+            image_files=[[_filename("samples", SENSORS[c][0], logfile, stamp, "jpg") for c, stamp in zip(cams, row)]
+                         for row in stamps.tolist()],
+            box_sample=scene.sample, box_centre=np.round(scene.translation, 6), box_size=np.round(scene.size, 4),
+            box_rotation=np.round(yaw_to_quaternion(scene.yaw), 9), box_category=scene.category,
+            box_instance=scene.agent, box_rider=scene.attribute == "cycle.with_rider")
 
     def _add_annotations(self, scene: SceneData, k: int, sample_tokens: list[str]) -> None:
         seed = self.config.seed
@@ -304,6 +330,10 @@ class WorldWriter:
             "log": logs,
             "map": maps,
         }
+
+
+def _filename(folder: str, channel: str, logfile: str, stamp: int, ext: str) -> str:
+    return f"{folder}/{channel}/{logfile}__{channel}__{stamp}.{ext}"
 
 
 def _results(sample_tokens: list[str], det: Detections) -> dict[str, list[dict[str, Any]]]:
@@ -371,6 +401,7 @@ class _SceneOutput:
     tables: dict[str, bytes]
     results: dict[str, bytes]
     counts: dict[str, int]
+    files: list[tuple[str, bytes]]  # camera images and masks (path relative to DATAROOT, bytes)
 
 
 @functools.lru_cache(maxsize=8)
@@ -394,7 +425,15 @@ def _simulate(config: SynthConfig, k: int) -> _SceneOutput:
     """Simulate scene ``k``, run every detector preset on it and serialise its records (runs in a
     worker process; the result depends only on the config and ``k``)."""
     writer = WorldWriter(config)
-    scene = generate_scene(config, k, network(config.seed, writer.location_of_scene(k)))
+    net = network(config.seed, writer.location_of_scene(k))
+    scene = generate_scene(config, k, net)
+    files = []
+    if config.cameras is not None:
+        rendered = render_cameras(writer, scene, net)
+        # the visibility tokens (and the simulated detector's recall) from the images themselves
+        fraction = rendered.visible_fraction
+        scene = dataclasses.replace(scene, camera_visible=fraction, visibility_token=visibility_tokens(fraction))
+        files = rendered.files
     tokens = writer.add_scene(scene)
     tables, counts = {}, {}
     for name, cols in writer.tables.items():
@@ -405,7 +444,15 @@ def _simulate(config: SynthConfig, k: int) -> _SceneOutput:
         name: _body(orjson.dumps(_results(tokens, detect_scene(scene, load_preset(name), config.seed))))
         for name in config.detector_presets
     }
-    return _SceneOutput(tables=tables, results=results, counts=counts)
+    return _SceneOutput(tables=tables, results=results, counts=counts, files=files)
+
+
+def render_cameras(writer: WorldWriter, scene: SceneData, net: RoadNetwork) -> RenderedScene:
+    """The key-frame images (and masks) of ``scene`` and its boxes' pixel counts."""
+    views = writer.camera_views(scene)
+    camera_xy = (views.ego2global @ views.camera2ego[None])[..., :2, 3].reshape(-1, 2)
+    rng = np.random.default_rng(stream_seed(writer.config.seed, "cameras", scene.index))
+    return render_scene(views, scene_ground(net, camera_xy), rng, writer.config.cameras)
 
 
 def default_workers() -> int:
@@ -421,9 +468,11 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
     """
     out = Path(out)
     version_dir = out / config.version
-    if version_dir.exists() and not overwrite:
-        raise FileExistsError(
-            f"{version_dir} already exists; pass --overwrite to replace it, or choose another --out")
+    image_dirs = ("samples", "masks") if config.cameras is not None and config.cameras.masks else ("samples",)
+    for path in [version_dir] + ([out / d for d in image_dirs] if config.cameras is not None else []):
+        if (path.exists() or path.is_symlink()) and not overwrite:
+            raise FileExistsError(
+                f"{path} already exists; pass --overwrite to replace it, or choose another --out")
     writer = WorldWriter(config)
     presets = {name: load_preset(name) for name in config.detector_presets}
     indices = writer.scene_indices
@@ -456,6 +505,10 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
                 for split in splits_present:
                     subs[name, split] = stack.enter_context(
                         _JsonStream(staging / f"{name}_{split}.json", head, b",", b"}}"))
+            staged = {}  # samples/ and masks/, published just before the tables
+            if config.cameras is not None:
+                staged = {d: stack.enter_context(StagedDirectory(out / d, overwrite=True)) for d in image_dirs}
+            image_hashes: list[tuple[str, str]] = []
             if workers > 1:
                 pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")))
                 outputs = pool.map(functools.partial(_simulate, config), indices, chunksize=1)
@@ -468,6 +521,12 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
                     counts[name] = counts.get(name, 0) + output.counts[name]
                 for name, body in output.results.items():
                     subs[name, split_of_scene[i]].add(body)
+                for rel, data in output.files:
+                    top, below = rel.split("/", 1)
+                    target = staged[top].tmp / below
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    target.write_bytes(data)
+                    image_hashes.append((rel, hashlib.sha256(data).hexdigest()))
             for name, records in writer.static_tables().items():
                 data = orjson.dumps(records, option=JSON_OPTIONS)
                 (tmp / f"{name}.json").write_bytes(data)
@@ -478,8 +537,14 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
             for (name, split), stream in subs.items():
                 files[f"detections/{name}_{split}.json"] = stream.close()
                 os.replace(staging / f"{name}_{split}.json", out / "detections" / f"{name}_{split}.json")
+            for directory in staged.values():
+                directory.publish()
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    for d in ("samples", "masks"):  # the images of a replaced world that had them
+        if d not in staged and (out / d).is_symlink() and os.readlink(out / d).startswith(f".{d}.v"):
+            shutil.rmtree(out / os.readlink(out / d), ignore_errors=True)
+            (out / d).unlink()
     meta = {
         "fsbench_version": fsbench.__version__,
         "config": config.to_json(),
@@ -489,6 +554,11 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
         "files": dict(sorted(files.items())),
         "frames": {"tables": "global (nuScenes conventions)", "maps": "global (x east, y north, yaw counter-clockwise from +x)", "detections": "global"},
     }
+    if config.cameras is not None:
+        listing = "".join(f"{rel} {digest}\n" for rel, digest in sorted(image_hashes)).encode()
+        meta["cameras"] = {"images": sum(rel.startswith("samples/") for rel, _ in image_hashes),
+                           "masks": sum(rel.startswith("masks/") for rel, _ in image_hashes),
+                           "sha256_of_listing": hashlib.sha256(listing).hexdigest()}
     atomic_write_bytes(out / "synth_meta.json", orjson.dumps(meta, option=JSON_OPTIONS | orjson.OPT_SORT_KEYS))
     log.info("wrote %d scenes to %s: %s", config.scenes, out, counts)
     return meta
