@@ -69,6 +69,7 @@ Example:
   fsbench synth --out data/mini --version v1.0-mini --scenes 10
   fsbench synth --out data/big --scenes 850 --dense-sensors
   fsbench synth --out data/tv --train-scenes 100 --val-scenes 30
+  fsbench synth --out data/cams --train-scenes 100 --val-scenes 30 --cameras
 """)
 @click.option("--out", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="DATAROOT to write (the version folder, maps/, detections/).")
@@ -87,6 +88,14 @@ Example:
 @click.option("--dense-sensors/--no-dense-sensors", default=False, show_default=True,
               help="Write sample_data and ego_pose at the real density (6 cameras, 5 radars and the "
                    "lidar, key frames and sweeps) instead of LIDAR_TOP key frames only.")
+@click.option("--cameras/--no-cameras", default=False, show_default=True,
+              help="Also render the six key-frame camera images of every sample (samples/CAM_*/*.jpg, "
+                   "as a real dataroot holds them); the visibility tokens then come from the images.")
+@click.option("--camera-scale", type=float, default=None,
+              help="Image size as a fraction of nuScenes' 1600 x 900, the intrinsics scaled with it "
+                   "[default: 0.22, 352 x 198].")
+@click.option("--camera-masks/--no-camera-masks", default=False, show_default=True,
+              help="With --cameras, also write an instance mask per image (masks/CAM_*/*.png, 16-bit).")
 @click.option("--detector", "detectors", multiple=True, default=("weak", "strong"), show_default=True,
               help="Simulated detector preset(s) whose submissions are written under detections/.")
 @click.option("--overwrite/--no-overwrite", default=False, show_default=True,
@@ -97,30 +106,36 @@ Example:
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
 def synth(out: Path, scenes: int, train_scenes: int | None, val_scenes: int | None, seed: int, version: str,
-          samples_per_scene: int, dense_sensors: bool, detectors: tuple[str, ...], overwrite: bool,
-          workers: int | None, progress: bool) -> None:
+          samples_per_scene: int, dense_sensors: bool, cameras: bool, camera_scale: float | None, camera_masks: bool,
+          detectors: tuple[str, ...], overwrite: bool, workers: int | None, progress: bool) -> None:
     """Write a synthetic world in the nuScenes table format, with a simulated camera detector.
 
     The scenes are --scenes N (official val names first, then train) or --train-scenes N and
     --val-scenes M (N official train names and M val names, so that build-gt --split train and
     --split val select exactly them).
     """
+    from fsbench.cameras.config import CameraConfig
     from fsbench.synth.config import SynthConfig
     from fsbench.synth.writer import default_workers, write_world
 
+    if not cameras and (camera_masks or camera_scale is not None):
+        raise click.UsageError("--camera-scale and --camera-masks need --cameras")
+    camera = CameraConfig(**({} if camera_scale is None else {"scale": camera_scale}), masks=camera_masks) \
+        if cameras else None
     by_split = train_scenes is not None or val_scenes is not None
     if by_split and click.get_current_context().get_parameter_source("scenes") != ParameterSource.DEFAULT:
         raise click.UsageError("--scenes cannot be combined with --train-scenes/--val-scenes; give one or the other")
     chosen = {"train_scenes": train_scenes or 0, "val_scenes": val_scenes or 0} if by_split else {"scenes": scenes}
     config = SynthConfig(**chosen, seed=seed, version=version, samples_per_scene=samples_per_scene,
-                         dense_sensors=dense_sensors, detector_presets=tuple(detectors))
+                         dense_sensors=dense_sensors, detector_presets=tuple(detectors), cameras=camera)
     meta = write_world(config, out, overwrite=overwrite, progress=progress,
                        workers=workers or default_workers())
     counts = meta["table_counts"]
     split_note = " (" + ", ".join(f"{n} {s}" for s, n in meta["scenes_per_split"].items()) + ")" if by_split else ""
     click.echo(
         f"wrote {config.scenes} scenes{split_note} ({counts['sample']} samples, {counts['sample_annotation']} "
-        f"annotations) to {out}/{version}; detections: "
+        f"annotations{', ' + str(meta['cameras']['images']) + ' camera images' if camera else ''}) to "
+        f"{out}/{version}; detections: "
         + ", ".join(f for f in meta["files"] if f.startswith("detections/"))
     )
 
