@@ -163,8 +163,9 @@ def _check_key_frames(tables: NuScenesTables, sd: Any, rows: np.ndarray, channel
     for field, values, bad, rule in checks:
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
+            found = values[j].item() if isinstance(values[j], np.generic) else values[j]
             raise DataError(f"{tables.path('sample_data')}: record with token {sd['token'].iloc[rows[j]]} "
-                            f"({channel[rows[j]]} key frame) field '{field}' {rule}, found {values[j]!r}")
+                            f"({channel[rows[j]]} key frame) field '{field}' {rule}, found {found!r}")
 
 
 def _vectors(frame: Any, field: str, pos: np.ndarray) -> FloatArray:
