@@ -25,12 +25,16 @@ import numpy as np
 from fsbench.cameras import appearance
 from fsbench.cameras.config import CameraConfig
 from fsbench.cameras.geometry import invert_pose
-from fsbench.cameras.scenery import GROUND_RGB, Ground
+from fsbench.cameras.scenery import GROUND_RGB, OFFROAD, Ground
 from fsbench.geometry import quaternion_to_matrix
 from fsbench.typing import FloatArray
 
 NEAR_M: Final[float] = 0.05
 """Rays hit nothing nearer than this depth (the near plane boxes are clipped at)."""
+NOISE_LEVELS: Final[int] = 31
+"""The ground's brightness texture in 31 steps of 0.8 % around 1 (the middle one)."""
+HAZE_LEVELS: Final[int] = 64
+"""The ground's haze in 64 steps (one palette per step: a colour lookup per ground pixel)."""
 FINE_FOOTPRINT_M: Final[float] = 0.3
 """Ground farther than this many metres per pixel is read from the coarse raster (no markings)."""
 SKYLINE_BINS: Final[int] = 720
@@ -51,7 +55,7 @@ class Boxes:
     rider: np.ndarray  # (N,) bool
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Lighting:
     """Sun, sky and haze of a scene."""
 
@@ -61,14 +65,36 @@ class Lighting:
     horizon_rgb: FloatArray  # (3,)
     haze_m: float
     ground_rgb: FloatArray  # (len(GROUND_CLASSES), 3)
-    ground_noise: FloatArray  # (T, T) brightness multipliers tiled over the fine ground raster
+    ground_noise: np.ndarray  # (T, T) uint8 brightness steps (0 .. NOISE_LEVELS - 1) tiled over the fine raster
     skyline_sin: FloatArray  # (SKYLINE_BINS,) sine of the skyline's elevation per azimuth bin
-    skyline_rgb: FloatArray  # (SKYLINE_BINS, 3)
+    skyline_rgb: FloatArray  # (SKYLINE_BINS, 3) in the haze
 
     @property
     def ground_light(self) -> np.float32:
         """Brightness of the flat ground: ambient plus the sun's elevation."""
         return np.float32(0.55 + 0.45 * self.sun[2] + 0.3 * self.ambient)
+
+    @functools.cached_property
+    def ground_palette(self) -> np.ndarray:
+        """Colours (256 HAZE_LEVELS, 3) float32 of the textured ground codes (:func:`textured_ground`,
+        code = class * 32 + brightness step) in the sun, faded into the haze: row
+        code * HAZE_LEVELS + haze step."""
+        steps = 1.0 + 0.12 * (np.arange(32) - NOISE_LEVELS // 2) / (NOISE_LEVELS // 2)
+        lit = (self.ground_rgb[:, None, :] * steps[None, :, None]).reshape(-1, 1, 3) * self.ground_light
+        fade = (np.arange(HAZE_LEVELS) / (HAZE_LEVELS - 1))[None, :, None]
+        return (lit * (1.0 - fade) + self.horizon_rgb * fade).reshape(-1, 3).astype(np.float32)
+
+
+def textured_ground(ground: Ground, light: Lighting) -> Ground:
+    """The ground with texture codes (class * 32 + brightness step) instead of classes: the
+    fine raster tiled with the scene's brightness texture, the coarse one plain."""
+    fine = ground.fine.classes
+    tile = light.ground_noise
+    reps = (-(-fine.shape[0] // tile.shape[0]), -(-fine.shape[1] // tile.shape[1]))
+    noise = np.tile(tile, reps)[: fine.shape[0], : fine.shape[1]]
+    plain = np.uint8(NOISE_LEVELS // 2)
+    return Ground(fine=dataclasses.replace(ground.fine, classes=(fine * np.uint8(32) + noise).astype(np.uint8)),
+                  coarse=dataclasses.replace(ground.coarse, classes=(ground.coarse.classes * np.uint8(32) + plain)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +118,8 @@ def scene_lighting(rng: np.random.Generator) -> Lighting:
     # a low-frequency brightness texture of the asphalt and paving (1.6 m cells, bilinear)
     from scipy.ndimage import zoom
 
-    noise = zoom(rng.normal(1.0, 0.05, (16, 16)), 16, order=1, mode="grid-wrap")
+    noise = zoom(rng.normal(0.0, 0.05, (16, 16)), 16, order=1, mode="grid-wrap")
+    step = 0.12 / (NOISE_LEVELS // 2)
     # a skyline of blocks: buildings 2-12 deg wide, 1-9 deg high, some gaps
     heights, colours, filled = [], [], 0
     while filled < SKYLINE_BINS:
@@ -104,8 +131,9 @@ def scene_lighting(rng: np.random.Generator) -> Lighting:
     return Lighting(sun=sun, ambient=float(rng.uniform(0.5, 0.65) + 0.15 * overcast),
                     zenith_rgb=zenith.astype(np.float32), horizon_rgb=horizon.astype(np.float32),
                     haze_m=float(rng.uniform(250.0, 700.0)), ground_rgb=(GROUND_RGB * tint).astype(np.float32),
-                    ground_noise=noise.astype(np.float32), skyline_sin=np.sin(np.concatenate(heights)[:SKYLINE_BINS]),
-                    skyline_rgb=np.concatenate(colours)[:SKYLINE_BINS].astype(np.float32))
+                    ground_noise=np.clip(np.round(noise / step) + NOISE_LEVELS // 2, 0, NOISE_LEVELS - 1).astype(np.uint8),
+                    skyline_sin=np.sin(np.concatenate(heights)[:SKYLINE_BINS]),
+                    skyline_rgb=(np.concatenate(colours)[:SKYLINE_BINS] * 0.6 + horizon * 0.4).astype(np.float32))
 
 
 def pixel_rays(intrinsic: FloatArray, width: int, height: int) -> FloatArray:
@@ -132,12 +160,13 @@ class CameraModel:
     ground_pix: slice | np.ndarray  # the D pixels whose ray meets the ground (a slice: the rows below the horizon)
     ground_ego: FloatArray  # (2, D) the point met, ego frame
     ground_fine: np.ndarray  # (D,) bool: its footprint allows the fine raster
-    ground_keep: np.ndarray  # (D,) float32: light times (1 - haze)
-    ground_haze: np.ndarray  # (D, 3) float32: haze colour times haze
+    ground_haze: np.ndarray  # (D,) intp: the haze step (Lighting.ground_palette)
     sky_pix: slice | np.ndarray  # the U other pixels
     sky_sin: np.ndarray  # (U,) sine of the ray's elevation
     sky_azimuth: np.ndarray  # (U,) azimuth of the ray in the ego frame, from -pi
     sky_rgb: np.ndarray  # (U, 3) float32 sky without the skyline
+    sky_index: np.ndarray  # (U,) the sky pixels' indices
+    skyline_band: np.ndarray  # indices into the U sky pixels below the skyline's highest point
 
 
 def camera_model(intrinsic: FloatArray, width: int, height: int, camera2ego: FloatArray,
@@ -151,8 +180,9 @@ def camera_model(intrinsic: FloatArray, width: int, height: int, camera2ego: Flo
     return CameraModel(
         intrinsic=intrinsic, width=width, height=height, camera2ego=camera2ego, rays=rays, ray_length=length,
         ground_pix=ground_pix, ground_ego=ground_ego, ground_fine=dist < FINE_FOOTPRINT_M * float(intrinsic[0, 0]),
-        ground_keep=(1.0 - fade) * light.ground_light, ground_haze=light.horizon_rgb * fade[:, None],
-        sky_pix=sky_pix, sky_sin=sin_elev, sky_azimuth=azimuth, sky_rgb=light.horizon_rgb * (1.0 - mix) + light.zenith_rgb * mix)
+        ground_haze=np.round(fade * (HAZE_LEVELS - 1)).astype(np.intp),
+        sky_pix=sky_pix, sky_sin=sin_elev, sky_azimuth=azimuth, sky_rgb=light.horizon_rgb * (1.0 - mix) + light.zenith_rgb * mix,
+        sky_index=np.arange(width * height)[sky_pix], skyline_band=np.flatnonzero(sin_elev < light.skyline_sin.max()))
 
 
 @functools.lru_cache(maxsize=12)
@@ -211,7 +241,7 @@ def _candidates(rot: FloatArray, centre: FloatArray, half: FloatArray, intrinsic
 
 def render_image(camera: CameraModel, ego2global: FloatArray, boxes: Boxes, ground: Ground, light: Lighting) -> Image:
     """Render ``camera`` on the ego at ``ego2global`` (4, 4), which must stand level on the
-    ground (:func:`check_level`)."""
+    ground (:func:`check_level`); ``ground`` from :func:`textured_ground`."""
     n, width, height = len(boxes.centre), camera.width, camera.height
     world2cam = invert_pose(ego2global @ camera.camera2ego)
     rot = world2cam[:3, :3] @ boxes.rotation  # (N, 3, 3) box -> camera
@@ -262,10 +292,13 @@ def render_image(camera: CameraModel, ego2global: FloatArray, boxes: Boxes, grou
     depth = np.full(width * height, np.inf)
     np.minimum.at(depth, pix, t_in)
     win = np.flatnonzero(t_in <= depth[pix])
+    owner = np.empty(width * height, np.int64)
+    owner[pix[win]] = win  # one winner per pixel where two boxes meet at the same depth
+    win = win[owner[pix[win]] == win]
     label = np.zeros(width * height, np.int32)
     wb, wp = box[win], pix[win]
     label[wp] = wb + 1
-    visible = np.bincount(label, minlength=n + 1)[1:]
+    visible = np.bincount(wb, minlength=n)
     rgb = _background(camera, ego2global, ground, light)
     wa, ws = axis[win], sign[win]
     region = appearance.regions(boxes.style[wb], wa, ws, surface(win), boxes.rider[wb])
@@ -284,25 +317,22 @@ def _background(camera: CameraModel, ego2global: FloatArray, ground: Ground, lig
     out = np.empty((camera.width * camera.height, 3), np.float32)
     (c, s), (x, y) = ego2global[:2, 0].astype(np.float32), ego2global[:2, 3]
     gx, gy = camera.ground_ego
-    # float32 around the ego: the raster's cells are 10 cm
+    # float32 relative to the fine raster's corner: its cells are 10 cm
     x0, y0 = ground.fine.origin_xy
-    gx, gy = (x - x0) + (c * gx - s * gy), (y - y0) + (s * gx + c * gy)
+    dx, dy = np.float32(x - x0), np.float32(y - y0)
+    gx, gy = dx + (c * gx - s * gy), dy + (s * gx + c * gy)
     cells, inside = ground.fine.flat_cells(gx, gy, relative=True)
-    fine = inside & camera.ground_fine
-    cls = ground.fine.classes.ravel()[cells]
-    coarse = np.flatnonzero(~fine)
-    cls[coarse] = ground.coarse.lookup(gx[coarse] + x0, gy[coarse] + y0)
-    noise = light.ground_noise
-    cols = ground.fine.classes.shape[1]
-    bright = np.where(fine, noise.ravel()[(cells // cols % noise.shape[0]) * noise.shape[1] + cells % cols
-                                          % noise.shape[1]], np.float32(1.0))
-    out[camera.ground_pix] = light.ground_rgb[cls] * (bright * camera.ground_keep)[:, None] + camera.ground_haze
-    sky = camera.sky_rgb.copy()
-    bins = ((camera.sky_azimuth + float(np.arctan2(s, c))) * (SKYLINE_BINS / (2 * np.pi))).astype(np.intp)
+    code = ground.fine.classes.ravel()[cells]
+    coarse = np.flatnonzero(~(inside & camera.ground_fine))
+    code[coarse] = ground.coarse.lookup(gx[coarse] + np.float32(x0), gy[coarse] + np.float32(y0),
+                                        outside=32 * OFFROAD + NOISE_LEVELS // 2)
+    out[camera.ground_pix] = light.ground_palette[code.astype(np.intp) * HAZE_LEVELS + camera.ground_haze]
+    out[camera.sky_pix] = camera.sky_rgb
+    band = camera.skyline_band  # the sky pixels low enough to meet the skyline
+    bins = ((camera.sky_azimuth[band] + float(np.arctan2(s, c))) * (SKYLINE_BINS / (2 * np.pi))).astype(np.intp)
     bins %= SKYLINE_BINS
-    building = np.flatnonzero(camera.sky_sin < light.skyline_sin[bins])
-    sky[building] = light.skyline_rgb[bins[building]] * 0.6 + light.horizon_rgb * 0.4
-    out[camera.sky_pix] = sky
+    building = np.flatnonzero(camera.sky_sin[band] < light.skyline_sin[bins])
+    out[camera.sky_index[band[building]]] = light.skyline_rgb[bins[building]]
     return out
 
 
@@ -366,6 +396,7 @@ def render_scene(views: SceneViews, ground: Ground, rng: np.random.Generator, co
     from PIL import Image as PILImage
 
     light = scene_lighting(rng)
+    ground = textured_ground(ground, light)
     instances, inverse = np.unique(views.box_instance, return_inverse=True)
     style = appearance.style_of(views.box_category)
     first = np.unique(inverse, return_index=True)[1]

@@ -21,6 +21,7 @@ from fsbench.cameras.render import (
     render_image,
     render_scene,
     scene_lighting,
+    textured_ground,
 )
 from fsbench.cameras.scenery import ROAD, ClassRaster, Ground
 from fsbench.geometry import quaternion_to_matrix, yaw_to_quaternion
@@ -52,8 +53,9 @@ def _boxes(centres: list, sizes: list, categories: list, yaws: list | None = Non
 
 
 def _render(boxes: Boxes, ego: np.ndarray | None = None):
-    camera = camera_model(K, W, H, CAMERA2EGO, _light())
-    return render_image(camera, np.eye(4) if ego is None else ego, boxes, _ground(), _light())
+    light = _light()
+    camera = camera_model(K, W, H, CAMERA2EGO, light)
+    return render_image(camera, np.eye(4) if ego is None else ego, boxes, textured_ground(_ground(), light), light)
 
 
 def test_pixel_rays_go_through_the_pixel_centres() -> None:
