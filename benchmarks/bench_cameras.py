@@ -28,9 +28,39 @@ import numpy as np
 
 from fsbench.cameras import render
 from fsbench.cameras.config import CameraConfig
+from fsbench.cameras.geometry import invert_pose
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.world import generate_scene
 from fsbench.synth.writer import WorldWriter, default_workers, network, render_cameras, write_world
+
+
+# the six faces of a box as quads of its corners (render._SIGNS order: x, y, z signs +, - nested)
+_FACES = np.array([[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]])
+
+
+def painter(camera: render.CameraModel, ego2global: np.ndarray, boxes: render.Boxes) -> np.ndarray:
+    """The anchor: the boxes' faces drawn far to near as flat Pillow polygons (the painter's
+    algorithm, the spec's suggestion) on a flat background; boxes crossing the near plane are
+    skipped rather than clipped, so it does a little less than the ray caster."""
+    from PIL import Image, ImageDraw
+
+    world2cam = invert_pose(ego2global @ camera.camera2ego)
+    local = render._SIGNS[None] * boxes.half[:, None, :]
+    corners = boxes.centre[:, None, :] + np.einsum("nij,nkj->nki", boxes.rotation, local)
+    cam = corners @ world2cam[:3, :3].T + world2cam[:3, 3]
+    front = np.flatnonzero((cam[..., 2] > render.NEAR_M).all(axis=1))
+    homo = cam[front] @ camera.intrinsic.T
+    uv = homo[..., :2] / homo[..., 2:3]
+    quads = uv[:, _FACES]  # (B, 6, 4, 2)
+    depth = cam[front][:, _FACES, 2].mean(axis=2)  # (B, 6)
+    image = Image.new("RGB", (camera.width, camera.height), (120, 120, 120))
+    draw = ImageDraw.Draw(image)
+    shade = 0.6 + 0.08 * np.arange(6)  # a flat shade per face
+    colour = np.clip(boxes.colours[front, 0][:, None, :] * shade[None, :, None], 0, 255).astype(int)
+    for flat in np.argsort(-depth, axis=None):
+        b, f = divmod(int(flat), 6)
+        draw.polygon([tuple(p) for p in quads[b, f].tolist()], fill=tuple(colour[b, f].tolist()))
+    return np.asarray(image)
 
 
 def per_core(scenes: int, scales: list[float]) -> None:
@@ -45,11 +75,13 @@ def per_core(scenes: int, scales: list[float]) -> None:
         total, cpu, images = 0.0, 0.0, 0
         original = render.render_image
         timed = [0.0]
+        views = []  # what each image saw, for the anchor
 
-        def traced(*args, **kwargs):  # the ray casting and colouring alone (CPU time)
+        def traced(camera, ego2global, boxes, *args, **kwargs):  # the ray casting and colouring alone (CPU time)
             start = time.process_time()
-            out = original(*args, **kwargs)
+            out = original(camera, ego2global, boxes, *args, **kwargs)
             timed[0] += time.process_time() - start
+            views.append((camera, ego2global, boxes))
             return out
 
         render.render_image = traced
@@ -71,11 +103,16 @@ def per_core(scenes: int, scales: list[float]) -> None:
         for _ in range(50):
             Image.fromarray(probe).save(io.BytesIO(), format="JPEG", quality=config.cameras.jpeg_quality)
         encode = (time.perf_counter() - start) / 50
+        start = time.process_time()
+        for view in views:
+            painter(*view)
+        anchor = (time.process_time() - start) / len(views)
         print(f"scale {scale} ({config.cameras.width} x {config.cameras.height}): {images} images in {total:.1f} s wall, "
               f"{cpu:.1f} s CPU = {images / total:.1f} images/s wall, {images / cpu:.1f} per CPU second (one process, "
               f"one thread); per image: ray casting and colouring {timed[0] / images * 1e3:.1f} ms CPU, the rest "
               f"(JPEG and PNG encoding, ground raster, set-up) {(cpu - timed[0]) / images * 1e3:.1f} ms CPU; JPEG of a "
-              f"flat image {encode * 1e3:.2f} ms wall; load average {os.getloadavg()[0]:.1f}")
+              f"flat image {encode * 1e3:.2f} ms wall; anchor (Pillow painter's algorithm, flat faces, no ground) "
+              f"{anchor * 1e3:.1f} ms CPU per image; load average {os.getloadavg()[0]:.1f}")
 
 
 def world(train: int, val: int, workers: int, scale: float) -> None:
