@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from measure import timed  # noqa: E402
 
-from fsbench.eval.detection.evaluate import load_ground_truth  # noqa: E402
 from fsbench.eval.forecast.evaluate import load_forecast_ground_truth  # noqa: E402
+from fsbench.eval.ground_truth import load_ground_truth  # noqa: E402
 from fsbench.runs import Predictions, StagedRun, Workspace  # noqa: E402
 
 

@@ -24,9 +24,10 @@ from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
 from fsbench.eval.detection import algo as det
 from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
-from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
+from fsbench.eval.detection.evaluate import gt_keep
 from fsbench.eval.forecast import algo as forecast_algo
 from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
+from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import Aggregation, ForecastConfig, Profile
 from fsbench.eval.samples import EPA_LOSS, LOSS_SCHEMA, sample_losses
 from fsbench.io.atomic import atomic_write_bytes

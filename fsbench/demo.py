@@ -28,7 +28,7 @@ from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.compare import compare, terminal_table
 from fsbench.errors import DataError
-from fsbench.eval.detection.evaluate import load_ground_truth
+from fsbench.eval.ground_truth import load_ground_truth
 from fsbench.eval.profiles import DEFAULT_PROFILE, load_profile
 from fsbench.eval.score import ScoreOptions, score_run
 from fsbench.gt.build import build_gt

@@ -30,7 +30,8 @@ import pyarrow.compute as pc
 
 from fsbench import plots
 from fsbench.errors import ConfigError, DataError
-from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
+from fsbench.eval.detection.evaluate import gt_keep
+from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import Agents, Profile
 from fsbench.geometry import box_corners_2d, quaternion_to_yaw, rotate_2d
 from fsbench.io.atomic import atomic_write_bytes

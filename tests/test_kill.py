@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from fsbench.eval.detection.evaluate import load_ground_truth
+from fsbench.eval.ground_truth import load_ground_truth
 from fsbench.runs import Workspace, read_run
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world

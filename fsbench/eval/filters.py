@@ -17,7 +17,7 @@ from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.typing import BoolArray, FloatArray, IntArray, StrArray
 
 if TYPE_CHECKING:
-    from fsbench.eval.detection.evaluate import EvalGroundTruth
+    from fsbench.eval.ground_truth import EvalGroundTruth
     from fsbench.eval.profiles import ForecastConfig
 
 CYCLE_CLASSES: Final[tuple[int, ...]] = (DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle"))

@@ -25,8 +25,9 @@ from fsbench.typing import BoolArray, FloatArray, IntArray
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fsbench.eval.detection.evaluate import DetectionResult, EvalGroundTruth
+    from fsbench.eval.detection.evaluate import DetectionResult
     from fsbench.eval.forecast.evaluate import ForecastResult
+    from fsbench.eval.ground_truth import EvalGroundTruth
     from fsbench.eval.profiles import EpaConfig, Profile
 
 INFO_COLUMNS: Final[tuple[str, ...]] = ("sample_token", "scene_token", "scene_name", "timestamp")

@@ -31,16 +31,15 @@ from fsbench.errors import DataError
 from fsbench.eval.detection.config import DetectionConfig
 from fsbench.eval.detection.evaluate import (
     DetectionResult,
-    EvalGroundTruth,
     detection_rows,
     distance_breakdown,
     evaluate,
-    load_ground_truth,
     pred_ego_dist,
     recall_breakdowns,
     sample_index,
 )
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
+from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import DEFAULT_PROFILE, Agents, Profile, load_profile
 from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
 from fsbench.io.parquet import write_table

@@ -18,8 +18,8 @@ from typing import Any, Final
 
 import numpy as np
 
+import fsbench.formats.base as base
 from fsbench.errors import DataError
-from fsbench.formats import base
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs.predictions import Predictions

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
+import fsbench.formats.base as base
 from fsbench.errors import DataError
-from fsbench.formats import base
 from fsbench.formats.uniad_pkl import (
     _CLASS_TO_LABEL,
     _where,

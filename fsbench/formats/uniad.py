@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+import fsbench.formats.base as base
 from fsbench.errors import DataError
-from fsbench.formats import base
 from fsbench.runs.predictions import Predictions
 
 

@@ -17,8 +17,8 @@ from typing import Any, Final
 
 import numpy as np
 
+import fsbench.formats.base as base
 from fsbench.errors import DataError
-from fsbench.formats import base
 from fsbench.runs.predictions import Predictions
 
 _LABEL_TO_CLASS: Final = np.array([base.DETECTION_CLASSES.index(c) for c in base.MMDET3D_CLASSES], np.int64)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from fsbench.formats import base
+import fsbench.formats.base as base
 from fsbench.formats.uniad import nuscenes_boxes, results_document
 from fsbench.runs.predictions import Predictions
 

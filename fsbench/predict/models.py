@@ -52,20 +52,13 @@ from typing import Any, Final
 
 import numpy as np
 
+from fsbench.anchors.table import anchor_groups, load_anchor_table
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
-from fsbench.predict.protocol import STEP_S, Forecaster, Frame, Output
+from fsbench.predict.protocol import STEP_S, Forecaster, Frame, ModelContext, Output
 from fsbench.runs.workspace import Workspace
 
 log = logging.getLogger(__name__)
-
-
-@dataclasses.dataclass(frozen=True)
-class ModelContext:
-    """What a built-in may need besides its configuration."""
-
-    work: Path
-    steps: int  # the ground truth's future steps (default of ``steps``)
 
 
 class ConstantVelocity:
@@ -179,38 +172,6 @@ def _stationary(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, 
     return Stationary(o["steps"]), o, {}
 
 
-def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    """Anchors (G, M, T, 2), probabilities (G, M) and {group: index} from an anchors.parquet, in
-    the file's group order."""
-    from fsbench.io.parquet import read_table
-
-    work = path.parent.parent  # WORK/anchors/anchors.parquet
-    if not path.is_file():
-        raise DataError(f"{path} does not exist: the anchors model needs k-means anchors; run "
-                        f"`fsbench anchors --work {work}` first")
-    table = read_table(path, hint=f"run `fsbench anchors --work {work}` again")
-    for col in ("group", "mode", "frequency", "trajectory"):
-        if col not in table.column_names:
-            raise DataError(f"{path}: no column {col!r}; run `fsbench anchors --work {work}` again")
-    groups = table.column("group").to_pylist()
-    names = list(dict.fromkeys(groups))
-    per = [groups.count(n) for n in names]
-    if len(set(per)) != 1:
-        raise DataError(f"{path}: groups with different numbers of modes {dict(zip(names, per))}")
-    m = per[0]
-    size = table.schema.field("trajectory").type.list_size
-    traj = table.column("trajectory").combine_chunks().flatten().to_numpy().reshape(-1, size // 2, 2)
-    mode = table.column("mode").to_numpy().astype(np.int64)
-    freq = table.column("frequency").to_numpy().astype(np.float64)
-    g_idx = np.array([names.index(x) for x in groups])
-    anchors = np.zeros((len(names), m, size // 2, 2))
-    probs = np.zeros((len(names), m))
-    anchors[g_idx, mode] = traj
-    probs[g_idx, mode] = freq
-    probs[probs.sum(axis=1) <= 0] = 1.0 / m  # a group without trajectories: uniform
-    return anchors, probs, {n: i for i, n in enumerate(names)}
-
-
 def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
     o = _options("anchors", config, {"anchors": str(Workspace(ctx.work).anchors_file), "speed_scale": False,
                                      "min_speed_mps": 1.0})
@@ -219,14 +180,7 @@ def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dic
         raise ConfigError(f"model anchors: speed_scale must be true or false, got {o['speed_scale']!r}")
     min_speed = _positive_float("anchors", "min_speed_mps", o["min_speed_mps"])
     anchors, probs, group_index = load_anchor_table(path)
-    meta_path = path.parent / "meta.json"
-    groups: dict[str, list[str]] = {}
-    if meta_path.is_file():
-        groups = json.loads(meta_path.read_text()).get("config", {}).get("groups", {})
-    if not groups:
-        from fsbench.anchors.config import DEFAULT_GROUPS
-
-        groups = {k: list(v) for k, v in DEFAULT_GROUPS.items()}
+    groups = anchor_groups(path)
     class_group = np.full(len(DETECTION_CLASSES), -1, np.int64)
     for group, classes in groups.items():
         if group in group_index:

@@ -16,6 +16,7 @@ or torch tensors (any device); the runner converts and checks them.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -27,6 +28,14 @@ from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 
 STEP_S: float = 0.5
 """Seconds between forecast steps (the nuScenes key-frame rate, 2 Hz): step k is at k * 0.5 s."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelContext:
+    """What ``fsbench predict`` hands the builder of a built-in model besides its configuration."""
+
+    work: Path
+    steps: int  # the ground truth's future steps (default of ``steps``)
 
 
 @dataclasses.dataclass(frozen=True)

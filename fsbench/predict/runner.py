@@ -32,8 +32,8 @@ from fsbench.io.parquet import read_table, write_batches
 from fsbench.map.build import MapStore
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
-from fsbench.predict.models import LoadedModel, ModelContext, load_model
-from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
+from fsbench.predict.models import LoadedModel, load_model
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, ModelContext, Output
 from fsbench.runs import Predictions, Workspace, check_name, read_predictions
 from fsbench.runs.predictions import split_positions
 from fsbench.runs.store import write_meta

@@ -13,13 +13,8 @@ from fsbench.errors import ConfigError, DataError
 from fsbench.gt.build import fixed_list
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.predict import Boxes, Frame, parse_config
-from fsbench.predict.models import (
-    AnchorForecaster,
-    ConstantVelocity,
-    ModelContext,
-    Stationary,
-    load_model,
-)
+from fsbench.predict.models import AnchorForecaster, ConstantVelocity, Stationary, load_model
+from fsbench.predict.protocol import ModelContext
 
 CAR, PED, BARRIER = (DETECTION_CLASSES.index(c) for c in ("car", "pedestrian", "barrier"))
 H = math.sqrt(0.5)

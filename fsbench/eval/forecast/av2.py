@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 
 from fsbench.eval.detection import algo as det
-from fsbench.eval.detection.evaluate import EvalGroundTruth
 from fsbench.eval.forecast import algo
+from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.eval.profiles import AV2_MOTION_PROFILES, ForecastConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs.predictions import Predictions

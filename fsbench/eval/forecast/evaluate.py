@@ -20,7 +20,6 @@ import pyarrow as pa
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection import algo as det
-from fsbench.eval.detection.evaluate import EvalGroundTruth
 from fsbench.eval.filters import (
     VISIBILITY_BINS,
     class_ranges,
@@ -33,6 +32,7 @@ from fsbench.eval.filters import (
 from fsbench.eval.forecast import algo
 from fsbench.eval.forecast import gates as gm
 from fsbench.eval.forecast import matching as mt
+from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.eval.profiles import (
     Agents,
     Aggregation,

@@ -39,9 +39,9 @@ import numpy as np
 
 from fsbench.errors import DataError
 from fsbench.eval.detection import algo as det
-from fsbench.eval.detection.evaluate import EvalGroundTruth
 from fsbench.eval.forecast import algo
 from fsbench.eval.forecast import matching as mt
+from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.eval.profiles import ForecastConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs.predictions import Predictions

@@ -9,7 +9,6 @@ The temporal-anchor mode is the last mode, after the M_km k-means modes.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fsbench.anchors.table import anchor_groups, load_anchor_table
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
@@ -152,16 +152,9 @@ def load_anchors(path: Path, config: Any) -> Tensor:
     """The per-class k-means table (C, M_km, T_f, 2) from an ``fsbench anchors`` file (its meta.json's
     groups, or the default groups); ConfigError when its modes / steps differ from the model's. ``config``:
     a model config with a ``forecast`` ``ForecastDecoderConfig`` (ForeSight's, TF's)."""
-    from fsbench.predict.models import load_anchor_table
-
     path = Path(path)
     table, _, group_index = load_anchor_table(path)
-    meta = path.parent / "meta.json"
-    groups = json.loads(meta.read_text()).get("config", {}).get("groups", {}) if meta.is_file() else {}
-    if not groups:
-        from fsbench.anchors.config import DEFAULT_GROUPS
-
-        groups = {k: list(v) for k, v in DEFAULT_GROUPS.items()}
+    groups = anchor_groups(path)
     f = config.forecast
     if table.shape[1:3] != (f.kmeans_modes, f.future_steps):
         raise ConfigError(f"{path}: {table.shape[1]} modes x {table.shape[2]} steps, the model wants "

@@ -48,8 +48,7 @@ from fsbench.models.foresight.scene_encoder import PerceptionFrame
 from fsbench.models.foresight.train import load_checkpoint
 from fsbench.models.training import CHECKPOINT, sha256
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
-from fsbench.predict.models import ModelContext
-from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
+from fsbench.predict.protocol import STEP_S, Boxes, Frame, ModelContext, Output
 from fsbench.runs.workspace import Workspace
 
 MAX_OUTPUT_BOXES = 500

@@ -31,8 +31,7 @@ from fsbench.models.tf.history import ego_offsets, tracker_history
 from fsbench.models.tf.model import TFInputs, TrackingForecaster
 from fsbench.models.tf.train import load_checkpoint
 from fsbench.models.training import CHECKPOINT, sha256
-from fsbench.predict.models import ModelContext
-from fsbench.predict.protocol import STEP_S, Frame, Output
+from fsbench.predict.protocol import STEP_S, Frame, ModelContext, Output
 from fsbench.runs.workspace import Workspace
 from fsbench.tracking import Tracker, TrackerConfig, load_tracker_config
 

@@ -9,12 +9,8 @@ import pyarrow as pa
 import pytest
 
 from fsbench.eval.detection.config import DetectionConfig
-from fsbench.eval.detection.evaluate import (
-    EvalGroundTruth,
-    distance_breakdown,
-    evaluate,
-    recall_breakdowns,
-)
+from fsbench.eval.detection.evaluate import distance_breakdown, evaluate, recall_breakdowns
+from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.runs import Predictions
 
 CAR = 0

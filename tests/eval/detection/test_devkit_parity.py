@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from fsbench.eval.detection.config import TP_METRICS, DetectionConfig
-from fsbench.eval.detection.evaluate import evaluate, load_ground_truth
+from fsbench.eval.detection.evaluate import evaluate
+from fsbench.eval.ground_truth import load_ground_truth
 from fsbench.gt.build import build_gt
 from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig

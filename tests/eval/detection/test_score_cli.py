@@ -186,7 +186,7 @@ def test_parquet_predictions_score_like_the_json(world, tmp_path: Path) -> None:
 
 
 def test_ground_truth_loader_loads_once(world, tmp_path: Path) -> None:
-    from fsbench.eval.detection.evaluate import load_ground_truth
+    from fsbench.eval.ground_truth import load_ground_truth
     from fsbench.eval.score import GroundTruthLoader
 
     _, work, _ = world

@@ -43,7 +43,8 @@ from fsbench.models.foresight.train import (
 )
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.predict import models as predict_models
-from fsbench.predict.models import ModelContext, load_model
+from fsbench.predict.models import load_model
+from fsbench.predict.protocol import ModelContext
 from fsbench.predict.runner import run_predict
 from fsbench.runs import read_predictions
 from fsbench.synth.config import SynthConfig
