@@ -1,4 +1,4 @@
-"""Where a run's EPA false positives lie: a diagnostic for docs/benchmarks.md (issue 14).
+"""Where a run's EPA false positives lie: a diagnostic for docs/benchmarks.md.
 
 The boxes of the foresight profile's 7 movable classes with score >= the gate (0.35) and within their
 class range (the devkit's 50 m / 40 m of the ego) are paired with the ground truth (the same classes,

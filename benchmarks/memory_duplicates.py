@@ -1,5 +1,5 @@
 """How many of ForeSight's K temporal queries are copies of one object: a diagnostic for docs/benchmarks.md
-(issue 16, the history-length table).
+(its history-length table).
 
 Runs a checkpoint over the validation split as ``fsbench predict`` does and records, at every frame, the K
 temporal queries the memory selects (``StreamingMemory.select``: top-K by decayed score over the K * T_h

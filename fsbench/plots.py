@@ -49,7 +49,7 @@ def new_figure(width_in: float, height_in: float, rows: int = 1, columns: int = 
                shared: bool = False) -> tuple[Figure, np.ndarray]:
     """A figure of ``rows`` x ``columns`` axes (returned as a 2-D array). ``shared``: one x and
     one y range for all panels, tick labels on the outer ones only, and a fixed layout (the
-    constrained layout's text measuring costs about a second on a 10-panel figure)."""
+    constrained layout measures every text, which is slow on a figure of many panels)."""
     if not shared:
         fig = Figure(figsize=(width_in, height_in), layout="constrained")
         return fig, fig.subplots(rows, columns, squeeze=False)

@@ -1,5 +1,5 @@
 """The paper's ablation tables as data: rows (a model preset plus the flags that make the row), the
-paper's numbers beside them, and the orderings the paper claims (shared/docs/model.md G).
+paper's numbers beside them, and the orderings the paper claims (docs/foresight.md G).
 
 A table is a JSON file ``fsbench/ablate/presets/table<N>.json``::
 

@@ -56,8 +56,8 @@ PREFIX: Final[str] = "abl-"
 """Model and run names of ablate's outputs: ``abl-<model id>``."""
 PROFILE: Final[str] = "foresight"
 DEFAULT_TRAIN: Final[dict[str, Any]] = {"epochs": 5, "warmup_steps": 100}
-"""ForeSight rows' train config unless ``train_config`` says otherwise: 5 epochs of the 16-frame batches fit
-table 3 on a 100-train-scene world in well under 4 h on 2 CPU cores (docs/benchmarks.md)."""
+"""ForeSight rows' train config unless ``train_config`` says otherwise: 5 epochs of the 16-frame batches, so that
+table 3 on a 100-train-scene world trains on a CPU in hours (times in docs/benchmarks.md)."""
 DEFAULT_PREDICT: Final[dict[str, Any]] = {"nms_radius_m": 2.0}
 """ForeSight rows' predict config (the anchors are WORK_TRAIN's); TF rows predict with the anchors alone."""
 TIMING_FILE: Final[str] = "ablate.json"

@@ -1,6 +1,7 @@
 """The filters and bins that the detection and the forecast evaluations share, defined once.
 
-Rules refer to ``shared/docs/protocols.md`` section 1: class ranges (rule 4), bike racks (rule 6).
+Rules are numbered as in docs/protocols.md ("nuScenes detection: the devkit's rules"): class ranges
+(rule 4), bike racks (rule 6).
 Shapes: N boxes.
 """
 

@@ -1,2 +1,2 @@
-"""Learned joint detection + forecasting models (torch). ``foresight``: the ForeSight model, in progress
-(docs/foresight.md)."""
+"""Learned joint detection + forecasting models (torch). ``foresight``: the ForeSight model
+(docs/foresight.md); ``tf``: the tracking-based baseline TF (docs/forecasters.md)."""

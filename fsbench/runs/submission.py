@@ -20,8 +20,8 @@ Two readers, one typed model (:class:`_Box`, msgspec):
   then ``msgspec.convert`` into the typed model. It accepts every valid file and writes every
   error message.
 - **fast** (:func:`_read_fast`): ``msgspec`` validates the whole file (every sample's list of
-  boxes kept as raw bytes), then decodes the boxes straight into the typed model, 5-7x faster
-  than the exact reader on val-size files; in files of :data:`SPLIT_MIN_BYTES` or more the
+  boxes kept as raw bytes), then decodes the boxes straight into the typed model, several times
+  faster than the exact reader (docs/benchmarks.md); in files of :data:`SPLIT_MIN_BYTES` or more the
   second half of the samples is decoded by a forked process, which sends its columns back
   through a pipe (``.npy`` arrays). It accepts a file only when it can prove the exact reader
   gives the same columns, and otherwise hands the file to the exact reader:

@@ -3,7 +3,8 @@
 The devkit (``nuscenes/eval/detection/algo.py``, ``nuscenes/eval/common/utils.py``) loops over
 box objects; here every step is vectorised over all boxes, and each numeric step uses the same
 floating-point operations in the same order, so that the metrics agree to the last bits. The
-rules (numbers refer to ``shared/docs/protocols.md`` section 1) are cited where they are applied.
+rules (numbered as in docs/protocols.md, "nuScenes detection: the devkit's rules") are cited where
+they are applied.
 
 Shapes: P predictions, G ground-truth boxes, C candidate pairs, K = 101 recall points. The
 metrics of the curves (AP, TP errors, NDS) also take a batch (B, K) of curves, one per bootstrap

@@ -223,7 +223,7 @@ def _score(pred: Predictions, pk: np.ndarray, p_sample: np.ndarray, gt: EvalGrou
 
 def evaluate(pred: Predictions, gt: EvalGroundTruth, config: DetectionConfig, *, source: str,
              allow_missing: bool = False) -> DetectionResult:
-    """The nuScenes detection evaluation of ``pred`` (rules 1-12 of protocols.md section 1)."""
+    """The nuScenes detection evaluation of ``pred`` (rules 1-12 of docs/protocols.md)."""
     start = time.perf_counter()
     with stopwatch(log, "detection filters"):
         p_sample = sample_index(pred, gt, source, allow_missing)

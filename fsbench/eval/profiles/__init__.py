@@ -5,7 +5,7 @@ the nuScenes detection part) and, except for ``nuscenes-detection``, the forecas
 (classes and grouping, score gate, filters, matching, which ground-truth steps are valid, the
 metric rules, the aggregation and the EPA variant). Presets are JSON files in this package
 (``presets/NAME.json``), loaded into frozen dataclasses that validate every field; each cites
-the code it reproduces (``shared/docs/protocols.md``; fsbench's own ``docs/protocols.md``).
+the code it reproduces (by name and file; docs/protocols.md describes each).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Forecast anchors of the ForeSight forecast decoder (shared/docs/model.md sections B, D).
+"""Forecast anchors of the ForeSight forecast decoder (docs/foresight.md parts B, D).
 
 Shapes: B batch, A = N + K agents (detections), C detection classes, G class groups, M_km k-means
 modes, T_f future steps, T_h history frames, K temporal queries. Positions are metres in the current
@@ -77,7 +77,7 @@ def constant_velocity(velocity: Tensor, steps: int, step_dt_s: float) -> Tensor:
 
 
 def shifted_forecast(traj: Tensor, tau_now: Tensor) -> Tensor:
-    """The old best forecast shifted to now (model.md B): d(tau) = p(tau_a + tau) - p(tau_a), tau = 1 .. T_f.
+    """The old best forecast shifted to now (docs/foresight.md B): d(tau) = p(tau_a + tau) - p(tau_a), tau = 1 .. T_f.
 
     traj (..., T_f + 1, 2+) positions of the old forecast for steps 0 .. T_f (current ego frame; only x, y
     used), tau_now (...) the step tau_a that is now for it (may be fractional). p(s) interpolates linearly

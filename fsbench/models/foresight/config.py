@@ -1,4 +1,4 @@
-"""Frozen configuration of the ForeSight pieces built so far (shared/docs/model.md sections B, E).
+"""Frozen configuration of the ForeSight pieces (docs/foresight.md parts B, E).
 
 Defaults are the paper's (StreamPETR 428-query config): K = 128 temporal queries, T_h = 4 history
 frames, T_f = 12 future steps of 0.5 s at 2 Hz keyframes.
@@ -43,7 +43,7 @@ def _non_negative(name: str, value: float, hint: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class MemoryConfig:
-    """The joint streaming memory queue (model.md B).
+    """The joint streaming memory queue (docs/foresight.md B).
 
     An entry of age a (1 = previous frame) serves the current frame with its forecast step
     tau_a = a * frame_dt_s / step_dt_s, invalid when tau_a > future_steps; its score decays to
@@ -83,7 +83,7 @@ class MemoryConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LossConfig:
-    """Training losses and targets (model.md E; StreamPETR 428q config and UniAD TrajLoss weights).
+    """Training losses and targets (docs/foresight.md E; StreamPETR 428q config and UniAD TrajLoss weights).
 
     L = lambda_det * L_det + lambda_forecast * L_forecast, with
     L_det = cls_weight * focal + l1_weight * L1(code_weights) and
@@ -142,12 +142,12 @@ QUERY_INITS = ("learned", "tokens")
 
 @dataclasses.dataclass(frozen=True)
 class DetectionDecoderConfig:
-    """The forecast-aware detection decoder and the perception-token scene encoder (model.md A.1, C).
+    """The forecast-aware detection decoder and the perception-token scene encoder (docs/foresight.md A.1, C).
 
     Defaults are the paper's: D = 256, 8 heads, FFN 2048, dropout 0.1, 6 layers, N = 300 detection
     queries, K = 128 temporal queries, 10 classes, nuScenes range [-51.2, -51.2, -5, 51.2, 51.2, 3] m.
     ``pe_freqs`` F frequencies per axis give 2F sine channels per axis (F = D / 4: 3 x 128 = 384 at
-    D = 256, StreamPETR ``pos2posemb3d``). The CPU preset of model.md G is D = 128, 4 heads, FFN 512,
+    D = 256, StreamPETR ``pos2posemb3d``). The CPU preset of docs/foresight.md G is D = 128, 4 heads, FFN 512,
     3 layers, N = 64, K = 32, range [-40, -40, -3, 40, 40, 3].
     """
 
@@ -210,9 +210,9 @@ the CPU preset); ``per_waypoint``: one query per (agent, mode, step) (the paper)
 
 @dataclasses.dataclass(frozen=True)
 class ForecastDecoderConfig:
-    """The forecast decoder (model.md D, G). Defaults are the paper's sizes (D = 256, 8 heads, FFN 2048,
+    """The forecast decoder (docs/foresight.md D, G). Defaults are the paper's sizes (D = 256, 8 heads, FFN 2048,
     3 layers, M = 5 k-means modes + 1 temporal-anchor mode, T_f = 12, per-waypoint queries);
-    ``small()`` is the CPU preset of model.md G (D = 128, 4 heads, FFN 512, 2 layers, per-mode).
+    ``small()`` is the CPU preset of docs/foresight.md G (D = 128, 4 heads, FFN 512, 2 layers, per-mode).
 
     Query positions are MLP(sine PE(w_bar)) of the waypoints normalised to ``xy_range`` (x_min, y_min,
     x_max, y_max): per waypoint with ``waypoint_pe_freqs`` per coordinate, or (per_mode) of the T_f
@@ -282,7 +282,7 @@ class ForecastDecoderConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DenoisingConfig:
-    """Detection denoising groups in training (model.md E "Detection DN", StreamPETR ``prepare_for_dn``).
+    """Detection denoising groups in training (docs/foresight.md E "Detection DN", StreamPETR ``prepare_for_dn``).
 
     Each group holds one noised copy of every GT box of the frame: its centre moves by
     u * (w, l, h) / 2 * ``noise`` with u ~ U(-1, 1)^3 (box axes taken along x, y, z of the ego frame as
@@ -292,7 +292,7 @@ class DenoisingConfig:
     queries are used in training only and never reach memory or the run; their loss is the detection
     loss (focal + L1) against their own GT, times ``weight``.
 
-    ``forecast`` (model.md E "Forecast DN"): every positive copy also decodes one temporal-type forecast mode
+    ``forecast`` (docs/foresight.md E "Forecast DN"): every positive copy also decodes one temporal-type forecast mode
     whose anchor is its GT's future displacement plus U(-forecast_noise_m, forecast_noise_m) per step and
     coordinate, placed at the copy's final-layer centre; its loss is the ADE to that displacement, times
     ``forecast_weight``, inside L_forecast. Each group decodes apart (a batch row of its own).
@@ -334,8 +334,8 @@ class DenoisingConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MapConfig:
-    """The HD-map branch of the forecast decoder (model.md D "Map cross-attn" and "Map encoder"; ablation
-    row "full" of model.md G). ``enabled`` false: no map input, no map cross-attention. ``nodes`` V lane
+    """The HD-map branch of the forecast decoder (docs/foresight.md part D; ablation row "full"
+    of part G). ``enabled`` false: no map input, no map cross-attention. ``nodes`` V lane
     nodes nearest the ego per frame (``fsbench.map.query.nearest_nodes``), each cut to its first
     ``poses_per_node`` poses; every agent's tokens attend to the ``n_nearest`` nodes of nearest centroid;
     ``gru_hidden`` the pose GRU's width; ``gat_layers`` graph-attention layers over successor and proximal

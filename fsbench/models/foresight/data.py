@@ -1,4 +1,4 @@
-"""Training / inference data of ForeSight (shared/docs/model.md A.1, E "Streaming training", H).
+"""Training / inference data of ForeSight (docs/foresight.md parts A.1, E, H).
 
 ``SceneStreams`` reads one split: WORK/gt (samples.parquet: the LIDAR_TOP ego poses; boxes.parquet:
 the ground truth and its futures) and the upstream detections of the same split (a submission JSON
@@ -386,7 +386,7 @@ class SceneStreams:
         return clip_schedule(self.clips(seq_split), batch, seed, epoch)
 
     def batches(self, batch: int, seq_split: int = 2, seed: int = 0, epoch: int = 0) -> Iterator[StreamBatch]:
-        """One training epoch: per step, the B frames of the schedule (model.md E, StreamPETR seq_mode)."""
+        """One training epoch: per step, the B frames of the schedule (docs/foresight.md E, StreamPETR seq_mode)."""
         sched = self.schedule(batch, seq_split, seed, epoch)
         for rows, new in zip(sched.sample, sched.new_scene):
             yield self.frames(rows, new)

@@ -1,4 +1,4 @@
-"""Detection denoising groups (shared/docs/model.md section E "Detection DN"; DN-DETR, StreamPETR
+"""Detection denoising groups (docs/foresight.md part E "Detection DN"; DN-DETR, StreamPETR
 ``prepare_for_dn``): noised copies of the GT boxes as extra decoder queries in training, each
 supervised by its own GT (no Hungarian matching), and the attention mask that keeps them apart.
 

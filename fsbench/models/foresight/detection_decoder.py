@@ -1,4 +1,4 @@
-"""The forecast-aware detection decoder (shared/docs/model.md section C).
+"""The forecast-aware detection decoder (docs/foresight.md part C).
 
 Shapes: B batch; N detection queries; K temporal queries; Q = N + K; n temporal tokens (K * T_h,
 the keys of the temporal cross-attention); P scene tokens; D width; C classes; L layers.
@@ -6,8 +6,8 @@ the keys of the temporal cross-attention); P scene tokens; D width; C classes; L
 Queries are [q_det ; q_prop]: N learnable reference points (U(0, 1) in the normalised range, zero
 content) and the K temporal queries selected from memory (content = their features, reference =
 their forecast-to-now centres). A temporal slot with no valid memory token (the first frame, a reset
-slot, fewer than K candidates) takes one of K extra learnable queries instead (model.md B "First
-frame"). Every layer is post-norm: self-attention -> LN, temporal cross-attention -> LN, scene
+slot, fewer than K candidates) takes one of K extra learnable queries instead (docs/foresight.md part B,
+the first frame). Every layer is post-norm: self-attention -> LN, temporal cross-attention -> LN, scene
 cross-attention -> LN, FFN -> LN. The classification and regression heads are one module each,
 applied after every layer (StreamPETR shares them across layers); references are not refined
 between layers.
@@ -181,7 +181,7 @@ class DetectionOutput:
 
 
 class DetectionDecoder(nn.Module):
-    """The detection decoder (model.md C): queries -> per-layer boxes and logits, final features.
+    """The detection decoder (docs/foresight.md C): queries -> per-layer boxes and logits, final features.
 
     Query positions are PositionMLP(sine_embedding(ref, F)) (StreamPETR ``query_embedding(pos2posemb3d)``),
     the same MLP for detection queries, temporal queries and the temporal keys' centres.

@@ -1,4 +1,4 @@
-"""The ForeSight forecast decoder (shared/docs/model.md section D; query layouts of section G).
+"""The ForeSight forecast decoder (docs/foresight.md part D, both query layouts).
 
 Shapes: B batch, A = N + K agents, M modes, T_f steps, S tokens per (agent, mode) (1 per_mode, T_f
 per_waypoint), D width, D_det detection width, n temporal tokens (K * T_h).
@@ -6,7 +6,7 @@ per_waypoint), D width, D_det detection width, n temporal tokens (K * T_h).
 Tokens carry a content h and a position p = MLP(PE(w_bar)) of their current waypoints w, recomputed
 every layer from the detached waypoints (DETR convention: attention queries and keys are h + p, values
 h). The content starts as E_type[kmeans | temporal] (+ E_tau[tau] per_waypoint) + Linear(H_det_i), so
-h_0 + p_0 is the query Q_f of model.md D. Each layer, post-norm (x = LN(x + Dropout(op(x)))):
+h_0 + p_0 is the query Q_f of docs/foresight.md D. Each layer, post-norm (x = LN(x + Dropout(op(x)))):
 intra-agent self-attention over an agent's M * S tokens; temporal cross-attention to the temporal
 tokens (key padding of invalid ones; a batch row without valid keys adds nothing); detection
 cross-attention to H_det with the PE of the detection centres; FFN. Then, per layer, the waypoint
@@ -127,7 +127,7 @@ class ForecastOutput:
 
 
 class ForecastDecoder(nn.Module):
-    """The forecast decoder of model.md D (see the module docstring), for either query layout."""
+    """The forecast decoder of docs/foresight.md D (see the module docstring), for either query layout."""
 
     def __init__(self, config: ForecastDecoderConfig, use_map: bool = False) -> None:
         super().__init__()

@@ -1,4 +1,4 @@
-"""ForeSight as an ``fsbench predict`` forecaster (shared/docs/model.md H "Streaming"): ``--model foresight``.
+"""ForeSight as an ``fsbench predict`` forecaster (docs/foresight.md part H): ``--model foresight``.
 
 ``ForeSightForecaster`` holds a loaded ``ForeSight`` in eval mode and walks one stream (B = 1):
 ``reset(scene)`` forgets the memory; ``step(frame)`` encodes ``frame.boxes`` with ``data.perception_arrays``
@@ -271,7 +271,7 @@ def checkpoint_dir(value: Any, model: str = "foresight", kind: str = "ForeSight"
 def device_and_threads(config: dict[str, Any], model: str) -> tuple[str, int]:
     """The checked ``device`` (cpu | cuda, cuda only where torch sees one) and ``threads`` (an integer >= 1,
     default 1) of a predict model's config, applying ``torch.set_num_threads``: B = 1 frames are small
-    matrices, so intra-op threads only contend (2.3 s against 68 ms per frame measured). Errors name ``model``."""
+    matrices, so intra-op threads only contend (docs/benchmarks.md). Errors name ``model``."""
     device = config.get("device", "cpu")
     if device not in ("cpu", "cuda"):
         raise ConfigError(f"model {model}: device must be cpu or cuda, got {device!r}")

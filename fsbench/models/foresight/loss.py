@@ -1,4 +1,4 @@
-"""The training loss of one ForeSight frame (shared/docs/model.md section E), from ``ForeSightOutput``
+"""The training loss of one ForeSight frame (docs/foresight.md part E), from ``ForeSightOutput``
 and the frame's ground truth: per-layer Hungarian detection loss summed over layers, plus the forecast
 loss of every forecast layer towards the targets of the final-layer boxes."""
 

@@ -1,4 +1,4 @@
-"""Detection and forecast losses and the Hungarian assignment (shared/docs/model.md section E).
+"""Detection and forecast losses and the Hungarian assignment (docs/foresight.md part E).
 
 Pure functions on tensors; labels use C (the number of classes) for background. The detection part
 follows StreamPETR's 428-query config (FocalLoss 2.0, L1 0.25 with code weights [2,2,1,...],

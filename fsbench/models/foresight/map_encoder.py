@@ -1,5 +1,5 @@
-"""The HD-map input and encoder of ForeSight's forecast decoder (shared/docs/model.md section D "Map
-encoder"; PGP's ``pgp_encoder``, adapted to scene level) and the pure function that cuts a frame's
+"""The HD-map input and encoder of ForeSight's forecast decoder (docs/foresight.md part D, the map
+encoder; PGP's ``pgp_encoder``, adapted to scene level) and the pure function that cuts a frame's
 lane nodes out of a ``fsbench.map`` lane graph.
 
 Shapes: B batch; V lane nodes per frame (the V nearest the ego, padded); L poses per node (padded);
@@ -148,7 +148,7 @@ class MapTokens:
 
 
 class MapEncoder(nn.Module):
-    """PGP's lane-node encoder at scene level (model.md D): Linear(6 -> H) + ReLU over each pose, a GRU
+    """PGP's lane-node encoder at scene level (docs/foresight.md D): Linear(6 -> H) + ReLU over each pose, a GRU
     (hidden H) over a node's valid poses (packed: its last valid state), Linear(H -> D), then
     ``gat_layers`` ``GraphAttentionLayer`` over the successor and proximal edges. -> ``MapTokens``."""
 

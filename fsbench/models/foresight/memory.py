@@ -1,4 +1,4 @@
-"""The joint streaming memory queue (shared/docs/model.md section B).
+"""The joint streaming memory queue (docs/foresight.md part B).
 
 One entry per past frame, newest first (age a = 1 .. T_h), each holding the K queries pushed at
 that frame: best-mode forecast features and positions, the box, class logits and score (the DP
@@ -148,7 +148,7 @@ class TemporalTokens:
 def forecast_to_now(traj: Tensor, feat: Tensor, box: Tensor, cls: Tensor, score: Tensor, valid: Tensor,
                     tau: Tensor, conf_decay: float, step_dt_s: float, static_min_disp_m: float,
                     box_motion: bool = False) -> TemporalTokens:
-    """Read every stored query at the forecast step that is now for its entry (model.md B).
+    """Read every stored query at the forecast step that is now for its entry (docs/foresight.md B).
 
     Inputs: traj (B, T_h, K, T_f+1, 3) best-mode positions for tau = 0 .. T_f (current ego frame),
     feat (B, T_h, K, T_f, D) for tau = 1 .. T_f, box (B, T_h, K, 7), cls (B, T_h, K, C),

@@ -1,4 +1,4 @@
-"""The ForeSight model assembled from its modules (shared/docs/model.md sections A, B, G, H).
+"""The ForeSight model assembled from its modules (docs/foresight.md parts A, B, G, H).
 
 One ``forward`` call is one frame of B streams: memory pre-update (resets, Eq. 1) -> the K*T_h
 forecast-to-now tokens and their top-K -> detection decoder -> forecast anchors from the final-layer
@@ -45,8 +45,8 @@ from fsbench.models.foresight.scene_encoder import (
 
 PROPAGATION = ("none", "direct_static", "direct_velocity", "forecast")
 """``none``: no memory (every temporal slot takes its learnable first-frame query, no temporal CA);
-``forecast``: the joint streaming memory of model.md B (best-mode forecast features and waypoints);
-``direct_static`` / ``direct_velocity``: the DP ablation (StreamPETR-like direct propagation, model.md B
+``forecast``: the joint streaming memory of docs/foresight.md B (best-mode forecast features and waypoints);
+``direct_static`` / ``direct_velocity``: the DP ablation (StreamPETR-like direct propagation, docs/foresight.md B
 "DP ablation", G): the entry holds the final detection-layer feature of each kept query (the same at every
 step) and its box extrapolated at constant position / constant velocity (``direct_waypoints``), and a
 temporal token's yaw and velocity are the stored box's (``forecast_to_now(box_motion=True)``). Works with
@@ -62,7 +62,8 @@ SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "foreca
 
 @dataclasses.dataclass(frozen=True)
 class ForeSightConfig:
-    """The whole model: the six sub-configs (``dn``: training-time denoising; ``map``: the HD-map branch) plus the ablation switches of model.md G built today.
+    """The whole model: the six sub-configs (``dn``: training-time denoising; ``map``: the HD-map branch)
+    plus the ablation switches of docs/foresight.md G.
 
     ``propagation`` none | direct_static | direct_velocity | forecast (``PROPAGATION``); ``forecast_enabled``
     (JSON ``forecast.enabled``; false: detection only, with propagation none or direct_*; propagation
@@ -217,7 +218,7 @@ def direct_entry(code: Tensor, logits: Tensor, features: Tensor, k: int, steps: 
 def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, valid: Tensor, anchor_disp: Tensor,
                        groups: int, temporal: TemporalTokens | None, lanes: MapTokens | None = None,
                        n_nearest: int = 16) -> tuple[Tensor, Tensor]:
-    """Forecast denoising (model.md E): the n = R * P denoising queries' features (B, n, D), final boxes
+    """Forecast denoising (docs/foresight.md E): the n = R * P denoising queries' features (B, n, D), final boxes
     (B, n, 10), valid (B, n) and anchor displacements (B, n, T_f, 2) (GT displacement + noise) -> waypoints
     (B, L_f, n, T_f, 2) of one temporal-type mode anchored at centre + anchor_disp, and the centres (B, n, 2)
     (detached). Group r of batch row i decodes as batch row i * R + r, so groups see neither each other nor
@@ -290,10 +291,10 @@ class ForeSightOutput:
 
 
 class ForeSight(nn.Module):
-    """ForeSight on perception tokens (model.md A-D), streaming: the memory lives in the module.
+    """ForeSight on perception tokens (docs/foresight.md A-D), streaming: the memory lives in the module.
 
     ``anchors`` is the per-class k-means table (C, M_km, T_f, 2) (``anchors.class_anchor_table``), kept
-    as a non-persistent buffer (checkpoints store it apart, model.md H); None only with forecast disabled.
+    as a non-persistent buffer (checkpoints store it apart, docs/foresight.md H); None only with forecast disabled.
     ``reset_memory()`` forgets every stream; a change of batch size starts a fresh memory. The memory
     (``StreamingMemory``, width detection.width) exists for every propagation but none; with the DP
     ablation (``propagation: direct_*``) it is filled with ``direct_entry`` and read with the stored box's

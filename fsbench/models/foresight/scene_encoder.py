@@ -1,4 +1,4 @@
-"""Scene tokens of one frame (shared/docs/model.md sections A.1, H): the ``SceneEncoder`` interface
+"""Scene tokens of one frame (docs/foresight.md parts A.1, H): the ``SceneEncoder`` interface
 and the default ``PerceptionTokenEncoder`` over the boxes of an upstream per-frame detector.
 
 Shapes: B batch, P tokens (boxes, padded per frame), D width, C classes. The padding mask is
@@ -54,7 +54,7 @@ class SceneTokens:
 class SceneEncoder(Protocol):
     """Frame -> ``SceneTokens`` of width ``width``. ``PerceptionTokenEncoder`` reads upstream boxes
     (``PerceptionFrame``); an image encoder would read camera images and build PETR 3-D position-aware
-    features (StreamPETR ``position_embeding``, model.md A.1), none is shipped."""
+    features (StreamPETR ``position_embeding``, docs/foresight.md A.1), none is shipped."""
 
     width: int
 
@@ -87,7 +87,7 @@ class PerceptionFrame:
 
 
 class PerceptionTokenEncoder(nn.Module):
-    """Perception tokens (model.md A.1): F_P = MLP_tok([b', s]) + PositionMLP(x_bar) (B, P, D).
+    """Perception tokens (docs/foresight.md A.1): F_P = MLP_tok([b', s]) + PositionMLP(x_bar) (B, P, D).
 
     b' is the box code with its centre normalised to the range (x_bar = (x - lo) / (hi - lo); the
     other 7 values as coded), s the class scores; MLP_tok = Linear(10 + C, D)-ReLU-Linear(D, D);

@@ -1,4 +1,4 @@
-"""Training targets (shared/docs/model.md section E): the 10-d box code of the ground truth, and
+"""Training targets (docs/foresight.md part E): the 10-d box code of the ground truth, and
 the forecast targets of the final-layer detections (nearest GT centre within 2 m)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Training ForeSight on one split (shared/docs/model.md section E): streaming clips (StreamPETR seq_mode),
+"""Training ForeSight on one split (docs/foresight.md part E): streaming clips (StreamPETR seq_mode),
 AdamW with linear warm-up then cosine decay, gradient clipping, a per-step loss table and safetensors
 checkpoints (weights, optimiser state as tensors + JSON; never pickle) written atomically after each epoch.
 
@@ -10,7 +10,7 @@ sha256 of gt/boxes.parquet, the anchors file and the detections), ``optimizer.sa
 ``cpu.rank{r}``), ``scaler.json`` (the CUDA fp16 GradScaler state, ``{}`` without AMP) and ``losses.parquet``
 (the table up to that epoch: what ``resume`` continues); written by ``fsbench.models.training.write_checkpoint``.
 
-Scale-out (model.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
+Scale-out (docs/foresight.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
 (gloo on CPU, nccl on CUDA), wraps the model in ``DistributedDataParallel`` and deals the slots of the
 same seeded global schedule (``TrainConfig.batch`` B = W x b slots) so that rank r walks slots
 [r b, (r + 1) b); W = 1 is the single-process loop unchanged. Only rank 0 writes files or a progress bar.
@@ -64,13 +64,13 @@ from fsbench.runs.workspace import workspace
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The schedule of model.md E (defaults: the paper's; the batch is 16 there).
+    """The schedule of docs/foresight.md E (defaults: the paper's; the batch is 16 there).
 
     lr(i) = cos(i) (1 - (1 - i / warmup_steps)(1 - warmup_ratio)) for i < warmup_steps, else cos(i), with
     cos(i) = lr_min + (lr - lr_min)(1 + cos(pi i / total)) / 2 and lr_min = min_lr_ratio lr (mmcv
     CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample. ``batch``: the
     global batch (all processes together; W processes take B / W slots each). ``amp``: CUDA mixed
-    precision (fp16 autocast + GradScaler, model.md E); ignored on CPU. ``threads``: torch's intra-op
+    precision (fp16 autocast + GradScaler, docs/foresight.md E); ignored on CPU. ``threads``: torch's intra-op
     threads while training (restored after); with ``device`` it may change on resume.
     """
 
@@ -87,7 +87,7 @@ class TrainConfig:
     max_boxes: int = 200
     device: str = "cpu"
     amp: bool = True
-    threads: int = 1    # torch intra-op threads per process (CPU): 1 trains fastest here (docs/benchmarks.md)
+    threads: int = 1    # torch intra-op threads per process (CPU): small matrices, 1 is fastest (docs/benchmarks.md)
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch", "seq_split", "max_boxes", "threads"):
@@ -248,7 +248,7 @@ def _derived_seed(seed: int, rank: int) -> int:
 def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig,
           train_config: TrainConfig, out_dir: Path, progress: bool = True, *, resume: bool = False,
           stop_after_epoch: int | None = None) -> TrainResult:
-    """Train ForeSight on WORK's split (model.md E); see the module docstring for what is written.
+    """Train ForeSight on WORK's split (docs/foresight.md E); see the module docstring for what is written.
 
     Seeded: ``torch.manual_seed(seed)`` before building the model, the clip schedule of epoch e from
     ``(seed, e)``. One step = one frame per batch slot; the memory persists across steps (its pushes are

@@ -1,5 +1,5 @@
 """Frozen configuration of the tracking-based forecaster TF (ForeSight paper Table 3, "+ TF";
-shared/docs/model.md section G) and its JSON presets (``fsbench/models/tf/presets/NAME.json``).
+docs/foresight.md part G) and its JSON presets (``fsbench/models/tf/presets/NAME.json``).
 
 ``TFConfig``: ``history_frames`` T_h (the tracked positions fed to the history encoder, the current
 one included), ``width`` D (the history feature H, the decoder's ``det_width``), ``gru_hidden``,

@@ -1,5 +1,5 @@
 """Training data of TF: ground-truth agents with their histories and futures, per sample, in the
-sample's ego frame (shared/docs/model.md G: "trained on ground-truth histories").
+sample's ego frame (docs/foresight.md G: TF trains on ground-truth histories).
 
 ``GTAgents`` reads WORK/gt (samples.parquet: the LIDAR_TOP ego poses; boxes.parquet: the boxes with
 their past and future columns) once, vectorised over the split, and keeps every box of a movable class

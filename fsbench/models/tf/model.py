@@ -1,4 +1,4 @@
-"""The TF network (shared/docs/model.md G, "+ TF"): a GRU history encoder over each agent's T_h track
+"""The TF network (docs/foresight.md G, "+ TF"): a GRU history encoder over each agent's T_h track
 positions, then ForeSight's forecast decoder without temporal cross-attention, temporal anchor or map.
 
 Shapes: B batch, A agents, T_h history slots, C detection classes, M = kmeans_modes modes, T_f future

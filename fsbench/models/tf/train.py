@@ -1,4 +1,4 @@
-"""Training TF on ground-truth histories (shared/docs/model.md G): per-sample batches of the GT agents
+"""Training TF on ground-truth histories (docs/foresight.md G): per-sample batches of the GT agents
 (``data.GTAgents``), ``forecast_loss`` summed over the decoder layers, AdamW with linear warm-up then
 cosine decay (``fsbench.models.training.lr_schedule``), gradient clipping, seeded; a per-step loss table, its
 plot and safetensors checkpoints written atomically after each epoch (``fsbench.models.training.write_checkpoint``).

@@ -1,4 +1,4 @@
-"""The ForeSight config objects: defaults of model.md and the messages of bad values."""
+"""The ForeSight config objects: defaults of docs/foresight.md and the messages of bad values."""
 
 from __future__ import annotations
 
