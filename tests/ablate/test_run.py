@@ -27,7 +27,6 @@ from fsbench.ablate.run import (
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.gt.build import build_gt
 from fsbench.models.foresight.config import (
     DenoisingConfig,
     DetectionDecoderConfig,
@@ -41,7 +40,6 @@ from fsbench.models.tf.config import TFConfig, TFTrainConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs import Workspace
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=2, val_scenes=1, samples_per_scene=8, seed=4, detector_presets=("strong",))
 M_KM = 2
@@ -95,12 +93,12 @@ def _write_table(root: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("ablate")
-    data = root / "data"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "train", root / "wt")
-    build_gt(data, WORLD.version, "val", root / "wv")
+    w = synth_world(WORLD)
+    data = w.data
+    w.work("train", root / "wt")
+    w.work("val", root / "wv")
     run_anchors(root / "wt", AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     return {"root": root, "wt": root / "wt", "wv": root / "wv", "table": _write_table(root),
             "dt": data / "detections" / "strong_train.json", "dv": data / "detections" / "strong_val.json"}

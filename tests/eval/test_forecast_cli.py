@@ -14,9 +14,8 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.eval.forecast.frames import ForecastFrame, from_global
-from fsbench.gt.build import build_gt, sensor_frames
+from fsbench.gt.build import sensor_frames
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(scenes=3, seed=5, samples_per_scene=16)
 
@@ -47,11 +46,10 @@ def with_trajs(sub: dict, frame: ForecastFrame, work: Path, speed: float = 1.0) 
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory):
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world):
     base = tmp_path_factory.mktemp("fcli")
-    root, work = base / "world", base / "work"
-    write_world(WORLD, root, progress=False, workers=1)
-    build_gt(root, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    root, work = w.data, w.work("val", base / "work")
     return root, work, json.loads((root / "detections" / "strong_val.json").read_text())
 
 

@@ -16,11 +16,9 @@ from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.score import ScoreOptions, score_run
-from fsbench.gt.build import build_gt
 from fsbench.predict import run_predict
 from fsbench.runs import import_run, read_run
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 from tests.predict import plugin_model
 
 WORLD = SynthConfig(scenes=2, seed=3, samples_per_scene=16, detector_presets=("strong",))
@@ -28,11 +26,10 @@ PLUGIN = "tests.predict.plugin_model:factory"
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("predict")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     run_anchors(work, AnchorConfig(modes=6))
     return work, data / "detections" / "strong_val.json"
 

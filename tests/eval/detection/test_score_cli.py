@@ -15,20 +15,18 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.errors import DataError
-from fsbench.gt.build import build_gt
 from fsbench.runs import submission as sb
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(scenes=2, seed=4, samples_per_scene=10)
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path, dict]:
     base = tmp_path_factory.mktemp("score")
-    root = base / "world"
-    write_world(WORLD, root, progress=False, workers=1)
-    build_gt(root, WORLD.version, "val", base / "work")
+    w = synth_world(WORLD)
+    root = w.data
+    w.work("val", base / "work")
     sub = json.loads((root / "detections" / "weak_val.json").read_text())
     return root, base / "work", sub
 

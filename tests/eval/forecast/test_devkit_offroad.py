@@ -29,7 +29,7 @@ from fsbench.gt.build import build_gt
 from fsbench.map.drivable import DrivableMask, read_drivable_area
 from fsbench.runs.workspace import Workspace
 from fsbench.synth.config import LOCATIONS, SynthConfig
-from fsbench.synth.writer import map_bytes, map_file, write_world
+from fsbench.synth.writer import map_bytes, map_file
 from tests.helpers.devkit_oracle import run_oracle
 
 pytestmark = pytest.mark.oracle
@@ -38,11 +38,10 @@ WORLD = SynthConfig(scenes=3, seed=7, samples_per_scene=30)
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory, devkit_python: Path) -> tuple[Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, devkit_python: Path, synth_world) -> tuple[Path, Path]:
     pytest.importorskip("cv2")
     base = tmp_path_factory.mktemp("offroad-oracle")
-    root, work = base / "world", base / "work"
-    write_world(WORLD, root, progress=False, workers=1)
+    root, work = synth_world(WORLD).copy(base / "world"), base / "work"
     for i in range(len(LOCATIONS)):  # load_all_maps needs every location
         if not (root / map_file(i)).exists():
             (root / map_file(i)).write_bytes(map_bytes(WORLD.seed, i))

@@ -24,9 +24,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import main
-from fsbench.gt.build import build_gt
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 from tests.helpers.devkit_oracle import run_oracle
 
 pytestmark = pytest.mark.oracle
@@ -35,12 +33,10 @@ WORLD = SynthConfig(scenes=3, seed=7, samples_per_scene=30)
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory, devkit_python: Path) -> tuple[Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, devkit_python: Path, synth_world) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("prediction-oracle")
-    root, work = base / "world", base / "work"
-    write_world(WORLD, root, progress=False, workers=1)
-    build_gt(root, WORLD.version, "val", work)
-    return root, work
+    w = synth_world(WORLD)
+    return w.data, w.work("val", base / "work")
 
 
 def _submission(work: Path, modes: int, seed: int) -> list[dict]:

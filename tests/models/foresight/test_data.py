@@ -15,7 +15,6 @@ import torch
 
 from fsbench.errors import ConfigError, DataError
 from fsbench.geometry import yaw_to_quaternion
-from fsbench.gt.build import build_gt
 from fsbench.models.foresight.data import (
     SceneStreams,
     boxes_to_ego,
@@ -26,18 +25,16 @@ from fsbench.models.foresight.data import (
 )
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=1, val_scenes=2, samples_per_scene=12, seed=5, detector_presets=("strong",))
 CAR, PED = DETECTION_CLASSES.index("car"), DETECTION_CLASSES.index("pedestrian")
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("foresight_data")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     return data, work
 
 

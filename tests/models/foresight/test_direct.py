@@ -16,7 +16,6 @@ import torch
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError
-from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.models.foresight.config import MemoryConfig
 from fsbench.models.foresight.memory import forecast_to_now, step_of_age
@@ -25,7 +24,6 @@ from fsbench.models.foresight.train import TrainConfig, train
 from fsbench.predict.runner import run_predict
 from fsbench.runs import read_predictions
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 from tests.models.foresight import test_train
 from tests.models.foresight.test_model import (
     T_F,
@@ -166,11 +164,10 @@ WORLD = SynthConfig(train_scenes=1, val_scenes=1, samples_per_scene=5, seed=9, d
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("foresight_dp")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     run_anchors(work, AnchorConfig(modes=test_train.M_KM, seed=0, full_future_only=False), progress=False)
     return work, data / "detections" / "strong_val.json", work / "anchors" / "anchors.parquet"
 

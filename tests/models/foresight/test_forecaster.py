@@ -22,7 +22,6 @@ from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
 from fsbench.geometry import quaternion_to_yaw
-from fsbench.gt.build import build_gt
 from fsbench.models.foresight.config import MapConfig
 from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.forecaster import (
@@ -48,7 +47,6 @@ from fsbench.predict.protocol import ModelContext
 from fsbench.predict.runner import run_predict
 from fsbench.runs import read_predictions
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 from tests.models.foresight.test_train import tiny_config
 
 WORLD = SynthConfig(train_scenes=1, val_scenes=2, samples_per_scene=6, seed=7, detector_presets=("strong",))
@@ -57,11 +55,10 @@ QUERIES = 6 + 4  # N + K of tiny_config
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("foresight_forecaster")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     dets, anchors = data / "detections" / "strong_val.json", work / "anchors" / "anchors.parquet"
     model_dir = work / "models" / "tiny"

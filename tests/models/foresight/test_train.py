@@ -14,7 +14,6 @@ import torch
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.models.foresight.config import (
     DenoisingConfig,
@@ -37,7 +36,6 @@ from fsbench.models.foresight.train import (
 )
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=1, val_scenes=2, samples_per_scene=6, seed=5, detector_presets=("strong",))
 T_F, M_KM, P = 12, 2, 8
@@ -62,11 +60,10 @@ TRAIN = TrainConfig(epochs=2, batch=2, seq_split=2, lr=2e-3, warmup_steps=2, see
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("foresight_train")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     return work, data / "detections" / "strong_val.json", work / "anchors" / "anchors.parquet"
 

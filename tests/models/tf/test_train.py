@@ -21,7 +21,6 @@ from cli.main import main
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.gt.build import build_gt
 from fsbench.models.foresight.config import ForecastDecoderConfig
 from fsbench.models.foresight.train import load_anchors
 from fsbench.models.tf.config import TFConfig, TFTrainConfig
@@ -34,7 +33,6 @@ from fsbench.runs import read_predictions
 from fsbench.runs.predictions import Predictions
 from fsbench.runs.tables import predictions_from_table, predictions_table
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=2, val_scenes=1, samples_per_scene=8, seed=4, detector_presets=("strong",))
 M_KM = 2
@@ -49,11 +47,10 @@ def tiny(epochs: int = 2, seed: int = 3, lr: float = 5e-3, batch: int = 4) -> TF
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("tf_train")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "train", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("train", root / "work")
     run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     anchors = work / "anchors" / "anchors.parquet"
     result = train(work, anchors, tiny(), work / "models" / "tiny", progress=False)
