@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from measure import timed  # noqa: E402
 
-from fsbench.eval.forecast.evaluate import load_forecast_ground_truth  # noqa: E402
+from fsbench.eval.forecast.selection import load_forecast_ground_truth  # noqa: E402
 from fsbench.eval.ground_truth import load_ground_truth  # noqa: E402
 from fsbench.runs import Predictions, StagedRun, Workspace  # noqa: E402
 

@@ -26,7 +26,8 @@ from fsbench.eval.detection import algo as det
 from fsbench.eval.detection.config import FORCED_NAN, TP_METRICS
 from fsbench.eval.detection.evaluate import gt_keep
 from fsbench.eval.forecast import algo as forecast_algo
-from fsbench.eval.forecast.evaluate import ALL, EPA_COUNTS, epa_of, report_units
+from fsbench.eval.forecast.epa import EPA_COUNTS, epa_of
+from fsbench.eval.forecast.selection import ALL, report_units
 from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import Aggregation, ForecastConfig, Profile
 from fsbench.eval.samples import EPA_LOSS, LOSS_SCHEMA, sample_losses

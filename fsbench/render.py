@@ -292,7 +292,7 @@ class RenderJob:
         self.rows, self.kind = _select(ws, samples, selection, run, profile.name)
         with stopwatch(log, "render: reading the ground truth and the run"):
             self.gt = gt = load_ground_truth(ws)
-            from fsbench.eval.forecast.evaluate import load_forecast_ground_truth
+            from fsbench.eval.forecast.selection import load_forecast_ground_truth
 
             fgt = load_forecast_ground_truth(ws, gt)
             self.pred, run_meta = read_run(ws, run)
@@ -310,7 +310,7 @@ class RenderJob:
         if options.all_boxes or cfg is None:
             shown = np.ones(len(pred), dtype=bool)
         else:
-            from fsbench.eval.forecast.evaluate import passes_gate
+            from fsbench.eval.filters import passes_gate
 
             shown = passes_gate(pred.score, cfg)
         wanted = np.zeros(len(samples) + 1, dtype=bool)

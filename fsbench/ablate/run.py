@@ -42,7 +42,7 @@ from fsbench.ablate.catalogue import (
 from fsbench.compare import Resampled, better_direction, comparison_table, resample
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
-from fsbench.eval.forecast.evaluate import ALL
+from fsbench.eval.forecast.selection import ALL
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import write_table
 from fsbench.models.foresight.train import TrainConfig

@@ -98,7 +98,7 @@ def epa_contributions(counts: dict[str, IntArray], e: EpaConfig) -> FloatArray:
     (:func:`fsbench.eval.forecast.algo.epa_contributions`): they sum to that EPA before its clip
     at zero."""
     from fsbench.eval.forecast import algo
-    from fsbench.eval.forecast.evaluate import EPA_COUNTS
+    from fsbench.eval.forecast.epa import EPA_COUNTS
 
     return algo.epa_contributions(*(counts[k] for k in EPA_COUNTS), fp_weight=e.fp_weight, epsilon=e.epsilon,
                                   fp_zero_without_tp=e.fp_zero_without_tp)

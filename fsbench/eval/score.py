@@ -145,10 +145,8 @@ def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: Ev
         log.warning("%s: the run has no forecasts (trajs, trajs_prob); profile %s scores its detection part only",
                     source, options.profile.name)
         return None
-    from fsbench.eval.forecast.evaluate import (
-        evaluate_forecast,
-        load_forecast_ground_truth,
-    )
+    from fsbench.eval.forecast.evaluate import evaluate_forecast
+    from fsbench.eval.forecast.selection import load_forecast_ground_truth
 
     fgt = load_forecast_ground_truth(ws, gt)
     frame = forecast_frame(run_meta, source)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from fsbench.eval.forecast.evaluate import ForecastGroundTruth
+from fsbench.eval.forecast.selection import ForecastGroundTruth
 from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs import Predictions

@@ -8,7 +8,7 @@ from typing import Any, Final
 import numpy as np
 import pyarrow as pa
 
-from fsbench.eval.forecast.evaluate import PAIR_METRICS
+from fsbench.eval.forecast.agent_errors import PAIR_METRICS
 
 BREAKDOWNS: Final[dict[str, str]] = {"class": "class", "distance": "distance_bin", "motion": "motion_label",
                                      "visibility": "visibility_bin"}

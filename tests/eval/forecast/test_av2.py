@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fsbench.eval.forecast import av2
-from fsbench.eval.forecast.evaluate import gt_future, gt_selection
+from fsbench.eval.forecast.selection import gt_future, gt_selection
 from fsbench.eval.profiles import load_profile
 from tests.helpers.forecast_world import (
     STEPS,

@@ -9,7 +9,8 @@ import pytest
 from fsbench.eval.detection.evaluate import pred_ego_dist
 from fsbench.eval.forecast import gates as gm
 from fsbench.eval.forecast import matching as mt
-from fsbench.eval.forecast.evaluate import CURVE_COLUMNS, evaluate_forecast
+from fsbench.eval.forecast.epa import CURVE_COLUMNS
+from fsbench.eval.forecast.evaluate import evaluate_forecast
 from fsbench.eval.profiles import Profile, load_profile
 from tests.helpers.forecast_world import Box, Pred, line, predictions, world
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from fsbench.eval.detection.evaluate import pred_ego_dist
-from fsbench.eval.forecast.evaluate import evaluate_forecast, pair_errors
+from fsbench.eval.forecast.agent_errors import pair_errors
+from fsbench.eval.forecast.evaluate import evaluate_forecast
 from fsbench.eval.profiles import Aggregation, load_profile
 from tests.helpers.forecast_world import STEPS, Box, Pred, line, predictions, world
 
