@@ -19,6 +19,8 @@ from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 
+pytestmark = pytest.mark.slow
+
 WORLD = SynthConfig(scenes=16, seed=11, samples_per_scene=20)
 
 

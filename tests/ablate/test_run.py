@@ -41,6 +41,8 @@ from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs import Workspace
 from fsbench.synth.config import SynthConfig
 
+pytestmark = pytest.mark.slow
+
 WORLD = SynthConfig(train_scenes=2, val_scenes=1, samples_per_scene=8, seed=4, detector_presets=("strong",))
 M_KM = 2
 

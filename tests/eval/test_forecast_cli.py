@@ -170,6 +170,7 @@ def test_forecasts_in_the_wrong_frame_warn_and_strict_refuses(world, tmp_path: P
     assert not any("first step lies" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["foresight", "uniad", "vip3d"])
 def test_epa_curve_equals_scoring_with_the_gate_overridden(world, tmp_path: Path, profile: str) -> None:
     """epa_curve.parquet at five gates equals `fsbench score --profile file.json` with that gate:
@@ -301,6 +302,7 @@ def _modes(sub: dict, n: int) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("profile", "title", "metrics"), [
     ("av2", "Argoverse 2 (av2) all: mAP_F", ["av2_map_f", "av2_ade", "av2_fde", "av2_map_f_linear"]),
     ("mfeval", "MFEval (mfeval) all: mAPf", ["mfeval_map_f", "mfeval_min_ade", "mfeval_mr", "mfeval_total_gt"]),

@@ -18,6 +18,8 @@ from fsbench.synth.config import LOCATIONS
 from fsbench.synth.writer import map_bytes, map_file
 from tests.helpers.devkit_oracle import run_oracle
 
+pytestmark = pytest.mark.slow
+
 pytestmark = pytest.mark.oracle
 
 RESOLUTIONS = ("0.5", "1.0")

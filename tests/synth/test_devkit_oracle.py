@@ -18,6 +18,8 @@ from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 from tests.helpers.devkit_oracle import run_oracle
 
+pytestmark = pytest.mark.slow
+
 pytestmark = pytest.mark.oracle
 
 WORLD = SynthConfig(scenes=6, seed=3, samples_per_scene=40)

@@ -21,6 +21,8 @@ from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
 from tests.helpers.devkit_oracle import run_oracle
 
+pytestmark = pytest.mark.slow
+
 pytestmark = pytest.mark.oracle
 
 WORLD = SynthConfig(scenes=4, seed=11, samples_per_scene=40)

@@ -32,6 +32,8 @@ from fsbench.synth.config import LOCATIONS, SynthConfig
 from fsbench.synth.writer import map_bytes, map_file
 from tests.helpers.devkit_oracle import run_oracle
 
+pytestmark = pytest.mark.slow
+
 pytestmark = pytest.mark.oracle
 
 WORLD = SynthConfig(scenes=3, seed=7, samples_per_scene=30)

@@ -18,6 +18,8 @@ from fsbench.models.foresight.data import SceneStreams
 from fsbench.models.foresight.train import TrainConfig, train
 from tests.models.foresight.test_train import P, tiny_config, world  # noqa: F401 (the fixture)
 
+pytestmark = pytest.mark.slow
+
 # 2 scenes x 6 samples in 6 clips of 2 over 4 slots: rank 1 (slots 2, 3) idles at the end of each epoch
 DDP_TRAIN = TrainConfig(epochs=2, batch=4, seq_split=3, lr=2e-3, warmup_steps=2, seed=3, max_boxes=P)
 
