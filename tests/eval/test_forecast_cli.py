@@ -58,6 +58,7 @@ def _score(args: list[str]) -> tuple[int, str]:
     return res.exit_code, res.output
 
 
+@pytest.mark.slow
 def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
     _, work, sub = world
     values = {}
@@ -82,6 +83,7 @@ def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
                                    rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
+@pytest.mark.slow
 def test_compare_prints_the_ablation_table(world, tmp_path: Path) -> None:
     _, work, sub = world
     for name, speed in (("baseline", 1.0), ("stationary", 0.0)):
