@@ -31,16 +31,15 @@ from fsbench.errors import DataError
 from fsbench.eval.detection.config import DetectionConfig
 from fsbench.eval.detection.evaluate import (
     DetectionResult,
-    EvalGroundTruth,
     detection_rows,
     distance_breakdown,
     evaluate,
-    load_ground_truth,
     pred_ego_dist,
     recall_breakdowns,
     sample_index,
 )
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
+from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import DEFAULT_PROFILE, Agents, Profile, load_profile
 from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
 from fsbench.io.parquet import write_table
@@ -146,10 +145,8 @@ def _forecast(ws: Workspace, pred: Predictions, run_meta: dict[str, Any], gt: Ev
         log.warning("%s: the run has no forecasts (trajs, trajs_prob); profile %s scores its detection part only",
                     source, options.profile.name)
         return None
-    from fsbench.eval.forecast.evaluate import (
-        evaluate_forecast,
-        load_forecast_ground_truth,
-    )
+    from fsbench.eval.forecast.evaluate import evaluate_forecast
+    from fsbench.eval.forecast.selection import load_forecast_ground_truth
 
     fgt = load_forecast_ground_truth(ws, gt)
     frame = forecast_frame(run_meta, source)

@@ -1,4 +1,4 @@
-"""Forecast anchors of the ForeSight forecast decoder (shared/docs/model.md sections B, D).
+"""Forecast anchors of the ForeSight forecast decoder (docs/foresight.md parts B, D).
 
 Shapes: B batch, A = N + K agents (detections), C detection classes, G class groups, M_km k-means
 modes, T_f future steps, T_h history frames, K temporal queries. Positions are metres in the current
@@ -9,7 +9,6 @@ The temporal-anchor mode is the last mode, after the M_km k-means modes.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fsbench.anchors.table import anchor_groups, load_anchor_table
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
@@ -77,7 +77,7 @@ def constant_velocity(velocity: Tensor, steps: int, step_dt_s: float) -> Tensor:
 
 
 def shifted_forecast(traj: Tensor, tau_now: Tensor) -> Tensor:
-    """The old best forecast shifted to now (model.md B): d(tau) = p(tau_a + tau) - p(tau_a), tau = 1 .. T_f.
+    """The old best forecast shifted to now (docs/foresight.md B): d(tau) = p(tau_a + tau) - p(tau_a), tau = 1 .. T_f.
 
     traj (..., T_f + 1, 2+) positions of the old forecast for steps 0 .. T_f (current ego frame; only x, y
     used), tau_now (...) the step tau_a that is now for it (may be fractional). p(s) interpolates linearly
@@ -152,16 +152,9 @@ def load_anchors(path: Path, config: Any) -> Tensor:
     """The per-class k-means table (C, M_km, T_f, 2) from an ``fsbench anchors`` file (its meta.json's
     groups, or the default groups); ConfigError when its modes / steps differ from the model's. ``config``:
     a model config with a ``forecast`` ``ForecastDecoderConfig`` (ForeSight's, TF's)."""
-    from fsbench.predict.models import load_anchor_table
-
     path = Path(path)
     table, _, group_index = load_anchor_table(path)
-    meta = path.parent / "meta.json"
-    groups = json.loads(meta.read_text()).get("config", {}).get("groups", {}) if meta.is_file() else {}
-    if not groups:
-        from fsbench.anchors.config import DEFAULT_GROUPS
-
-        groups = {k: list(v) for k, v in DEFAULT_GROUPS.items()}
+    groups = anchor_groups(path)
     f = config.forecast
     if table.shape[1:3] != (f.kmeans_modes, f.future_steps):
         raise ConfigError(f"{path}: {table.shape[1]} modes x {table.shape[2]} steps, the model wants "
