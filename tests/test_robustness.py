@@ -214,7 +214,7 @@ def test_one_line_errors(world, work: Path, tmp_path: Path) -> None:
     sub["results"][token][0]["detection_score"] = 10 ** 400
     huge = tmp_path / "huge.json"
     huge.write_text(json.dumps(sub))
-    assert "detection_score: Number out of range" in _one_line_error(
+    assert "[0].detection_score: the integer 1000" in _one_line_error(
         *_score("--work", str(work), "--pred", str(huge), "--name", "x"))
     assert "use at most 100 letters" in _one_line_error(
         *_score("--work", str(work), "--pred", str(good), "--name", "n" * 300))

@@ -17,6 +17,7 @@ logged warning.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import pickle
@@ -33,6 +34,7 @@ from fsbench.formats import (
     vip3d,
 )
 from fsbench.formats.base import Context, Format, fields_of
+from fsbench.io import strictjson
 from fsbench.runs.predictions import Predictions
 from fsbench.runs.workspace import Workspace, workspace
 
@@ -50,31 +52,32 @@ def is_pickle(path: Path, head: bytes) -> bool:
     return path.suffix.lower() in _PICKLE_SUFFIXES or head[:1] == b"\x80"
 
 
-def load_file(path: Path, allow_pickle: bool = False) -> Any:
-    """The decoded file: JSON (Python's ``json``, NaN allowed as the tools write it), or a pickle
+def load_file(path: Path, allow_pickle: bool = False) -> tuple[Any, strictjson.Document | None]:
+    """The decoded file and, for JSON, its :class:`~fsbench.io.strictjson.Document`: JSON is read
+    strictly (:func:`fsbench.io.strictjson.loads`: no key twice, no infinity or number beyond
+    float64 / 64-bit integers, no lone surrogate; NaN only where a format allows it), a pickle only
     when ``allow_pickle``; DataError otherwise."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path} does not exist")
-    buf = path.read_bytes()
+    try:
+        buf = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     if is_pickle(path, buf):
         if not allow_pickle:
             raise DataError(f"{path} is a pickle: unpickling runs code from the file; pass --allow-pickle if you "
                             "trust it")
         log.warning("%s: unpickling it (--allow-pickle): this runs any code the file holds", path)
         try:
-            return pickle.loads(buf)
+            return pickle.loads(buf), None
         except ModuleNotFoundError as exc:
             raise DataError(f"{path}: the pickle needs module {exc.name!r} (e.g. mmdet3d boxes or torch tensors): "
                             "install it, or save the arrays as numpy arrays") from None
         except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
             raise DataError(f"{path}: cannot unpickle it: {type(exc).__name__}: {str(exc)[:200]}") from None
-    try:
-        return json.loads(buf.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not UTF-8 JSON (byte {exc.start}) and not a pickle") from None
-    except (ValueError, RecursionError) as exc:
-        raise DataError(f"{path}: not valid JSON: {str(exc)[:200]}") from None
+    doc = strictjson.loads(buf, path)
+    return doc.value, doc
 
 
 _SNIFF_BYTES: Final[int] = 1 << 20
@@ -129,6 +132,14 @@ def resolve(path: Path, data: Any, fmt: str | None) -> Format:
     return FORMATS[fits[0]]
 
 
+def read_file(ctx: Context, fmt: str | None, allow_pickle: bool = False) -> tuple[Predictions, Format]:
+    """The file ``ctx.path`` decoded (:func:`load_file`) and read by its format (``fmt``, or the one
+    its fields fit); ``ctx`` may carry the sample frames already loaded."""
+    data, doc = load_file(ctx.path, allow_pickle)
+    form = resolve(ctx.path, data, fmt)
+    return form.read(data, dataclasses.replace(ctx, document=doc)), form
+
+
 def read_formatted(work: Path | Workspace, name: str, path: Path, fmt: str | None,
                    allow_pickle: bool = False) -> tuple[Predictions, dict[str, Any]]:
     """A result file of a format as a run: its predictions (forecasts global) and meta.json."""
@@ -138,9 +149,7 @@ def read_formatted(work: Path | Workspace, name: str, path: Path, fmt: str | Non
     ws = workspace(work)
     ws.require_gt()
     path = Path(path)
-    data = load_file(path, allow_pickle)
-    form = resolve(path, data, fmt)
-    pred = form.read(data, Context(path, ws))
+    pred, form = read_file(Context(path, ws), fmt, allow_pickle)
     meta = imported_meta(name, path, sha256_of(path), pred)
     meta["forecast_frame"] = "global"
     meta["import"] = {"format": form.name, "tool": form.tool, "layout": form.layout}
@@ -165,8 +174,6 @@ def export_run(work: Path | Workspace, name: str, fmt: str, out: Path) -> tuple[
     """Write run NAME as a file of format ``fmt`` at ``out`` (atomically); JSON formats as
     Python's ``json`` writes them (NaN for unknown velocities), pickles with protocol 4 and
     only numpy arrays, lists, dicts and strings inside."""
-    import dataclasses
-
     from fsbench.eval.score import forecast_frame
     from fsbench.formats.base import load_frames
     from fsbench.io.atomic import atomic_write_bytes
@@ -195,5 +202,5 @@ def export_run(work: Path | Workspace, name: str, fmt: str, out: Path) -> tuple[
     return pred, Path(out)
 
 
-__all__ = ["FORMATS", "FORMAT_NAMES", "export_run", "formats_that_fit", "import_file", "load_file",
+__all__ = ["FORMATS", "FORMAT_NAMES", "export_run", "formats_that_fit", "import_file", "load_file", "read_file",
            "read_formatted", "resolve"]

@@ -14,10 +14,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import json
 from collections.abc import Callable, Sequence
+from operator import attrgetter
 from pathlib import Path
 from typing import Any, Final
 
+import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
@@ -28,11 +31,12 @@ from fsbench.geometry import (
     quaternion_to_yaw,
     yaw_to_quaternion,
 )
+from fsbench.io import strictjson
 from fsbench.io.parquet import read_table
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
 from fsbench.runs.workspace import Workspace
-from fsbench.typing import FloatArray, IntArray
+from fsbench.typing import BoolArray, FloatArray, IntArray
 
 MMDET3D_CLASSES: Final[tuple[str, ...]] = ("car", "truck", "construction_vehicle", "bus", "trailer", "barrier",
                                            "motorcycle", "bicycle", "pedestrian", "traffic_cone")
@@ -89,6 +93,7 @@ class Context:
 
     path: Path
     ws: Workspace
+    document: strictjson.Document | None = None  # the decoded JSON file (None for a pickle)
     _frames: Frames | None = None
 
     @property
@@ -96,6 +101,12 @@ class Context:
         if self._frames is None:
             self._frames = load_frames(self.ws)
         return self._frames
+
+    def check_nans(self, velocity: FloatArray) -> None:
+        """DataError unless every NaN of the JSON file is one of the NaN velocities read (a NaN
+        velocity is how the devkit writes an unknown one; NaN stands for nothing else)."""
+        if self.document is not None:
+            self.document.check_nans(int(np.isnan(velocity).sum()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,19 +212,18 @@ def first_box(data: Any, key: str | None = "results") -> dict[str, Any] | None:
 
 
 def token_path(token: str) -> str:
-    import json
-
     return f"$.results[{json.dumps(token)}]"
 
 
 @dataclasses.dataclass(frozen=True)
 class BoxList:
-    """The boxes of ``{token: [box dict, ...]}`` flattened in file order, with their JSON paths."""
+    """The typed boxes (msgspec structs) of ``{token: [box, ...]}`` flattened in file order, with
+    their JSON paths; a field a box leaves out is ``msgspec.UNSET``."""
 
     path: Path
     tokens: list[str]
     sample: IntArray  # (P,) index into tokens
-    boxes: list[dict[str, Any]]
+    boxes: list[Any]
     starts: IntArray
     prefix: Callable[[str], str] = token_path
 
@@ -221,18 +231,18 @@ class BoxList:
         s = int(self.sample[row])
         return f"{self.path}: {self.prefix(self.tokens[s])}[{row - self.starts[s]}]" + (f".{field}" if field else "")
 
-    def has(self, field: str) -> bool:
-        return bool(self.boxes) and field in self.boxes[0]
+    def values(self, field: str, default: Any = msgspec.UNSET) -> list[Any]:
+        """The field of every box (``default`` where a box leaves it out)."""
+        values = list(map(attrgetter(field), self.boxes))
+        if default is not msgspec.UNSET and msgspec.UNSET in values:
+            values = [default if v is msgspec.UNSET else v for v in values]
+        return values
 
-    def values(self, field: str, default: Any = None) -> list[Any]:
-        if default is None:
-            for row, b in enumerate(self.boxes):
-                if field not in b:
-                    raise DataError(f"{self.where(row, field)} is missing")
-            return [b[field] for b in self.boxes]
-        return [b.get(field, default) for b in self.boxes]
+    def present(self, field: str) -> BoolArray:
+        """(P,) whether each box gives the field."""
+        return np.fromiter((v is not msgspec.UNSET for v in map(attrgetter(field), self.boxes)), bool, len(self.boxes))
 
-    def array(self, field: str, shape: tuple[int, ...], default: Any = None) -> FloatArray:
+    def array(self, field: str, shape: tuple[int, ...], default: Any = msgspec.UNSET) -> FloatArray:
         """The field of every box as float64 (P, *shape); ``shape`` may hold -1 for the first
         box's size (modes, steps). DataError naming the first box that does not fit."""
         values = self.values(field, default)
@@ -248,17 +258,10 @@ class BoxList:
         first = _shape(values[0])
         want = tuple(f if s == -1 else s for s, f in zip(shape, first)) if len(first) == len(shape) else shape
         for row, v in enumerate(values):
-            if _shape(v) != want or not _numeric(v):
+            if _shape(v) != want or (want and 0 in want):
                 raise DataError(f"{self.where(row, field)} must be {' x '.join(map(str, want)) or 'a number'} numbers "
                                 f"(the first box's shape), found {str(v)[:80]}")
         raise DataError(f"{self.path}: {field}: not an array of numbers")
-
-    def strings(self, field: str, default: str | None = None) -> list[str]:
-        values = self.values(field, default)
-        for row, v in enumerate(values):
-            if not isinstance(v, str):
-                raise DataError(f"{self.where(row, field)} must be a string, found {v!r}")
-        return values
 
 
 def _shape(v: Any) -> tuple[int, ...]:
@@ -268,23 +271,19 @@ def _shape(v: Any) -> tuple[int, ...]:
     return ()
 
 
-def _numeric(v: Any) -> bool:
-    if isinstance(v, (list, tuple)):
-        return all(map(_numeric, v))
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def box_list(path: Path, results: Any, where: str = "$.results", prefix: Callable[[str], str] = token_path) -> BoxList:
-    """The boxes of a ``{token: [box, ...]}`` mapping (DataError naming ``where`` when it is not one)."""
+def typed_boxes(ctx: Context, results: Any, model: type, where: str = "$.results",
+                prefix: Callable[[str], str] = token_path) -> BoxList:
+    """The boxes of a ``{token: [box, ...]}`` mapping, each typed as ``model`` (a msgspec struct:
+    strict types, fields outside it ignored); DataError naming the JSON path of the first value
+    that does not fit, or ``where`` when ``results`` is not such a mapping."""
     if not isinstance(results, dict):
-        raise DataError(f"{path}: {where} must map sample tokens to lists of boxes, found a {type(results).__name__}")
-    tokens = [str(t) for t in results]
-    for t, boxes in results.items():
-        if not isinstance(boxes, list) or not all(isinstance(b, dict) for b in boxes):
-            raise DataError(f"{path}: {prefix(t)} must be a list of box objects")
-    counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
-    boxes = list(itertools.chain.from_iterable(results.values()))
-    return BoxList(path, tokens, np.repeat(np.arange(len(tokens), dtype=np.int64), counts), boxes,
+        raise DataError(f"{ctx.path}: {where} must map sample tokens to lists of boxes, found a "
+                        f"{type(results).__name__}")
+    tokens = list(results)
+    per_sample = [strictjson.convert(v, list[model], ctx.path, prefix(t)) for t, v in results.items()]
+    counts = np.fromiter(map(len, per_sample), np.int64, len(tokens))
+    boxes = list(itertools.chain.from_iterable(per_sample))
+    return BoxList(ctx.path, tokens, np.repeat(np.arange(len(tokens), dtype=np.int64), counts), boxes,
                    np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), prefix)
 
 

@@ -10,13 +10,34 @@ z = 0, so only the centres, classes and scores of such a run are meaningful to t
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
 from fsbench.formats import base
 from fsbench.runs.predictions import Predictions
+
+_Unset = msgspec.UnsetType
+
+
+class _Box(msgspec.Struct, gc=False):
+    """One MFEval prediction; fsbench's own extras (size, rotation, velocity, attribute_name,
+    translation_z) optional, other fields ignored."""
+
+    sample_token: str
+    class_name: str
+    translation: list[float]  # [x, y] or [x, y, z]
+    detection_score: float
+    traj: list[list[tuple[float, float]]]
+    traj_prob: list[float]
+    size: tuple[float, float, float] | _Unset = msgspec.UNSET
+    rotation: tuple[float, float, float, float] | _Unset = msgspec.UNSET
+    velocity: tuple[float, float] | _Unset = msgspec.UNSET
+    attribute_name: str = ""
+    translation_z: float | _Unset = msgspec.UNSET
 
 
 def _results(data: Any) -> Any:
@@ -31,33 +52,31 @@ def looks_like(data: Any) -> bool:
 def read(data: Any, ctx: base.Context) -> Predictions:
     results = _results(data)
     wrapped = results is not data
-    bl = base.box_list(ctx.path, results, "$.results" if wrapped else "$",
-                       base.token_path if wrapped else (lambda t: f"$[{t!r}]"))
+    bl = base.typed_boxes(ctx, results, _Box, "$.results" if wrapped else "$",
+                          base.token_path if wrapped else (lambda t: f"$[{json.dumps(t)}]"))
     ctx.frames.positions(bl.tokens, ctx.path)
-    tokens = bl.strings("sample_token")
+    tokens = bl.values("sample_token")
     bad = [i for i, t in enumerate(tokens) if t != bl.tokens[bl.sample[i]]]
     if bad:
         raise DataError(f"{bl.where(bad[0], 'sample_token')} is {tokens[bad[0]]!r}, not the sample it is listed under")
-    xy = [list(v)[:3] if isinstance(v, list) else v for v in bl.values("translation")]
-    lens = {len(v) if isinstance(v, list) else -1 for v in xy}
-    if not lens <= {2, 3} or len(lens) > 1:
-        row = next(i for i, v in enumerate(xy) if not isinstance(v, list) or len(v) != len(xy[0]))
+    xy = bl.values("translation")
+    if xy and (len(xy[0]) not in (2, 3) or any(len(v) != len(xy[0]) for v in xy)):
+        row = next(i for i, v in enumerate(xy) if len(v) not in (2, 3) or len(v) != len(xy[0]))
         raise DataError(f"{bl.where(row, 'translation')} must be [x, y] (or [x, y, z] in every box), found {xy[row]}")
-    translation = bl.array("translation", (lens.pop() if lens else 2,))
+    translation = bl.array("translation", (len(xy[0]) if xy else 2,))
     if translation.shape[1] == 2:
         z = bl.array("translation_z", (), 0.0)
         translation = np.concatenate([translation, z[:, None]], axis=1)
-    n = len(bl.boxes)
+    velocity = bl.array("velocity", (2,), (np.nan, np.nan))
+    ctx.check_nans(velocity[bl.present("velocity")])
     trajs = bl.array("traj", (-1, -1, 2))
-    names = bl.strings("class_name")
     return base.predictions(
-        ctx.path, bl.tokens, bl.sample, translation=translation, size=bl.array("size", (3,), [1.0, 1.0, 1.0]),
-        rotation=bl.array("rotation", (4,), [1.0, 0.0, 0.0, 0.0]),
-        velocity=bl.array("velocity", (2,), [np.nan, np.nan]),
-        detection_class=base.class_indices(names, lambda r: bl.where(r, "class_name")),
+        ctx.path, bl.tokens, bl.sample, translation=translation, size=bl.array("size", (3,), (1.0, 1.0, 1.0)),
+        rotation=bl.array("rotation", (4,), (1.0, 0.0, 0.0, 0.0)), velocity=velocity,
+        detection_class=base.class_indices(bl.values("class_name"), lambda r: bl.where(r, "class_name")),
         score=bl.array("detection_score", ()), trajs=trajs, trajs_prob=bl.array("traj_prob", (trajs.shape[1],)),
-        attribute=base.attribute_indices(bl.strings("attribute_name", ""), lambda r: bl.where(r, "attribute_name"))
-        if n else None, where=bl.where)
+        attribute=base.attribute_indices(bl.values("attribute_name"), lambda r: bl.where(r, "attribute_name")),
+        where=bl.where)
 
 
 def write(pred: Predictions, ctx: base.Context) -> Any:

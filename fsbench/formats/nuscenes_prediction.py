@@ -16,6 +16,7 @@ import functools
 import logging
 from typing import Any, Final
 
+import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
@@ -29,6 +30,15 @@ log = logging.getLogger(__name__)
 EXPORT_MATCH_M: Final[float] = 2.0
 """A run's box takes the instance of the ground truth it matches within this distance (strict)."""
 _FIELDS: Final[tuple[str, ...]] = ("instance", "sample", "prediction", "probabilities")
+
+
+class _Prediction(msgspec.Struct, gc=False):
+    """One prediction of the challenge (other fields ignored)."""
+
+    instance: str
+    sample: str
+    prediction: list[list[tuple[float, float]]]
+    probabilities: list[float]
 
 
 def looks_like(data: Any) -> bool:
@@ -54,13 +64,12 @@ def agents(ctx: base.Context) -> dict[str, Any]:
 
 def read(data: Any, ctx: base.Context) -> Predictions:
     path = ctx.path
-    for i, rec in enumerate(data):
-        if not isinstance(rec, dict) or not all(k in rec for k in _FIELDS):
-            missing = [k for k in _FIELDS if not isinstance(rec, dict) or k not in rec]
-            raise DataError(f"{path}: $[{i}] is missing {', '.join(missing)} (a prediction has "
-                            f"{', '.join(_FIELDS)})")
-    bl = base.box_list(path, {"all": data}, prefix=lambda _t: "$")
-    samples, instances = bl.strings("sample"), bl.strings("instance")
+    if not isinstance(data, list):
+        raise DataError(f"{path}: a prediction challenge submission is a list of predictions, found a "
+                        f"{type(data).__name__}")
+    bl = base.typed_boxes(ctx, {"all": data}, _Prediction, prefix=lambda _t: "$")
+    ctx.check_nans(np.zeros(0))
+    samples, instances = bl.values("sample"), bl.values("instance")
     ctx.frames.positions(list(dict.fromkeys(samples)), path)
     gt = agents(ctx)
     index = {(s, i): r for r, (s, i) in enumerate(zip(gt["sample"].tolist(), gt["instance"].tolist()))}

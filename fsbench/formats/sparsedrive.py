@@ -77,7 +77,7 @@ def read(data: Any, ctx: base.Context) -> Predictions:
                             f"has {parts['traj'][0].shape[1]} x {parts['traj'][0].shape[2]}")
         parts["boxes"].append(boxes[:, :9] if boxes.shape[1] >= 9 else boxes[:, :7])
         parts["score"].append(as_array(d.get("scores_3d"), f"{where}.scores_3d", 1).astype(np.float64))
-        parts["label"].append(as_array(d.get("labels_3d"), f"{where}.labels_3d", 1).astype(np.int64))
+        parts["label"].append(as_array(d.get("labels_3d"), f"{where}.labels_3d", 1, integer=True).astype(np.int64))
         parts["attr"].append(attribute_column(d, len(boxes), where))
         parts["traj"].append(trajs[:, :, :, :2])
         parts["logp"].append(score)

@@ -10,11 +10,37 @@ from __future__ import annotations
 
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
 from fsbench.formats import base
+from fsbench.io import strictjson
 from fsbench.runs.predictions import Predictions
+
+_Unset = msgspec.UnsetType
+
+
+class ResultsFile(msgspec.Struct):
+    """The top level of a ``results_nusc.json`` (UniAD, ViP3D): ``results`` typed box by box."""
+
+    results: dict[str, Any]
+    meta: dict[str, Any] = {}
+
+
+def box_model(name: str, score: str, trajs: str, probs: str) -> type:
+    """The typed box of a ``results_nusc.json`` whose class, score, forecast and mode-score
+    fields are named ``name``, ``score``, ``trajs`` (M x T x 2) and ``probs`` (M); other fields
+    (``tracking_id``, ...) are ignored."""
+    return msgspec.defstruct(f"Box_{trajs}", [
+        ("translation", tuple[float, float, float]), ("size", tuple[float, float, float]),
+        ("rotation", tuple[float, float, float, float]), (name, str), (score, float),
+        (trajs, list[list[tuple[float, float]]]), (probs, list[float]),
+        ("velocity", tuple[float, float] | _Unset, msgspec.UNSET), ("attribute_name", str, ""),
+        ("sample_token", str | _Unset, msgspec.UNSET)], gc=False)
+
+
+_BOX = box_model("detection_name", "detection_score", "predict_traj", "predict_traj_score")
 
 
 def looks_like(data: Any) -> bool:
@@ -22,23 +48,31 @@ def looks_like(data: Any) -> bool:
     return box is not None and "predict_traj" in box and "predict_traj_score" in box
 
 
+def read_results(data: Any, ctx: base.Context, model: type) -> tuple[dict[str, Any], base.BoxList]:
+    """The meta and the typed boxes of a ``results_nusc.json``."""
+    top = strictjson.convert(data, ResultsFile, ctx.path)
+    return top.meta, base.typed_boxes(ctx, top.results, model)
+
+
 def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = "detection_score"
                    ) -> dict[str, Any]:
     """The nuScenes box fields of every box (global): translation, size, rotation, velocity
     (NaN allowed), class, score, attribute ('' when absent)."""
-    names = bl.strings(name)
-    attrs = bl.strings("attribute_name", "")
-    tokens = bl.strings("sample_token", "") if bl.has("sample_token") else None
-    if tokens is not None:
-        bad = [i for i, t in enumerate(tokens) if t and t != bl.tokens[bl.sample[i]]]
-        if bad:
-            raise DataError(f"{bl.where(bad[0], 'sample_token')} is {tokens[bad[0]]!r}, not the sample it is "
-                            "listed under")
+    tokens = bl.values("sample_token", "")
+    bad = [i for i, t in enumerate(tokens) if t and t != bl.tokens[bl.sample[i]]]
+    if bad:
+        raise DataError(f"{bl.where(bad[0], 'sample_token')} is {tokens[bad[0]]!r}, not the sample it is "
+                        "listed under")
     return {"translation": bl.array("translation", (3,)), "size": bl.array("size", (3,)),
-            "rotation": bl.array("rotation", (4,)), "velocity": bl.array("velocity", (2,), [np.nan, np.nan]),
-            "detection_class": base.class_indices(names, lambda r: bl.where(r, name)),
+            "rotation": bl.array("rotation", (4,)), "velocity": bl.array("velocity", (2,), (np.nan, np.nan)),
+            "detection_class": base.class_indices(bl.values(name), lambda r: bl.where(r, name)),
             "score": bl.array(score, ()),
-            "attribute": base.attribute_indices(attrs, lambda r: bl.where(r, "attribute_name"))}
+            "attribute": base.attribute_indices(bl.values("attribute_name"), lambda r: bl.where(r, "attribute_name"))}
+
+
+def file_nans(bl: base.BoxList, velocity: np.ndarray) -> np.ndarray:
+    """The velocities (P, 2) the file gives (those of boxes without one are no NaN of the file)."""
+    return velocity[bl.present("velocity")]
 
 
 def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name", score: str = "detection_score",
@@ -55,15 +89,16 @@ def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name
 
 
 def read(data: Any, ctx: base.Context) -> Predictions:
-    bl = base.box_list(ctx.path, data.get("results"))
+    meta, bl = read_results(data, ctx, _BOX)
     cols = nuscenes_boxes(bl)
+    ctx.check_nans(file_nans(bl, cols["velocity"]))
     sample = ctx.frames.positions(bl.tokens, ctx.path)[bl.sample]
     local = bl.array("predict_traj", (-1, -1, 2))
     m = local.shape[1]
     logp = bl.array("predict_traj_score", (m,))
     trajs = base.lidar_trajs_to_global(local, sample, cols["translation"], ctx.frames)
     return base.predictions(ctx.path, bl.tokens, bl.sample, **cols, trajs=trajs, trajs_prob=np.exp(logp),
-                            where=bl.where, meta=data.get("meta") if isinstance(data.get("meta"), dict) else {})
+                            where=bl.where, meta=meta)
 
 
 def write(pred: Predictions, ctx: base.Context) -> Any:

@@ -31,8 +31,9 @@ def looks_like(data: Any) -> bool:
                                                     and "boxes_3d" in recs[0]))
 
 
-def as_array(value: Any, where: str, ndim: int, width: int | None = None) -> np.ndarray:
-    """A pickled tensor (numpy, torch, mmdet3d boxes through ``tensor``) as float64 / int arrays."""
+def as_array(value: Any, where: str, ndim: int, width: int | None = None, integer: bool = False) -> np.ndarray:
+    """A pickled tensor (numpy, torch, mmdet3d boxes through ``tensor``) as a numeric array
+    (``integer``: of an integer dtype, as class labels are; a float label is an error, not rounded)."""
     value = getattr(value, "tensor", value)
     if hasattr(value, "detach"):
         value = value.detach().cpu().numpy()
@@ -45,6 +46,9 @@ def as_array(value: Any, where: str, ndim: int, width: int | None = None) -> np.
         shape = "x".join("N" for _ in range(ndim)) + (f" (last >= {width})" if width else "")
         raise DataError(f"{where} must be a numeric array of {ndim} dimensions {shape}, found "
                         f"{type(value).__name__} {getattr(out, 'shape', '')}")
+    if integer and not np.issubdtype(out.dtype, np.integer):
+        raise DataError(f"{where} must hold integers (class indices), found {out.dtype} values"
+                        + (f" such as {out.reshape(-1)[0]!r}" if out.size else ""))
     return out
 
 
@@ -91,7 +95,7 @@ def read(data: Any, ctx: base.Context) -> Predictions:
                             f"the first sample has {parts['traj'][0].shape[1]} x {parts['traj'][0].shape[2]}")
         parts["boxes"].append(boxes[:, :9] if boxes.shape[1] >= 9 else boxes[:, :7])
         parts["score"].append(as_array(r.get("scores_3d"), f"{where}.scores_3d", 1).astype(np.float64))
-        parts["label"].append(as_array(r.get("labels_3d"), f"{where}.labels_3d", 1).astype(np.int64))
+        parts["label"].append(as_array(r.get("labels_3d"), f"{where}.labels_3d", 1, integer=True).astype(np.int64))
         parts["attr"].append(attribute_column(r, a, where))
         parts["traj"].append(traj[:a, :, :, :2])
         parts["logp"].append(logp[:a])

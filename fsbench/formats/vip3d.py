@@ -13,8 +13,10 @@ from typing import Any
 import numpy as np
 
 from fsbench.formats import base
-from fsbench.formats.uniad import nuscenes_boxes, results_document
+from fsbench.formats.uniad import box_model, file_nans, nuscenes_boxes, read_results, results_document
 from fsbench.runs.predictions import Predictions
+
+_BOX = box_model("tracking_name", "tracking_score", "pred_outputs", "pred_probs")
 
 
 def looks_like(data: Any) -> bool:
@@ -23,13 +25,14 @@ def looks_like(data: Any) -> bool:
 
 
 def read(data: Any, ctx: base.Context) -> Predictions:
-    bl = base.box_list(ctx.path, data.get("results"))
+    meta, bl = read_results(data, ctx, _BOX)
     cols = nuscenes_boxes(bl, "tracking_name", "tracking_score")
+    ctx.check_nans(file_nans(bl, cols["velocity"]))
     ctx.frames.positions(bl.tokens, ctx.path)
     trajs = bl.array("pred_outputs", (-1, -1, 2))
     logp = bl.array("pred_probs", (trajs.shape[1],))
     return base.predictions(ctx.path, bl.tokens, bl.sample, **cols, trajs=trajs, trajs_prob=np.exp(logp),
-                            where=bl.where, meta=data.get("meta") if isinstance(data.get("meta"), dict) else {})
+                            where=bl.where, meta=meta)
 
 
 def write(pred: Predictions, ctx: base.Context) -> Any:

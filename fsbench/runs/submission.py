@@ -57,6 +57,7 @@ import logging
 import math
 import os
 import signal
+import sys
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -65,6 +66,7 @@ import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
+from fsbench.io import strictjson
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
 from fsbench.timing import stopwatch
@@ -164,8 +166,8 @@ def _read_fast(path: Path, buf: bytes, max_boxes: int) -> Predictions | None:
         except _DECODE_ERRORS:
             return None
     meta_keys, meta_colons, meta_nulls = _walk(top.meta)
-    if meta_nulls and nans:
-        return None
+    if (meta_nulls and nans) or strictjson.first_refused(top.meta) is not None:
+        return None  # (the exact reader names the integer beyond 64 bits)
     tokens, raws, meta = list(top.results), list(top.results.values()), top.meta
     del top
     split = len(tokens) // 2 if len(buf) >= SPLIT_MIN_BYTES and hasattr(os, "fork") else len(tokens)
@@ -288,33 +290,12 @@ def _walk(value: Any) -> tuple[int, int, int]:
 
 
 # ---------------------------------------------------------------------------- exact
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out = dict(pairs)
-    if len(out) != len(pairs):
-        seen: set[str] = set()
-        key = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-        raise _DuplicateKey(key)
-    return out
-
-
-class _DuplicateKey(ValueError):
-    pass
-
-
 def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]]:
-    """(meta, results) by Python's json and msgspec.convert; DataError names what is wrong."""
-    try:
-        data = json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
-    except _DuplicateKey as exc:
-        raise DataError(f"{path}: the key {str(exc)!r} is given twice in one object (a JSON reader keeps only "
-                        "one of them); remove the duplicate") from None
-    except RecursionError:
-        raise DataError(f"{path}: nested too deeply to be a submission (arrays or objects inside each other "
-                        "beyond the parser's recursion limit)") from None
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not UTF-8 text at byte {exc.start} (JSON files are UTF-8)") from None
-    except ValueError as exc:  # JSONDecodeError, or an integer of over 4300 digits
-        raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
+    """(meta, results) by the strict reader every JSON input shares (:mod:`fsbench.io.strictjson`:
+    Python's json refusing a key given twice, infinity, numbers beyond float64 / 64-bit integers
+    and lone surrogates) and msgspec.convert; DataError names what is wrong and where."""
+    doc = strictjson.loads(buf, path)
+    data = doc.value
     if not isinstance(data, dict):
         raise DataError(f"{path}: a submission is a JSON object with 'meta' and 'results', found a "
                         f"{type(data).__name__}")
@@ -327,21 +308,13 @@ def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[
     if not isinstance(results, dict):
         raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
                         f"{type(results).__name__}")
-    out: dict[str, list[Any]] = {}
-    for token, boxes in results.items():
-        try:
-            out[token] = msgspec.convert(boxes, list[_LooseBox])
-        except msgspec.ValidationError as exc:
-            raise DataError(_where_error(path, token, str(exc))) from None
+    out = {token: strictjson.convert(boxes, list[_LooseBox], path, _token_path(token))
+           for token, boxes in results.items()}
+    velocity_nans = sum(math.isnan(v) for boxes in out.values() for b in boxes for v in b.velocity)
+    if doc.nans != velocity_nans:
+        _columns(path, meta, out, sys.maxsize)  # a NaN in a box's field: that field's own message
+        doc.check_nans(velocity_nans)  # else the NaN is elsewhere (meta, a field the reader ignores)
     return meta, out
-
-
-def _where_error(path: Path, token: str, message: str) -> str:
-    """A msgspec message ("Expected ... - at `$[3].size[0]`") with the box's JSON path."""
-    text, _, at = message.rpartition(" - at `")
-    if not at:
-        return f"{path}: {_token_path(token)}: {message}"
-    return f"{path}: {_token_path(token)}{at.rstrip('`')[1:]}: {text}"
 
 
 def _token_path(token: str) -> str:

@@ -93,7 +93,7 @@ def test_nan_velocity_literals_take_the_fast_reader(tmp_path: Path) -> None:
     _assert_same(fast, exact)
     assert np.isnan(fast.velocity[1, 0]) and fast.velocity[1, 1] == 2.0
     sub["results"][TOKENS[0]][1]["velocity"] = [float("nan"), float("inf")]  # infinity is not a velocity
-    with pytest.raises(DataError, match=r'\$\.results\["a+"\]\[1\]\.velocity is infinite'):
+    with pytest.raises(DataError, match=r'\$\.results\["a+"\]\[1\]\.velocity\[1\]: Infinity is not a number'):
         sb.read_submission(_write(tmp_path, sub, name="inf.json", compact=False))
 
 
@@ -131,7 +131,7 @@ BAD = {
     "nan position": (_edit(_submission(), 0, 1, trajs=[[[1.0, float("nan")]] * 3] * 2), 0, 1, "trajs",
                      r"holds a NaN or infinite value"),
     "infinite position": (_edit(_submission(), 2, 0, trajs=[[[float("inf"), 1.0]] * 3] * 2), 2, 0, "trajs",
-                          r"holds a NaN or infinite value"),
+                          r"trajs\[0\]\[0\]\[0\]: Infinity is not a number"),
     "negative prob": (_edit(_submission(), 0, 1, trajs_prob=[0.5, -0.1]), 0, 1, "trajs_prob",
                       r"holds a probability that is not finite and >= 0, found \[0.5, -0.1\]"),
     "nan prob": (_edit(_submission(), 2, 1, trajs_prob=[float("nan"), 0.5]), 2, 1, "trajs_prob",
