@@ -15,7 +15,6 @@ from click.core import ParameterSource
 
 import fsbench
 from fsbench.errors import ConfigError, FsbenchError
-from fsbench.timing import Phases
 
 log = logging.getLogger("fsbench.cli")
 
@@ -47,11 +46,11 @@ def reports_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def locked(command: str, work: Path, create: bool = False) -> Any:
+def locked(command: str, work: Path, create: bool = False, reentrant: bool = False) -> Any:
     """WORK's lock for one command (see Workspace.lock)."""
     from fsbench.runs import Workspace
 
-    return Workspace(work).lock(command, create=create)
+    return Workspace(work).lock(command, create=create, reentrant=reentrant)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -264,21 +263,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
     Everything is read and scored before anything is written: a failed command leaves every
     earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import (
-        GroundTruthLoader,
-        ScoreOptions,
-        compute_scores,
-        gt_agents,
-        write_scores,
-    )
-    from fsbench.runs import (
-        StagedRun,
-        Workspace,
-        check_name,
-        imported_meta,
-        read_predictions,
-        read_run,
-    )
+    from fsbench.eval.score import ScoreOptions, compare_refused, gt_agents, score_command
 
     options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
                            breakdowns=breakdowns, strict=strict)
@@ -289,75 +274,20 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
     if (pred_format or allow_pickle) and pred_file is None:
         raise click.UsageError("--format and --allow-pickle go with --pred FILE")
     if baseline and gt_agents(options.profile):
-        raise click.UsageError(f"--compare: profile {options.profile.name} scores given ground-truth agents, which the "
-                               "comparison's bootstrap (detections, EPA) does not cover yet")
-    ws = Workspace(work)
-    ws.require_gt()  # before anything is written (or WORK/runs created)
-    with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
-        runs = tuple(dict.fromkeys(runs + more_runs))
-        if baseline and not runs and pred_file is None:
-            runs = tuple(ws.run_names())
-        todo = []
-        gt = GroundTruthLoader(ws, threads=pred_file is None)  # one core beside a parse (which needs the GIL)
-        gt.start()  # while the inputs are read
-        staged = None
-        try:
-            if pred_file is not None:
-                check_name(name)
-                if pred_format is not None:
-                    from fsbench.formats import read_formatted
+        raise click.UsageError(compare_refused(options.profile))
+    result = score_command(work, options, pred_file=pred_file, name=name, pred_format=pred_format,
+                           allow_pickle=allow_pickle, runs=runs + more_runs, baseline=baseline, resamples=resamples,
+                           seed=seed, progress=progress)
+    for scores, folder in result.scored:
+        _echo_scores(scores, options, detail=not baseline)
+        click.echo(f"  wrote {folder}")
+    if result.comparison is not None:
+        from fsbench.compare import terminal_table
 
-                    pred, run_meta = read_formatted(ws, name, pred_file, pred_format, allow_pickle)
-                else:
-                    pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
-                    if pred.trajs is None and options.profile.forecast is not None:
-                        from fsbench.formats import forecast_fields_format
-
-                        found = forecast_fields_format(pred_file)
-                        if found is not None:
-                            raise ConfigError(f"{pred_file}: its boxes carry forecasts in the {found} layout, which a "
-                                              f"submission does not read; pass --format {found} to score them")
-                    run_meta = imported_meta(name, pred_file, sha256, pred)
-                staged = StagedRun(ws, name, pred, run_meta)  # written meanwhile, published once scored
-                todo.append((name, pred, run_meta))
-            for run in runs:
-                todo.append((run, *read_run(ws, run)))
-            if not todo:
-                raise click.UsageError("nothing to score: pass --pred FILE --name NAME, --runs NAME or "
-                                       "--compare BASELINE")
-            if baseline and baseline not in [t[0] for t in todo]:
-                todo.insert(0, (baseline, *read_run(ws, baseline)))
-            bar = stack.enter_context(Phases(log, "score", 2 * len(todo) + bool(baseline), enabled=progress))
-            scored = []
-            for run, pred, meta in todo:
-                with bar.phase(f"scoring {run}"):
-                    scored.append(compute_scores(ws, run, pred, meta, options, gt=gt.result()))
-            if staged is not None:
-                staged.publish()
-        finally:
-            gt.join()
-            if staged is not None:
-                staged.discard()
-        lines = []
-        for scores in scored:
-            with bar.phase(f"writing {scores.name}"):
-                folder = write_scores(ws, scores, options, gt.result())
-            lines.append((scores, folder))
-        if baseline:
-            from fsbench.compare import compare, terminal_table
-
-            with bar.phase("comparing"):
-                table = compare(ws, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples,
-                                seed=seed)
-        stack.close()  # the bar ends before the results are printed
-        for scores, folder in lines:
-            _echo_scores(scores, options, detail=not baseline)
-            click.echo(f"  wrote {folder}")
-        if baseline:
-            click.echo("")
-            click.echo(terminal_table(table, options.profile))
-            click.echo(f"wrote {ws.scores(options.profile.name)}/comparison.parquet, sample_deltas.parquet, report.md, "
-                       "horizons.png, epa_curve.png")
+        click.echo("")
+        click.echo(terminal_table(result.comparison, options.profile))
+        click.echo(f"wrote {result.folder}/comparison.parquet, sample_deltas.parquet, report.md, horizons.png, "
+                   "epa_curve.png")
 
 
 def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
@@ -645,7 +575,7 @@ def ablate(work_train: Path, work_val: Path, detections_train: Path, detections_
     options = AblateOptions(work_train, work_val, detections_train, detections_val, table=table, rows=rows,
                             train_config=parse_config(train_config), epochs=epochs, anchors=anchors_file, jobs=jobs,
                             resamples=resamples, seed=seed, progress=progress)
-    with locked("fsbench ablate", work_train), locked("fsbench ablate", work_val):
+    with locked("fsbench ablate", work_train), locked("fsbench ablate", work_val, reentrant=True):  # (may be one WORK)
         result = run_ablate(options)
     click.echo(result.markdown)
     click.echo(f"wrote {result.folder}/table{result.table.id}.md, table{result.table.id}.parquet, "

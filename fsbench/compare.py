@@ -33,6 +33,7 @@ from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import read_table, write_table
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
+from fsbench.runs.publish import Publication, current_scores, gt_digests, publication
 from fsbench.runs.workspace import Workspace, read_json_object, workspace
 
 log = logging.getLogger(__name__)
@@ -55,13 +56,9 @@ class RunData:
     forecast: pa.Table | None  # forecast.parquet rows
 
 
-def _load(ws: Workspace, name: str, profile: str) -> RunData:
-    folder = ws.score(name, profile)
-    if not folder.is_dir():
-        raise DataError(f"{folder} does not exist: score run {name} under profile {profile} first")
-    folder = folder.resolve()  # every file from one version
+def _load(ws: Workspace, name: str, profile: str, gt_sha256: dict[str, str | None]) -> RunData:
+    folder, meta = current_scores(ws, name, profile, gt_sha256)  # one version, of the run and gt as they are
     hint = f"score run {name} again"
-    meta = read_json_object(folder / "meta.json", hint)
     if meta.get("detection_scored") is False:
         raise ConfigError(f"{ws.score(name, profile)}: profile {meta.get('profile')!r} scores given ground-truth "
                           "agents, which the comparison's bootstrap (detections, EPA) does not cover yet")
@@ -241,7 +238,8 @@ def resample(work: Path | Workspace, runs: list[str], profile_name: str, n_resam
     ``reference`` (default the first run) is the reference, a run scored under another is refused) and
     resample every one over the same scene weights (``bootstrap.scene_weights``)."""
     ws = workspace(work)
-    data = [_load(ws, r, profile_name) for r in runs]
+    gt_sha256 = gt_digests(ws)
+    data = [_load(ws, r, profile_name, gt_sha256) for r in runs]
     base = next(d for d in data if d.name == (reference or runs[0]))
     ref = base.meta.get("resolved_profile")
     for d in data:
@@ -294,27 +292,28 @@ def comparison_table(res: Resampled, baseline: str) -> pa.Table:
     return pa.Table.from_pylist(rows)
 
 
-def compare(work: Path | Workspace, runs: list[str], baseline: str, profile_name: str,
+def compare(work: Path | Workspace | Publication, runs: list[str], baseline: str, profile_name: str,
             n_resamples: int = bs.DEFAULT_RESAMPLES, seed: int = bs.DEFAULT_SEED) -> pa.Table:
     """The comparison table of ``runs`` against ``baseline`` (all scored already under the
-    profile ``profile_name``); writes comparison.parquet, report.md, horizons.png and epa_curve.png under
-    WORK/scores/PROFILE/ and returns the table."""
-    ws = workspace(work)
+    profile ``profile_name``); writes comparison.parquet, sample_deltas.parquet, report.md,
+    horizons.png and epa_curve.png under WORK/scores/PROFILE/ (into the publication ``work``, or
+    one published at once: the five files appear together) and returns the table."""
     if baseline not in runs:
         runs = [baseline] + list(runs)
-    res = resample(ws, runs, profile_name, n_resamples, seed, reference=baseline)
-    table = comparison_table(res, baseline)
-    data, profile = res.data, res.profile
-    folder = ws.scores(profile_name)
-    write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
-    deltas = sample_deltas(data, baseline, profile.name)
-    write_table(deltas, folder / "sample_deltas.parquet", dictionary=["run", "baseline", "profile", "measure"])
-    report = (report_markdown(table, profile, baseline) + epa_gate_markdown(data, profile)
-              + losses_markdown(deltas, [d.name for d in data], baseline))
-    atomic_write_bytes(folder / "report.md", report.encode())
-    atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))
-    if profile.forecast is not None:
-        atomic_write_bytes(folder / "epa_curve.png", epa_curve_png(data, profile))
+    with publication(work) as pub:
+        res = resample(pub, runs, profile_name, n_resamples, seed, reference=baseline)
+        table = comparison_table(res, baseline)
+        data, profile = res.data, res.profile
+        deltas = sample_deltas(data, baseline, profile.name)
+        report = (report_markdown(table, profile, baseline) + epa_gate_markdown(data, profile)
+                  + losses_markdown(deltas, [d.name for d in data], baseline))
+        folder = pub.comparison(profile_name)
+        write_table(table, folder / "comparison.parquet", dictionary=["run", "baseline", "profile", "metric", "class"])
+        write_table(deltas, folder / "sample_deltas.parquet", dictionary=["run", "baseline", "profile", "measure"])
+        atomic_write_bytes(folder / "report.md", report.encode())
+        atomic_write_bytes(folder / "horizons.png", horizon_png(data, profile))
+        if profile.forecast is not None:
+            atomic_write_bytes(folder / "epa_curve.png", epa_curve_png(data, profile))
     return table
 
 

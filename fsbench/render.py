@@ -38,8 +38,8 @@ from fsbench.io.parquet import read_table
 from fsbench.map.graph import LaneGraph
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.predict.runner import lane_maps
-from fsbench.runs import Predictions, Workspace, read_run
-from fsbench.runs.workspace import make_dirs, read_json_object, workspace
+from fsbench.runs import Predictions, Workspace, current_scores, read_run
+from fsbench.runs.workspace import make_dirs, workspace
 from fsbench.timing import stopwatch
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
@@ -208,6 +208,8 @@ def _worst_tokens(ws: Workspace, run: str, profile: str, n: int) -> list[str]:
     if not path.is_file():
         raise DataError(f"{path} does not exist: --worst ranks the samples by the run's per-sample scores; {hint} "
                         "first")
+    folder, _ = current_scores(ws, run, profile)
+    path = folder / "samples.parquet"
     try:
         from fsbench.eval.samples import worst_samples
     except ImportError:
@@ -242,7 +244,8 @@ def read_marks(ws: Workspace, run: str, profile: Profile, pred: Predictions, pre
         log.warning("run %s was not scored under profile %s (no %s): drawing without matched / missed / false-positive "
                     "marks; %s adds them", run, profile.name, path, rescore)
         return None
-    meta = read_json_object(folder / "meta.json", f"rescore: {rescore}")
+    folder, meta = current_scores(ws, run, profile.name)  # of the run and WORK/gt as they are (else: rescore)
+    path = folder / "matches.parquet"
     ths, tp_th = meta.get("matches_thresholds_m"), profile.detection.dist_th_tp_m
     if not isinstance(ths, list) or tp_th not in ths:
         raise DataError(f"{folder / 'meta.json'}: matches_thresholds_m {ths!r} lacks the TP threshold {tp_th:g} m of "

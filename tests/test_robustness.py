@@ -74,7 +74,10 @@ def test_failed_score_keeps_the_earlier_run(world, work: Path, tmp_path: Path) -
     line = _one_line_error(*_score("--work", str(work), "--pred", str(bad), "--name", "mine"))
     assert "not samples of the ground truth's split" in line
     assert (work / "runs" / "mine" / "predictions.parquet").read_bytes() == before
-    assert sorted(p.name for p in (work / "runs").iterdir()) == sorted(["mine", os.readlink(work / "runs" / "mine")])
+    assert sorted(p.name for p in (work / "runs").iterdir()) == ["mine"]
+    versions = sorted(p.name for p in (work / ".published" / "v").iterdir())  # the run's and its scores' only
+    assert versions == sorted(os.path.basename(os.readlink(p)) for p in (work / "runs" / "mine",
+                                                                         work / "scores" / "foresight" / "mine"))
     assert _score("--work", str(work), "--runs", "mine")[0] == 0
 
 
@@ -174,9 +177,14 @@ def test_leftovers_of_crashed_writes_are_ignored_and_cleaned(world, work: Path) 
     assert Workspace(work).run_names() == ["baseline"]
     code, out = _score("--work", str(work), "--compare", "baseline", "--bootstrap", "10")
     assert code == 0, out
+    (work / ".published" / "v" / "run-baseline-crashed").mkdir()  # a version a killed command staged
     assert _score("--work", str(work), "--pred", str(good), "--name", "baseline")[0] == 0
-    left = sorted(p.name for p in runs.iterdir())
-    assert left == sorted(["baseline", os.readlink(runs / "baseline"), f".other.v{'1' * 32}"])  # other's are its own
+    assert sorted(p.name for p in runs.iterdir()) == ["baseline"]  # a new generation: the junk was not carried over
+    live = {os.path.basename(os.readlink(p)) for p in (*runs.iterdir(), *(work / "scores" / "foresight").iterdir())
+            if p.is_symlink()}
+    assert {p.name for p in (work / ".published" / "v").iterdir()} == live
+    assert [p.name for p in (work / ".published").iterdir() if p.name.startswith("g")] == [
+        os.readlink(work / ".published" / "current")]
 
 
 def test_a_published_directory_is_always_complete(tmp_path: Path) -> None:

@@ -412,9 +412,12 @@ def score_rows(names: list[str], wv: Workspace, progress: bool) -> float:
     started = time.perf_counter()
     options = ScoreOptions(profile=load_profile(PROFILE))
     gt = load_ground_truth(wv)
-    for name in tqdm(names, desc="ablate: score", unit="run", disable=not progress):
-        pred, meta = read_run(wv, name)
-        write_scores(wv, compute_scores(wv, name, pred, meta, options, gt=gt), options, gt)
+    from fsbench.runs import publication
+
+    with publication(wv) as pub:  # every row's scores published together
+        for name in tqdm(names, desc="ablate: score", unit="run", disable=not progress):
+            pred, meta = read_run(wv, name)
+            write_scores(pub, compute_scores(wv, name, pred, meta, options, gt=gt), options, gt)
     return time.perf_counter() - started
 
 

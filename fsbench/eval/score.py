@@ -15,6 +15,7 @@ forecast tables, prediction_metrics.json (the devkit's ``compute_metrics`` layou
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -27,7 +28,7 @@ import orjson
 import pyarrow as pa
 
 import fsbench
-from fsbench.errors import DataError
+from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.config import DetectionConfig
 from fsbench.eval.detection.evaluate import (
     DetectionResult,
@@ -42,10 +43,10 @@ from fsbench.eval.detection.evaluate import (
 )
 from fsbench.eval.forecast.frames import ForecastFrame, parse_frame, to_global
 from fsbench.eval.profiles import DEFAULT_PROFILE, Agents, Profile, load_profile
-from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
+from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import write_table
-from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.runs import Predictions, Workspace
+from fsbench.runs.publish import GT_FILES, RUN_FILES, Publication, file_digests, publication
 from fsbench.runs.workspace import workspace
 from fsbench.threads import Task
 from fsbench.timing import stopwatch
@@ -191,13 +192,117 @@ class GroundTruthLoader:
             self._task.join()
 
 
-def score_run(work: Path | Workspace, name: str, pred: Predictions, run_meta: dict[str, Any], options: ScoreOptions,
-              gt: EvalGroundTruth | None = None) -> RunScores:
-    """:func:`compute_scores`, then :func:`write_scores`: score the run NAME and write
-    WORK/scores/PROFILE/NAME/."""
-    gt = gt if gt is not None else load_ground_truth(work)
+@dataclasses.dataclass
+class ScoreCommandResult:
+    """What :func:`score_command` scored and wrote."""
+
+    scored: list[tuple[RunScores, Path]]  # each run's scores and their folder
+    comparison: pa.Table | None  # the comparison table (with a baseline)
+    folder: Path  # WORK/scores/PROFILE
+
+
+def compare_refused(profile: Profile) -> str:
+    """Why ``--compare`` refuses a profile of given ground-truth agents."""
+    return (f"--compare: profile {profile.name} scores given ground-truth agents, which the comparison's bootstrap "
+            "(detections, EPA) does not cover yet")
+
+
+def score_command(work: Path | Workspace, options: ScoreOptions, *, pred_file: Path | None = None,
+                  name: str | None = None, pred_format: str | None = None, allow_pickle: bool = False,
+                  runs: tuple[str, ...] = (), baseline: str | None = None, resamples: int = 1000, seed: int = 0,
+                  progress: bool = True) -> ScoreCommandResult:
+    """``fsbench score``: import ``pred_file`` as run ``name`` (a submission or ``.parquet``
+    table, or a file of format ``pred_format``), score it and ``runs`` under the options'
+    profile, and with a ``baseline`` compare them (``runs`` default: every run). Everything is
+    read and scored before anything is written, and the run, its scores and the comparison are
+    published together (:class:`~fsbench.runs.publish.Publication`): a failed or killed command
+    leaves every earlier run and score as it was."""
+    from fsbench.runs import StagedRun, check_name, read_run
+    from fsbench.timing import Phases
+
+    ws = workspace(work)
+    if (pred_file is None) != (name is None):
+        raise ConfigError("--pred FILE and --name NAME go together (the run to import it as)")
+    if baseline and gt_agents(options.profile):
+        raise ConfigError(compare_refused(options.profile))
+    ws.require_gt()  # before anything is written (or WORK/runs created)
+    with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
+        runs = tuple(dict.fromkeys(runs))
+        if baseline and not runs and pred_file is None:
+            runs = tuple(ws.run_names())
+        todo: list[tuple[str, Predictions, dict[str, Any]]] = []
+        gt = GroundTruthLoader(ws, threads=pred_file is None)  # one core beside a parse (which needs the GIL)
+        gt.start()  # while the inputs are read
+        try:
+            if pred_file is not None and name is not None:
+                check_name(name)
+                pred, run_meta = _read_input(ws, name, pred_file, pred_format, allow_pickle, options)
+                pub = stack.enter_context(Publication(ws))
+                StagedRun(pub, name, pred, run_meta)  # written meanwhile
+                todo.append((name, pred, run_meta))
+            for run in runs:
+                todo.append((run, *read_run(ws, run)))
+            if not todo:
+                raise ConfigError("nothing to score: pass --pred FILE --name NAME, --runs NAME or --compare BASELINE")
+            if baseline and baseline not in [t[0] for t in todo]:
+                todo.insert(0, (baseline, *read_run(ws, baseline)))
+            bar = stack.enter_context(Phases(log, "score", 2 * len(todo) + bool(baseline), enabled=progress))
+            scored = []
+            for run, pred, meta in todo:
+                with bar.phase(f"scoring {run}"):
+                    scored.append(compute_scores(ws, run, pred, meta, options, gt=gt.result()))
+        finally:
+            gt.join()
+        if pred_file is None:
+            pub = stack.enter_context(Publication(ws))
+        lines = []
+        for scores in scored:
+            with bar.phase(f"writing {scores.name}"):
+                lines.append((scores, write_scores(pub, scores, options, gt.result())))
+        table = None
+        if baseline:
+            from fsbench.compare import compare
+
+            with bar.phase("comparing"):
+                table = compare(pub, [t[0] for t in todo], baseline, options.profile.name, n_resamples=resamples,
+                                seed=seed)
+        pub.publish()
+    return ScoreCommandResult(lines, table, ws.scores(options.profile.name))
+
+
+def _read_input(ws: Workspace, name: str, path: Path, fmt: str | None, allow_pickle: bool,
+                options: ScoreOptions) -> tuple[Predictions, dict[str, Any]]:
+    """``--pred FILE``: its predictions and the meta.json of the run it becomes."""
+    from fsbench.runs import imported_meta, read_predictions
+
+    if fmt is not None:
+        from fsbench.formats import read_formatted
+
+        return read_formatted(ws, name, path, fmt, allow_pickle)
+    pred, sha256 = read_predictions(path, options.detection.max_boxes_per_sample)
+    if pred.trajs is None and options.profile.forecast is not None:
+        from fsbench.formats import forecast_fields_format
+
+        found = forecast_fields_format(path)
+        if found is not None:
+            raise ConfigError(f"{path}: its boxes carry forecasts in the {found} layout, which a submission does not "
+                              f"read; pass --format {found} to score them")
+    return pred, imported_meta(name, path, sha256, pred)
+
+
+def score_run(work: Path | Workspace | Publication, name: str, pred: Predictions, run_meta: dict[str, Any],
+              options: ScoreOptions, gt: EvalGroundTruth | None = None) -> RunScores:
+    """:func:`compute_scores`, then :func:`write_scores`: score the run NAME (``pred``, its
+    predictions) and write WORK/scores/PROFILE/NAME/. Without a run NAME in WORK, ``pred`` and
+    ``run_meta`` are written as that run, published with its scores."""
+    from fsbench.runs import StagedRun
+
+    gt = gt if gt is not None else load_ground_truth(workspace(work))
     scores = compute_scores(work, name, pred, run_meta, options, gt)
-    write_scores(work, scores, options, gt)
+    with publication(work) as pub:
+        if not pub.view.run(name).is_dir():
+            StagedRun(pub, name, pred, run_meta)
+        write_scores(pub, scores, options, gt)
     return scores
 
 
@@ -209,7 +314,7 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
     profile = options.profile
     if gt is None:
         gt = load_ground_truth(ws)
-    with Task("gt-sha256", sha256_of, ws.gt_boxes) as gt_sha256:  # while scoring (no GIL)
+    with Task("gt-sha256", file_digests, ws.gt.resolve(), GT_FILES) as gt_sha256:  # while scoring (no GIL)
         source = str(run_meta.get("source", {}).get("path", name))
         result: DetectionResult | None = None
         if gt_agents(profile):  # no detection part: the boxes' samples and ego distances only
@@ -228,7 +333,7 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
                 "detection_scored": result is not None,
                 **({} if result is not None else {"detection": DETECTION_SKIPPED}),
                 "inputs": {"run": run_meta.get("source", {"path": str(ws.run(name))}),
-                           "gt_boxes_sha256": gt_sha256.result(),
+                           "gt_sha256": gt_sha256.result(), "gt_boxes_sha256": gt_sha256.result()["boxes.parquet"],
                            "gt_split": gt_meta.get("split"), "gt_version": gt_meta.get("version")},
                 "matches_thresholds_m": list(options.detection.dist_ths_m),
                 "frames": {"translation, ego_dist": "global (ego_dist: 2-D distance to the LIDAR_TOP ego pose)",
@@ -246,41 +351,50 @@ def _samples(ws: Workspace, gt: EvalGroundTruth, result: DetectionResult, fc: Fo
         return sample_table(read_sample_info(ws.gt_samples, gt.sample_tokens), gt, result, fc, profile)
 
 
-def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOptions, gt: EvalGroundTruth) -> Path:
-    """Write WORK/scores/PROFILE/NAME/ (staged, then published in one rename); returns it."""
-    ws = workspace(work)
+def write_scores(work: Path | Workspace | Publication, scores: RunScores, options: ScoreOptions,
+                 gt: EvalGroundTruth) -> Path:
+    """Write WORK/scores/PROFILE/NAME/ into a publication (``work`` itself, or one published at
+    once), with the sha256 of the run's files in meta.json; returns the folder's WORK path."""
+    with publication(work) as pub, stopwatch(log, "writing scores"):
+        _write_scores(pub, scores, options, gt)
+    return pub.ws.score(scores.name, options.profile.name)
+
+
+def _write_scores(pub: Publication, scores: RunScores, options: ScoreOptions, gt: EvalGroundTruth) -> None:
     name, profile, result, fc = scores.name, options.profile, scores.detection, scores.forecast
-    with stopwatch(log, "writing scores"), StagedDirectory(ws.score(name, profile.name), overwrite=True) as stage:
-        tmp = stage.tmp
-        if result is None:  # given ground-truth agents: the forecast part alone
-            if fc is not None and profile.forecast is not None:
-                _write_forecast(tmp, fc, name, profile, options.breakdowns)
-                atomic_write_bytes(tmp / "prediction_metrics.json",
-                                   json.dumps(prediction_metrics(fc, profile.forecast), indent=2).encode())
-            atomic_write_bytes(tmp / "meta.json",
-                               orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
-            return stage.publish()
-        # the biggest table is encoded in a thread (releasing the GIL) while the breakdowns are computed
-        with Task("scores-matches", write_table, result.matches, tmp / "matches.parquet",
-                  dictionary=["detection_class"]) as matches:
-            atomic_write_bytes(tmp / "metrics_summary.json",
-                               json.dumps(result.summary(scores.submission_meta), indent=2).encode())
-            atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
-            write_table(_with_run(detection_rows(result), name, profile.name), tmp / "detection.parquet",
-                        dictionary=["run", "profile", "class", "metric"])
-            if options.breakdowns:
-                rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
-                write_table(_with_run(rows, name, profile.name), tmp / "breakdown.parquet",
-                            dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
-            if fc is not None:
-                _write_forecast(tmp, fc, name, profile, options.breakdowns)
-            if scores.samples is not None:
-                write_table(scores.samples, tmp / "samples.parquet")
-            _write_figures(tmp, scores, result, options)
-            atomic_write_bytes(tmp / "meta.json",
-                               orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
-            matches.result()
-        return stage.publish()
+    tmp = pub.scores(name, profile.name)
+    pub.finished()  # a run staged in the same publication is written: its sha256 is taken now
+    run = pub.view.run(name)
+    if not run.is_dir():
+        raise DataError(f"{run} does not exist: scores are written beside their run")
+    scores.meta["inputs"]["run_sha256"] = file_digests(run.resolve(), RUN_FILES)
+    meta = orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY)
+    if result is None:  # given ground-truth agents: the forecast part alone
+        if fc is not None and profile.forecast is not None:
+            _write_forecast(tmp, fc, name, profile, options.breakdowns)
+            atomic_write_bytes(tmp / "prediction_metrics.json",
+                               json.dumps(prediction_metrics(fc, profile.forecast), indent=2).encode())
+        atomic_write_bytes(tmp / "meta.json", meta)
+        return
+    # the biggest table is encoded in a thread (releasing the GIL) while the breakdowns are computed
+    with Task("scores-matches", write_table, result.matches, tmp / "matches.parquet",
+              dictionary=["detection_class"]) as matches:
+        atomic_write_bytes(tmp / "metrics_summary.json",
+                           json.dumps(result.summary(scores.submission_meta), indent=2).encode())
+        atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
+        write_table(_with_run(detection_rows(result), name, profile.name), tmp / "detection.parquet",
+                    dictionary=["run", "profile", "class", "metric"])
+        if options.breakdowns:
+            rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
+            write_table(_with_run(rows, name, profile.name), tmp / "breakdown.parquet",
+                        dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
+        if fc is not None:
+            _write_forecast(tmp, fc, name, profile, options.breakdowns)
+        if scores.samples is not None:
+            write_table(scores.samples, tmp / "samples.parquet")
+        _write_figures(tmp, scores, result, options)
+        atomic_write_bytes(tmp / "meta.json", meta)
+        matches.result()
 
 
 def prediction_metrics(fc: ForecastResult, cfg: Any) -> dict[str, dict[str, list[float]]]:

@@ -160,14 +160,14 @@ def import_file(work: Path | Workspace, name: str, path: Path, fmt: str | None,
                 allow_pickle: bool = False) -> tuple[Predictions, Path]:
     """Read a result file of a format and write it as WORK/runs/NAME/ (validated first,
     published in one rename: a failed import leaves no run)."""
-    from fsbench.runs import StagedRun, check_name
+    from fsbench.runs import StagedRun, check_name, publication
 
     ws = workspace(work)
     check_name(name)
     pred, meta = read_formatted(ws, name, path, fmt, allow_pickle)
-    with StagedRun(ws, name, pred, meta) as staged:
-        folder = staged.publish()
-    return pred, folder
+    with publication(ws) as pub:
+        StagedRun(pub, name, pred, meta)
+    return pred, ws.run(name)
 
 
 def export_run(work: Path | Workspace, name: str, fmt: str, out: Path) -> tuple[Predictions, Path]:

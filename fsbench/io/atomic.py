@@ -49,9 +49,12 @@ def atomic_open(path: Path) -> Iterator[IO[bytes]]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, FileExistsError) and exc.filename is None:
+            # a write error (disk full, quota, I/O) carries no path: name the file being written
+            raise OSError(exc.errno, f"{exc.strerror or exc} (writing)", str(path)) from exc
         raise
 
 

@@ -27,14 +27,13 @@ from tqdm import tqdm
 
 import fsbench
 from fsbench.errors import DataError
-from fsbench.io.atomic import StagedDirectory
 from fsbench.io.parquet import read_table, write_batches
 from fsbench.map.build import MapStore
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.predict.models import LoadedModel, ModelContext, load_model
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
-from fsbench.runs import Predictions, Workspace, check_name, read_predictions
+from fsbench.runs import Predictions, Workspace, check_name, publication, read_predictions
 from fsbench.runs.predictions import split_positions
 from fsbench.runs.store import write_meta
 from fsbench.runs.tables import DICTIONARY_COLUMNS, predictions_table
@@ -339,10 +338,11 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
     }
     if "anchors" in loaded.inputs:
         meta["anchors"] = loaded.inputs["anchors"]
-    with StagedDirectory(ws.run(name), overwrite=True) as stage:  # every output checked before it is published
-        write_batches(run.batches(), stage.tmp / "predictions.parquet", dictionary=DICTIONARY_COLUMNS)
-        write_meta(stage.tmp, meta)
-        folder = stage.publish()
+    with publication(ws) as pub:  # every output checked before it is published (the run's old scores dropped)
+        folder = pub.run(name)
+        write_batches(run.batches(), folder / "predictions.parquet", dictionary=DICTIONARY_COLUMNS)
+        write_meta(folder, meta)
+    folder = ws.run(name)
     seconds = time.perf_counter() - started
     log.info("predict %s: %d samples, %d boxes in %.2f s (%.0f samples/s); model.step %.2f s, output checks %.2f s",
              name, run.n_samples, run.n_boxes, seconds, run.n_samples / max(seconds, 1e-9), run.model_s, run.check_s)

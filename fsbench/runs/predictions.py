@@ -21,6 +21,10 @@ NO_ATTRIBUTE: Final[int] = -1
 """The attribute index of a box without one (``attribute_name`` '')."""
 NO_NUM_PTS: Final[int] = -1
 """The ``num_pts`` of a box whose input gives none."""
+MAX_STEPS: Final[int] = 40
+"""The most steps a forecast holds: the longest future build-gt makes and a profile scores (20 s at 2 Hz)."""
+MAX_MODES: Final[int] = 64
+"""The most modes a forecast holds (a profile's K and the anchors' modes are at most this many)."""
 
 
 @dataclasses.dataclass(frozen=True)

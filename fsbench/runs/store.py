@@ -1,8 +1,9 @@
 """Reading predictions inputs and reading / writing runs (``WORK/runs/NAME/``).
 
-A run is written in two steps so that nothing is lost when a command fails: :func:`stage_run`
-encodes the table into a hidden temporary folder (in a thread, while the caller goes on
-validating and scoring), and :meth:`StagedRun.publish` makes it ``WORK/runs/NAME`` in one atomic
+A run is written in two steps so that nothing is lost when a command fails: :class:`StagedRun`
+encodes the table into a new version of the run in a :class:`~fsbench.runs.publish.Publication`
+(in a thread, while the caller goes on validating and scoring), and the publication makes it
+``WORK/runs/NAME``, with whatever else it stages (the run's scores, a comparison), in one
 rename once everything has been checked. An unpublished stage is removed.
 """
 
@@ -16,10 +17,11 @@ import orjson
 
 import fsbench
 from fsbench.errors import DataError
-from fsbench.io.atomic import StagedDirectory, atomic_write_bytes
+from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import write_table
 from fsbench.nuscenes.jsonio import sha256_of
 from fsbench.runs.predictions import Predictions
+from fsbench.runs.publish import Publication, publication
 from fsbench.runs.submission import read_submission
 from fsbench.runs.tables import (
     DICTIONARY_COLUMNS,
@@ -64,27 +66,20 @@ def imported_meta(name: str, source: Path, sha256: str, pred: Predictions) -> di
     return meta
 
 
-class StagedRun(StagedDirectory):
-    """A run being written into a hidden folder beside WORK/runs/NAME (see the module docstring)."""
+class StagedRun:
+    """A run being written, in a thread, into a publication's new version of WORK/runs/NAME (see
+    the module docstring); the publication waits for it before it publishes."""
 
-    def __init__(self, ws: Workspace, name: str, pred: Predictions, meta: dict[str, Any]) -> None:
-        super().__init__(ws.run(name), overwrite=True)
+    def __init__(self, pub: Publication, name: str, pred: Predictions, meta: dict[str, Any]) -> None:
+        self.folder = pub.run(name)
         self._written = Task("run-write", self._write, pred, meta)
+        pub.track(self._written)
 
     def _write(self, pred: Predictions, meta: dict[str, Any]) -> None:
         with stopwatch(log, "writing the run"):
-            write_table(predictions_table(pred), self.tmp / "predictions.parquet",
+            write_table(predictions_table(pred), self.folder / "predictions.parquet",
                         dictionary=DICTIONARY_COLUMNS, row_group_rows=TRAJS_ROW_GROUP_ROWS)
-            write_meta(self.tmp, meta)
-
-    def publish(self) -> Path:
-        """Wait for the write, then make the run WORK/runs/NAME in one rename."""
-        self._written.result()
-        return super().publish()
-
-    def discard(self) -> None:
-        self._written.join()
-        super().discard()
+            write_meta(self.folder, meta)
 
 
 def write_meta(folder: Path, meta: dict[str, Any]) -> None:
@@ -98,8 +93,8 @@ def import_run(work: Path | Workspace, name: str, source: Path, max_boxes_per_sa
     ws = workspace(work)
     check_name(name)
     pred, sha256 = read_predictions(source, max_boxes_per_sample)
-    with StagedRun(ws, name, pred, imported_meta(name, source, sha256, pred)) as staged:
-        staged.publish()
+    with publication(ws) as pub:
+        StagedRun(pub, name, pred, imported_meta(name, source, sha256, pred))
     return pred
 
 

@@ -162,11 +162,9 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
     if pc.any(unknown).as_py():
         bad = attr_names.filter(unknown)[0].as_py()
         raise DataError(f"{path}: attribute_name {bad!r} is not a nuScenes attribute; known: '', {', '.join(ATTRIBUTES)}")
-    num_pts = col("num_pts").astype(np.int64) if "num_pts" in table.column_names else np.full(table.num_rows, NO_NUM_PTS)
-    track_id = None
-    if "track_id" in table.column_names:  # nullable: null = untracked (-1)
-        track_id = table.column("track_id").cast(pa.int64()).fill_null(-1).combine_chunks().to_numpy(
-            zero_copy_only=False).astype(np.int64)
+    num_pts = _int64_column(table, "num_pts", path) if "num_pts" in table.column_names \
+        else np.full(table.num_rows, NO_NUM_PTS)
+    track_id = _int64_column(table, "track_id", path) if "track_id" in table.column_names else None
     pred = Predictions(
         sample_tokens=tokens, sample=s.combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64),
         **{f: np.stack([col(f"{f}_{c}") for c in comps], 1).astype(np.float64) for f, comps in VECTORS},
@@ -176,6 +174,19 @@ def predictions_from_table(table: pa.Table, path: Path, sample_tokens: list[str]
         num_pts=num_pts, meta=meta, track_id=track_id, **_forecast_columns(table, path, trajs_values))
     check_values(pred, lambda row, field: f"{path}: row {row} {field}")
     return pred
+
+
+def _int64_column(table: pa.Table, name: str, path: Path) -> np.ndarray:
+    """An integer column as int64 (null: -1), DataError naming the first row whose value int64
+    cannot hold (a uint64 beyond 2**63 - 1 is refused, never wrapped)."""
+    col = table.column(name)
+    if pa.types.is_unsigned_integer(col.type) and col.type.bit_width == 64 and len(col):
+        too_big = pc.greater(col, pa.scalar(2**63 - 1, pa.uint64())).fill_null(False)
+        if pc.any(too_big).as_py():
+            row = int(np.argmax(too_big.to_numpy(zero_copy_only=False)))
+            raise DataError(f"{path}: row {row} {name} {col[row].as_py()} does not fit the schema's int64 "
+                            f"(at most {2**63 - 1})")
+    return col.cast(pa.int64()).fill_null(-1).combine_chunks().to_numpy(zero_copy_only=False).astype(np.int64)
 
 
 def _fixed_size_values(table: pa.Table, name: str, path: Path) -> tuple[np.ndarray, int]:

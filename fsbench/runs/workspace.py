@@ -2,20 +2,25 @@
 
 ```
 WORK/.fsbench.lock               held by the command that uses WORK (flock; freed when it exits)
+WORK/.published/                 the generations and versions of runs/ and scores/ (fsbench.runs.publish)
 WORK/gt/                         build-gt: samples.parquet, boxes.parquet, meta.json
 WORK/gt/map/LOCATION/            build-gt: the HD map's lane graph (lane_nodes, lane_poses, lane_edges, map_meta)
                                  and its drivable area (drivable_area.parquet)
 WORK/anchors/                    anchors: anchors.parquet, meta.json
 WORK/runs/NAME/                  predict, score --pred: predictions.parquet, meta.json
 WORK/scores/PROFILE/NAME/        score: metrics_summary.json, ... (one folder per profile)
-WORK/scores/PROFILE/             score --compare: comparison.parquet, report.md, horizons.png
+WORK/scores/PROFILE/             score --compare: comparison.parquet, sample_deltas.parquet, report.md, horizons.png,
+                                 epa_curve.png
 WORK/models/NAME/                train: weights and losses
 WORK/renders/NAME/               render: bird's-eye pictures of run NAME (PNG per sample, GIF per scene)
 WORK/ablations/                  ablate (in --work-val): tableN.md, tableN.parquet, tableN_orderings.parquet
 ```
 
-Each NAME folder is published atomically (:mod:`fsbench.io.atomic`); a name that starts with
-a dot is never a run (crash leftovers and versions are hidden that way). WORK/renders/NAME/ is
+gt/, anchors/ and models/NAME/checkpoint are each published atomically (:mod:`fsbench.io.atomic`);
+runs/ and scores/ are links into WORK/.published/current, a generation that one rename replaces,
+so that a run, its scores and a comparison appear together (:mod:`fsbench.runs.publish`). A name
+that starts with a dot is never a run (crash leftovers and versions are hidden that way); nor is
+a name of a file written beside runs or scores (:data:`RESERVED_NAMES`). WORK/renders/NAME/ is
 the exception: renders accumulate there, each file written atomically.
 """
 
@@ -29,6 +34,7 @@ import functools
 import json
 import os
 import re
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,7 +43,17 @@ from typing import Any, Final
 from fsbench.errors import ConfigError, DataError
 
 MAX_NAME_CHARS: Final[int] = 100
-_NAME: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+NAME_PATTERN: Final = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""Run, model and profile names (what an entry of WORK/runs may be called)."""
+COMPARISON_FILES: Final[tuple[str, ...]] = ("comparison.parquet", "sample_deltas.parquet", "report.md",
+                                            "horizons.png", "epa_curve.png")
+"""What ``score --compare`` writes in WORK/scores/PROFILE/, beside the runs' score folders."""
+RESERVED_NAMES: Final[frozenset[str]] = frozenset(COMPARISON_FILES)
+"""Names no run may take: files fsbench writes beside runs or scores (compared case-insensitively,
+as some file systems do)."""
+_HELD: dict[str, int] = {}
+"""WORK roots whose lock this process holds, and how many holders (the lock is reentrant)."""
+_HELD_LOCK = threading.Lock()
 
 
 MAP_DIR = "map"
@@ -47,10 +63,15 @@ DRIVABLE_AREA_FILE = "drivable_area.parquet"
 
 
 def check_name(name: str, what: str = "run name") -> str:
-    """``name`` when it is a valid run (or profile) name, else ConfigError saying what is allowed."""
-    if not isinstance(name, str) or not _NAME.fullmatch(name) or len(name) > MAX_NAME_CHARS:
+    """``name`` when it is a valid run (or profile, model) name, else ConfigError saying what is
+    allowed; a run name may not be one of :data:`RESERVED_NAMES`."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or len(name) > MAX_NAME_CHARS:
         raise ConfigError(f"{what} {name!r}: use at most {MAX_NAME_CHARS} letters, digits, '_', '-' and '.', "
                           "starting with a letter or digit")
+    if what == "run name" and name.casefold() in RESERVED_NAMES:
+        raise ConfigError(f"run name {name!r}: fsbench writes a file of that name beside the runs' scores "
+                          f"(WORK/scores/PROFILE/{name.casefold()}); choose another name (reserved: "
+                          f"{', '.join(sorted(RESERVED_NAMES))})")
     return name
 
 
@@ -59,9 +80,18 @@ class Workspace:
     """The paths of one WORK directory (nothing is created until a command writes)."""
 
     root: Path
+    published: Path | None = None
+    """Where runs/ and scores/ are read: WORK itself (None), or an unpublished generation of
+    :class:`fsbench.runs.publish.Publication` (its view of the staged state)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "root", Path(self.root))
+        try:
+            str(self.root).encode("utf-8")
+        except UnicodeEncodeError:  # (bytes the file system gave that are not UTF-8: recorded paths could not be)
+            shown = str(self.root).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+            raise ConfigError(f"--work {shown}: the path is not valid UTF-8; fsbench records WORK's paths in JSON, "
+                              "so choose a path of UTF-8 characters") from None
 
     # ---------------------------------------------------------------- paths
     @property
@@ -97,15 +127,20 @@ class Workspace:
         return self.anchors / "anchors.parquet"
 
     @property
+    def published_store(self) -> Path:
+        """WORK/.published/: the generations and versions of runs/ and scores/."""
+        return self.root / ".published"
+
+    @property
     def runs(self) -> Path:
-        return self.root / "runs"
+        return (self.published or self.root) / "runs"
 
     def run(self, name: str) -> Path:
         return self.runs / check_name(name)
 
     def scores(self, profile: str) -> Path:
         """WORK/scores/PROFILE/: the scores of every run under one profile, and its comparison."""
-        return self.root / "scores" / check_name(profile, "profile name")
+        return (self.published or self.root) / "scores" / check_name(profile, "profile name")
 
     def score(self, name: str, profile: str) -> Path:
         return self.scores(profile) / check_name(name)
@@ -141,7 +176,7 @@ class Workspace:
         if not self.runs.is_dir():
             return []
         return sorted(p.name for p in self.runs.iterdir()
-                      if _NAME.fullmatch(p.name) and (p / "meta.json").is_file())  # (leftovers start with a dot)
+                      if NAME_PATTERN.fullmatch(p.name) and (p / "meta.json").is_file())  # (leftovers start with a dot)
 
     def run_meta(self, name: str) -> tuple[Path, dict[str, Any]]:
         """The run's folder (resolved once: its files are read from one version) and meta.json."""
@@ -155,13 +190,38 @@ class Workspace:
 
     # ---------------------------------------------------------------- lock
     @contextlib.contextmanager
-    def lock(self, command: str, *, create: bool = False) -> Iterator[None]:
+    def lock(self, command: str, *, create: bool = False, reentrant: bool = False) -> Iterator[None]:
         """Hold WORK's lock for one command: a second command on the same WORK fails at once with
-        a message naming the holder. ``create`` makes WORK when it does not exist (build-gt, demo)."""
+        a message naming the holder. ``create`` makes WORK when it does not exist (build-gt, demo).
+        ``reentrant``: when this process holds the lock already, go on under it (a publication
+        inside a command, ``ablate`` given one WORK for both splits)."""
         if create:
             make_dirs(self.root, "--work")
         elif not self.root.is_dir():
             raise DataError(f"{self.root} does not exist: run `fsbench build-gt --work {self.root}` first")
+        key = os.path.realpath(self.root)
+        with _HELD_LOCK:
+            held = reentrant and key in _HELD
+            if held:
+                _HELD[key] += 1
+        if held:
+            try:
+                yield
+            finally:
+                with _HELD_LOCK:
+                    _HELD[key] -= 1
+            return
+        with self._flock(command):
+            with _HELD_LOCK:
+                _HELD[key] = 1
+            try:
+                yield
+            finally:
+                with _HELD_LOCK:
+                    del _HELD[key]
+
+    @contextlib.contextmanager
+    def _flock(self, command: str) -> Iterator[None]:
         path = self.root / ".fsbench.lock"
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
@@ -207,6 +267,10 @@ def make_dirs(path: Path, option: str) -> None:
         raise DataError(f"{option} {path}: cannot create it ({exc.strerror})") from None
 
 
-def workspace(work: Path | Workspace) -> Workspace:
-    """``work`` as a :class:`Workspace` (library functions accept either)."""
-    return work if isinstance(work, Workspace) else Workspace(Path(work))
+def workspace(work: Any) -> Workspace:
+    """``work`` as a :class:`Workspace` (library functions accept a path, a Workspace, or a
+    :class:`fsbench.runs.publish.Publication`, whose staged state they then read)."""
+    if isinstance(work, Workspace):
+        return work
+    view = getattr(work, "view", None)
+    return view if isinstance(view, Workspace) else Workspace(Path(work))
