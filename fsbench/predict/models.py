@@ -52,9 +52,10 @@ from typing import Any, Final
 
 import numpy as np
 
+from fsbench import bounds
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
-from fsbench.predict.protocol import STEP_S, Forecaster, Frame, Output
+from fsbench.predict.protocol import MAX_MODES, MAX_STEPS, STEP_S, Forecaster, Frame, Output
 from fsbench.runs.workspace import Workspace
 
 log = logging.getLogger(__name__)
@@ -155,36 +156,29 @@ def _options(name: str, config: dict[str, Any], defaults: dict[str, Any]) -> dic
     return defaults | config
 
 
-def _positive_int(name: str, key: str, v: Any) -> int:
-    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-        raise ConfigError(f"model {name}: {key} must be an integer >= 1, got {v!r}")
-    return v
-
-
-def _positive_float(name: str, key: str, v: Any) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v <= 0:
-        raise ConfigError(f"model {name}: {key} must be a number > 0, got {v!r}")
-    return float(v)
+MAX_STEP_S: Final[float] = 10.0
+"""The longest step between forecast positions an option may ask for (s)."""
 
 
 def _cv(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
     o = _options("cv", config, {"steps": ctx.steps, "step_s": STEP_S})
-    o = {"steps": _positive_int("cv", "steps", o["steps"]), "step_s": _positive_float("cv", "step_s", o["step_s"])}
+    o = {"steps": bounds.integer(o["steps"], "model cv: steps", 1, MAX_STEPS, "forecast steps"),
+         "step_s": bounds.number(o["step_s"], "model cv: step_s", 0.0, MAX_STEP_S, lo_open=True, hint="seconds")}
     return ConstantVelocity(o["steps"], o["step_s"]), o, {}
 
 
 def _stationary(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dict[str, Any], dict[str, Any]]:
     o = _options("stationary", config, {"steps": ctx.steps})
-    o = {"steps": _positive_int("stationary", "steps", o["steps"])}
+    o = {"steps": bounds.integer(o["steps"], "model stationary: steps", 1, MAX_STEPS, "forecast steps")}
     return Stationary(o["steps"]), o, {}
 
 
-def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+def load_anchor_table(path: Path, work: Path | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """Anchors (G, M, T, 2), probabilities (G, M) and {group: index} from an anchors.parquet, in
-    the file's group order."""
+    the file's group order; ``work``: the WORK the hints name (default: the file's, WORK/anchors/anchors.parquet)."""
     from fsbench.io.parquet import read_table
 
-    work = path.parent.parent  # WORK/anchors/anchors.parquet
+    work = Path(work) if work is not None else path.parent.parent
     if not path.is_file():
         raise DataError(f"{path} does not exist: the anchors model needs k-means anchors; run "
                         f"`fsbench anchors --work {work}` first")
@@ -217,8 +211,8 @@ def _anchors(config: dict[str, Any], ctx: ModelContext) -> tuple[Forecaster, dic
     path = Path(o["anchors"])
     if not isinstance(o["speed_scale"], bool):
         raise ConfigError(f"model anchors: speed_scale must be true or false, got {o['speed_scale']!r}")
-    min_speed = _positive_float("anchors", "min_speed_mps", o["min_speed_mps"])
-    anchors, probs, group_index = load_anchor_table(path)
+    min_speed = bounds.number(o["min_speed_mps"], "model anchors: min_speed_mps", 0.0, 100.0, lo_open=True, hint="m/s")
+    anchors, probs, group_index = load_anchor_table(path, ctx.work)
     meta_path = path.parent / "meta.json"
     groups: dict[str, list[str]] = {}
     if meta_path.is_file():
@@ -324,10 +318,11 @@ def _check_model(loaded: LoadedModel) -> None:
     if missing or not callable(m.reset) or not callable(m.step):
         raise DataError(f"model {loaded.spec}: {type(m).__name__} is not a Forecaster (needs attributes modes and "
                         f"steps and methods reset(scene_token) and step(frame); missing: {', '.join(missing) or 'none'})")
-    for key in ("modes", "steps"):
+    for key, most in (("modes", MAX_MODES), ("steps", MAX_STEPS)):
         v = getattr(m, key)
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-            raise DataError(f"model {loaded.spec}: {key} must be an integer >= 1, got {v!r}")
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not 1 <= v <= most:
+            raise DataError(f"model {loaded.spec}: {key} must be an integer in [1, {most}] (what a forecast holds), "
+                            f"got {v!r}")
     try:
         inspect.signature(m.step).bind(None)
     except (TypeError, ValueError):

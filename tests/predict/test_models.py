@@ -111,7 +111,7 @@ def test_anchor_file_errors_and_unknown_models(tmp_path: Path) -> None:
         load_model("kalman", {}, ctx)
     with pytest.raises(ConfigError, match=r"model cv: unknown configuration keys \['speed'\]; known: steps, step_s"):
         load_model("cv", {"speed": 1}, ctx)
-    with pytest.raises(ConfigError, match="steps must be an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"steps must be an integer in \[1, 40\]"):
         load_model("stationary", {"steps": 0}, ctx)
 
 

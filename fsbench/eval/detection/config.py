@@ -9,6 +9,7 @@ from importlib import resources
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
+from fsbench import bounds
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
@@ -22,6 +23,12 @@ FORCED_NAN: Final[Mapping[str, tuple[str, ...]]] = MappingProxyType(
 PERIOD_PI_CLASSES: Final[frozenset[str]] = frozenset({"barrier"})
 """Classes whose orientation error has period pi (a barrier looks the same both ways)."""
 N_RECALL_POINTS: Final[int] = 101
+MAX_DISTANCE_M: Final[float] = 1000.0
+"""The largest range or radius a profile may give (m)."""
+MAX_THRESHOLD_M: Final[float] = 100.0
+"""The largest matching or error threshold a profile may give (m)."""
+MAX_BOXES_PER_SAMPLE: Final[int] = 10_000
+"""The most boxes per sample a profile may allow (the nuScenes rule: 500)."""
 PRESET: Final[str] = "detection_cvpr_2019"
 
 _DEFAULT_RANGES: Final[Mapping[str, float]] = MappingProxyType({
@@ -48,25 +55,23 @@ class DetectionConfig:
     source: str = "nuscenes-devkit 1.2.0, nuscenes/eval/detection/configs/detection_cvpr_2019.json"
 
     def __post_init__(self) -> None:
-        if list(self.class_range_m) != list(DETECTION_CLASSES):
+        if not isinstance(self.class_range_m, Mapping) or list(self.class_range_m) != list(DETECTION_CLASSES):
             raise ConfigError(f"class_range_m must name the 10 detection classes in the devkit's order "
                               f"({', '.join(DETECTION_CLASSES)}); got {', '.join(self.class_range_m)}")
-        if any(not r > 0 for r in self.class_range_m.values()):
-            raise ConfigError(f"every class range must be > 0 m, got {dict(self.class_range_m)}")
+        for c, r in self.class_range_m.items():
+            bounds.number(r, f"class_range_m[{c!r}]", 0.0, MAX_DISTANCE_M, lo_open=True, hint="metres; devkit 30-50")
         if self.dist_fcn != "center_distance":
             raise ConfigError(f"dist_fcn must be 'center_distance' (the only one the devkit defines), got {self.dist_fcn!r}")
-        if not self.dist_ths_m or any(not t > 0 for t in self.dist_ths_m):
-            raise ConfigError(f"dist_ths_m must be positive distances in metres, got {self.dist_ths_m}")
+        if not self.dist_ths_m:
+            raise ConfigError("dist_ths_m must list at least one distance (the devkit: 0.5, 1, 2, 4)")
+        for t in self.dist_ths_m:
+            bounds.number(t, "dist_ths_m", 0.0, MAX_THRESHOLD_M, lo_open=True, hint="metres; devkit 0.5, 1, 2, 4")
         if self.dist_th_tp_m not in self.dist_ths_m:
             raise ConfigError(f"dist_th_tp_m ({self.dist_th_tp_m}) must be one of dist_ths_m {self.dist_ths_m}")
-        if not 0 <= self.min_recall <= 1:
-            raise ConfigError(f"min_recall must be in [0, 1], got {self.min_recall}")
-        if not 0 <= self.min_precision < 1:
-            raise ConfigError(f"min_precision must be in [0, 1), got {self.min_precision}")
-        if self.max_boxes_per_sample < 1:
-            raise ConfigError(f"max_boxes_per_sample must be >= 1, got {self.max_boxes_per_sample}")
-        if self.mean_ap_weight < 0:
-            raise ConfigError(f"mean_ap_weight must be >= 0, got {self.mean_ap_weight}")
+        bounds.number(self.min_recall, "min_recall", 0.0, 1.0, hint="devkit 0.1")
+        bounds.number(self.min_precision, "min_precision", 0.0, 1.0, hi_open=True, hint="devkit 0.1")
+        bounds.integer(self.max_boxes_per_sample, "max_boxes_per_sample", 1, MAX_BOXES_PER_SAMPLE, "devkit 500")
+        bounds.number(self.mean_ap_weight, "mean_ap_weight", 0.0, 100.0, hint="devkit 5")
 
     @property
     def class_names(self) -> tuple[str, ...]:

@@ -18,9 +18,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
+from fsbench import bounds
 from fsbench.errors import ConfigError
-from fsbench.eval.detection.config import DetectionConfig
+from fsbench.eval.detection.config import MAX_DISTANCE_M, MAX_THRESHOLD_M, DetectionConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.runs.predictions import MAX_MODES, MAX_STEPS
 
 DEFAULT_PROFILE: Final[str] = "foresight"
 MOVABLE_CLASSES: Final[tuple[str, ...]] = ("car", "truck", "bus", "trailer", "construction_vehicle",
@@ -153,9 +155,8 @@ class MatchConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", _enum(Matching, self.method, "match.method"))
         object.__setattr__(self, "pooling", _enum(Pooling, self.pooling, "match.pooling"))
-        if not self.threshold_m > 0:
-            raise ConfigError(f"match.threshold_m must be > 0 m (the published protocols use 1 or 2), "
-                              f"got {self.threshold_m}")
+        bounds.number(self.threshold_m, "match.threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; the published protocols use 1 or 2")
 
     to_json = _to_json
 
@@ -187,12 +188,10 @@ class EpaConfig:
         object.__setattr__(self, "denominator", _enum(EpaDenominator, self.denominator, "epa.denominator"))
         if isinstance(self.match, Mapping):
             object.__setattr__(self, "match", MatchConfig(**self.match))
-        if not self.endpoint_threshold_m > 0:
-            raise ConfigError(f"epa.endpoint_threshold_m must be > 0 m (2 in every protocol), got {self.endpoint_threshold_m}")
-        if not 0 <= self.fp_weight <= 1:
-            raise ConfigError(f"epa.fp_weight must be in [0, 1] (0.5 in every protocol), got {self.fp_weight}")
-        if self.epsilon < 0:
-            raise ConfigError(f"epa.epsilon must be >= 0 (UniAD adds 1e-5), got {self.epsilon}")
+        bounds.number(self.endpoint_threshold_m, "epa.endpoint_threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; 2 in every protocol")
+        bounds.number(self.fp_weight, "epa.fp_weight", 0.0, 1.0, hint="0.5 in every protocol")
+        bounds.number(self.epsilon, "epa.epsilon", 0.0, 1.0, hint="UniAD adds 1e-5")
 
     to_json = _to_json
 
@@ -238,16 +237,20 @@ class Av2Config:
         missing = sorted(set(cats) - set(self.category_speed_m_s))
         if missing:
             raise ConfigError(f"av2.category_speed_m_s has no mean speed for {missing}")
-        if any(not v >= 0 for v in self.category_speed_m_s.values()):
-            raise ConfigError("av2.category_speed_m_s: speeds must be >= 0 m/s")
-        if not self.thresholds_m or any(not t > 0 for t in self.thresholds_m):
-            raise ConfigError(f"av2.thresholds_m must be positive distances (av2: 0.5, 1, 2, 4), got {self.thresholds_m}")
+        for k, v in self.category_speed_m_s.items():
+            bounds.number(v, f"av2.category_speed_m_s[{k!r}]", 0.0, 100.0, hint="m/s")
+        if not self.thresholds_m:
+            raise ConfigError("av2.thresholds_m must list at least one distance (av2: 0.5, 1, 2, 4)")
+        for t in self.thresholds_m:
+            bounds.number(t, "av2.thresholds_m", 0.0, MAX_THRESHOLD_M, lo_open=True, hint="metres; av2: 0.5, 1, 2, 4")
+        bounds.integer(self.max_modes, "av2.max_modes", 1, MAX_MODES, "av2: 6")
         if self.tp_threshold_m not in self.thresholds_m:
             raise ConfigError(f"av2.tp_threshold_m {self.tp_threshold_m} must be one of av2.thresholds_m {self.thresholds_m}")
-        if not 1 <= self.top_k <= self.max_modes:
-            raise ConfigError(f"av2.top_k must be in [1, max_modes = {self.max_modes}] (av2: 5), got {self.top_k}")
-        if not self.profile_threshold_m > 0 or not self.max_displacement_m > 0:
-            raise ConfigError("av2.profile_threshold_m and av2.max_displacement_m must be > 0 (av2: 1 and 50)")
+        bounds.integer(self.top_k, "av2.top_k", 1, self.max_modes, "at most max_modes; av2: 5")
+        bounds.number(self.profile_threshold_m, "av2.profile_threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; av2: 1")
+        bounds.number(self.max_displacement_m, "av2.max_displacement_m", 0.0, MAX_DISTANCE_M, lo_open=True,
+                      hint="metres; av2: 50")
 
     to_json = _to_json
 
@@ -281,13 +284,12 @@ class MfevalConfig:
         bad = [c for c in self.prefilter_classes if c not in DETECTION_CLASSES]
         if bad or not self.prefilter_classes:
             raise ConfigError(f"mfeval.prefilter_classes: {bad or 'empty'}; use detection classes")
-        if not self.match_threshold_m > 0 or not self.miss_threshold_m > 0:
-            raise ConfigError(f"mfeval.match_threshold_m and miss_threshold_m must be > 0 m (MFEval: 2 and 4), got "
-                              f"{self.match_threshold_m}, {self.miss_threshold_m}")
-        if not 0 <= self.min_precision < 1:
-            raise ConfigError(f"mfeval.min_precision must be in [0, 1) (MFEval: 0.1), got {self.min_precision}")
-        if self.f1_epsilon < 0:
-            raise ConfigError(f"mfeval.f1_epsilon must be >= 0 (MFEval: 1e-5), got {self.f1_epsilon}")
+        bounds.number(self.match_threshold_m, "mfeval.match_threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; MFEval: 2")
+        bounds.number(self.miss_threshold_m, "mfeval.miss_threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; MFEval: 4")
+        bounds.number(self.min_precision, "mfeval.min_precision", 0.0, 1.0, hi_open=True, hint="MFEval: 0.1")
+        bounds.number(self.f1_epsilon, "mfeval.f1_epsilon", 0.0, 1.0, hint="MFEval: 1e-5")
 
     to_json = _to_json
 
@@ -371,8 +373,9 @@ class ForecastConfig:
                 raise ConfigError(f"forecast.prediction_classes {bad} must be among forecast.classes")
         set_(self, "groups", MappingProxyType({k: tuple(v) for k, v in dict(self.groups).items()}))
         set_(self, "horizons_s", tuple(float(h) for h in self.horizons_s))
-        set_(self, "extra_modes", tuple(int(k) for k in self.extra_modes))
-        bad_k = [k for k in self.extra_modes if not 2 <= k <= 64 or k == self.modes]
+        bounds.integer(self.modes, "forecast.modes (K)", 1, MAX_MODES, "6 in every protocol")
+        set_(self, "extra_modes", tuple(bounds.integer(k, "forecast.extra_modes", 2, MAX_MODES) for k in self.extra_modes))
+        bad_k = [k for k in self.extra_modes if k == self.modes]
         if bad_k or len(set(self.extra_modes)) != len(self.extra_modes):
             raise ConfigError(f"forecast.extra_modes {list(self.extra_modes)}: distinct K in [2, 64] other than "
                               f"modes ({self.modes}); K = 1 is always reported")
@@ -400,32 +403,27 @@ class ForecastConfig:
             if bad:
                 raise ConfigError(f"range_filter 'group' reads each group's name as a detection class for its range; "
                                   f"groups {bad} are not class names")
-        if not 0 <= self.score_gate <= 1:
-            raise ConfigError(f"forecast.score_gate must be in [0, 1] (UniAD 0.35, SparseDrive 0.2), got {self.score_gate}")
-        if not self.square_half_m > 0:
-            raise ConfigError(f"forecast.square_half_m must be > 0 (ViP3D: 51.2), got {self.square_half_m}")
-        if self.gt_min_points < 0:
-            raise ConfigError(f"forecast.gt_min_points must be >= 0 (the devkit drops boxes without points: 1), "
-                              f"got {self.gt_min_points}")
-        if not 1 <= self.future_steps <= 40:
-            raise ConfigError(f"forecast.future_steps must be in [1, 40] (12 = 6 s at 2 Hz), got {self.future_steps}")
-        if not self.step_s > 0:
-            raise ConfigError(f"forecast.step_s must be > 0 (0.5 s at the 2 Hz key-frame rate), got {self.step_s}")
-        if not 1 <= self.modes <= 64:
-            raise ConfigError(f"forecast.modes (K) must be in [1, 64] (6 in every protocol), got {self.modes}")
-        if not self.miss_threshold_m > 0:
-            raise ConfigError(f"forecast.miss_threshold_m must be > 0 m (2 in every protocol), got {self.miss_threshold_m}")
-        if not 0 <= self.min_recall < 1:
-            raise ConfigError(f"forecast.min_recall must be in [0, 1) (the nuScenes value is 0.1), got {self.min_recall}")
+        bounds.number(self.score_gate, "forecast.score_gate", 0.0, 1.0, hint="UniAD 0.35, SparseDrive 0.2")
+        bounds.number(self.square_half_m, "forecast.square_half_m", 0.0, MAX_DISTANCE_M, lo_open=True,
+                      hint="metres; ViP3D: 51.2")
+        bounds.integer(self.gt_min_points, "forecast.gt_min_points", 0, 1_000_000,
+                       "the devkit drops boxes without points: 1")
+        bounds.integer(self.future_steps, "forecast.future_steps", 1, MAX_STEPS, "12 = 6 s at 2 Hz")
+        bounds.number(self.step_s, "forecast.step_s", 0.0, 10.0, lo_open=True, hint="0.5 s at the 2 Hz key-frame rate")
+        bounds.number(self.miss_threshold_m, "forecast.miss_threshold_m", 0.0, MAX_THRESHOLD_M, lo_open=True,
+                      hint="metres; 2 in every protocol")
+        bounds.number(self.min_recall, "forecast.min_recall", 0.0, 1.0, hi_open=True, hint="the nuScenes value is 0.1")
         horizon = self.horizon_s
         bad_h = [h for h in self.horizons_s if not (0 < h <= horizon + 1e-9 and abs(h / self.step_s - round(h / self.step_s)) < 1e-9)]
         if bad_h:
             raise ConfigError(f"forecast.horizons_s {bad_h}: each must be a multiple of step_s ({self.step_s} s) "
                               f"within the horizon ({horizon:g} s)")
-        if not self.forecast_map_thresholds_m or any(not t > 0 for t in self.forecast_map_thresholds_m):
-            raise ConfigError(f"forecast.forecast_map_thresholds_m must be positive distances, got {self.forecast_map_thresholds_m}")
-        if not self.radius_m > 0:
-            raise ConfigError(f"forecast.radius_m must be > 0 (Argoverse 2: 50), got {self.radius_m}")
+        if not self.forecast_map_thresholds_m:
+            raise ConfigError("forecast.forecast_map_thresholds_m must list at least one distance (0.5, 1, 2, 4)")
+        for t in self.forecast_map_thresholds_m:
+            bounds.number(t, "forecast.forecast_map_thresholds_m", 0.0, MAX_THRESHOLD_M, lo_open=True, hint="metres")
+        bounds.number(self.radius_m, "forecast.radius_m", 0.0, MAX_DISTANCE_M, lo_open=True,
+                      hint="metres; Argoverse 2: 50")
         if (self.av2 is not None or self.mfeval is not None) and self.agents is not Agents.DETECTIONS:
             raise ConfigError("forecast.av2 / forecast.mfeval score detections: forecast.agents must be 'detections'")
         if self.av2 is not None:
@@ -480,8 +478,7 @@ class Profile:
     def __post_init__(self) -> None:
         if not self.name or not self.description or not self.cites:
             raise ConfigError(f"profile {self.name!r}: name, description and cites are required")
-        if self.version < 1:
-            raise ConfigError(f"profile {self.name!r}: version must be >= 1, got {self.version}")
+        bounds.integer(self.version, f"profile {self.name!r}: version", 1, 1_000_000)
         object.__setattr__(self, "cites", tuple(self.cites))
         object.__setattr__(self, "choices", MappingProxyType(dict(self.choices)))
 

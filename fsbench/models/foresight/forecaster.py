@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
 
+from fsbench import bounds
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.algo import center_distance
 from fsbench.geometry import yaw_to_quaternion
@@ -51,6 +52,11 @@ from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.predict.models import ModelContext
 from fsbench.predict.protocol import STEP_S, Boxes, Frame, Output
 from fsbench.runs.workspace import Workspace
+
+MAX_THREADS: Final[int] = 256
+"""The most torch threads a model option may ask for."""
+MAX_BOXES: Final[int] = 500
+"""The most boxes per sample a model may output (the nuScenes submission rule)."""
 
 MAX_OUTPUT_BOXES = 500
 """The runner's (nuScenes') limit per sample: above it the highest-scoring queries are kept."""
@@ -278,9 +284,7 @@ def device_and_threads(config: dict[str, Any], model: str) -> tuple[str, int]:
         raise ConfigError(f"model {model}: device must be cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"model {model}: device cuda asked for, but torch sees no CUDA device (use cpu)")
-    threads = config.get("threads", 1)
-    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ConfigError(f"model {model}: threads must be an integer >= 1, got {threads!r}")
+    threads = bounds.integer(config.get("threads", 1), f"model {model}: threads", 1, MAX_THREADS, "torch threads")
     torch.set_num_threads(threads)
     return device, threads
 
@@ -307,17 +311,15 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
         raise ConfigError(f"model foresight: unknown configuration keys {unknown}; known: {', '.join(known)}")
     ckpt = checkpoint_dir(config.get("checkpoint"))
     anchors = Path(config.get("anchors") or Workspace(ctx.work).anchors_file)
+    threshold = bounds.number(config.get("score_threshold", 0.0), "model foresight: score_threshold", 0.0, 1.0)
+    nms = bounds.number(config.get("nms_radius_m", 0.0), "model foresight: nms_radius_m", 0.0, 100.0,
+                        hint="metres; 0: no NMS")
+    if "max_boxes" in config:  # (checked before the checkpoint is loaded)
+        bounds.integer(config["max_boxes"], "model foresight: max_boxes", 1, MAX_BOXES, "boxes per sample")
     device, threads = device_and_threads(config, "foresight")
-    threshold = config.get("score_threshold", 0.0)
-    if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not 0 <= threshold <= 1:
-        raise ConfigError(f"model foresight: score_threshold must be a number in [0, 1], got {threshold!r}")
-    nms = config.get("nms_radius_m", 0.0)
-    if not isinstance(nms, (int, float)) or isinstance(nms, bool) or not 0 <= nms < 1e3:
-        raise ConfigError(f"model foresight: nms_radius_m must be a number >= 0 (0: no NMS), got {nms!r}")
     model, meta = load_forecaster_model(ckpt, anchors, device)
-    max_boxes = config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200))
-    if not isinstance(max_boxes, int) or isinstance(max_boxes, bool) or max_boxes < 1:
-        raise ConfigError(f"model foresight: max_boxes must be an integer >= 1, got {max_boxes!r}")
+    max_boxes = bounds.integer(config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200)),
+                               "model foresight: max_boxes", 1, MAX_BOXES, "boxes per sample")
     forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device, float(nms), steps=ctx.steps)
     weights = ckpt / "model.safetensors"
     resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,

@@ -49,7 +49,7 @@ def test_unknown_profile_lists_known():
 
 
 @pytest.mark.parametrize(("change", "message"), [
-    ({"score_gate": 1.5}, "score_gate must be in"),
+    ({"score_gate": 1.5}, r"score_gate must be a number in \[0, 1\]"),
     ({"classes": ("car", "spaceship")}, "forecast.classes"),
     ({"miss_rule": "sometimes"}, "forecast.miss_rule: 'sometimes' is not one of max_any_step, endpoint"),
     ({"horizons_s": (1.0, 7.0)}, "horizons_s"),
@@ -62,7 +62,7 @@ def test_bad_forecast_fields(change, message):
 
 
 def test_bad_match_and_unknown_fields():
-    with pytest.raises(ConfigError, match="threshold_m must be > 0"):
+    with pytest.raises(ConfigError, match=r"threshold_m must be a number in \(0, 100\]"):
         MatchConfig(threshold_m=0)
     data = load_profile("uniad").to_json()
     data["forecast"]["typo"] = 1
@@ -86,8 +86,8 @@ def test_av2_and_mfeval_presets():
     ({"categories": {"car": "REGULAR_VEHICLE", "truck": "REGULAR_VEHICLE"}}, "each class needs its own"),
     ({"category_speed_m_s": {"REGULAR_VEHICLE": 2.36}}, r"no mean speed for \['BICYCLE', 'BUS'"),
     ({"tp_threshold_m": 3.0}, "tp_threshold_m 3.0 must be one of"),
-    ({"top_k": 7}, r"top_k must be in \[1, max_modes = 6\]"),
-    ({"thresholds_m": (0.5, -1.0)}, "positive distances"),
+    ({"top_k": 7}, r"top_k must be an integer in \[1, 6\] \(at most max_modes"),
+    ({"thresholds_m": (0.5, -1.0)}, r"thresholds_m must be a number in \(0, 100\]"),
 ])
 def test_bad_av2_fields(change, message):
     data = load_profile("av2").to_json()
@@ -109,7 +109,7 @@ def test_bad_av2_and_mfeval_combinations(tmp_path):
     data["forecast"]["mfeval"]["miss_threshold_m"] = 0
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(data))
-    with pytest.raises(ConfigError, match=r"bad.json: mfeval.match_threshold_m and miss_threshold_m must be > 0"):
+    with pytest.raises(ConfigError, match=r"bad.json: mfeval.miss_threshold_m must be a number in \(0, 100\]"):
         load_profile(str(path))
     data = load_profile("mfeval").to_json()
     data["forecast"]["classes"] = ["car", "pedestrian"]

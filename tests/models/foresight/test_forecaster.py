@@ -341,7 +341,7 @@ def test_cv_does_not_import_torch() -> None:
 
 
 def test_threads_must_be_positive(world: dict[str, Path]) -> None:
-    with pytest.raises(ConfigError, match="threads must be an integer >= 1, got 0"):
+    with pytest.raises(ConfigError, match=r"threads must be an integer in \[1, 256\] \(torch threads\), got 0"):
         load_model("foresight", {"checkpoint": str(world["model"]), "threads": 0}, _ctx(world))
 
 
