@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
+import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -87,21 +89,46 @@ def run_demo(work: Path, *, world: SynthConfig | None = None, workers: int | Non
     """Run the demo chain under ``work`` (replacing a previous demo there) on ``world`` (default
     :data:`DEMO_WORLD`); ``echo`` reports each stage (the CLI passes click.echo)."""
     ws = Workspace(work)
-    claim(ws)
+    claim(ws, write=False)  # a real WORK is refused before anything (even the lock file) is written
     with ws.lock("fsbench demo", create=True):
+        claim(ws)  # under the lock: no other command writes WORK meanwhile
         return _run_demo(ws, world, workers, progress, resamples, echo)
 
 
-def claim(ws: Workspace) -> None:
-    """DataError unless WORK is new, empty or a previous demo's; marks it as the demo's."""
+DEMO_ENTRIES: Final[frozenset[str]] = frozenset({"data", "gt", "anchors", "runs", "scores"})
+"""What the demo writes in WORK besides hidden files (its marker, the lock, staged versions)."""
+
+
+def is_demo_work(root: Path) -> bool:
+    """Whether ``root`` is a previous demo's WORK: marked, holding nothing but what the demo writes,
+    its ground truth (when built) made from the demo's own dataroot ``root/data``. A marker alone
+    does not make a real WORK the demo's: one with models, ablations or a ground truth of another
+    dataroot is not."""
+    if not (root / MARKER).is_file() or (root / MARKER).is_symlink():
+        return False
+    if any(not p.name.startswith(".") and p.name not in DEMO_ENTRIES for p in root.iterdir()):
+        return False
+    gt_meta = root / "gt" / "meta.json"
+    if not gt_meta.exists():
+        return True
+    try:
+        dataroot = json.loads(gt_meta.read_bytes()).get("dataroot")
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(dataroot, str) and os.path.realpath(dataroot) == os.path.realpath(root / "data")
+
+
+def claim(ws: Workspace, write: bool = True) -> None:
+    """DataError unless WORK is new, empty (but for its lock) or a previous demo's (:func:`is_demo_work`);
+    ``write``: mark it as the demo's (the caller holds WORK's lock)."""
     root = ws.root
     if root.exists() and not root.is_dir():
         raise DataError(f"--work {root}: a file is in the way of that directory")
-    if root.is_dir() and not (root / MARKER).is_file() and any(p.name != ".fsbench.lock" for p in root.iterdir()):
+    if root.is_dir() and not is_demo_work(root) and any(p.name != ".fsbench.lock" for p in root.iterdir()):
         raise DataError(f"--work {root} holds files the demo did not make (a real work directory?); the demo "
                         "replaces what it finds, so give it a new or empty directory, e.g. --work fsbench-demo")
-    root.mkdir(parents=True, exist_ok=True)
-    (root / MARKER).write_text("made by fsbench demo; it may replace everything in this directory\n")
+    if write:
+        (root / MARKER).write_text("made by fsbench demo; it may replace everything in this directory\n")
 
 
 def _run_demo(ws: Workspace, world: SynthConfig | None, workers: int | None, progress: bool, resamples: int,

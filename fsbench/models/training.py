@@ -28,7 +28,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 from torch import Tensor
 
-from fsbench.errors import DataError
+from fsbench.errors import ConfigError, DataError
 from fsbench.io.atomic import atomic_directory, atomic_write_bytes
 from fsbench.io.parquet import write_table
 
@@ -208,9 +208,21 @@ def write_checkpoint(out_dir: Path, model: torch.nn.Module, opt: torch.optim.Opt
     return Path(out_dir) / CHECKPOINT
 
 
+def check_format(checkpoint: Path, meta: Any, expected: str, kind: str, hint: str) -> None:
+    """ConfigError unless ``checkpoint/meta.json``'s ``format`` is ``expected`` (what fsbench's trainer of
+    ``kind`` writes; ``hint``: the command that does)."""
+    fmt = meta.get("format") if isinstance(meta, dict) else None
+    if fmt != expected:
+        other = ("a ForeSight" if isinstance(fmt, str) and "foresight" in fmt else
+                 "a TF" if isinstance(fmt, str) and fmt.startswith("fsbench-tf") else "not an fsbench")
+        raise ConfigError(f"{Path(checkpoint) / 'meta.json'}: format {fmt!r} is {other} checkpoint's, not {kind}'s "
+                          f"({expected}); use a checkpoint of `{hint}`")
+
+
 def load_weights(model: torch.nn.Module, checkpoint: Path, kind: str = "ForeSight") -> None:
     """Load ``checkpoint/model.safetensors`` into ``model`` (read only as safetensors, never unpickled); a
-    missing, unreadable or ill-fitting file is a DataError naming it (``kind``: the model in the message)."""
+    missing, unreadable or ill-fitting file, or weights that are not finite (a diverged training), is a
+    DataError naming it (``kind``: the model in the message) and the first keys that do not fit."""
     weights = Path(checkpoint) / "model.safetensors"
     try:
         state = st_load(weights.read_bytes())
@@ -218,11 +230,24 @@ def load_weights(model: torch.nn.Module, checkpoint: Path, kind: str = "ForeSigh
         raise DataError(f"{weights} does not exist: not a complete {kind} checkpoint") from None
     except (SafetensorError, ValueError) as exc:
         raise DataError(f"{weights} is not a safetensors file ({exc}); pickles are never loaded") from None
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        raise DataError(f"{weights} does not fit {Path(checkpoint) / 'config.json'} "
-                        f"({str(exc).splitlines()[0]})") from None
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [k for k in expected if k in state and tuple(state[k].shape) != tuple(expected[k].shape)]
+    if missing or unexpected or shapes:
+        parts = [f"{len(missing)} missing (first {missing[0]} {tuple(expected[missing[0]].shape)})" if missing else "",
+                 f"{len(unexpected)} unexpected (first {unexpected[0]} {tuple(state[unexpected[0]].shape)})"
+                 if unexpected else "",
+                 f"{len(shapes)} of another shape (first {shapes[0]}: {tuple(state[shapes[0]].shape)} in the file, "
+                 f"{tuple(expected[shapes[0]].shape)} in the model)" if shapes else ""]
+        raise DataError(f"{weights} does not fit {Path(checkpoint) / 'config.json'}: keys "
+                        + "; ".join(p for p in parts if p))
+    bad = next((k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
+    if bad is not None:
+        share = float((~torch.isfinite(state[bad])).float().mean())
+        raise DataError(f"{weights}: weight {bad} holds NaN or infinite values ({share:.0%} of it): the training "
+                        "diverged; train again (e.g. with a lower lr or grad_clip) or use an earlier checkpoint")
+    model.load_state_dict(state)
 
 
 def read_optimizer(checkpoint: Path, kind: str = "ForeSight", hint: str = "") -> dict[str, Any]:
@@ -236,6 +261,7 @@ def read_rng(checkpoint: Path) -> dict[str, Tensor]:
     return st_load((Path(checkpoint) / "rng.safetensors").read_bytes())
 
 
-__all__ = ["CHECKPOINT", "LOSSES", "LOSS_PLOT", "SMOOTH_STEPS", "ScheduleConfig", "check_inputs", "load_weights",
+__all__ = ["CHECKPOINT", "LOSSES", "LOSS_PLOT", "SMOOTH_STEPS", "ScheduleConfig", "check_format", "check_inputs",
+           "load_weights",
            "loss_plot", "loss_table", "lr_schedule", "optimizer_state", "optimizer_tensors", "read_checkpoint_json",
            "read_optimizer", "read_rng", "rng_tensors", "set_rng", "sha256", "world_size", "write_checkpoint"]

@@ -29,10 +29,11 @@ log = logging.getLogger(__name__)
 
 
 def available_versions(dataroot: Path) -> list[str]:
-    """Sub-folders of ``dataroot`` that look like a nuScenes version (they hold scene.json)."""
+    """Sub-folders of ``dataroot`` that look like a nuScenes version (they hold scene.json), hidden
+    ones (a name starting with a dot: an editor's or a crashed copy's) left out."""
     if not dataroot.is_dir():
         return []
-    return sorted(p.name for p in dataroot.iterdir() if (p / "scene.json").is_file())
+    return sorted(p.name for p in dataroot.iterdir() if not p.name.startswith(".") and (p / "scene.json").is_file())
 
 
 class NuScenesTables:

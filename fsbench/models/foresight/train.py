@@ -45,6 +45,7 @@ from fsbench.models.training import (
     LOSS_PLOT,
     LOSSES,
     SMOOTH_STEPS,
+    check_format,
     check_inputs,
     load_weights,
     loss_plot,
@@ -60,6 +61,10 @@ from fsbench.models.training import (
     write_checkpoint,
 )
 from fsbench.runs.workspace import workspace
+
+
+FORMAT = "fsbench-foresight-checkpoint/1"
+"""``meta.json`` ``format`` of a ForeSight checkpoint (TF's is ``fsbench-tf-checkpoint/1``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +209,7 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     sha256}} when given); weights read only as safetensors (never unpickled) and fitted to the config."""
     checkpoint = Path(checkpoint)
     meta = read_checkpoint_json(checkpoint / "meta.json")
+    check_format(checkpoint, meta, FORMAT, "ForeSight", "fsbench train")
     config = ForeSightConfig.from_json(read_checkpoint_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
     if config.forecast_enabled and not Path(anchors_file).is_file():
         raise DataError(f"anchors file {anchors_file} does not exist; pass the anchors the model was trained with "
@@ -283,6 +289,9 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
     streams = SceneStreams(work, detections, max_boxes=tc.max_boxes, map_config=model_config.map)
     if len(streams) == 0:
         raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
+    if tc.batch > len(streams):
+        raise ConfigError(f"train config: batch {tc.batch} is larger than the split ({len(streams)} samples in "
+                          f"{workspace(work).gt_samples}): no step could fill its slots; use a batch <= {len(streams)}")
     schedules = [streams.schedule(tc.batch, tc.seq_split, tc.seed, e) for e in range(tc.epochs)]
     total = sum(len(s.sample) for s in schedules)
     lrs = lr_schedule(np.arange(total), total, tc)
@@ -374,7 +383,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                 step += 1
             seen += int((sched.sample >= 0).sum())  # every rank's frames of the epoch
             meta = {"epoch": epoch + 1, "step": step, "epochs": tc.epochs, "train": tc.to_json(), "inputs": inputs,
-                    "format": "fsbench-foresight-checkpoint/1"}
+                    "format": FORMAT}
             if world > 1:
                 meta["world_size"] = world
             rng = rng_tensors(world, device)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+import logging
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,7 @@ from fsbench.models.tf.model import TrackingForecaster
 from fsbench.models.training import (
     CHECKPOINT,
     LOSSES,
+    check_format,
     check_inputs,
     load_weights,
     loss_table,
@@ -47,6 +49,8 @@ from fsbench.models.training import (
     write_checkpoint,
 )
 from fsbench.runs.workspace import workspace
+
+log = logging.getLogger(__name__)
 
 FORMAT = "fsbench-tf-checkpoint/1"
 """``meta.json`` ``format`` of a TF checkpoint (ForeSight's is ``fsbench-foresight-checkpoint/1``)."""
@@ -105,12 +109,7 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     ``inputs``) must equal the one trained with; weights read only as safetensors."""
     checkpoint = Path(checkpoint)
     meta = _read_json(checkpoint / "meta.json")
-    fmt = meta.get("format") if isinstance(meta, dict) else None
-    if fmt != FORMAT:
-        kind = "ForeSight" if isinstance(fmt, str) and "foresight" in fmt else "another model"
-        raise ConfigError(f"{checkpoint}: a checkpoint of {kind} (format {fmt!r}), not of TF ({FORMAT}); use "
-                          f"{'--model foresight' if kind == 'ForeSight' else 'its own model'} or a checkpoint of "
-                          "`fsbench train --model tf`")
+    check_format(checkpoint, meta, FORMAT, "TF", "fsbench train --model tf")
     config = TFConfig.from_json(_read_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
     if not Path(anchors_file).is_file():
         raise DataError(f"anchors file {anchors_file} does not exist; pass the anchors the model was trained with "
@@ -157,6 +156,10 @@ def _train(work: Path, anchors_file: Path, config: TFConfig, out_dir: Path, prog
     agents = GTAgents(work, config.history_frames, config.forecast.xy_range, config.forecast.future_steps)
     if len(agents) == 0:
         raise DataError(f"{workspace(work).gt_boxes}: no agent of a movable class with a future to train on")
+    with_agents = len(agents.samples_with_agents)
+    if tc.batch > with_agents:
+        log.warning("train.batch %d is larger than the split's %d samples with agents: each step takes all %d",
+                    tc.batch, with_agents, with_agents)
     schedules = [agents.schedule(tc.batch, tc.seed, e) for e in range(tc.epochs)]
     total = sum(len(s) for s in schedules)
     lrs = lr_schedule(np.arange(total), total, tc)
