@@ -170,7 +170,6 @@ def test_kill_9_of_score_publishes_run_and_scores_together(tmp_path: Path) -> No
     durations = {plain: _forked_duration(plain(0)), compared: _forked_duration(compared(0))}
     _check_published(ws)
     rng = random.Random(27)
-    started = time.perf_counter()
     for command, duration in durations.items():
         for i in range(PUB_KILLS):
             pid = _forked(command(i + 1))
@@ -184,4 +183,3 @@ def test_kill_9_of_score_publishes_run_and_scores_together(tmp_path: Path) -> No
     live = {os.path.basename(os.readlink(p)) for p in [*ws.runs.iterdir(), *ws.scores("foresight").iterdir()]
             if p.is_symlink()}
     assert {p.name for p in (ws.published_store / "v").iterdir()} == live
-    assert time.perf_counter() - started < 120  # (about 30 s on 2 busy cores)

@@ -25,6 +25,7 @@ from fsbench.runs import Workspace, check_name
 from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
+from tests.helpers.outputs import outputs_sha256
 
 WORLD = SynthConfig(scenes=2, seed=5, samples_per_scene=8, detector_presets=("strong",))
 ROOT = Path(__file__).resolve().parents[1]
@@ -326,3 +327,244 @@ def test_scores_are_kept_per_profile(world, work: Path) -> None:
     a = json.loads((work / "scores" / "foresight" / "d" / "metrics_summary.json").read_text())
     b = json.loads((work / "scores" / "nuscenes-detection" / "d" / "metrics_summary.json").read_text())
     assert np.isclose(a["mean_ap"], b["mean_ap"])
+
+
+# ----------------------------------------------------------------------------------------------
+# A failed command leaves every earlier output byte for byte: runs, scores, gt, anchors and the
+# comparison set (tests.helpers.outputs.outputs_sha256 before and after).
+@pytest.fixture(scope="module")
+def published_template(world, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A WORK with gt, runs base and other scored under foresight, their comparison, and anchors."""
+    dst = tmp_path_factory.mktemp("published") / "work"
+    shutil.copytree(world[1] / "gt", dst / "gt")
+    good = world[0] / "detections" / "strong_val.json"
+    assert _score("--work", str(dst), "--pred", str(good), "--name", "base")[0] == 0
+    sub = _sub(world)
+    fewer = dst.parent / "fewer.json"
+    fewer.write_text(json.dumps(sub | {"results": {t: b[:-1] for t, b in sub["results"].items()}}))
+    code, out = _score("--work", str(dst), "--pred", str(fewer), "--name", "other", "--compare", "base",
+                       "--bootstrap", "10")
+    assert code == 0, out
+    res = CliRunner().invoke(main, ["anchors", "--work", str(dst), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    return dst
+
+
+@pytest.fixture()
+def published(published_template: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "work"
+    shutil.copytree(published_template, dst, symlinks=True)
+    return dst
+
+
+def _refused(work: Path, args: list[str], message: str) -> str:
+    """Run ``fsbench ARGS``: rc 1, one line containing ``message``, every earlier output unchanged."""
+    before = outputs_sha256(work)
+    assert any(k.startswith("scores/foresight/comparison") for k in before) and "anchors/anchors.parquet" in before
+    res = CliRunner().invoke(main, args)
+    line = _one_line_error(res.exit_code, res.output)
+    assert message in line, line
+    assert outputs_sha256(work) == before
+    return line
+
+
+def test_import_format_holes_are_one_line(world, published: Path, tmp_path: Path) -> None:
+    from fsbench.formats import export_run
+
+    good = tmp_path / "good.json"
+    res = CliRunner().invoke(main, ["predict", "--work", str(published), "--detections",
+                                    str(world[0] / "detections" / "strong_val.json"), "--model", "cv", "--name", "cv",
+                                    "--no-progress"])
+    assert res.exit_code == 0, res.output
+    export_run(published, "cv", "uniad", good)
+    text = good.read_text()
+    doc = json.loads(text)
+    token, boxes = next((t, b) for t, b in doc["results"].items() if len(b) > 1)
+    twice = text.replace('"results": {', f'"results": {{"{token}": [], ', 1)
+    cases = {
+        "twice": (twice, f"the key '{token}' is given twice in one object"),
+        "string": (text.replace('"detection_score": ', '"detection_score": "0.95", "x": ', 1),
+                   "detection_score"),
+        "bool": (text.replace('"detection_score": ', '"detection_score": true, "x": ', 1), "detection_score"),
+        "huge": (text.replace('"detection_score": ', '"detection_score": 1e400, "x": ', 1), "detection_score"),
+    }
+    for case, (body, message) in cases.items():
+        bad = tmp_path / f"{case}.json"
+        bad.write_text(body)
+        line = _refused(published, ["score", "--work", str(published), "--pred", str(bad), "--format", "uniad",
+                                    "--name", "base"], message)
+        assert str(bad) in line, line
+
+
+def test_replacing_a_run_drops_its_scores_and_comparison_together(world, published: Path) -> None:
+    from fsbench.runs.publish import current_scores
+
+    assert current_scores(published, "base", "foresight")[1]["inputs"]["run_sha256"]
+    res = CliRunner().invoke(main, ["predict", "--work", str(published), "--detections",
+                                    str(world[0] / "detections" / "strong_val.json"), "--model", "cv", "--name", "base",
+                                    "--no-progress"])
+    assert res.exit_code == 0, res.output
+    folder = published / "scores" / "foresight"
+    assert not (folder / "base").exists() and (folder / "other").is_dir()
+    assert not any((folder / f).exists() for f in ("comparison.parquet", "report.md", "horizons.png"))
+
+
+def test_stale_scores_are_refused_by_every_consumer(world, published: Path, tmp_path: Path) -> None:
+    from fsbench.compare import compare
+
+    meta = published / "scores" / "foresight" / "base" / "meta.json"
+    recorded = json.loads(meta.read_text())["inputs"]
+    assert set(recorded["run_sha256"]) == {"predictions.parquet", "meta.json"}
+    assert set(recorded["gt_sha256"]) == {"samples.parquet", "boxes.parquet"}
+    res = CliRunner().invoke(main, ["build-gt", "--dataroot", str(world[0]), "--work", str(published),
+                                    "--future-steps", "6", "--no-progress"])
+    assert res.exit_code == 0, res.output  # a new ground truth: every score is of the old one
+    rescore = f"rescore: `fsbench score --work {published} --runs base --profile foresight`"
+    sample = pq.read_table(published / "gt" / "samples.parquet").column("sample_token")[0].as_py()
+    _refused(published, ["render", "--work", str(published), "--run", "base", "--sample", sample, "--out",
+                         str(tmp_path / "r")], rescore)
+    line = _refused(published, ["render", "--work", str(published), "--run", "base", "--worst", "1", "--out",
+                                str(tmp_path / "r")], rescore)
+    assert "WORK/gt changed since it was scored" in line
+    before = outputs_sha256(published)  # (score --compare rescores what it compares; the library's compare reads)
+    with pytest.raises(DataError, match="is stale: WORK/gt changed since it was scored") as err:
+        compare(published, ["other"], "base", "foresight", n_resamples=10)
+    assert rescore in str(err.value) and outputs_sha256(published) == before
+    assert not (tmp_path / "r").exists()
+    assert _score("--work", str(published), "--runs", "base", "other", "--compare", "base", "--bootstrap", "10")[0] == 0
+
+
+def test_scores_of_an_older_fsbench_are_stale(published: Path, tmp_path: Path) -> None:
+    meta = (published / "scores" / "foresight" / "base" / "meta.json").resolve()
+    data = json.loads(meta.read_text())
+    del data["inputs"]["run_sha256"]
+    meta.write_text(json.dumps(data))
+    _refused(published, ["render", "--work", str(published), "--run", "base", "--worst", "1", "--out",
+                         str(tmp_path / "r")], "scored by an older fsbench")
+
+
+@pytest.mark.parametrize("name", ["comparison.parquet", "report.md", "epa_curve.png", "Horizons.PNG",
+                                  "sample_deltas.parquet"])
+def test_run_names_of_files_beside_the_scores_are_refused(world, published: Path, name: str) -> None:
+    good = str(world[0] / "detections" / "strong_val.json")
+    message = f"run name {name!r}: fsbench writes a file of that name beside the runs' scores"
+    _refused(published, ["score", "--work", str(published), "--pred", good, "--name", name], message)
+    _refused(published, ["import", good, "--work", str(published), "--name", name], message)
+    _refused(published, ["predict", "--work", str(published), "--detections", good, "--model", "cv", "--name", name,
+                         "--no-progress"], message)
+
+
+def test_demo_takes_the_lock_before_writing(work: Path) -> None:
+    empty = work.parent / "empty"
+    empty.mkdir()
+    with Workspace(empty).lock("fsbench build-gt (test)"):
+        res = CliRunner().invoke(main, ["demo", "--work", str(empty), "--no-progress"])
+        assert "is in use by" in _one_line_error(res.exit_code, res.output)
+    assert [p.name for p in empty.iterdir()] == [".fsbench.lock"]  # no marker: the WORK is not the demo's
+
+
+def test_a_marker_does_not_make_a_real_work_the_demos(world, published: Path) -> None:
+    from fsbench.demo import MARKER
+
+    (published / MARKER).write_text("made by fsbench demo\n")  # left by a demo killed before it wrote anything
+    _refused(published, ["demo", "--work", str(published), "--no-progress"], "holds files the demo did not make")
+
+
+@pytest.mark.parametrize(("config", "message"), [
+    ('{"steps": 1000000}', "model cv: steps must be an integer in [1, 40] (forecast steps), got 1000000"),
+    ('{"steps": true}', "model cv: steps must be an integer in [1, 40]"),
+    ('{"step_s": 1e300}', "model cv: step_s must be a number in (0, 10]"),
+])
+def test_model_options_out_of_range(world, published: Path, config: str, message: str) -> None:
+    _refused(published, ["predict", "--work", str(published), "--detections",
+                         str(world[0] / "detections" / "strong_val.json"), "--model", "cv", "--name", "base",
+                         "--config", config, "--no-progress"], message)
+
+
+def test_profile_options_out_of_range(world, published: Path, tmp_path: Path) -> None:
+    from fsbench.eval.profiles import load_profile
+
+    data = load_profile("foresight").to_json()
+    data["forecast"]["future_steps"] = 10 ** 9
+    path = tmp_path / "huge.json"
+    path.write_text(json.dumps(data))
+    _refused(published, ["score", "--work", str(published), "--runs", "base", "--profile", str(path)],
+             "forecast.future_steps must be an integer in [1, 40]")
+
+
+def test_parquet_integers_beyond_the_schema_are_refused(world, published: Path, tmp_path: Path) -> None:
+    table = pq.read_table(published / "runs" / "base" / "predictions.parquet")
+    for column in ("num_pts", "track_id"):
+        values = pa.array([2 ** 63] + [1] * (table.num_rows - 1), pa.uint64())
+        t = table.drop_columns([c for c in (column,) if c in table.column_names]).append_column(column, values)
+        path = tmp_path / f"{column}.parquet"
+        pq.write_table(t, path)
+        _refused(published, ["score", "--work", str(published), "--pred", str(path), "--name", "base"],
+                 f"row 0 {column} 9223372036854775808 does not fit the schema's int64")
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ("123456789012345678901234567890", "beyond 64 bits"),
+    ('"\\ud800"', "lone surrogate"),
+])
+def test_submission_meta_beyond_json(world, published: Path, tmp_path: Path, value: str, message: str) -> None:
+    text = (world[0] / "detections" / "strong_val.json").read_text()
+    bad = tmp_path / "meta.json"
+    bad.write_text(text.replace('"meta":{', f'"meta":{{"extra":{value},', 1))
+    assert bad.read_text() != text
+    line = _refused(published, ["score", "--work", str(published), "--pred", str(bad), "--name", "base"], "meta")
+    assert str(bad) in line and "a bug?" not in line
+
+
+def test_a_work_path_that_is_not_utf8(world, tmp_path: Path) -> None:
+    work = os.fsdecode(os.fsencode(str(tmp_path)) + b"/w\xff")
+    line = _one_line_error(*_score("--work", work, "--pred", str(world[0] / "detections" / "strong_val.json"),
+                                   "--name", "x"))
+    assert "the path is not valid UTF-8" in line and "a bug?" not in line
+
+
+def test_disk_full_names_the_file(world, published: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    import fsbench.io.atomic
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(fsbench.io.atomic.os, "fsync", full)
+    line = _refused(published, ["score", "--work", str(published), "--pred",
+                                str(world[0] / "detections" / "strong_val.json"), "--name", "base"],
+                    "No space left on device (writing): ")
+    assert str(published / ".published") in line
+
+
+def test_anchors_hint_names_the_work_given(world, published: Path, tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere" / "anchors" / "anchors.parquet"
+    _refused(published, ["predict", "--work", str(published), "--detections",
+                         str(world[0] / "detections" / "strong_val.json"), "--model", "anchors", "--name", "a",
+                         "--config", json.dumps({"anchors": str(elsewhere)}), "--no-progress"],
+             f"run `fsbench anchors --work {published}` first")
+
+
+def test_ablate_given_one_work_twice_does_not_lock_itself_out(published: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import fsbench.ablate.run
+
+    def reached(options: object) -> None:
+        raise DataError("reached the ablation under both locks")
+
+    monkeypatch.setattr(fsbench.ablate.run, "ablate", reached)
+    dets = str(published / "gt" / "meta.json")
+    res = CliRunner().invoke(main, ["ablate", "--work-train", str(published), "--work-val", str(published),
+                                    "--detections-train", dets, "--detections-val", dets, "--table", "5",
+                                    "--no-progress"])
+    assert "reached the ablation under both locks" in _one_line_error(res.exit_code, res.output)
+
+
+def test_check_lists_no_hidden_version_folders(world, tmp_path: Path) -> None:
+    root = tmp_path / "data"
+    shutil.copytree(world[0] / WORLD.version, root / WORLD.version)
+    shutil.copytree(world[0] / WORLD.version, root / f".{WORLD.version}.partial")
+    res = CliRunner().invoke(main, ["check", "--dataroot", str(root), "--version", "v9"])
+    line = _one_line_error(res.exit_code, res.output)
+    assert f"(found: {WORLD.version});" in line and ".partial" not in line

@@ -17,8 +17,8 @@ milliseconds), stages new versions into it (a run, its scores, a comparison), an
 :meth:`Publication.publish` makes it current by renaming one link over ``current``. A reader (and
 a ``kill -9`` at any moment) therefore sees the whole old or the whole new state: never a new
 run beside the old run's scores. Replacing a run drops its scores under every profile in the same
-rename, unless the publication holds new ones, so every published score is of the run beside it
-(its meta.json records the sha256 of that run's files and of WORK/gt, which :func:`current_scores`
+rename (and the comparison set of each such profile, unless the publication writes a new one),
+unless the publication holds new ones, so every published score is of the run beside it (its meta.json records the sha256 of that run's files and of WORK/gt, which :func:`current_scores`
 checks for the ground truth, rebuilt independently). Versions and generations that the current
 generation does not reference (earlier states, crash leftovers) are removed by the next
 publication. A WORK of an older fsbench (plain ``runs/`` and ``scores/`` folders) is moved
@@ -98,6 +98,7 @@ class Publication:
         self.view = dataclasses.replace(self.ws, published=self.gen)
         self._runs: set[str] = set()
         self._scores: set[tuple[str, str]] = set()
+        self._comparisons: set[str] = set()
         self._tasks: list[Task[Any]] = []
         self.published = False
 
@@ -125,6 +126,7 @@ class Publication:
     def comparison(self, profile: str) -> Path:
         """WORK/scores/PROFILE/ of the new generation, emptied of the previous comparison's files,
         where the new ones are written (the current generation keeps its own)."""
+        self._comparisons.add(profile)
         folder = self.view.scores(profile)
         folder.mkdir(parents=True, exist_ok=True)
         for name in COMPARISON_FILES:
@@ -144,12 +146,15 @@ class Publication:
     def publish(self) -> None:
         """Make the staged generation WORK's current one in one rename."""
         self.finished()
-        for name in self._runs:  # a replaced run's old scores go with it
-            profiles = self.gen / "scores"
+        profiles = self.gen / "scores"
+        for name in self._runs:  # a replaced run's old scores go with it, and the comparison made of them
             for profile in (p for p in profiles.iterdir() if p.is_dir()) if profiles.is_dir() else ():
                 link = profile / name
                 if (name, profile.name) not in self._scores and (link.is_symlink() or link.exists()):
                     link.unlink()
+                    if profile.name not in self._comparisons:
+                        for file in COMPARISON_FILES:
+                            (profile / file).unlink(missing_ok=True)
         _point(self.ws.published_store, self.gen.name)
         self.published = True
         try:
