@@ -152,3 +152,38 @@ def test_section_parser() -> None:
         presets.section("s", _Section, {"b": 1}, "src")
     with pytest.raises(ConfigError, match="src: s must be a JSON object, got list"):
         presets.section("s", _Section, [], "src")
+
+
+def test_state_dict_mismatch_names_the_first_keys_and_shapes(tmp_path: Path) -> None:
+    from safetensors.torch import save_file
+
+    save_file({"lin.weight": torch.zeros(5, 3), "extra.bias": torch.zeros(4)}, str(tmp_path / "model.safetensors"))
+    with pytest.raises(DataError) as err:
+        load_weights(_Net(), tmp_path)
+    message = str(err.value)
+    assert "1 missing (first lin.bias (2,))" in message and "1 unexpected (first extra.bias (4,))" in message
+    assert "1 of another shape (first lin.weight: (5, 3) in the file, (2, 3) in the model)" in message
+    assert "\n" not in message
+
+
+def test_weights_that_are_not_finite_are_refused(tmp_path: Path) -> None:
+    from safetensors.torch import save_file
+
+    net = _Net()
+    save_file({"lin.weight": torch.full((2, 3), float("nan")), "lin.bias": torch.zeros(2)},
+              str(tmp_path / "model.safetensors"))
+    before = [t.clone() for t in net.state_dict().values()]
+    with pytest.raises(DataError, match=r"weight lin.weight holds NaN or infinite values \(100% of it\): the training "
+                                        "diverged"):
+        load_weights(net, tmp_path)
+    assert all(torch.equal(a, b) for a, b in zip(before, net.state_dict().values()))  # the model is untouched
+
+
+def test_checkpoint_format_must_be_fsbenchs(tmp_path: Path) -> None:
+    from fsbench.models.training import check_format
+
+    check_format(tmp_path, {"format": "fsbench-tf-checkpoint/1"}, "fsbench-tf-checkpoint/1", "TF", "x")
+    for meta, other in [({"format": "mmdet3d"}, "not an fsbench"), ({}, "not an fsbench"), ([1], "not an fsbench"),
+                        ({"format": "fsbench-foresight-checkpoint/1"}, "a ForeSight")]:
+        with pytest.raises(ConfigError, match=f"is {other} checkpoint's, not TF's"):
+            check_format(tmp_path, meta, "fsbench-tf-checkpoint/1", "TF", "fsbench train --model tf")

@@ -249,3 +249,11 @@ def test_cli_train_and_resume(world, tmp_path) -> None:
     bad = runner.invoke(main, [*args[:-1], "--config", '{"batchsize": 2}', "--no-progress"])
     assert bad.exit_code == 1 and "batchsize" in bad.output
     shutil.rmtree(work / "models")
+
+
+def test_a_batch_larger_than_the_split_is_an_error(world, tmp_path) -> None:
+    work, det, anchors = world
+    with pytest.raises(ConfigError, match=r"train config: batch 10000 is larger than the split \(\d+ samples in "):
+        train(work, det, anchors, tiny_config(), TrainConfig(epochs=1, batch=10_000, max_boxes=P), tmp_path / "m",
+              progress=False)
+    assert not (tmp_path / "m").exists()

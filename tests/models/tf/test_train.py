@@ -287,3 +287,38 @@ def test_track_id_column_round_trip_and_nulls(tmp_path: Path) -> None:
     bad = table.set_column(table.column_names.index("track_id"), "track_id", pa.array(["a", "b", "c"]))
     with pytest.raises(DataError, match="column track_id must hold integers"):
         predictions_from_table(bad, tmp_path / "t.parquet", None, {})
+
+
+@pytest.mark.parametrize(("weights", "meta", "message"), [
+    ("nan", None, "holds NaN or infinite values"),
+    (None, {"format": "somebody-elses/2"}, "format 'somebody-elses/2' is not an fsbench checkpoint's, not TF's"),
+])
+def test_predict_refuses_a_diverged_or_foreign_checkpoint(world: dict[str, Path], tmp_path: Path, weights: Any,
+                                                          meta: Any, message: str) -> None:
+    from safetensors.torch import load_file, save_file
+
+    from tests.helpers.outputs import outputs_sha256
+
+    work = tmp_path / "work"
+    shutil.copytree(world["work"], work, symlinks=True)
+    ckpt = work / "models" / "tiny" / "checkpoint"
+    if weights == "nan":
+        state = load_file(str(ckpt / "model.safetensors"))
+        save_file({k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in state.items()},
+                  str(ckpt / "model.safetensors"))
+    if meta is not None:
+        (ckpt / "meta.json").write_text(json.dumps(json.loads((ckpt / "meta.json").read_text()) | meta))
+    before = outputs_sha256(work)
+    res = CliRunner().invoke(main, ["predict", "--work", str(work), "--detections", str(world["dets"]), "--model", "tf",
+                                    "--checkpoint", str(work / "models" / "tiny"), "--name", "t", "--no-progress"])
+    assert res.exit_code == 1 and len(res.output.strip().splitlines()) == 1, res.output
+    assert message in res.output and "a bug?" not in res.output
+    assert outputs_sha256(work) == before
+
+
+def test_a_batch_larger_than_the_split_is_clipped_with_a_warning(world: dict[str, Path], tmp_path: Path,
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level("WARNING"):
+        res = train(world["work"], world["anchors"], tiny(epochs=1, batch=10_000), tmp_path / "m", progress=False)
+    assert "train.batch 10000 is larger than the split's" in caplog.text
+    assert res.steps == 1  # one epoch, one step of every sample with agents
