@@ -24,26 +24,13 @@ from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs import Workspace, read_predictions
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
+from tests.helpers.json_edits import edited, python_reading
 
 WORLD = SynthConfig(scenes=1, seed=3, samples_per_scene=3, detector_presets=("strong",))
 JSON_FORMATS = ("uniad", "vip3d", "mfeval", "nuscenes-prediction")
 PIECES = [b"0", b"1", b"9", b".", b"-", b"+", b"e", b"E", b" ", b"\n", b'"', b",", b":", b"[", b"]", b"{", b"}",
           b"\\", b"x", b"NaN", b"null", b"Infinity", b"1e400", b"123456789012345678901", b"01", b"true", b'"0.5"',
           b"\xff", b"\\ud800", b"\\u0041", b'"a":1,', b'"velocity":[1,2],', b'"attribute_name":"",']
-
-
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out = dict(pairs)
-    if len(out) != len(pairs):
-        raise ValueError("duplicate key")
-    return out
-
-
-def _python(buf: bytes) -> Any:
-    try:
-        return json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
-    except (ValueError, RecursionError):
-        return None
 
 
 def _number(v: Any) -> float:
@@ -165,26 +152,16 @@ def test_unedited_files_read_as_python_reads_them(files: tuple[Context, dict[str
 def test_edited_files_are_refused_or_read_as_python_reads_them(files: tuple[Context, dict[str, bytes]], fmt: str,
                                                                tmp_path: Path, data: st.DataObject) -> None:
     ctx, blobs = files
-    buf = bytearray(blobs[fmt])
-    for _ in range(data.draw(st.integers(1, 3), label="edits")):
-        at = data.draw(st.integers(0, len(buf)), label="at")
-        kind = data.draw(st.sampled_from(["insert", "replace", "delete"]), label="kind")
-        piece = data.draw(st.sampled_from(PIECES), label="piece")
-        if kind == "insert":
-            buf[at:at] = piece
-        elif kind == "replace":
-            buf[at:at + len(piece)] = piece
-        else:
-            del buf[at:at + data.draw(st.integers(1, 4), label="width")]
+    buf = edited(blobs[fmt], data, PIECES)
     path = tmp_path / "edited.json"
-    path.write_bytes(bytes(buf))
+    path.write_bytes(buf)
     try:
         pred, _ = read_file(dataclasses.replace(ctx, path=path), fmt)
     except DataError as exc:
         assert str(exc).startswith(str(path)), exc  # refused, with a message naming the file
         assert "\n" not in str(exc)
         return
-    python = _python(bytes(buf))
+    python = python_reading(buf)
     assert python is not None, "accepted a file that Python's json refuses (or with a key given twice)"
     try:
         want = _expected(fmt, python, ctx.frames, ctx.ws)

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs import submission as sb
+from tests.helpers.json_edits import edited, python_reading
 
 TOKENS = ["0a1b" * 8, "c2d3" * 8, "e4f5" * 8]
 
@@ -46,21 +47,6 @@ LAYOUTS = {
 PIECES = [b"0", b"1", b"9", b".", b"-", b"+", b"e", b"E", b" ", b"\n", b"\t", b'"', b",", b":", b"[", b"]", b"{",
           b"}", b"\\", b"x", b"NaN", b"null", b"Infinity", b"1e400", b"01", b"true", b"\xff", b"\\u003a", b'"a":1,',
           b'"size":[1,1,1],', b'"num_pts":3,']
-
-
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out = dict(pairs)
-    if len(out) != len(pairs):
-        raise ValueError("duplicate key")
-    return out
-
-
-def _python_reading(buf: bytes) -> dict[str, Any] | None:
-    """What Python's json makes of the bytes (None where it refuses them or a key repeats)."""
-    try:
-        return json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
-    except (ValueError, RecursionError):
-        return None
 
 
 def _assert_read_as_python_reads(pred: sb.Predictions, data: dict[str, Any]) -> None:
@@ -94,25 +80,15 @@ def split(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> st
 @given(data=st.data())
 def test_edited_files_are_refused_or_read_as_python_reads_them(tmp_path: Path, layout: str, split: str,
                                                                data: st.DataObject) -> None:
-    buf = bytearray(LAYOUTS[layout](_submission()).encode())
-    for _ in range(data.draw(st.integers(1, 3), label="edits")):
-        at = data.draw(st.integers(0, len(buf)), label="at")
-        kind = data.draw(st.sampled_from(["insert", "replace", "delete"]), label="kind")
-        piece = data.draw(st.sampled_from(PIECES), label="piece")
-        if kind == "insert":
-            buf[at:at] = piece
-        elif kind == "replace":
-            buf[at:at + len(piece)] = piece
-        else:
-            del buf[at:at + data.draw(st.integers(1, 4), label="width")]
+    buf = edited(LAYOUTS[layout](_submission()).encode(), data, PIECES)
     path = tmp_path / "edited.json"
-    path.write_bytes(bytes(buf))
+    path.write_bytes(buf)
     try:
         pred = sb.read_submission(path)
     except DataError as exc:
         assert str(exc).startswith(str(path)), exc  # refused, with a message naming the file
         return
-    python = _python_reading(bytes(buf))
+    python = python_reading(buf)
     assert python is not None, "accepted a file that Python's json refuses (or with a key given twice)"
     _assert_read_as_python_reads(pred, python)
 
