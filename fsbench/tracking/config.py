@@ -42,10 +42,16 @@ def _number(key: str, v: Any) -> float:
     return float(v)
 
 
-def _integer(key: str, v: Any, lo: int, hint: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-        raise ConfigError(f"tracker: {key} must be an integer >= {lo} ({hint}), got {v!r}")
+def _integer(key: str, v: Any, lo: int, hi: int, hint: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ConfigError(f"tracker: {key} must be an integer >= {lo} and <= {hi} ({hint}), got {v!r}")
     return int(v)
+
+
+MAX_GATE_M: Final[float] = 100.0
+"""The largest matching gate a tracker may give (m; CenterPoint's are 0.5 to 10)."""
+MAX_AGE_FRAMES: Final[int] = 1000
+MAX_HISTORY_FRAMES: Final[int] = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,9 +92,9 @@ class TrackerConfig:
         for c in DETECTION_CLASSES:  # the classes' order, whatever the input's
             if c in self.max_dist_m:
                 v = _number(f"max_dist_m[{c!r}]", self.max_dist_m[c])
-                if v <= 0:
-                    raise ConfigError(f"tracker: max_dist_m[{c!r}] must be > 0 m, got {v}; leave the class out to "
-                                      "not track it")
+                if not 0 < v <= MAX_GATE_M:
+                    raise ConfigError(f"tracker: max_dist_m[{c!r}] must be > 0 m and <= {MAX_GATE_M:g} m, got {v}; "
+                                      "leave the class out to not track it")
                 gates[c] = v
         object.__setattr__(self, "max_dist_m", MappingProxyType(gates))
         min_score = _number("min_score", self.min_score)
@@ -100,9 +106,9 @@ class TrackerConfig:
                               "min_score is ignored and cannot start a track; raise birth_score or lower min_score")
         object.__setattr__(self, "min_score", min_score)
         object.__setattr__(self, "birth_score", birth)
-        object.__setattr__(self, "max_age_frames", _integer("max_age_frames", self.max_age_frames, 0,
+        object.__setattr__(self, "max_age_frames", _integer("max_age_frames", self.max_age_frames, 0, MAX_AGE_FRAMES,
                                                             "consecutive missed frames a track survives"))
-        object.__setattr__(self, "history_frames", _integer("history_frames", self.history_frames, 1,
+        object.__setattr__(self, "history_frames", _integer("history_frames", self.history_frames, 1, MAX_HISTORY_FRAMES,
                                                             "T_h, positions kept per track"))
         if self.greedy_order not in GREEDY_ORDERS:
             raise ConfigError(f"tracker: greedy_order must be one of {', '.join(GREEDY_ORDERS)}, got "

@@ -40,6 +40,9 @@ def test_json_round_trip(tmp_path):
     ({"max_age_frames": -1}, "max_age_frames must be an integer >= 0"),
     ({"max_age_frames": 1.5}, "max_age_frames must be an integer"),
     ({"history_frames": 0}, "history_frames must be an integer >= 1"),
+    ({"history_frames": 10 ** 9}, r"history_frames must be an integer >= 1 and <= 64 \(T_h"),
+    ({"max_age_frames": 10 ** 6}, "max_age_frames must be an integer >= 0 and <= 1000"),
+    ({"max_dist_m": {"car": 1e9}}, "max_dist_m\\['car'\\] must be > 0 m and <= 100 m"),
     ({"greedy_order": "hungarian"}, "greedy_order must be one of score, distance"),
 ])
 def test_validation(kwargs, message):
