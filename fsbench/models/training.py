@@ -262,6 +262,5 @@ def read_rng(checkpoint: Path) -> dict[str, Tensor]:
 
 
 __all__ = ["CHECKPOINT", "LOSSES", "LOSS_PLOT", "SMOOTH_STEPS", "ScheduleConfig", "check_format", "check_inputs",
-           "load_weights",
-           "loss_plot", "loss_table", "lr_schedule", "optimizer_state", "optimizer_tensors", "read_checkpoint_json",
+           "load_weights", "loss_plot", "loss_table", "lr_schedule", "optimizer_state", "optimizer_tensors", "read_checkpoint_json",
            "read_optimizer", "read_rng", "rng_tensors", "set_rng", "sha256", "world_size", "write_checkpoint"]

@@ -30,7 +30,6 @@ STEP_S: float = 0.5
 """Seconds between forecast steps (the nuScenes key-frame rate, 2 Hz): step k is at k * 0.5 s."""
 
 
-
 @dataclasses.dataclass(frozen=True)
 class Boxes:
     """N boxes of one sample, as columns (global frame)."""

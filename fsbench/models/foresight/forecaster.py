@@ -55,8 +55,6 @@ from fsbench.runs.workspace import Workspace
 
 MAX_THREADS: Final[int] = 256
 """The most torch threads a model option may ask for."""
-MAX_BOXES: Final[int] = 500
-"""The most boxes per sample a model may output (the nuScenes submission rule)."""
 
 MAX_OUTPUT_BOXES = 500
 """The runner's (nuScenes') limit per sample: above it the highest-scoring queries are kept."""
@@ -315,11 +313,11 @@ def build(config: dict[str, Any], ctx: ModelContext) -> tuple[ForeSightForecaste
     nms = bounds.number(config.get("nms_radius_m", 0.0), "model foresight: nms_radius_m", 0.0, 100.0,
                         hint="metres; 0: no NMS")
     if "max_boxes" in config:  # (checked before the checkpoint is loaded)
-        bounds.integer(config["max_boxes"], "model foresight: max_boxes", 1, MAX_BOXES, "boxes per sample")
+        bounds.integer(config["max_boxes"], "model foresight: max_boxes", 1, MAX_OUTPUT_BOXES, "boxes per sample")
     device, threads = device_and_threads(config, "foresight")
     model, meta = load_forecaster_model(ckpt, anchors, device)
     max_boxes = bounds.integer(config.get("max_boxes", meta.get("train", {}).get("max_boxes", 200)),
-                               "model foresight: max_boxes", 1, MAX_BOXES, "boxes per sample")
+                               "model foresight: max_boxes", 1, MAX_OUTPUT_BOXES, "boxes per sample")
     forecaster = ForeSightForecaster(model, max_boxes, float(threshold), device, float(nms), steps=ctx.steps)
     weights = ckpt / "model.safetensors"
     resolved = {"checkpoint": str(ckpt), "anchors": str(anchors), "device": device,

@@ -13,9 +13,9 @@ gt/samples.parquet and the anchors file), ``optimizer.safetensors`` + ``optimize
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
-import logging
 from typing import Any
 
 import numpy as np
