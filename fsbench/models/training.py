@@ -213,10 +213,12 @@ def check_format(checkpoint: Path, meta: Any, expected: str, kind: str, hint: st
     ``kind`` writes; ``hint``: the command that does)."""
     fmt = meta.get("format") if isinstance(meta, dict) else None
     if fmt != expected:
-        other = ("a ForeSight" if isinstance(fmt, str) and "foresight" in fmt else
-                 "a TF" if isinstance(fmt, str) and fmt.startswith("fsbench-tf") else "not an fsbench")
-        raise ConfigError(f"{Path(checkpoint) / 'meta.json'}: format {fmt!r} is {other} checkpoint's, not {kind}'s "
-                          f"({expected}); use a checkpoint of `{hint}`")
+        other = ("ForeSight" if isinstance(fmt, str) and fmt.startswith("fsbench-foresight") else
+                 "TF" if isinstance(fmt, str) and fmt.startswith("fsbench-tf") else None)
+        fix = (f"a checkpoint of {other}: use --model {other.lower()}, or a checkpoint of `{hint}`" if other
+               else f"use a checkpoint of `{hint}`")
+        raise ConfigError(f"{Path(checkpoint) / 'meta.json'}: format {fmt!r}: {f'a {other}' if other else 'not an fsbench'}"
+                          f" checkpoint, not of {kind} ({expected}); {fix}")
 
 
 def load_weights(model: torch.nn.Module, checkpoint: Path, kind: str = "ForeSight") -> None:

@@ -185,5 +185,5 @@ def test_checkpoint_format_must_be_fsbenchs(tmp_path: Path) -> None:
     check_format(tmp_path, {"format": "fsbench-tf-checkpoint/1"}, "fsbench-tf-checkpoint/1", "TF", "x")
     for meta, other in [({"format": "mmdet3d"}, "not an fsbench"), ({}, "not an fsbench"), ([1], "not an fsbench"),
                         ({"format": "fsbench-foresight-checkpoint/1"}, "a ForeSight")]:
-        with pytest.raises(ConfigError, match=f"is {other} checkpoint's, not TF's"):
+        with pytest.raises(ConfigError, match=f": {other} checkpoint, not of TF"):
             check_format(tmp_path, meta, "fsbench-tf-checkpoint/1", "TF", "fsbench train --model tf")

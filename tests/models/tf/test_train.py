@@ -291,7 +291,7 @@ def test_track_id_column_round_trip_and_nulls(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("weights", "meta", "message"), [
     ("nan", None, "holds NaN or infinite values"),
-    (None, {"format": "somebody-elses/2"}, "format 'somebody-elses/2' is not an fsbench checkpoint's, not TF's"),
+    (None, {"format": "somebody-elses/2"}, "format 'somebody-elses/2': not an fsbench checkpoint, not of TF"),
 ])
 def test_predict_refuses_a_diverged_or_foreign_checkpoint(world: dict[str, Path], tmp_path: Path, weights: Any,
                                                           meta: Any, message: str) -> None:
