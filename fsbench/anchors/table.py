@@ -13,10 +13,10 @@ from fsbench.errors import DataError
 from fsbench.io.parquet import read_table
 
 
-def load_anchor_table(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+def load_anchor_table(path: Path, work: Path | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """Anchors (G, M, T, 2), probabilities (G, M) and {group: index} from an anchors.parquet, in
-    the file's group order."""
-    work = path.parent.parent  # WORK/anchors/anchors.parquet
+    the file's group order; ``work``: the WORK the hints name (default: the file's, WORK/anchors/anchors.parquet)."""
+    work = Path(work) if work is not None else path.parent.parent
     if not path.is_file():
         raise DataError(f"{path} does not exist: the anchors model needs k-means anchors; run "
                         f"`fsbench anchors --work {work}` first")

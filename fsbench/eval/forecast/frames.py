@@ -37,6 +37,13 @@ def parse_frame(value: object, source: str) -> ForecastFrame:
         raise DataError(f"{source}: meta.forecast_frame {value!r} is not one of {known}") from None
 
 
+def forecast_frame(run_meta: dict[str, object], source: str) -> ForecastFrame:
+    """The frame the run's forecasts are written in, as its meta declares it."""
+    sub = run_meta.get("submission_meta", {})
+    value = run_meta.get("forecast_frame", sub.get("forecast_frame") if isinstance(sub, dict) else None)
+    return parse_frame(value, source)
+
+
 def to_global(trajs: FloatArray, frame: ForecastFrame, sample: IntArray, box_xyz: FloatArray,
               to_sensor: FloatArray, sensor_origin: FloatArray) -> FloatArray:
     """Forecasts (P, M, T, 2) in ``frame`` as absolute global xy positions.
