@@ -1,5 +1,5 @@
-"""The image scene encoder (shared/docs/model.md A.1 "image tokens"): N camera images of a frame
--> PETR 3-D position-aware tokens behind the ``SceneEncoder`` seam.
+"""The image scene encoder: N camera images of a frame -> PETR 3-D position-aware tokens behind
+the ``SceneEncoder`` seam.
 
     F = Neck(ResNet(normalise(I)))                          (B N, D, h, w), stride 16
     p = frustum points of every cell, lifted by ego2img^-1  (B, N, h, w, D_d, 3) metres, ego frame

@@ -53,8 +53,8 @@ class SceneTokens:
 @runtime_checkable
 class SceneEncoder(Protocol):
     """Frame -> ``SceneTokens`` of width ``width``. ``PerceptionTokenEncoder`` reads upstream boxes
-    (``PerceptionFrame``); an image encoder would read camera images and build PETR 3-D position-aware
-    features (StreamPETR ``position_embeding``, model.md A.1), none is shipped."""
+    (``PerceptionFrame``); ``image_encoder.ImageSceneEncoder`` reads camera images (``CameraFrame``)
+    and builds PETR 3-D position-aware features (StreamPETR ``position_embeding``, model.md A.1)."""
 
     width: int
 
