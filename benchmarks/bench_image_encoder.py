@@ -19,8 +19,10 @@ import argparse
 import statistics
 import time
 
+import numpy as np
 import torch
 
+from fsbench.cameras.geometry import camera_rotation, intrinsic_4x4, invert_pose, pose_matrix
 from fsbench.models.foresight.backbone import count_parameters
 from fsbench.models.foresight.image_encoder import CameraFrame, ImageEncoderConfig, ImageSceneEncoder
 from fsbench.models.foresight.scene_encoder import normalise_points
@@ -29,18 +31,10 @@ from fsbench.models.foresight.scene_encoder import normalise_points
 def _camera(height: int, width: int, cameras: int) -> torch.Tensor:
     """ego2img (1, N, 4, 4) of N level cameras 1.5 m up, evenly spaced in yaw, f = 0.8 W px."""
     f = 0.8 * width
-    k = torch.tensor([[f, 0, width / 2, 0], [0, f, height / 2, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
-    out = []
-    for i in range(cameras):
-        yaw = 2 * torch.pi * i / cameras
-        c, s = float(torch.cos(torch.tensor(yaw))), float(torch.sin(torch.tensor(yaw)))
-        # ego -> optical: x_cam = -y_yawed, y_cam = -z, z_cam = x_yawed
-        rot = torch.tensor([[s, -c, 0], [0, 0, -1], [c, s, 0]], dtype=torch.float64)
-        m = torch.eye(4, dtype=torch.float64)
-        m[:3, :3] = rot
-        m[:3, 3] = -rot @ torch.tensor([0.0, 0.0, 1.5], dtype=torch.float64)
-        out.append(k @ m)
-    return torch.stack(out)[None]
+    k = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+    yaw = 2 * np.pi * np.arange(cameras) / cameras
+    cam2ego = pose_matrix(np.tile([0.0, 0.0, 1.5], (cameras, 1)), camera_rotation(yaw))
+    return torch.from_numpy(intrinsic_4x4(k) @ invert_pose(cam2ego))[None]
 
 
 def _time(fn, repeats: int) -> tuple[float, float, float]:
