@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from fsbench.models.foresight.backbone import ResNet, StrideNeck, count_parameters, feature_size
+from fsbench.models.foresight.weights import load_weights
 
 # torchvision.models.resnetXX(weights=None) less its classifier fc (512 x 1000 + 1000 for the
 # basic-block nets, 2048 x 1000 + 1000 for ResNet-50), from torchvision's model table
@@ -60,7 +61,7 @@ def _torchvision_resnet() -> types.ModuleType:
 
 
 @pytest.mark.parametrize("name", ["resnet18", "resnet50"])
-def test_same_names_and_outputs_as_torchvision(name: str) -> None:
+def test_same_names_and_outputs_as_torchvision(name: str, tmp_path: Path) -> None:
     resnet = _torchvision_resnet()
     torch.manual_seed(0)
     ref = getattr(resnet, name)(weights=None).eval()
@@ -75,6 +76,12 @@ def test_same_names_and_outputs_as_torchvision(name: str) -> None:
         c5 = ref.layer4(c4)
         o4, o5 = ours(x)
     assert torch.equal(o4, c4) and torch.equal(o5, c5)
+    # torchvision's whole state dict, classifier included, as torch.save writes it
+    torch.save(ref.state_dict(), tmp_path / "tv.pth")
+    torch.manual_seed(1)
+    again = ResNet(name)
+    load_weights(again, tmp_path / "tv.pth")
+    assert all(torch.equal(a, b) for a, b in zip(again.state_dict().values(), ours.state_dict().values()))
 
 
 def test_frozen_stages_and_norm_eval() -> None:
