@@ -278,44 +278,44 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
     Everything is read and scored before anything is written: a failed command leaves every
     earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import ScoreOptions, compare_refused, gt_agents, score_command
+    from fsbench.eval.score import compare_refused, gt_agents
 
-    options = ScoreOptions(profile=load_profile(profile), missing_samples_empty=missing_samples_empty,
-                           breakdowns=breakdowns, strict=strict)
     if pred_file is not None and not name:
         raise click.UsageError("--pred needs --name NAME (the run to import it as)")
     if name and pred_file is None:
         raise click.UsageError("--name goes with --pred FILE")
     if (pred_format or allow_pickle) and pred_file is None:
         raise click.UsageError("--format and --allow-pickle go with --pred FILE")
-    if baseline and gt_agents(options.profile):
-        raise click.UsageError(compare_refused(options.profile))
-    result = score_command(work, options, pred_file=pred_file, name=name, pred_format=pred_format,
-                           allow_pickle=allow_pickle, runs=runs + more_runs, baseline=baseline, resamples=resamples,
-                           seed=seed, progress=progress)
-    for scores, folder in result.scored:
-        _echo_scores(scores, options, detail=not baseline)
-        click.echo(f"  wrote {folder}")
-    if result.comparison is not None:
+    resolved = load_profile(profile)
+    if baseline and gt_agents(resolved):
+        raise click.UsageError(compare_refused(resolved))
+    result = fsbench.score(work, runs + more_runs, resolved, baseline, resamples, seed=seed,
+                           missing_samples_empty=missing_samples_empty, breakdowns=breakdowns, strict=strict,
+                           pred=pred_file, name=name, pred_format=pred_format, allow_pickle=allow_pickle,
+                           progress=progress)
+    for run_scores in result.runs.values():
+        _echo_scores(run_scores, resolved, detail=not baseline)
+        click.echo(f"  wrote {result.folder / run_scores.name}")
+    if baseline:
         from fsbench.compare import terminal_table
 
         click.echo("")
-        click.echo(terminal_table(result.comparison, options.profile))
+        click.echo(terminal_table(result.comparison, resolved))
         click.echo(f"wrote {result.folder}/comparison.parquet, sample_deltas.parquet, report.md, horizons.png, "
                    "epa_curve.png")
 
 
-def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
+def _echo_scores(scores: Any, profile: Any, detail: bool) -> None:
     from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
 
     result = scores.detection
     if result is None:  # given ground-truth agents: the devkit's prediction metrics
         from fsbench.eval.score import prediction_metrics
 
-        click.echo(f"{scores.name}: detection not scored (profile {options.profile.name} scores forecasts of given "
+        click.echo(f"{scores.name}: detection not scored (profile {profile.name} scores forecasts of given "
                    "ground-truth agents)")
         if scores.forecast is not None:
-            cfg = options.profile.forecast
+            cfg = profile.forecast
             ks = sorted({1, cfg.modes, *cfg.extra_modes})
             for metric, agg in prediction_metrics(scores.forecast, cfg).items():
                 vals = ("  ".join(f"k={k} {v:.4f}" for k, v in zip(ks, agg["RowMean"])) if metric != "OffRoadRate"
@@ -326,13 +326,13 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
     click.echo(f"{scores.name}: mAP {result.mean_ap:.4f}  NDS {result.nd_score:.4f}  {errors}")
     if detail:
         click.echo(f"  {'class':<22}{'AP':>7}{'ATE':>7}{'ASE':>7}{'AOE':>7}{'AVE':>7}{'AAE':>7}")
-        for c in options.detection.class_names:
+        for c in profile.detection.class_names:
             tp = result.label_tp_errors[c]
             click.echo(f"  {c:<22}{result.mean_dist_aps[c]:>7.3f}" + "".join(
                 f"{tp[m]:>7.3f}" for m in ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")))
     if scores.forecast is not None:
         s = scores.forecast.summary
-        for u in ["all"] + list(options.profile.forecast.groups):
+        for u in ["all"] + list(profile.forecast.groups):
             vals = "  ".join(f"{label} {s[f'{m}/{u}']:.4f}" for m, label in (
                 ("epa", "EPA"), ("min_ade", "minADE"), ("min_fde", "minFDE"), ("miss_rate", "MR"))
                 if f"{m}/{u}" in s)
@@ -340,15 +340,15 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
             if best.get("best_gate") is not None:
                 g = best["best_gate"]
                 vals += f"  (best EPA {best['best_epa']:.4f} at gate {g:.{_gate_digits(g)}f})"
-            click.echo(f"  forecast ({options.profile.name}) {u}: {vals}")
+            click.echo(f"  forecast ({profile.name}) {u}: {vals}")
         for key, title, metrics in (("av2", "Argoverse 2", (("map_f", "mAP_F"), ("ade", "ADE"), ("fde", "FDE"))),
                                     ("mfeval", "MFEval", (("map_f", "mAPf"), ("min_ade", "minADE"),
                                                           ("min_fde", "minFDE"), ("mr", "MR")))):
             if f"{key}_map_f/all" in s:
                 vals = "  ".join(f"{label} {s[f'{key}_{m}/all']:.4f}" for m, label in metrics)
-                click.echo(f"  {title} ({options.profile.name}) all: {vals}")
-    elif options.profile.forecast is not None:
-        click.echo(f"  no forecasts in run {scores.name}: profile {options.profile.name} scored its detection part only")
+                click.echo(f"  {title} ({profile.name}) all: {vals}")
+    elif profile.forecast is not None:
+        click.echo(f"  no forecasts in run {scores.name}: profile {profile.name} scored its detection part only")
 
 
 def _gate_digits(gate: float) -> int:

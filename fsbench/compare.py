@@ -502,7 +502,7 @@ def terminal_table(table: pa.Table, profile: Profile) -> str:
 def horizon_png(data: list[RunData], profile: Profile) -> bytes:
     """minADE (left) and minFDE (right) of the unit 'all' against the horizon, one line per run
     in the order of the comparison table."""
-    from fsbench import plots
+    import fsbench.plots as plots
 
     horizons = profile.forecast.horizons_s if profile.forecast is not None else ()
     series = {}
@@ -528,7 +528,7 @@ def _epa_curve(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
 
 def epa_curve_png(data: list[RunData], profile: Profile) -> bytes:
     """EPA of the unit 'all' against the score gate, one line per run with forecasts."""
-    from fsbench import plots
+    import fsbench.plots as plots
 
     gate = profile.forecast.score_gate if profile.forecast is not None else 0.0
     curves = {d.name: c for d in data if (c := _epa_curve(d)) is not None}

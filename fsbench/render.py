@@ -28,7 +28,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from fsbench import plots
+import fsbench.plots as plots
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.evaluate import gt_keep
 from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth

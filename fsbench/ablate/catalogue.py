@@ -24,7 +24,7 @@ import dataclasses
 import json
 from typing import Any, Final
 
-from fsbench import presets
+import fsbench.presets as presets
 from fsbench.errors import ConfigError
 from fsbench.models.foresight.model import ForeSightConfig
 from fsbench.models.foresight.model import load_preset as load_foresight_preset

@@ -19,7 +19,7 @@ import pyarrow as pa
 import torch
 from tqdm import tqdm
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.anchors.config import AnchorConfig
 from fsbench.anchors.kmeans import kmeans
 from fsbench.geometry import rotate_2d
@@ -115,7 +115,7 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
         "trajectory": fixed_list(np.stack([r["trajectory"] for r in rows_out]), pa.float64()),
     })
     meta = {
-        "fsbench_version": fsbench.__version__,
+        "fsbench_version": __version__,
         "config": config.to_json(),
         "steps": int(steps),
         "groups": group_meta,
@@ -128,7 +128,7 @@ def compute_anchors(boxes: pa.Table, config: AnchorConfig, device: torch.device 
 
 def anchors_png(anchors: Anchors) -> bytes:
     """anchors.png: every group's anchors in the agent frame, with the trajectories per mode."""
-    from fsbench import plots
+    import fsbench.plots as plots
 
     t = anchors.table
     group, count = t.column("group").to_pylist(), t.column("count").to_numpy()

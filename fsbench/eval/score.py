@@ -27,7 +27,7 @@ import numpy as np
 import orjson
 import pyarrow as pa
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.config import DetectionConfig
 from fsbench.eval.detection.evaluate import (
@@ -90,7 +90,9 @@ class RunScores:
     samples: pa.Table | None = None  # samples.parquet (fsbench.eval.samples.sample_table)
 
 
-def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
+def run_table(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
+    """``rows`` (one dict per row) as a table led by the columns ``run`` and ``profile``: the
+    layout of detection.parquet, forecast.parquet and the breakdowns."""
     table = pa.Table.from_pylist(rows)
     n = table.num_rows
     return table.add_column(0, "profile", pa.array([profile] * n, pa.string())).add_column(
@@ -315,7 +317,7 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
             _, _, p_sample, p_dist, _ = result.context  # each box's sample and ego distance, as the detection found
         fc = _forecast(ws, pred, run_meta, gt, p_sample, p_dist, options, source)
         gt_meta = ws.gt_meta
-        meta = {"fsbench_version": fsbench.__version__, "run": name, "profile": profile.name,
+        meta = {"fsbench_version": __version__, "run": name, "profile": profile.name,
                 "profile_version": profile.version, "resolved_profile": profile.to_json(),
                 "detection_config": options.detection.to_json(),
                 "missing_samples_empty": options.missing_samples_empty,
@@ -372,11 +374,11 @@ def _write_scores(pub: Publication, scores: RunScores, options: ScoreOptions, gt
         atomic_write_bytes(tmp / "metrics_summary.json",
                            json.dumps(result.summary(scores.submission_meta), indent=2).encode())
         atomic_write_bytes(tmp / "metrics_details.json", json.dumps(result.details(), indent=2).encode())
-        write_table(_with_run(detection_rows(result), name, profile.name), tmp / "detection.parquet",
+        write_table(run_table(detection_rows(result), name, profile.name), tmp / "detection.parquet",
                     dictionary=["run", "profile", "class", "metric"])
         if options.breakdowns:
             rows = distance_breakdown(result, gt) + recall_breakdowns(result, gt)
-            write_table(_with_run(rows, name, profile.name), tmp / "breakdown.parquet",
+            write_table(run_table(rows, name, profile.name), tmp / "breakdown.parquet",
                         dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
         if fc is not None:
             _write_forecast(tmp, fc, name, profile, options.breakdowns)
@@ -407,7 +409,7 @@ def prediction_metrics(fc: ForecastResult, cfg: Any) -> dict[str, dict[str, list
 
 def _write_figures(tmp: Path, scores: RunScores, result: DetectionResult, options: ScoreOptions) -> None:
     """pr_curves.png (detection: ``result``) and, with forecasts, forecast_pr_curves.png (forecasting AP)."""
-    from fsbench import plots
+    import fsbench.plots as plots
 
     cfg, where = options.detection, f"run {scores.name}, profile {options.profile.name}"
     curves = {k: (md.recall, md.precision) for k, md in result.metric_data.items()}
@@ -428,14 +430,14 @@ def _write_figures(tmp: Path, scores: RunScores, result: DetectionResult, option
 def _write_forecast(tmp: Path, fc: ForecastResult, name: str, profile: Profile, breakdowns: bool) -> None:
     from fsbench.eval.forecast.breakdown import forecast_breakdown_rows
 
-    write_table(_with_run(fc.rows, name, profile.name), tmp / "forecast.parquet",
+    write_table(run_table(fc.rows, name, profile.name), tmp / "forecast.parquet",
                 dictionary=["run", "profile", "class", "level", "metric"])
     write_table(fc.pairs, tmp / "forecast_pairs.parquet", dictionary=["class", "group"])
     write_table(fc.scene_stats, tmp / "forecast_scenes.parquet", dictionary=["unit"])
     for stem, table in fc.resampling.items():
         write_table(table, tmp / f"{stem}.parquet", dictionary=["class"])
     if breakdowns:
-        write_table(_with_run(forecast_breakdown_rows(fc.pairs), name, profile.name),
+        write_table(run_table(forecast_breakdown_rows(fc.pairs), name, profile.name),
                     tmp / "forecast_breakdown.parquet",
                     dictionary=["run", "profile", "breakdown", "bin", "class", "metric"])
     write_table(fc.curve, tmp / "epa_curve.parquet", dictionary=["unit", "level"])

@@ -20,7 +20,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.errors import DataError
 from fsbench.geometry import (
     points_in_group_boxes,
@@ -301,7 +301,7 @@ def build_ground_truth(tables: NuScenesTables, split: str, config: GtConfig = DE
             sample_cols[col] = sm_kf[col].to_numpy()
     samples_table = pa.table(sample_cols)
     meta = {
-        "fsbench_version": fsbench.__version__,
+        "fsbench_version": __version__,
         "config": config.to_json(),
         "dataroot": str(tables.dataroot),
         "version": tables.version,

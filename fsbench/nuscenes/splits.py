@@ -32,6 +32,12 @@ VERSION_SPLITS: Final[Mapping[str, tuple[str, ...]]] = MappingProxyType(
 CUSTOM_SPLITS_FILE: Final[str] = "splits.json"
 
 
+def version_of_split(split: str) -> str:
+    """The public version whose official splits include ``split`` (``mini_val``: v1.0-mini), else
+    v1.0-trainval (its splits, ``all`` and custom splits)."""
+    return next((v for v, splits in VERSION_SPLITS.items() if split in splits), "v1.0-trainval")
+
+
 @functools.lru_cache(maxsize=1)
 def official_splits() -> Mapping[str, tuple[str, ...]]:
     """Official split name -> scene names, in the devkit's order."""

@@ -52,7 +52,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from fsbench import bounds
+import fsbench.bounds as bounds
 from fsbench.anchors.table import anchor_groups, load_anchor_table
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES

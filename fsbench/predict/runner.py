@@ -25,7 +25,7 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.errors import DataError
 from fsbench.io.parquet import read_table, write_batches
 from fsbench.map.build import MapStore
@@ -327,7 +327,7 @@ def run_predict(work: Path | Workspace, detections: Path, model: str, name: str,
                        if k != "forecast_frame"}  # the run's forecasts are global, whatever the input had
     del pred
     meta: dict[str, Any] = {
-        "fsbench_version": fsbench.__version__, "name": name, "kind": "predict", "model": loaded.to_json(),
+        "fsbench_version": __version__, "name": name, "kind": "predict", "model": loaded.to_json(),
         "source": {"path": str(detections), "sha256": sha256}, "inputs": loaded.inputs,
         "forecast_frame": "global", "frame": "global",
         "forecast": {"modes": int(loaded.model.modes), "steps": int(loaded.model.steps), "step_s": STEP_S},

@@ -15,7 +15,7 @@ from typing import Any
 
 import orjson
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.errors import DataError
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import write_table
@@ -56,7 +56,7 @@ def read_predictions(path: Path, max_boxes_per_sample: int = 500) -> tuple[Predi
 
 def imported_meta(name: str, source: Path, sha256: str, pred: Predictions) -> dict[str, Any]:
     """The meta.json of a run imported from a results file."""
-    meta: dict[str, Any] = {"fsbench_version": fsbench.__version__, "name": name, "kind": "imported",
+    meta: dict[str, Any] = {"fsbench_version": __version__, "name": name, "kind": "imported",
                             "source": {"path": str(source), "sha256": sha256}, "submission_meta": pred.meta,
                             "frame": "global", "sample_tokens": pred.sample_tokens}
     if pred.trajs is not None:

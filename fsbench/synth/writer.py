@@ -34,7 +34,7 @@ import numpy as np
 import orjson
 from tqdm import tqdm
 
-import fsbench
+from fsbench.version import __version__
 from fsbench.cameras.geometry import pose_matrix
 from fsbench.cameras.render import RenderedScene, SceneViews, render_scene
 from fsbench.cameras.scenery import scene_ground
@@ -546,7 +546,7 @@ def write_world(config: SynthConfig, out: Path, *, overwrite: bool = False, prog
             shutil.rmtree(out / os.readlink(out / d), ignore_errors=True)
             (out / d).unlink()
     meta = {
-        "fsbench_version": fsbench.__version__,
+        "fsbench_version": __version__,
         "config": config.to_json(),
         "presets": {n: p.to_json() for n, p in presets.items()},
         "scenes_per_split": {s: split_of_scene.count(s) for s in splits_present},

@@ -16,7 +16,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from fsbench import presets
+import fsbench.presets as presets
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 

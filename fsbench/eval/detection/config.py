@@ -9,7 +9,7 @@ from importlib import resources
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
-from fsbench import bounds
+import fsbench.bounds as bounds
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
-from fsbench import bounds
+import fsbench.bounds as bounds
 from fsbench.errors import ConfigError
 from fsbench.eval.detection.config import MAX_DISTANCE_M, MAX_THRESHOLD_M, DetectionConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES

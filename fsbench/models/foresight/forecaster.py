@@ -29,7 +29,7 @@ from typing import Any, Final
 import numpy as np
 import torch
 
-from fsbench import bounds
+import fsbench.bounds as bounds
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval.detection.algo import center_distance
 from fsbench.geometry import yaw_to_quaternion

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from fsbench import presets
+import fsbench.presets as presets
 from fsbench.errors import ConfigError, DataError
 from fsbench.models.foresight.anchors import (
     constant_velocity,

@@ -18,7 +18,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from fsbench import presets
+import fsbench.presets as presets
 from fsbench.errors import ConfigError
 from fsbench.models.foresight.config import ForecastDecoderConfig, LossConfig
 from fsbench.tracking import load_tracker_config
