@@ -297,10 +297,12 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
         _echo_scores(run_scores, resolved, detail=not baseline)
         click.echo(f"  wrote {result.folder / run_scores.name}")
     if baseline:
+        import pyarrow as pa
+
         from fsbench.compare import terminal_table
 
         click.echo("")
-        click.echo(terminal_table(result.comparison, resolved))
+        click.echo(terminal_table(pa.Table.from_pandas(result.comparison, preserve_index=False), resolved))
         click.echo(f"wrote {result.folder}/comparison.parquet, sample_deltas.parquet, report.md, horizons.png, "
                    "epa_curve.png")
 

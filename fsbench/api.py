@@ -217,7 +217,9 @@ def _predictions(run: Run, where: str, name: str) -> tuple[Predictions, dict[str
     if (run.trajs is None) != (run.probs is None):
         raise DataError(f"{where}: trajs and probs go together (both arrays, or both None for no forecasts)")
     try:
-        table = pa.Table.from_pandas(run.boxes, preserve_index=False)
+        # NaN stays a number (an unknown velocity is NaN); pandas' own conversion would make it null
+        table = pa.table({str(c): pa.array(col.to_numpy(), from_pandas=False) if col.dtype.kind == "f"
+                          else pa.array(col) for c, col in run.boxes.items()})
     except (pa.ArrowException, TypeError, ValueError) as exc:
         raise DataError(f"{where}: boxes does not convert to the predictions table: {exc}") from None
     n = len(run.boxes)
@@ -243,8 +245,8 @@ def _predictions(run: Run, where: str, name: str) -> tuple[Predictions, dict[str
     if not isinstance(submission_meta, dict):
         raise DataError(f"{where}: meta['submission_meta'] must be a dict")
     pred = predictions_from_table(table, Path(where), tokens, submission_meta)
-    meta = {"fsbench_version": __version__, "kind": "written"} | run.meta | {"name": name,
-                                                                             "sample_tokens": pred.sample_tokens}
+    meta = {"fsbench_version": __version__, "kind": "written"} if not run.meta else dict(run.meta)
+    meta |= {"name": name, "sample_tokens": pred.sample_tokens}
     if pred.trajs is None:
         meta.pop("forecast", None)
     else:
