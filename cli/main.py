@@ -173,10 +173,11 @@ _FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscen
 @main.command("build-gt", epilog="""\b
 Example:
   fsbench build-gt --dataroot data/synth --split val --work fsbench-work
-  fsbench build-gt --dataroot /data/nuscenes --version v1.0-mini --split mini_val
+  fsbench build-gt --dataroot /data/nuscenes --split mini_val   # --version v1.0-mini, inferred
 """)
 @click.option("--dataroot", type=click.Path(path_type=Path, file_okay=False), required=True)
-@click.option("--version", default="v1.0-trainval", show_default=True)
+@click.option("--version", default=None, help="nuScenes version; default: the one whose official splits include "
+                                             "--split (mini_val: v1.0-mini, test: v1.0-test), else v1.0-trainval.")
 @click.option("--split", default="val", show_default=True,
               help="Official or custom split, or 'all' for every scene of the version.")
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
@@ -187,20 +188,16 @@ Example:
               help="Import DATAROOT/maps/expansion/<location>.json of the split's locations into WORK/gt/map/.")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="A progress bar over the phases.")
 @reports_errors
-def build_gt_command(dataroot: Path, version: str, split: str, work: Path, future_steps: int,
+def build_gt_command(dataroot: Path, version: str | None, split: str, work: Path, future_steps: int,
                      past_steps: int, maps: bool, progress: bool) -> None:
     """Build forecasting ground truth (futures, pasts, masks, filters) from track identities."""
-    from fsbench.gt.build import build_gt
-    from fsbench.gt.config import GtConfig
-
-    config = GtConfig(future_steps=future_steps, past_steps=past_steps)
-    with locked("fsbench build-gt", work, create=True):
-        gt = build_gt(dataroot, version, split, work, config, progress=progress, maps=maps)
-    counts = gt.meta["counts"]
+    meta = fsbench.build_gt(dataroot, work, split, version, future_steps=future_steps, past_steps=past_steps,
+                            maps=maps, progress=progress).gt_meta
+    counts, locations = meta["counts"], list((meta.get("map") or {}).get("locations", {}))
     click.echo(f"wrote {work}/gt: {counts['boxes']} boxes of {counts['samples']} samples "
-               f"({gt.meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
-               f"{config.future_horizon_s:g} s future"
-               + (f"; lane graphs of {', '.join(gt.maps)} in {work}/gt/map" if gt.maps else "; no HD map"))
+               f"({meta['scenes']} scenes, split {split}); {counts['with_full_future']} with a full "
+               f"{meta['config']['future_horizon_s']:g} s future"
+               + (f"; lane graphs of {', '.join(locations)} in {work}/gt/map" if locations else "; no HD map"))
 
 
 @main.command(epilog="""\b
