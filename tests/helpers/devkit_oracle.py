@@ -1,5 +1,6 @@
 """On-demand virtual environments holding reference implementations, used as test oracles:
-the official nuScenes devkit (:data:`DEVKIT`) and Argoverse 2's ``av2`` package (:data:`AV2`).
+the official nuScenes devkit (:data:`DEVKIT`; with motmetrics for its tracking evaluation:
+:data:`TRACKING`) and Argoverse 2's ``av2`` package (:data:`AV2`).
 
 ``nuscenes-devkit==1.2.0`` pins ``numpy<2``, so it can never be a dependency of fsbench
 itself.  Instead, tests that compare fsbench against the devkit run small scripts from
@@ -83,6 +84,14 @@ AV2: Final[OracleSpec] = OracleSpec(
     ("from av2.evaluation.forecasting.eval import evaluate",),
     "FSBENCH_AV2_ORACLE_VENV", Path("~/.cache/fsbench/oracle-av2-0.3.6"),
     Path(__file__).resolve().parent / "av2_scripts")
+TRACKING: Final[OracleSpec] = OracleSpec(
+    "nuscenes-devkit 1.2.0 tracking",
+    # the devkit declares no motmetrics; its tracking code is written for 1.4.0 (1.1.3 does not import on
+    # Python 3.11), which needs pandas
+    ((*ORACLE_REQUIREMENTS, "motmetrics==1.4.0", "pandas<2.3"),),
+    (*ORACLE_IMPORTS, "from nuscenes.eval.tracking.evaluate import TrackingEval", "import motmetrics"),
+    "FSBENCH_TRACKING_ORACLE_VENV", Path("~/.cache/fsbench/oracle-nuscenes-devkit-1.2.0-tracking"), SCRIPTS_DIR)
+"""The devkit with motmetrics, for ``TrackingEval`` (its own venv: the plain devkit oracle stays as it is)."""
 MARKER_NAME: Final[str] = "fsbench-oracle.json"
 PIP_TIMEOUT_S: Final[float] = 1800.0
 TAIL_CHARS: Final[int] = 4000

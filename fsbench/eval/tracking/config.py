@@ -1,0 +1,130 @@
+"""Settings of the nuScenes tracking evaluation, with the official ``tracking_nips_2019`` values
+as defaults and as a named JSON preset (``configs/``), and the metric names of the devkit."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from importlib import resources
+from types import MappingProxyType
+from typing import Any, Final, Mapping
+
+from fsbench.errors import ConfigError
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+
+PRESET: Final[str] = "tracking_nips_2019"
+AMOT_METRICS: Final[tuple[str, ...]] = ("amota", "amotp")
+"""The metrics averaged over the recall thresholds."""
+TRACKING_METRICS: Final[tuple[str, ...]] = ("amota", "amotp", "recall", "motar", "gt", "mota", "motp", "mt", "ml",
+                                            "faf", "tp", "fp", "fn", "ids", "frag", "tid", "lgd")
+"""Every metric of metrics_summary.json, in the devkit's order (``constants.TRACKING_METRICS``)."""
+THRESHOLD_METRICS: Final[tuple[str, ...]] = tuple(m for m in TRACKING_METRICS if m not in AMOT_METRICS)
+"""The metrics computed at each recall threshold (metrics_details.json), then picked at the best MOTA."""
+SUMMED_METRICS: Final[frozenset[str]] = frozenset({"mt", "ml", "tp", "fp", "fn", "ids", "frag"})
+"""Metrics whose value over the classes is the NaN-skipping sum; the others are the NaN-skipping mean."""
+AVG_METRIC_MAP: Final[Mapping[str, str]] = MappingProxyType({"amota": "motar", "amotp": "motp"})
+"""Each averaged metric and the per-threshold metric it averages."""
+
+_DEFAULT_RANGES: Final[Mapping[str, float]] = MappingProxyType(
+    {"car": 50, "truck": 50, "bus": 50, "trailer": 50, "pedestrian": 40, "motorcycle": 40, "bicycle": 40})
+_DEFAULT_WORST: Final[Mapping[str, float]] = MappingProxyType(
+    {"amota": 0.0, "amotp": 2.0, "recall": 0.0, "motar": 0.0, "mota": 0.0, "motp": 2.0, "mt": 0.0, "ml": -1.0,
+     "faf": 500, "gt": -1, "tp": 0.0, "fp": -1.0, "fn": -1.0, "ids": -1.0, "frag": -1.0, "tid": 20, "lgd": 20})
+_NAMES: Final[tuple[str, ...]] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
+_PRETTY: Final[Mapping[str, str]] = MappingProxyType({n: n.capitalize() for n in _NAMES})
+_COLORS: Final[Mapping[str, str]] = MappingProxyType(
+    {"bicycle": "C9", "bus": "C2", "car": "C0", "motorcycle": "C6", "pedestrian": "C5", "trailer": "C3",
+     "truck": "C1"})
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    """The nuScenes tracking evaluation settings (the devkit's ``TrackingConfig``); the defaults
+    are ``tracking_nips_2019``.
+
+    ``metric_worst``: the value a metric takes at a recall threshold that is never reached (AMOTA
+    and AMOTP average them in); -1 means "derived" (ML: every object, GT and FN: every box, FP,
+    IDS and FRAG: NaN), as in the devkit."""
+
+    name: str = PRESET
+    tracking_names: tuple[str, ...] = _NAMES
+    pretty_tracking_names: Mapping[str, str] = dataclasses.field(default_factory=lambda: _PRETTY)
+    tracking_colors: Mapping[str, str] = dataclasses.field(default_factory=lambda: _COLORS)
+    class_range_m: Mapping[str, float] = dataclasses.field(default_factory=lambda: _DEFAULT_RANGES)
+    dist_fcn: str = "center_distance"
+    dist_th_tp_m: float = 2.0
+    min_recall: float = 0.1
+    max_boxes_per_sample: int = 500
+    metric_worst: Mapping[str, float] = dataclasses.field(default_factory=lambda: _DEFAULT_WORST)
+    num_thresholds: int = 40
+    source: str = "nuscenes-devkit 1.2.0, nuscenes/eval/tracking/configs/tracking_nips_2019.json"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tracking_names", tuple(self.tracking_names))
+        for field in ("pretty_tracking_names", "tracking_colors", "class_range_m", "metric_worst"):
+            object.__setattr__(self, field, MappingProxyType(dict(getattr(self, field))))
+        unknown = [n for n in self.tracking_names if n not in DETECTION_CLASSES]
+        if unknown or not self.tracking_names:
+            raise ConfigError(f"tracking_names must be detection classes ({', '.join(DETECTION_CLASSES)}); "
+                              f"unknown: {unknown or 'none given'}")
+        if set(self.class_range_m) != set(self.tracking_names):
+            raise ConfigError(f"class_range_m must give a range for exactly the tracking_names "
+                              f"({', '.join(self.tracking_names)}); got {', '.join(self.class_range_m)}")
+        if any(not r > 0 for r in self.class_range_m.values()):
+            raise ConfigError(f"every class range must be > 0 m, got {dict(self.class_range_m)}")
+        if self.dist_fcn != "center_distance":
+            raise ConfigError(f"dist_fcn must be 'center_distance' (the devkit's tracking evaluation hard-codes "
+                              f"it), got {self.dist_fcn!r}")
+        if not self.dist_th_tp_m > 0:
+            raise ConfigError(f"dist_th_tp_m must be a positive distance in metres (2 in the devkit), "
+                              f"got {self.dist_th_tp_m}")
+        if not 0 <= self.min_recall <= 1:
+            raise ConfigError(f"min_recall must be in [0, 1] (0.1 in the devkit), got {self.min_recall}")
+        if self.max_boxes_per_sample < 1:
+            raise ConfigError(f"max_boxes_per_sample must be >= 1, got {self.max_boxes_per_sample}")
+        if self.num_thresholds < 1:
+            raise ConfigError(f"num_thresholds must be >= 1 (40 in the devkit), got {self.num_thresholds}")
+        missing = [m for m in TRACKING_METRICS if m not in self.metric_worst]
+        if missing:
+            raise ConfigError(f"metric_worst must give a value for every metric; missing: {', '.join(missing)}")
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """The evaluated classes, sorted (the devkit's ``class_names``): the order of every output."""
+        return tuple(sorted(self.class_range_m))
+
+    def to_json(self) -> dict[str, Any]:
+        """The fsbench form (units in the names), as in the preset files."""
+        return {"name": self.name, "source": self.source, "tracking_names": list(self.tracking_names),
+                "pretty_tracking_names": dict(self.pretty_tracking_names),
+                "tracking_colors": dict(self.tracking_colors), "class_range_m": dict(self.class_range_m),
+                "dist_fcn": self.dist_fcn, "dist_th_tp_m": self.dist_th_tp_m, "min_recall": self.min_recall,
+                "max_boxes_per_sample": self.max_boxes_per_sample, "metric_worst": dict(self.metric_worst),
+                "num_thresholds": self.num_thresholds}
+
+    def devkit_cfg(self) -> dict[str, Any]:
+        """The devkit's ``TrackingConfig.serialize()`` layout (the ``cfg`` of metrics_summary.json)."""
+        out = {k.removesuffix("_m"): v for k, v in self.to_json().items() if k not in ("name", "source")}
+        return {k: out[k] for k in ("tracking_names", "pretty_tracking_names", "tracking_colors", "class_range",
+                                    "dist_fcn", "dist_th_tp", "min_recall", "max_boxes_per_sample", "metric_worst",
+                                    "num_thresholds")}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> TrackingConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown tracking config fields {sorted(unknown)}; known: {sorted(known)}")
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise ConfigError(f"tracking config: {exc}") from None
+
+    @classmethod
+    def preset(cls, name: str = PRESET) -> TrackingConfig:
+        """A named preset shipped in ``fsbench/eval/tracking/configs/``."""
+        folder = resources.files("fsbench.eval.tracking") / "configs"
+        names = sorted(p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json"))
+        if name not in names:
+            raise ConfigError(f"unknown tracking config {name!r}; known: {', '.join(names)}")
+        return cls.from_json(json.loads((folder / f"{name}.json").read_text()))
