@@ -145,8 +145,8 @@ def clear_mot(boxes: MotBoxes, lane_cls: IntArray, lane_thr: FloatArray, pairs: 
     lane_cls = np.asarray(lane_cls, np.int64)
     lane_thr = np.asarray(lane_thr, np.float64)
     n_lanes, n_sc, n_cls = len(lane_cls), boxes.n_scenes, boxes.n_classes
-    if n_lanes and (np.any(np.diff(lane_cls) < 0)
-                    or np.any((np.diff(lane_cls) == 0) & (np.diff(lane_thr) < 0))):
+    if n_lanes and (np.any(lane_cls[1:] < lane_cls[:-1])
+                    or np.any((lane_cls[1:] == lane_cls[:-1]) & (lane_thr[1:] < lane_thr[:-1]))):
         raise ValueError("lanes must be sorted by class, then by threshold")
     lane_start = np.searchsorted(lane_cls, np.arange(n_cls))
     lanes_of = np.bincount(lane_cls, minlength=n_cls)
