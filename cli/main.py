@@ -167,7 +167,7 @@ def check(dataroot: Path, version: str, split: str | None) -> None:
 
 
 DEFAULT_WORK = Path("fsbench-work")
-_FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscenes-prediction")
+_FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscenes-prediction", "nuscenes-tracking")
 """fsbench.formats.FORMAT_NAMES, spelled here so that --help does not import the readers."""
 
 
@@ -252,7 +252,7 @@ Example:
 @click.argument("more_runs", nargs=-1, metavar="[NAME]...")
 @click.option("--profile", default="foresight", show_default=True,
               help="Scoring profile: foresight, uniad, sparsedrive, vip3d, av2, mfeval, nuscenes-detection, "
-                   "nuscenes-prediction, or a profile .json.")
+                   "nuscenes-prediction, nuscenes-tracking (tracks), or a profile .json.")
 @click.option("--compare", "baseline", metavar="BASELINE",
               help="Compare the scored runs with run BASELINE: WORK/scores/PROFILE/comparison.parquet, "
                    "sample_deltas.parquet, report.md, horizons.png, epa_curve.png.")
@@ -303,9 +303,9 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
         raise click.UsageError("--name goes with --pred FILE")
     if (pred_format or allow_pickle) and pred_file is None:
         raise click.UsageError("--format and --allow-pickle go with --pred FILE")
-    if baseline and gt_agents(options.profile):
-        raise click.UsageError(f"--compare: profile {options.profile.name} scores given ground-truth agents, which the "
-                               "comparison's bootstrap (detections, EPA) does not cover yet")
+    if baseline and (gt_agents(options.profile) or options.profile.tracking is not None):
+        raise click.UsageError(f"--compare: profile {options.profile.name} scores given ground-truth agents or tracks, "
+                               "which the comparison's bootstrap (detections, EPA) does not cover yet")
     ws = Workspace(work)
     ws.require_gt()  # before anything is written (or WORK/runs created)
     with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
@@ -324,7 +324,8 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
 
                     pred, run_meta = read_formatted(ws, name, pred_file, pred_format, allow_pickle)
                 else:
-                    pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample)
+                    pred, sha256 = read_predictions(pred_file, options.detection.max_boxes_per_sample,
+                                                    tracking=options.profile.tracking is not None)
                     if pred.trajs is None and options.profile.forecast is not None:
                         from fsbench.formats import forecast_fields_format
 
@@ -379,6 +380,8 @@ def _echo_scores(scores: Any, options: Any, detail: bool) -> None:
     from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
 
     result = scores.detection
+    if scores.tracking is not None:  # a tracking profile: the run's tracks only
+        return click.echo("\n".join(scores.tracking.summary_lines(scores.name)))
     if result is None:  # given ground-truth agents: the devkit's prediction metrics
         from fsbench.eval.score import prediction_metrics
 

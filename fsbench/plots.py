@@ -166,6 +166,37 @@ def epa_curve_figure(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], profil
     return fig
 
 
+@styled
+def tracking_curves_figure(curves: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                           amota: Mapping[str, float], title: str) -> Figure:
+    """MOTAR (left) and MOTP (right) against the hypothetical recall of each threshold, one line
+    per class (the devkit's recall-metric curves); AMOTA and AMOTP average them over the recalls.
+
+    ``curves[class]`` = (recall_hypo (K,), MOTAR (K,), MOTP (K,) m), NaN where a recall is not
+    reached (a gap); ``amota[class]`` is shown in the legend."""
+    fig, axes = new_figure(10.0, 4.0, 1, 2)
+    drawn = 0
+    for i, (name, (recall, motar, motp)) in enumerate(curves.items()):
+        if np.all(np.isnan(recall)):
+            continue
+        label = f"{name} (AMOTA {amota[name]:.3f})"
+        axes[0, 0].plot(recall, motar, marker="o", ms=2.5, lw=1.3, color=colour(i), label=label)
+        axes[0, 1].plot(recall, motp, marker="o", ms=2.5, lw=1.3, color=colour(i), label=label)
+        drawn += 1
+    axes[0, 0].set(xlabel="recall (hypothetical, of the score threshold)", ylabel="MOTAR", xlim=(0, 1.02),
+                   ylim=(0, 1.02), title="MOTAR against recall")
+    axes[0, 1].set(xlabel="recall (hypothetical, of the score threshold)", ylabel="MOTP (m)", xlim=(0, 1.02),
+                   title="MOTP against recall")
+    axes[0, 1].set_ylim(bottom=0)
+    if drawn:
+        axes[0, 0].legend(title="class", fontsize="small")
+    else:
+        axes[0, 0].text(0.5, 0.5, "no class reaches the minimum recall", ha="center", va="center",
+                        transform=axes[0, 0].transAxes)
+    fig.suptitle(title)
+    return fig
+
+
 # ---------------------------------------------------------------------------- anchors, training
 @styled
 def anchors_figure(groups: Mapping[str, np.ndarray], counts: Mapping[str, np.ndarray], title: str) -> Figure:

@@ -52,6 +52,7 @@ from fsbench.timing import stopwatch
 
 if TYPE_CHECKING:  # the forecast modules (scipy) are imported when a run has forecasts
     from fsbench.eval.forecast.evaluate import ForecastResult
+    from fsbench.eval.tracking.evaluate import TrackingResult
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +89,7 @@ class RunScores:
     submission_meta: dict[str, Any]
     meta: dict[str, Any]  # the scores' meta.json
     samples: pa.Table | None = None  # samples.parquet (fsbench.eval.samples.sample_table)
+    tracking: TrackingResult | None = None  # a tracking profile's (fsbench.eval.tracking.scoring)
 
 
 def _with_run(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
@@ -209,6 +211,10 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
     profile = options.profile
     if gt is None:
         gt = load_ground_truth(ws)
+    if profile.tracking is not None:  # the run's tracks, nothing else
+        from fsbench.eval.tracking.scoring import compute_tracking_scores
+
+        return compute_tracking_scores(ws, name, pred, run_meta, options, gt)
     with Task("gt-sha256", sha256_of, ws.gt_boxes) as gt_sha256:  # while scoring (no GIL)
         source = str(run_meta.get("source", {}).get("path", name))
         result: DetectionResult | None = None
@@ -249,6 +255,10 @@ def _samples(ws: Workspace, gt: EvalGroundTruth, result: DetectionResult, fc: Fo
 def write_scores(work: Path | Workspace, scores: RunScores, options: ScoreOptions, gt: EvalGroundTruth) -> Path:
     """Write WORK/scores/PROFILE/NAME/ (staged, then published in one rename); returns it."""
     ws = workspace(work)
+    if scores.tracking is not None:
+        from fsbench.eval.tracking.scoring import write_tracking_scores
+
+        return write_tracking_scores(ws, scores, options)
     name, profile, result, fc = scores.name, options.profile, scores.detection, scores.forecast
     with stopwatch(log, "writing scores"), StagedDirectory(ws.score(name, profile.name), overwrite=True) as stage:
         tmp = stage.tmp

@@ -3,7 +3,8 @@
 One module per format, each a :class:`~fsbench.formats.base.Format` (recognise, read, write):
 ``uniad`` (results_nusc.json), ``uniad-pkl`` (the test pickle), ``sparsedrive`` (the test
 pickle), ``vip3d`` (results_nusc.json), ``mfeval`` (its input JSON), ``nuscenes-prediction`` (the
-prediction challenge's submission). Reading turns a file into a run's predictions with global
+prediction challenge's submission), ``nuscenes-tracking`` (the tracking submission: tracks, no
+forecasts). Reading turns a file into a run's predictions with global
 forecasts (M x T x 2 absolute positions, M probabilities); writing is the inverse, so
 ``read(write(run)) == run``.
 
@@ -27,6 +28,7 @@ from fsbench.errors import DataError
 from fsbench.formats import (
     mfeval,
     nuscenes_prediction,
+    nuscenes_tracking,
     sparsedrive,
     uniad,
     uniad_pkl,
@@ -39,7 +41,8 @@ from fsbench.runs.workspace import Workspace, workspace
 log = logging.getLogger(__name__)
 
 FORMATS: Final[dict[str, Format]] = {f.name: f for f in (
-    uniad.FORMAT, uniad_pkl.FORMAT, sparsedrive.FORMAT, vip3d.FORMAT, mfeval.FORMAT, nuscenes_prediction.FORMAT)}
+    uniad.FORMAT, uniad_pkl.FORMAT, sparsedrive.FORMAT, vip3d.FORMAT, mfeval.FORMAT, nuscenes_prediction.FORMAT,
+    nuscenes_tracking.FORMAT)}
 """Every format by name."""
 FORMAT_NAMES: Final[tuple[str, ...]] = tuple(FORMATS)
 _PICKLE_SUFFIXES: Final[tuple[str, ...]] = (".pkl", ".pickle")
@@ -177,18 +180,18 @@ def export_run(work: Path | Workspace, name: str, fmt: str, out: Path) -> tuple[
     ws = workspace(work)
     ws.require_gt()
     pred, meta = read_run(ws, name)
-    if pred.trajs is None or pred.trajs_prob is None:
+    form = FORMATS[fmt]
+    if form.forecasts and (pred.trajs is None or pred.trajs_prob is None):
         raise DataError(f"run {name} has no forecasts (trajs, trajs_prob); format {fmt} carries them for every box")
     ctx = Context(Path(out), ws)
-    frame = forecast_frame(meta, str(ws.run(name)))
-    if frame.value != "global":
+    frame = forecast_frame(meta, str(ws.run(name))) if form.forecasts else None
+    if frame is not None and frame.value != "global":
         from fsbench.eval.forecast.frames import to_global
 
         frames = load_frames(ws)
         rows = frames.positions(pred.sample_tokens, ws.run(name))[pred.sample]
         pred = dataclasses.replace(pred, trajs=to_global(pred.trajs, frame, rows, pred.translation, frames.to_sensor,
                                                          frames.origin))
-    form = FORMATS[fmt]
     obj = form.write(pred, ctx)
     data = pickle.dumps(obj, protocol=4) if form.pickle else json.dumps(obj).encode()
     atomic_write_bytes(Path(out), data)

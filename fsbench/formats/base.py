@@ -109,6 +109,7 @@ class Format:
     looks_like: Callable[[Any], bool]
     read: Callable[[Any, Context], Predictions]
     write: Callable[[Predictions, Context], Any]
+    forecasts: bool = True  # the layout carries a forecast for every box (every format but nuscenes-tracking)
 
 
 # ---------------------------------------------------------------------------- maths

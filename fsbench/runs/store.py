@@ -37,9 +37,11 @@ log = logging.getLogger(__name__)
 META_OPTIONS = orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY
 
 
-def read_predictions(path: Path, max_boxes_per_sample: int = 500) -> tuple[Predictions, str]:
+def read_predictions(path: Path, max_boxes_per_sample: int = 500, *, tracking: bool = False
+                     ) -> tuple[Predictions, str]:
     """A predictions input (a submission JSON, or a ``.parquet`` predictions table) and the
-    sha256 of its bytes (hashed in a thread while it is parsed)."""
+    sha256 of its bytes (hashed in a thread while it is parsed); with ``tracking`` a JSON file
+    is a tracking submission (:mod:`fsbench.runs.tracking_submission`)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path} does not exist (a nuScenes detection submission JSON or a .parquet "
@@ -47,6 +49,10 @@ def read_predictions(path: Path, max_boxes_per_sample: int = 500) -> tuple[Predi
     with Task("sha256", sha256_of, path) as digest, stopwatch(log, f"reading {path}"):
         if path.suffix == ".parquet":
             pred = read_predictions_parquet(path)
+        elif tracking:
+            from fsbench.runs.tracking_submission import read_tracking_submission
+
+            pred = read_tracking_submission(path, max_boxes_per_sample)
         else:
             pred = read_submission(path, max_boxes_per_sample)
         return pred, digest.result()

@@ -111,7 +111,7 @@ def test_undeclared_frame_and_unknown_profile(world, tmp_path: Path) -> None:
     assert not (work / "scores" / "foresight" / "noframe").exists()
     code, out = _score(["--work", str(work), "--pred", str(path), "--name", "x", "--profile", "unaid"])
     assert code == 1 and ("unknown profile 'unaid'; known: av2, foresight, mfeval, nuscenes-detection, "
-                          "nuscenes-prediction, sparsedrive, uniad, vip3d") in out
+                          "nuscenes-prediction, nuscenes-tracking, sparsedrive, uniad, vip3d") in out
 
 
 def test_detection_only_run_under_a_forecast_profile(world) -> None:

@@ -20,6 +20,7 @@ from typing import Any, Final, Mapping
 
 from fsbench.errors import ConfigError
 from fsbench.eval.detection.config import DetectionConfig
+from fsbench.eval.tracking.config import TrackingConfig
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 
 DEFAULT_PROFILE: Final[str] = "foresight"
@@ -476,10 +477,16 @@ class Profile:
     forecast: ForecastConfig | None = None
     choices: Mapping[str, str] = dataclasses.field(default_factory=lambda: MappingProxyType({}))
     """Settings the cited source leaves open, and what this profile chose (the foresight profile)."""
+    tracking: TrackingConfig | None = None
+    """The nuScenes tracking evaluation (``nuscenes-tracking``): a profile with it scores the
+    run's tracks and nothing else (no detection or forecast part)."""
 
     def __post_init__(self) -> None:
         if not self.name or not self.description or not self.cites:
             raise ConfigError(f"profile {self.name!r}: name, description and cites are required")
+        if self.tracking is not None and self.forecast is not None:
+            raise ConfigError(f"profile {self.name!r}: a tracking profile scores tracks only; set forecast to null "
+                              "(score the forecasts under another profile)")
         if self.version < 1:
             raise ConfigError(f"profile {self.name!r}: version must be >= 1, got {self.version}")
         object.__setattr__(self, "cites", tuple(self.cites))
@@ -490,7 +497,8 @@ class Profile:
         return {"name": self.name, "version": self.version, "description": self.description,
                 "cites": list(self.cites), "detection": self.detection.to_json(),
                 "forecast": None if self.forecast is None else self.forecast.to_json(),
-                "choices": dict(self.choices)}
+                "choices": dict(self.choices),
+                **({} if self.tracking is None else {"tracking": self.tracking.to_json()})}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any], source: str = "profile") -> Profile:
@@ -512,6 +520,11 @@ class Profile:
                 if bad:
                     raise ConfigError(f"unknown forecast fields {sorted(bad)}; known: {sorted(fields)}")
                 kwargs["forecast"] = ForecastConfig(**fc)
+            tr = kwargs.get("tracking")
+            if isinstance(tr, str):
+                kwargs["tracking"] = TrackingConfig.preset(tr)
+            elif isinstance(tr, Mapping):
+                kwargs["tracking"] = TrackingConfig.from_json(tr)
             return cls(**kwargs)
         except (TypeError, ConfigError) as exc:
             raise ConfigError(f"{source}: {exc}") from None

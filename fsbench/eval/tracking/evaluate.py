@@ -127,6 +127,19 @@ class TrackingResult:
         return algo.over_classes(name, np.array([values[c] for c in self.config.class_names], np.float64),
                                  SUMMED_METRICS)
 
+    def summary_lines(self, run: str) -> list[str]:
+        """What ``fsbench score`` prints: the main metrics over the classes, then per class."""
+        m = self.metric
+        lines = [f"{run}: AMOTA {m('amota'):.4f}  AMOTP {m('amotp'):.4f}  MOTA {m('mota'):.4f}  MOTP {m('motp'):.4f}"
+                 f"  RECALL {m('recall'):.4f}  IDS {m('ids'):.0f}  FRAG {m('frag'):.0f}  FP {m('fp'):.0f}"
+                 f"  FN {m('fn'):.0f}",
+                 f"  {'class':<12}{'AMOTA':>8}{'AMOTP':>8}{'MOTA':>8}{'RECALL':>8}{'IDS':>7}{'FRAG':>7}{'GT':>8}"]
+        for c in self.config.class_names:
+            v = {k: self.label_metrics[k][c] for k in ("amota", "amotp", "mota", "recall", "ids", "frag", "gt")}
+            lines.append(f"  {c:<12}{v['amota']:>8.3f}{v['amotp']:>8.3f}{v['mota']:>8.3f}{v['recall']:>8.3f}"
+                         f"{v['ids']:>7.0f}{v['frag']:>7.0f}{v['gt']:>8.0f}")
+        return lines
+
 
 # ---------------------------------------------------------------------------- inputs
 def tracking_boxes(pred: Predictions, p_sample: IntArray, gt: EvalGroundTruth, config: TrackingConfig,

@@ -20,12 +20,12 @@ from fsbench.eval.profiles import (
 
 def test_presets():
     assert profile_names() == ["av2", "foresight", "mfeval", "nuscenes-detection", "nuscenes-prediction",
-                               "sparsedrive", "uniad", "vip3d"]
+                               "nuscenes-tracking", "sparsedrive", "uniad", "vip3d"]
     assert DEFAULT_PROFILE == "foresight"
 
 
 @pytest.mark.parametrize("name", ["av2", "foresight", "mfeval", "nuscenes-detection", "nuscenes-prediction",
-                                  "sparsedrive", "uniad", "vip3d"])
+                                  "nuscenes-tracking", "sparsedrive", "uniad", "vip3d"])
 def test_round_trip(name, tmp_path):
     p = load_profile(name)
     assert p.name == name and p.cites
@@ -33,7 +33,8 @@ def test_round_trip(name, tmp_path):
     path = tmp_path / "mine.json"
     path.write_text(json.dumps(p.to_json()))
     assert load_profile(str(path)) == p
-    assert (p.forecast is None) == (name == "nuscenes-detection")
+    assert (p.forecast is None) == (name in ("nuscenes-detection", "nuscenes-tracking"))
+    assert (p.tracking is None) == (name != "nuscenes-tracking")
 
 
 def test_foresight_states_every_open_choice():
@@ -44,7 +45,7 @@ def test_foresight_states_every_open_choice():
 
 def test_unknown_profile_lists_known():
     with pytest.raises(ConfigError, match="unknown profile 'unaid'; known: av2, foresight, mfeval, nuscenes-detection, "
-                                          "nuscenes-prediction, sparsedrive"):
+                                          "nuscenes-prediction, nuscenes-tracking, sparsedrive"):
         load_profile("unaid")
 
 

@@ -1,0 +1,159 @@
+"""The nuScenes tracking submission JSON, read into :class:`Predictions` columns with track ids.
+
+A tracking submission (what UniAD, ViP3D and SparseDrive write for the devkit's
+``TrackingEval``) is ``{"meta": {...}, "results": {sample_token: [box, ...], ...}}``; each box
+has ``sample_token`` (its key), ``translation`` (3), ``size`` (3), ``rotation`` (4, w x y z),
+``velocity`` (2; NaN allowed), ``tracking_id`` (a string, or an integer as some writers give it:
+the devkit uses either as a key), ``tracking_name`` (one of the 7 tracking classes),
+``tracking_score`` and optionally ``num_pts`` (an integer) and ``ego_translation`` (3, which the
+devkit recomputes). Other fields are ignored, as the devkit ignores them (UniAD's file also holds
+its detection and forecast fields).
+
+The columns: ``detection_class`` the tracking class, ``score`` the tracking score, ``track_id``
+(P,) int64: the tracking ids numbered in order of first appearance (the string "1" and the
+integer 1 are different ids, as in the devkit; an id names a track only within its scene, which
+the evaluation keeps apart). Boxes keep their order (samples in file order, then list order).
+
+Accepted is JSON as Python's ``json`` reads it, no key given twice in one object, the nuScenes
+box rules of :func:`fsbench.runs.predictions.check_values`, scores finite and >= 0, at most
+``max_boxes_per_sample`` boxes per sample; every error names the file and the JSON path of the
+bad field.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from operator import attrgetter
+from pathlib import Path
+from typing import Any, Final
+
+import msgspec
+import numpy as np
+
+from fsbench.errors import DataError
+from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
+from fsbench.runs.submission import _DuplicateKey, _no_duplicates, _token_path, _where_error
+
+TRACKING_NAMES: Final[tuple[str, ...]] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
+"""The classes of the nuScenes tracking benchmark (``tracking_nips_2019``)."""
+_INT64: Final[int] = 1 << 63
+_FIELD: Final[dict[str, str]] = {"detection_score": "tracking_score", "detection_class": "tracking_name"}
+
+
+class _TrackBox(msgspec.Struct, gc=False):
+    """One box of a tracking submission; unknown fields ignored (as the devkit does)."""
+
+    sample_token: str
+    translation: tuple[float, float, float]
+    size: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    velocity: tuple[float, float]
+    tracking_id: str | int
+    tracking_name: str
+    tracking_score: float
+    num_pts: int | msgspec.UnsetType = msgspec.UNSET
+    ego_translation: tuple[float, float, float] | msgspec.UnsetType = msgspec.UNSET
+
+
+def read_tracking_submission(path: Path, max_boxes_per_sample: int = 500,
+                             tracking_names: tuple[str, ...] = TRACKING_NAMES) -> Predictions:
+    """Read and check a nuScenes tracking submission JSON (see the module docstring)."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the tracking submission: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not UTF-8 text at byte {exc.start} (JSON files are UTF-8)") from None
+    try:
+        data = json.loads(text, object_pairs_hook=_no_duplicates)
+    except _DuplicateKey as exc:
+        raise DataError(f"{path}: the key {str(exc)!r} is given twice in one object (a JSON reader keeps only "
+                        "one of them); remove the duplicate") from None
+    except RecursionError:
+        raise DataError(f"{path}: nested too deeply to be a submission") from None
+    except ValueError as exc:
+        raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
+    return tracking_predictions(path, data, max_boxes_per_sample, tracking_names)
+
+
+def tracking_predictions(path: Path, data: Any, max_boxes_per_sample: int = 500,
+                         tracking_names: tuple[str, ...] = TRACKING_NAMES) -> Predictions:
+    """The Predictions of a decoded tracking submission ``data`` (read from ``path``), every value checked."""
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: a tracking submission is a JSON object with 'meta' and 'results', found a "
+                        f"{type(data).__name__}")
+    for key in ("meta", "results"):
+        if key not in data:
+            raise DataError(f"{path}: no '{key}' field (a nuScenes tracking submission has 'meta' and 'results')")
+    meta, results = data["meta"], data["results"]
+    if not isinstance(meta, dict):
+        raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
+    if not isinstance(results, dict):
+        raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
+                        f"{type(results).__name__}")
+    decoded: dict[str, list[_TrackBox]] = {}
+    for token, boxes in results.items():
+        try:
+            decoded[token] = msgspec.convert(boxes, list[_TrackBox])
+        except msgspec.ValidationError as exc:
+            raise DataError(_where_error(path, token, str(exc))) from None
+    return _columns(path, meta, decoded, max_boxes_per_sample, tracking_names)
+
+
+def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[_TrackBox]], max_boxes: int,
+             tracking_names: tuple[str, ...]) -> Predictions:
+    tokens = list(results)
+    counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
+    if len(counts) and counts.max() > max_boxes:
+        s = int(np.argmax(counts > max_boxes))
+        raise DataError(f"{path}: {_token_path(tokens[s])} has {counts[s]} boxes; at most {max_boxes} per sample "
+                        "are allowed (the nuScenes rule)")
+    boxes = list(itertools.chain.from_iterable(results.values()))
+    n = len(boxes)
+    sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+
+    def where(row: int, field: str | None = None) -> str:
+        s = int(sample[row])
+        name = _FIELD.get(field or "", field)
+        return f"{path}: {_token_path(tokens[s])}[{row - starts[s]}]" + (f".{name}" if name else "")
+
+    listed = list(map(attrgetter("sample_token"), boxes))
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
+    if listed != expected:
+        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
+        raise DataError(f"{where(row, 'sample_token')} is {listed[row]!r}, not the sample it is listed under")
+    names = list(map(attrgetter("tracking_name"), boxes))
+    index = {c: DETECTION_CLASSES.index(c) for c in tracking_names}
+    cls = np.fromiter((index.get(c, -1) for c in names), np.int64, n)
+    if n and cls.min() < 0:
+        row = int(np.argmax(cls < 0))
+        raise DataError(f"{where(row, 'tracking_name')} = {names[row]!r} is not a tracking class; known: "
+                        f"{', '.join(tracking_names)}")
+    score = np.fromiter(map(attrgetter("tracking_score"), boxes), np.float64, n)
+    bad = ~np.isfinite(score) | (score < 0)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise DataError(f"{where(row, 'tracking_score')} must be finite and >= 0, found {float(score[row])!r}")
+    ids: dict[Any, int] = {}
+    raw_ids = map(attrgetter("tracking_id"), boxes)
+    track = np.fromiter((ids.setdefault((type(v), v), len(ids)) for v in raw_ids), np.int64, n)
+
+    def vectors(field: str, width: int) -> np.ndarray:
+        return np.fromiter(itertools.chain.from_iterable(map(attrgetter(field), boxes)), np.float64,
+                           n * width).reshape(n, width)
+
+    num = list(map(attrgetter("num_pts"), boxes))
+    for row, v in enumerate(num):
+        if v is not msgspec.UNSET and not -_INT64 <= v < _INT64:
+            raise DataError(f"{where(row, 'num_pts')} = {v} does not fit a 64-bit integer")
+    num_pts = np.fromiter((NO_NUM_PTS if v is msgspec.UNSET else v for v in num), np.int64, n)
+    pred = Predictions(sample_tokens=tokens, sample=sample, translation=vectors("translation", 3),
+                       size=vectors("size", 3), rotation=vectors("rotation", 4), velocity=vectors("velocity", 2),
+                       detection_class=cls, score=score, attribute=np.full(n, NO_ATTRIBUTE, np.int64),
+                       num_pts=num_pts, meta=meta, track_id=track)
+    check_values(pred, where)
+    return pred
