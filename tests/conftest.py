@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 try:
-    from tests.helpers.devkit_oracle import AV2, OracleUnavailable, oracle_python
+    from tests.helpers.devkit_oracle import AV2, TRACKING, OracleUnavailable, oracle_python
 except ModuleNotFoundError:  # the repository root is not on sys.path; pytest put tests/ there
-    from helpers.devkit_oracle import AV2, OracleUnavailable, oracle_python  # type: ignore[no-redef,import-not-found]
+    from helpers.devkit_oracle import AV2, TRACKING, OracleUnavailable, oracle_python  # type: ignore[no-redef,import-not-found]
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -38,3 +38,13 @@ def av2_python() -> Path:
         return oracle_python(AV2)
     except OracleUnavailable as exc:
         pytest.skip(f"av2 oracle unavailable: {exc.reason}")
+
+
+@pytest.fixture(scope="session")
+def tracking_python() -> Path:
+    """Interpreter of the tracking oracle venv (the devkit with motmetrics 1.4.0); skips the test
+    where it cannot be built."""
+    try:
+        return oracle_python(TRACKING)
+    except OracleUnavailable as exc:
+        pytest.skip(f"tracking oracle unavailable: {exc.reason}")

@@ -3,16 +3,16 @@
 A tracking submission (what UniAD, ViP3D and SparseDrive write for the devkit's
 ``TrackingEval``) is ``{"meta": {...}, "results": {sample_token: [box, ...], ...}}``; each box
 has ``sample_token`` (its key), ``translation`` (3), ``size`` (3), ``rotation`` (4, w x y z),
-``velocity`` (2; NaN allowed), ``tracking_id`` (a string, or an integer as some writers give it:
-the devkit uses either as a key), ``tracking_name`` (one of the 7 tracking classes),
+``velocity`` (2; NaN allowed), ``tracking_id`` (a string, or an integer as some writers give it;
+one kind in the whole file: numpy turns a frame's mixed ids into strings inside the devkit's
+matching, which changes its scores), ``tracking_name`` (one of the 7 tracking classes),
 ``tracking_score`` and optionally ``num_pts`` (an integer) and ``ego_translation`` (3, which the
 devkit recomputes). Other fields are ignored, as the devkit ignores them (UniAD's file also holds
 its detection and forecast fields).
 
 The columns: ``detection_class`` the tracking class, ``score`` the tracking score, ``track_id``
-(P,) int64: the tracking ids numbered in order of first appearance (the string "1" and the
-integer 1 are different ids, as in the devkit; an id names a track only within its scene, which
-the evaluation keeps apart). Boxes keep their order (samples in file order, then list order).
+(P,) int64: the tracking ids numbered in order of first appearance (an id names a track only
+within its scene, which the evaluation keeps apart). Boxes keep their order (samples in file order, then list order).
 
 Accepted is JSON as Python's ``json`` reads it, no key given twice in one object, the nuScenes
 box rules of :func:`fsbench.runs.predictions.check_values`, scores finite and >= 0, at most
@@ -138,9 +138,15 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[_TrackBox
     if bad.any():
         row = int(np.argmax(bad))
         raise DataError(f"{where(row, 'tracking_score')} must be finite and >= 0, found {float(score[row])!r}")
+    raw_ids = list(map(attrgetter("tracking_id"), boxes))
+    kinds = [isinstance(v, str) for v in raw_ids]
+    if n and any(kinds) and not all(kinds):
+        row = kinds.index(not kinds[0])
+        raise DataError(f"{where(row, 'tracking_id')} is {raw_ids[row]!r} but the first box's is {raw_ids[0]!r}: "
+                        "give every tracking id as a string, or every one as an integer (the devkit compares a "
+                        "frame's ids after numpy has turned them into one type, so mixed ones change its scores)")
     ids: dict[Any, int] = {}
-    raw_ids = map(attrgetter("tracking_id"), boxes)
-    track = np.fromiter((ids.setdefault((type(v), v), len(ids)) for v in raw_ids), np.int64, n)
+    track = np.fromiter((ids.setdefault(v, len(ids)) for v in raw_ids), np.int64, n)
 
     def vectors(field: str, width: int) -> np.ndarray:
         return np.fromiter(itertools.chain.from_iterable(map(attrgetter(field), boxes)), np.float64,
