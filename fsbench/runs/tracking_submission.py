@@ -147,6 +147,12 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[_TrackBox
                         "frame's ids after numpy has turned them into one type, so mixed ones change its scores)")
     ids: dict[Any, int] = {}
     track = np.fromiter((ids.setdefault(v, len(ids)) for v in raw_ids), np.int64, n)
+    _, first, count = np.unique(sample * max(len(ids), 1) + track, return_index=True, return_counts=True)
+    if len(count) and count.max() > 1:
+        row = int(first[int(np.argmax(count > 1))])
+        again = int(np.flatnonzero((sample == sample[row]) & (track == track[row]))[1])
+        raise DataError(f"{where(again, 'tracking_id')} is {raw_ids[row]!r}, the id of box {row - starts[sample[row]]} "
+                        "of the same sample: a track has at most one box per sample")
 
     def vectors(field: str, width: int) -> np.ndarray:
         return np.fromiter(itertools.chain.from_iterable(map(attrgetter(field), boxes)), np.float64,
