@@ -317,11 +317,34 @@ def class_names(detection_class: IntArray) -> list[str]:
     return np.array(DETECTION_CLASSES, dtype=object)[detection_class].tolist()
 
 
+def track_ids(values: Sequence[Any], where: Callable[[int], str]) -> IntArray:
+    """The track id (P,) of every box from a tool's per-box track identities (strings, or
+    integers, one kind in a file), numbered in order of first appearance; DataError naming the
+    first box of another kind."""
+    kinds = [isinstance(v, str) for v in values]
+    for row, v in enumerate(values):
+        ok = isinstance(v, str) or (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)))
+        if not ok or kinds[row] != kinds[0]:
+            raise DataError(f"{where(row)} = {v!r}: track ids must be all strings or all integers (the first box "
+                            f"has {values[0]!r})")
+    ids: dict[Any, int] = {}
+    return np.fromiter((ids.setdefault(v if kinds[0] else int(v), len(ids)) for v in values), np.int64, len(values))
+
+
+def written_track_ids(pred: Predictions, rows: IntArray) -> IntArray:
+    """The track id a writer gives each of ``rows``: the run's (a box without a track, or a run
+    without any, gets one of its own: above every track id, by row)."""
+    if pred.track_id is None:
+        return rows.astype(np.int64)
+    own = int(pred.track_id.max(initial=-1)) + 1 + rows
+    return np.where(pred.track_id[rows] >= 0, pred.track_id[rows], own).astype(np.int64)
+
+
 def predictions(path: Path, tokens: list[str], sample: IntArray, *, translation: FloatArray, size: FloatArray,
                 rotation: FloatArray, velocity: FloatArray, detection_class: IntArray, score: FloatArray,
                 trajs: FloatArray, trajs_prob: FloatArray, where: Callable[[int, str], str],
                 attribute: IntArray | None = None, num_pts: IntArray | None = None,
-                meta: dict[str, Any] | None = None) -> Predictions:
+                meta: dict[str, Any] | None = None, track_id: IntArray | None = None) -> Predictions:
     """The checked Predictions of a format's columns (forecasts global), every value rule of a
     submission applied (:func:`check_values`)."""
     n = len(score)
@@ -330,7 +353,7 @@ def predictions(path: Path, tokens: list[str], sample: IntArray, *, translation:
                        detection_class=detection_class, score=score.astype(np.float64),
                        attribute=np.full(n, NO_ATTRIBUTE, np.int64) if attribute is None else attribute,
                        num_pts=np.full(n, NO_NUM_PTS, np.int64) if num_pts is None else num_pts,
-                       meta=dict(meta or {}), trajs=trajs, trajs_prob=trajs_prob)
+                       meta=dict(meta or {}), trajs=trajs, trajs_prob=trajs_prob, track_id=track_id)
     check_values(pred, where)
     return pred
 

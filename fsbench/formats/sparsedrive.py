@@ -1,7 +1,8 @@
 """SparseDrive's test pickle (``tools/test.py``; ``models/motion/decoder.py``).
 
 A list, one entry per sample: ``{"img_bbox": {boxes_3d (N, >=7), scores_3d, labels_3d,
-instance_ids?, trajs_3d (N, M, T, 2), trajs_score (N, M), ...}}``: boxes in the sample's
+instance_ids?, trajs_3d (N, M, T, 2), trajs_score (N, M), ...}}`` (``instance_ids``: its tracker's
+identities, read as the run's track ids when the entries have them): boxes in the sample's
 LIDAR_TOP frame as SparseDrive's decoder writes them (x, y, z of the centre, length, width,
 height, yaw, vx, vy), ``trajs_3d`` absolute LIDAR_TOP positions (cumsum of offsets + box xy),
 ``trajs_score`` a per-mode sigmoid, not normalised (optional ``attribute_names``, fsbench's
@@ -28,6 +29,7 @@ from fsbench.formats.uniad_pkl import (
     attribute_column,
     from_lidar,
     to_lidar,
+    track_column,
 )
 from fsbench.runs.predictions import Predictions
 
@@ -60,7 +62,8 @@ def read(data: Any, ctx: base.Context) -> Predictions:
         tokens = [frames.tokens[i] for i in order]
         log.warning("%s: no sample tokens; entries taken as the split's samples in timestamp order (mmdet3d's info "
                     "files)", ctx.path)
-    parts: dict[str, list[Any]] = {k: [] for k in ("boxes", "score", "label", "traj", "logp", "attr")}
+    parts: dict[str, list[Any]] = {k: [] for k in ("boxes", "score", "label", "traj", "logp", "attr", "track")}
+    has_ids = isinstance(data[0], dict) and "instance_ids" in data[0].get("img_bbox", {}) if data else False
     for i, e in enumerate(data):
         where = f"{ctx.path}: [{i}].img_bbox"
         d = e.get("img_bbox") if isinstance(e, dict) else None
@@ -81,6 +84,7 @@ def read(data: Any, ctx: base.Context) -> Predictions:
         parts["attr"].append(attribute_column(d, len(boxes), where))
         parts["traj"].append(trajs[:, :, :, :2])
         parts["logp"].append(score)
+        track_column(parts, d, "instance_ids", len(boxes), where, first=has_ids)
         for k in ("score", "label"):
             if len(parts[k][-1]) != len(boxes):
                 raise DataError(f"{where}: {k}s_3d has {len(parts[k][-1])} values for {len(boxes)} boxes_3d")
@@ -95,7 +99,7 @@ def write(pred: Predictions, ctx: base.Context) -> Any:
     attrs = np.array(base.attribute_names(pred.attribute), dtype=object)
     return [{"token": token, "img_bbox": {"boxes_3d": boxes[rows], "scores_3d": pred.score[rows],
                                           "labels_3d": _CLASS_TO_LABEL[pred.detection_class[rows]],
-                                          "instance_ids": rows.astype(np.int64), "trajs_3d": local[rows],
+                                          "instance_ids": base.written_track_ids(pred, rows), "trajs_3d": local[rows],
                                           "trajs_score": prob[rows], "attribute_names": attrs[rows].tolist()}}
             for token, rows in zip(pred.sample_tokens, base.by_sample(pred))]
 

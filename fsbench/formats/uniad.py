@@ -3,7 +3,9 @@
 ``{"meta": ..., "results": {token: [{translation, size, rotation, velocity, detection_name,
 detection_score, attribute_name?, tracking_id, predict_traj (M, T, 2), predict_traj_score (M,)}]}}``:
 boxes global, ``predict_traj`` absolute positions in the sample's LIDAR_TOP frame, scores
-log-softmax. Read: trajs = L2G(predict_traj), probability = exp(predict_traj_score).
+log-softmax. Read: trajs = L2G(predict_traj), probability = exp(predict_traj_score), track_id =
+the ``tracking_id`` (UniAD's tracker; its ``tracking_name`` / ``tracking_score`` equal the
+detection name and score, which are read).
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ def looks_like(data: Any) -> bool:
 def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = "detection_score"
                    ) -> dict[str, Any]:
     """The nuScenes box fields of every box (global): translation, size, rotation, velocity
-    (NaN allowed), class, score, attribute ('' when absent)."""
+    (NaN allowed), class, score, attribute ('' when absent), and the track ids of ``tracking_id``
+    when the boxes have it (UniAD's and ViP3D's trackers)."""
     names = bl.strings(name)
     attrs = bl.strings("attribute_name", "")
     tokens = bl.strings("sample_token", "") if bl.has("sample_token") else None
@@ -38,7 +41,9 @@ def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = 
             "rotation": bl.array("rotation", (4,)), "velocity": bl.array("velocity", (2,), [np.nan, np.nan]),
             "detection_class": base.class_indices(names, lambda r: bl.where(r, name)),
             "score": bl.array(score, ()),
-            "attribute": base.attribute_indices(attrs, lambda r: bl.where(r, "attribute_name"))}
+            "attribute": base.attribute_indices(attrs, lambda r: bl.where(r, "attribute_name")),
+            "track_id": base.track_ids(bl.values("tracking_id"), lambda r: bl.where(r, "tracking_id"))
+            if bl.has("tracking_id") else None}
 
 
 def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name", score: str = "detection_score",
@@ -50,8 +55,8 @@ def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name
                   pred.velocity[rows].tolist())
     sc = pred.score[rows].tolist()
     return [{"sample_token": tok, "translation": t[i], "size": s[i], "rotation": q[i], "velocity": v[i],
-             name: names[i], score: sc[i], "attribute_name": attrs[i], "tracking_id": str(int(r))}
-            for i, r in enumerate(rows.tolist())]
+             name: names[i], score: sc[i], "attribute_name": attrs[i], "tracking_id": str(r)}
+            for i, r in enumerate(base.written_track_ids(pred, rows).tolist())]
 
 
 def read(data: Any, ctx: base.Context) -> Predictions:

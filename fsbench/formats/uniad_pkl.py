@@ -3,7 +3,8 @@
 ``{"bbox_results": [{token, boxes_3d (A, >=7), scores_3d (A,), labels_3d (A,), track_ids (A,),
 traj (A+1, M, T, 5), traj_scores (A+1, M)}, ...]}``: boxes in the sample's LIDAR_TOP frame,
 ``traj`` cumulative xy offsets from the box centre in the LIDAR_TOP axes (then sigma x, sigma y,
-rho), ``traj_scores`` log-softmax, the last row the ego car (dropped); optional
+rho), ``traj_scores`` log-softmax, the last row the ego car (dropped), ``track_ids`` its
+tracker's identities (read as the run's track ids when the records have them); optional
 ``attribute_names`` (A strings, fsbench's own extra). ``boxes_3d`` is read as
 mmdet3d's LiDAR box tensor: x, y, z of the bottom centre, x_size (length), y_size (width),
 z_size (height), yaw, vx, vy (an object with ``tensor`` is read through it); ``labels_3d``
@@ -72,7 +73,7 @@ def lidar_box_columns(boxes: np.ndarray, bottom: bool) -> tuple[np.ndarray, np.n
 
 def read(data: Any, ctx: base.Context) -> Predictions:
     recs = sample_records(ctx.path, data.get("bbox_results"), "bbox_results")
-    parts: dict[str, list[Any]] = {k: [] for k in ("boxes", "score", "label", "traj", "logp", "attr")}
+    parts: dict[str, list[Any]] = {k: [] for k in ("boxes", "score", "label", "traj", "logp", "attr", "track")}
     tokens: list[str] = []
     for i, r in enumerate(recs):
         where = f"{ctx.path}: bbox_results[{i}]"
@@ -95,6 +96,7 @@ def read(data: Any, ctx: base.Context) -> Predictions:
         parts["attr"].append(attribute_column(r, a, where))
         parts["traj"].append(traj[:a, :, :, :2])
         parts["logp"].append(logp[:a])
+        track_column(parts, r, "track_ids", a, where, first="track_ids" in recs[0])
         for k in ("score", "label"):
             if len(parts[k][-1]) != a:
                 raise DataError(f"{where}: {'scores_3d' if k == 'score' else 'labels_3d'} has {len(parts[k][-1])} "
@@ -102,6 +104,20 @@ def read(data: Any, ctx: base.Context) -> Predictions:
     counts = np.array([len(b) for b in parts["boxes"]], np.int64)
     return from_lidar(ctx, tokens, counts, parts, bottom=True, offsets=True, prob=lambda lp: np.exp(lp),
                       where=lambda row, field: _where(ctx.path, "bbox_results", counts, row, field))
+
+
+def track_column(parts: dict[str, list[Any]], record: dict[str, Any], key: str, n: int, where: str,
+                 first: bool) -> None:
+    """The record's per-box track ids (``key``, n integers) into ``parts['track']`` when the
+    file's first record has them (then every record needs them)."""
+    if not first:
+        return
+    if key not in record:
+        raise DataError(f"{where}.{key} is missing (the first record has track ids: every record needs them)")
+    ids = as_array(record[key], f"{where}.{key}", 1)
+    if len(ids) != n or not np.issubdtype(ids.dtype, np.integer):
+        raise DataError(f"{where}.{key} must be {n} integers (one per box), found {ids.dtype} x {len(ids)}")
+    parts["track"].append(ids.astype(np.int64))
 
 
 def _where(path: Any, key: str, counts: np.ndarray, row: int, field: str) -> str:
@@ -135,7 +151,9 @@ def from_lidar(ctx: base.Context, tokens: list[str], counts: np.ndarray, parts: 
                             score=np.concatenate(parts["score"]) if parts["score"] else np.zeros(0),
                             attribute=base.attribute_indices([a for attrs in parts["attr"] for a in attrs],
                                                              lambda row: where(row, "attribute_names")),
-                            trajs=trajs, trajs_prob=prob(score_m), where=where)
+                            trajs=trajs, trajs_prob=prob(score_m), where=where,
+                            track_id=base.track_ids(np.concatenate(parts["track"]).tolist(), lambda row: where(
+                                row, "track id")) if parts.get("track") else None)
 
 
 def to_lidar(pred: Predictions, ctx: base.Context, bottom: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +181,8 @@ def write(pred: Predictions, ctx: base.Context) -> Any:
         traj[:-1, :, :, :2] = offsets[rows]
         scores = np.concatenate([logp[rows], np.full((1, m), -np.log(m))])
         out.append({"token": token, "boxes_3d": boxes[rows], "scores_3d": pred.score[rows],
-                    "labels_3d": _CLASS_TO_LABEL[pred.detection_class[rows]], "track_ids": rows.astype(np.int64),
+                    "labels_3d": _CLASS_TO_LABEL[pred.detection_class[rows]],
+                    "track_ids": base.written_track_ids(pred, rows),
                     "traj": traj, "traj_scores": scores, "attribute_names": attrs[rows].tolist()})
     return {"bbox_results": out}
 

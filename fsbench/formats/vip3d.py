@@ -3,7 +3,7 @@
 ``{"results": {token: [{translation, size, rotation, velocity, tracking_name, tracking_score,
 tracking_id, pred_outputs (M, T, 2), pred_probs (M,)}]}}``: everything global (ViP3D moves its
 ego-frame forecasts by ego2global before writing), ``pred_probs`` log-softmax. Read: positions
-as they are, probability = exp(pred_probs).
+as they are, probability = exp(pred_probs), track_id = the ``tracking_id`` (ViP3D's tracker).
 """
 
 from __future__ import annotations

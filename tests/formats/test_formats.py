@@ -176,7 +176,7 @@ def _same(a, b, *, boxes: bool = True, rotation_sign: bool = False, attributes: 
         np.testing.assert_array_equal(a.attribute, b.attribute)
 
 
-@pytest.mark.parametrize("fmt", [f for f in FORMAT_NAMES if f != "nuscenes-prediction"])
+@pytest.mark.parametrize("fmt", [f for f in FORMAT_NAMES if f not in ("nuscenes-prediction", "nuscenes-tracking")])
 def test_hand_written_file_equals_the_global_forecasts(world, tmp_path: Path, fmt: str) -> None:
     work, submission, global_path, poses = world
     expected, _ = read_predictions(global_path)
@@ -206,7 +206,7 @@ def test_nuscenes_prediction_file_takes_the_ground_truth_boxes(world, tmp_path: 
     assert json.loads((tmp_path / "back.json").read_text()) == recs
 
 
-@pytest.mark.parametrize("fmt", [f for f in FORMAT_NAMES if f != "nuscenes-prediction"])
+@pytest.mark.parametrize("fmt", [f for f in FORMAT_NAMES if f not in ("nuscenes-prediction", "nuscenes-tracking")])
 def test_export_round_trip(world, tmp_path: Path, fmt: str) -> None:
     work, _, global_path, _ = world
     import_run(work, "src", global_path)

@@ -193,3 +193,32 @@ def test_a_table_whose_track_has_two_boxes_in_a_sample(world, tmp_path: Path) ->
     pq.write_table(table.set_column(table.column_names.index("track_id"), "track_id", [ids]), path)
     code, out = run("score", "--work", str(work), "--pred", str(path), "--name", "dup", "--profile", PROFILE)
     assert code == 1 and f"track {ids[a]} has 2 boxes in sample" in out and not (work / "runs" / "dup").exists()
+
+
+@pytest.mark.parametrize("fmt", ["uniad", "vip3d", "uniad-pkl", "sparsedrive"])
+def test_the_tools_track_ids_survive_their_layouts(world, tmp_path: Path, fmt: str) -> None:
+    """A run with tracks (and forecasts) exported in a tool's layout and imported back scores the
+    same tracks: the tools' tracking_id / track_ids / instance_ids are read as track ids."""
+    from fsbench.runs import StagedRun, imported_meta
+    from fsbench.runs.tables import read_predictions_parquet
+
+    _, work, _ = world
+    pred = read_predictions_parquet(work.parent / "tracked.parquet")
+    xy = pred.translation[:, None, None, :2]
+    pred = dataclasses.replace(pred, trajs=np.concatenate([xy, xy + 1.0], axis=2), trajs_prob=np.ones((len(pred), 1)))
+    meta = imported_meta("fc", work.parent / "tracked.parquet", "0" * 64, pred) | {"forecast_frame": "global"}
+    with StagedRun(Workspace(work), f"fc-{fmt}", pred, meta) as staged:
+        staged.publish()
+    out = tmp_path / ("file.pkl" if "pkl" in fmt or fmt == "sparsedrive" else "file.json")
+    assert run("export", "--format", fmt, "--work", str(work), "--run", f"fc-{fmt}", "--out", str(out))[0] == 0
+    extra = ["--allow-pickle"] if out.suffix == ".pkl" else []
+    code, text = run("import", str(out), "--format", fmt, "--work", str(work), "--name", f"back-{fmt}", *extra)
+    assert code == 0, text
+    for name in (f"fc-{fmt}", f"back-{fmt}"):
+        assert run("score", "--work", str(work), "--runs", name, "--profile", PROFILE)[0] == 0
+
+    def summary(name: str) -> dict:
+        s = json.loads((work / "scores" / PROFILE / name / "metrics_summary.json").read_text())
+        return {k: s[k] for k in ("label_metrics", "amota", "ids", "frag")}
+
+    assert json.dumps(summary(f"back-{fmt}")) == json.dumps(summary(f"fc-{fmt}"))
