@@ -196,9 +196,8 @@ def _with_gaps(key: IntArray, scene: IntArray, frame: IntArray, xy: FloatArray, 
     key skips between two of its rows (step 3); ``scene`` (N,) each row's scene, ``scene_ts``
     (scenes, frames) the frames' timestamps (µs)."""
     left, right, at = algo.gap_rows(key, frame)
-    ts = scene_ts[scene[left]]
-    r = algo.right_ratio(ts[np.arange(len(at)), frame[left]], ts[np.arange(len(at)), at],
-                         ts[np.arange(len(at)), frame[right]])
+    sc = scene[left]
+    r = algo.right_ratio(scene_ts[sc, frame[left]], scene_ts[sc, at], scene_ts[sc, frame[right]])
     return (np.concatenate([key, key[right]]), np.concatenate([frame, at]),
             np.concatenate([xy, algo.interpolate(xy[left], xy[right], r)]), np.concatenate([cls, cls[right]]),
             np.concatenate([score, algo.interpolate(score[left], score[right], r)]))

@@ -109,6 +109,12 @@ def test_tracker_submission_with_tied_scores(world: Path, tmp_path: Path) -> Non
     devkit, ours = score_both(world, work, sub, tmp_path)
     assert_identical(devkit, ours)
     assert devkit[0]["ids"] > 0 and devkit[0]["frag"] > 0 and devkit[0]["fp"] > 0
+    # the devkit's own deserialisers read fsbench's files, and its plots draw them
+    proc = run_oracle("tracking_read.py", work / "scores" / "nuscenes-tracking" / "t", tmp_path / "plots",
+                      spec=TRACKING)
+    read = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert read["amota"] == pytest.approx(ours[0]["amota"], abs=1e-12) and read["ids"] == ours[0]["ids"]
+    assert {p.name for p in (tmp_path / "plots").iterdir()} >= {"summary.pdf", "mota.pdf", "lgd.pdf"}
 
 
 def test_switches_fragments_false_positives_missed_objects(world: Path, tmp_path: Path) -> None:
