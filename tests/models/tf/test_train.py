@@ -190,6 +190,12 @@ def test_predict_cli_writes_track_ids(world: dict[str, Path]) -> None:
     np.testing.assert_allclose(pred.trajs_prob.sum(1), 1.0, atol=1e-12)
     meta = json.loads((runs / "tf_a" / "meta.json").read_text())
     assert meta["model"]["config"]["tracker"]["name"] == "centerpoint"
+    # the run's tracks scored by the nuScenes tracking evaluation, as a tracker's submission would be
+    s = runner.invoke(main, ["score", "--work", str(world["work"]), "--runs", "tf_a", "--profile",
+                             "nuscenes-tracking", "--no-progress"])
+    assert s.exit_code == 0, s.output
+    summary = json.loads((world["work"] / "scores" / "nuscenes-tracking" / "tf_a" / "metrics_summary.json").read_text())
+    assert summary["tp"] > 0 and 0 < summary["amota"] <= 1 and summary["gt"] > 0
     # runs of other models have no track_id column
     c = runner.invoke(main, ["predict", "--work", str(world["work"]), "--detections", str(world["dets"]), "--model",
                              "cv", "--name", "cv", "--no-progress"])
