@@ -35,7 +35,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import numpy as np  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
 from measure import timed  # noqa: E402
@@ -46,18 +45,10 @@ def tracking_submission(dataroot: Path, work: Path, preset: str, min_score: floa
     from fsbench.formats import nuscenes_tracking
     from fsbench.formats.base import Context
     from fsbench.runs import Workspace
-    from fsbench.runs.submission import read_submission
-    from fsbench.tracking import track_detections
+    from tests.helpers.tracks import tracked_detections
 
-    det = read_submission(dataroot / "detections" / f"{preset}_val.json")
-    samples = pq.read_table(work / "gt" / "samples.parquet").to_pandas()
-    pos = {t: i for i, t in enumerate(samples["sample_token"])}
-    rows = np.array([pos[t] for t in det.sample_tokens])
-    scene = samples["scene_token"].astype("category").cat.codes.to_numpy()[rows]
-    tid = track_detections(det.sample, det.translation[:, :2], det.velocity, det.detection_class, det.score, scene,
-                           samples["timestamp"].to_numpy()[rows] / 1e6)
-    tid[det.score < min_score] = -1
-    pred = dataclasses.replace(det, track_id=tid, meta={"use_camera": True, "use_lidar": False})
+    pred = dataclasses.replace(tracked_detections(dataroot / "detections" / f"{preset}_val.json", work, min_score),
+                               meta={"use_camera": True, "use_lidar": False})
     sub = nuscenes_tracking.write(pred, Context(out, Workspace(work)))
     out.write_text(json.dumps(sub))
     return sum(map(len, sub["results"].values()))

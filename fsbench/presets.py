@@ -13,10 +13,19 @@ from typing import Any
 from fsbench.errors import ConfigError
 
 
-def preset_names(package: str) -> list[str]:
-    """Names of the presets shipped in ``package`` (``<package>/presets/<name>.json``), sorted."""
-    folder = resources.files(package).joinpath("presets")
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+def preset_names(package: str, folder: str = "presets") -> list[str]:
+    """Names of the presets shipped in ``package`` (``<package>/<folder>/<name>.json``), sorted."""
+    return sorted(p.name[:-5] for p in resources.files(package).joinpath(folder).iterdir() if p.name.endswith(".json"))
+
+
+def shipped_json(package: str, folder: str, name: str, kind: str) -> Any:
+    """The parsed JSON of the preset ``name`` shipped in ``<package>/<folder>/`` (the evaluation
+    configs of the devkit, e.g. ``configs/``); ConfigError naming the ``kind`` and listing the
+    known ones for another name."""
+    names = preset_names(package, folder)
+    if name not in names:
+        raise ConfigError(f"unknown {kind} {name!r}; known: {', '.join(names)}")
+    return json.loads(resources.files(package).joinpath(f"{folder}/{name}.json").read_text())
 
 
 def read_preset(package: str, name_or_path: str | Path, kind: str) -> tuple[Any, str]:
@@ -57,4 +66,4 @@ def section(name: str, cls: type, raw: Any, source: str, defaults: dict[str, Any
     return cls(**values)
 
 
-__all__ = ["preset_names", "read_preset", "section"]
+__all__ = ["preset_names", "read_preset", "section", "shipped_json"]

@@ -59,7 +59,7 @@ import os
 import signal
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, TypeVar
 
 import msgspec
 import numpy as np
@@ -68,6 +68,8 @@ from fsbench.errors import DataError
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
 from fsbench.timing import stopwatch
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -303,8 +305,15 @@ class _DuplicateKey(ValueError):
 
 def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[Any]]]:
     """(meta, results) by Python's json and msgspec.convert; DataError names what is wrong."""
+    meta, results = submission_parts(path, parse_json(path, buf))
+    return meta, convert_boxes(path, results, _LooseBox)
+
+
+def parse_json(path: Path, buf: bytes) -> Any:
+    """A submission file's bytes decoded by Python's ``json``, no key given twice in one object;
+    DataError naming the file and what is wrong."""
     try:
-        data = json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
+        return json.loads(buf.decode("utf-8"), object_pairs_hook=_no_duplicates)
     except _DuplicateKey as exc:
         raise DataError(f"{path}: the key {str(exc)!r} is given twice in one object (a JSON reader keeps only "
                         "one of them); remove the duplicate") from None
@@ -315,25 +324,35 @@ def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[
         raise DataError(f"{path}: not UTF-8 text at byte {exc.start} (JSON files are UTF-8)") from None
     except ValueError as exc:  # JSONDecodeError, or an integer of over 4300 digits
         raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
+
+
+def submission_parts(path: Path, data: Any, kind: str = "submission") -> tuple[dict[str, Any], dict[str, Any]]:
+    """(meta, results) of a decoded submission of ``kind`` (for the messages); DataError unless
+    it is an object with an object ``meta`` and a ``results`` mapping."""
     if not isinstance(data, dict):
-        raise DataError(f"{path}: a submission is a JSON object with 'meta' and 'results', found a "
+        raise DataError(f"{path}: a {kind} is a JSON object with 'meta' and 'results', found a "
                         f"{type(data).__name__}")
     for key in ("meta", "results"):
         if key not in data:
-            raise DataError(f"{path}: no '{key}' field (a nuScenes submission has 'meta' and 'results')")
+            raise DataError(f"{path}: no '{key}' field (a nuScenes {kind} has 'meta' and 'results')")
     meta, results = data["meta"], data["results"]
     if not isinstance(meta, dict):
         raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
     if not isinstance(results, dict):
         raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
                         f"{type(results).__name__}")
-    out: dict[str, list[Any]] = {}
+    return meta, results
+
+
+def convert_boxes(path: Path, results: dict[str, Any], box: type[T]) -> dict[str, list[T]]:
+    """Every sample's box list as ``box`` structs (msgspec.convert); DataError naming the box and field."""
+    out: dict[str, list[T]] = {}
     for token, boxes in results.items():
         try:
-            out[token] = msgspec.convert(boxes, list[_LooseBox])
+            out[token] = msgspec.convert(boxes, list[box])
         except msgspec.ValidationError as exc:
             raise DataError(_where_error(path, token, str(exc))) from None
-    return meta, out
+    return out
 
 
 def _where_error(path: Path, token: str, message: str) -> str:
@@ -349,8 +368,11 @@ def _token_path(token: str) -> str:
 
 
 # ---------------------------------------------------------------------------- columns
-def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], max_boxes: int) -> Predictions:
-    """The Predictions of decoded boxes, every value checked."""
+def flat_boxes(path: Path, results: dict[str, list[T]], max_boxes: int
+               ) -> tuple[list[str], list[T], np.ndarray, np.ndarray]:
+    """(tokens (S,), boxes (P,) in file order, sample (P,) index into tokens, starts (S + 1,)
+    each sample's first box) of decoded results (structs with a ``sample_token``); DataError
+    naming a sample with more than ``max_boxes`` boxes, or a box listed under another sample."""
     tokens = list(results)
     counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
     if len(counts) and counts.max() > max_boxes:
@@ -358,9 +380,22 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
         raise DataError(f"{path}: {_token_path(tokens[s])} has {counts[s]} boxes; at most {max_boxes} per sample "
                         "are allowed (the nuScenes rule): keep the highest-scoring ones")
     boxes = list(itertools.chain.from_iterable(results.values()))
-    n = len(boxes)
     sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
-    starts = np.concatenate([[0], np.cumsum(counts)])
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
+    listed = list(map(attrgetter("sample_token"), boxes))
+    if listed != expected:
+        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
+        s = int(sample[row])
+        raise DataError(f"{path}: {_token_path(tokens[s])}[{row - starts[s]}].sample_token is {listed[row]!r}, not "
+                        "the sample it is listed under")
+    return tokens, boxes, sample, starts
+
+
+def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], max_boxes: int) -> Predictions:
+    """The Predictions of decoded boxes, every value checked."""
+    tokens, boxes, sample, starts = flat_boxes(path, results, max_boxes)
+    n = len(boxes)
 
     def json_path(row: int, field: str | None = None) -> str:
         s = int(sample[row])
@@ -368,12 +403,6 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
 
     def where(row: int, field: str | None = None) -> str:
         return f"{path}: {json_path(row, field)}"
-
-    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
-    listed = list(map(attrgetter("sample_token"), boxes))
-    if listed != expected:
-        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
-        raise DataError(f"{where(row, 'sample_token')} is {listed[row]!r}, not the sample it is listed under")
 
     def vectors(field: str, width: int) -> np.ndarray:
         values = itertools.chain.from_iterable(map(attrgetter(field), boxes))

@@ -23,7 +23,6 @@ bad field.
 from __future__ import annotations
 
 import itertools
-import json
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, Final
@@ -34,7 +33,7 @@ import numpy as np
 from fsbench.errors import DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
-from fsbench.runs.submission import _DuplicateKey, _no_duplicates, _token_path, _where_error
+from fsbench.runs.submission import _token_path, convert_boxes, flat_boxes, parse_json, submission_parts
 
 TRACKING_NAMES: Final[tuple[str, ...]] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
 """The classes of the nuScenes tracking benchmark (``tracking_nips_2019``)."""
@@ -62,70 +61,29 @@ def read_tracking_submission(path: Path, max_boxes_per_sample: int = 500,
     """Read and check a nuScenes tracking submission JSON (see the module docstring)."""
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        buf = path.read_bytes()
     except OSError as exc:
         raise DataError(f"{path}: cannot read the tracking submission: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not UTF-8 text at byte {exc.start} (JSON files are UTF-8)") from None
-    try:
-        data = json.loads(text, object_pairs_hook=_no_duplicates)
-    except _DuplicateKey as exc:
-        raise DataError(f"{path}: the key {str(exc)!r} is given twice in one object (a JSON reader keeps only "
-                        "one of them); remove the duplicate") from None
-    except RecursionError:
-        raise DataError(f"{path}: nested too deeply to be a submission") from None
-    except ValueError as exc:
-        raise DataError(f"{path}: not valid JSON (truncated or corrupt file?): {exc}") from None
-    return tracking_predictions(path, data, max_boxes_per_sample, tracking_names)
+    return tracking_predictions(path, parse_json(path, buf), max_boxes_per_sample, tracking_names)
 
 
 def tracking_predictions(path: Path, data: Any, max_boxes_per_sample: int = 500,
                          tracking_names: tuple[str, ...] = TRACKING_NAMES) -> Predictions:
     """The Predictions of a decoded tracking submission ``data`` (read from ``path``), every value checked."""
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: a tracking submission is a JSON object with 'meta' and 'results', found a "
-                        f"{type(data).__name__}")
-    for key in ("meta", "results"):
-        if key not in data:
-            raise DataError(f"{path}: no '{key}' field (a nuScenes tracking submission has 'meta' and 'results')")
-    meta, results = data["meta"], data["results"]
-    if not isinstance(meta, dict):
-        raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
-    if not isinstance(results, dict):
-        raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
-                        f"{type(results).__name__}")
-    decoded: dict[str, list[_TrackBox]] = {}
-    for token, boxes in results.items():
-        try:
-            decoded[token] = msgspec.convert(boxes, list[_TrackBox])
-        except msgspec.ValidationError as exc:
-            raise DataError(_where_error(path, token, str(exc))) from None
-    return _columns(path, meta, decoded, max_boxes_per_sample, tracking_names)
+    meta, results = submission_parts(path, data, "tracking submission")
+    return _columns(path, meta, convert_boxes(path, results, _TrackBox), max_boxes_per_sample, tracking_names)
 
 
 def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[_TrackBox]], max_boxes: int,
              tracking_names: tuple[str, ...]) -> Predictions:
-    tokens = list(results)
-    counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
-    if len(counts) and counts.max() > max_boxes:
-        s = int(np.argmax(counts > max_boxes))
-        raise DataError(f"{path}: {_token_path(tokens[s])} has {counts[s]} boxes; at most {max_boxes} per sample "
-                        "are allowed (the nuScenes rule)")
-    boxes = list(itertools.chain.from_iterable(results.values()))
+    tokens, boxes, sample, starts = flat_boxes(path, results, max_boxes)
     n = len(boxes)
-    sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
-    starts = np.concatenate([[0], np.cumsum(counts)])
 
     def where(row: int, field: str | None = None) -> str:
         s = int(sample[row])
         name = _FIELD.get(field or "", field)
         return f"{path}: {_token_path(tokens[s])}[{row - starts[s]}]" + (f".{name}" if name else "")
 
-    listed = list(map(attrgetter("sample_token"), boxes))
-    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
-    if listed != expected:
-        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
-        raise DataError(f"{where(row, 'sample_token')} is {listed[row]!r}, not the sample it is listed under")
     names = list(map(attrgetter("tracking_name"), boxes))
     index = {c: DETECTION_CLASSES.index(c) for c in tracking_names}
     cls = np.fromiter((index.get(c, -1) for c in names), np.int64, n)

@@ -4,13 +4,12 @@ values as defaults and as a named JSON preset."""
 from __future__ import annotations
 
 import dataclasses
-import json
-from importlib import resources
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.presets import shipped_json
 
 TP_METRICS: Final[tuple[str, ...]] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 """The five true-positive errors, in the devkit's order (NDS sums their scores in this order)."""
@@ -100,8 +99,4 @@ class DetectionConfig:
     @classmethod
     def preset(cls, name: str = PRESET) -> DetectionConfig:
         """A named preset shipped in ``fsbench/eval/detection/configs/``."""
-        folder = resources.files("fsbench.eval.detection") / "configs"
-        names = sorted(p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json"))
-        if name not in names:
-            raise ConfigError(f"unknown detection config {name!r}; known: {', '.join(names)}")
-        return cls.from_json(json.loads((folder / f"{name}.json").read_text()))
+        return cls.from_json(shipped_json("fsbench.eval.detection", "configs", name, "detection config"))

@@ -4,13 +4,12 @@ as defaults and as a named JSON preset (``configs/``), and the metric names of t
 from __future__ import annotations
 
 import dataclasses
-import json
-from importlib import resources
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
 from fsbench.errors import ConfigError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
+from fsbench.presets import section, shipped_json
 
 PRESET: Final[str] = "tracking_nips_2019"
 AMOT_METRICS: Final[tuple[str, ...]] = ("amota", "amotp")
@@ -110,21 +109,14 @@ class TrackingConfig:
                                     "num_thresholds")}
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> TrackingConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown tracking config fields {sorted(unknown)}; known: {sorted(known)}")
+    def from_json(cls, data: Mapping[str, Any], source: str = "tracking config") -> TrackingConfig:
+        """From the fsbench form (:meth:`to_json`); unknown keys refused, missing ones the defaults."""
         try:
-            return cls(**data)
+            return section("tracking", cls, dict(data) if isinstance(data, Mapping) else data, source)
         except TypeError as exc:
-            raise ConfigError(f"tracking config: {exc}") from None
+            raise ConfigError(f"{source}: {exc}") from None
 
     @classmethod
     def preset(cls, name: str = PRESET) -> TrackingConfig:
         """A named preset shipped in ``fsbench/eval/tracking/configs/``."""
-        folder = resources.files("fsbench.eval.tracking") / "configs"
-        names = sorted(p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json"))
-        if name not in names:
-            raise ConfigError(f"unknown tracking config {name!r}; known: {', '.join(names)}")
-        return cls.from_json(json.loads((folder / f"{name}.json").read_text()))
+        return cls.from_json(shipped_json("fsbench.eval.tracking", "configs", name, "tracking config"))

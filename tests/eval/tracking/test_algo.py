@@ -101,5 +101,5 @@ def test_config_preset_and_checks() -> None:
         TrackingConfig(class_range_m={"car": 50})
     with pytest.raises(ConfigError, match="metric_worst must give a value for every metric; missing: amota"):
         TrackingConfig(metric_worst={k: v for k, v in cfg.metric_worst.items() if k != "amota"})
-    with pytest.raises(ConfigError, match="unknown tracking config fields"):
+    with pytest.raises(ConfigError, match="tracking config: unknown key tracking.colour"):
         TrackingConfig.from_json({"colour": 1})

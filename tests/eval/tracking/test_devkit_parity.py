@@ -24,11 +24,10 @@ from fsbench.formats import nuscenes_tracking
 from fsbench.formats.base import Context
 from fsbench.gt.build import build_gt
 from fsbench.runs import Workspace
-from fsbench.runs.submission import read_submission
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
-from fsbench.tracking import track_detections
 from tests.helpers.devkit_oracle import TRACKING, run_oracle
+from tests.helpers.tracks import tracked_detections
 
 pytestmark = pytest.mark.oracle
 
@@ -45,16 +44,8 @@ def world(tmp_path_factory: pytest.TempPathFactory, tracking_python: Path) -> Pa
 
 def tracked(root: Path, work: Path, detector: str, min_score: float) -> dict:
     """The detector's boxes scoring >= min_score, tracked by fsbench's tracker, as a tracking submission."""
-    det = read_submission(root / "detections" / f"{detector}_val.json")
-    samples = pq.read_table(work / "gt" / "samples.parquet").to_pandas()
-    pos = {t: i for i, t in enumerate(samples["sample_token"])}
-    rows = np.array([pos[t] for t in det.sample_tokens])
-    scene = samples["scene_token"].astype("category").cat.codes.to_numpy()[rows]
-    time_s = samples["timestamp"].to_numpy()[rows] / 1e6
-    tid = track_detections(det.sample, det.translation[:, :2], det.velocity, det.detection_class, det.score, scene,
-                           time_s)
-    tid[det.score < min_score] = -1
-    pred = dataclasses.replace(det, track_id=tid, meta={"use_camera": True, "use_lidar": False})
+    pred = dataclasses.replace(tracked_detections(root / "detections" / f"{detector}_val.json", work, min_score),
+                               meta={"use_camera": True, "use_lidar": False})
     return nuscenes_tracking.write(pred, Context(work / "x.json", Workspace(work)))
 
 

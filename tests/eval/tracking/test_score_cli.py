@@ -20,11 +20,10 @@ from fsbench.formats import formats_that_fit, nuscenes_tracking
 from fsbench.formats.base import Context
 from fsbench.gt.build import build_gt
 from fsbench.runs import Workspace
-from fsbench.runs.submission import read_submission
 from fsbench.runs.tables import predictions_table
 from fsbench.synth.config import SynthConfig
 from fsbench.synth.writer import write_world
-from fsbench.tracking import track_detections
+from tests.helpers.tracks import tracked_detections
 
 WORLD = SynthConfig(scenes=2, seed=4, samples_per_scene=10)
 PROFILE = "nuscenes-tracking"
@@ -36,14 +35,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
     root, work = base / "world", base / "work"
     write_world(WORLD, root, progress=False, workers=1)
     build_gt(root, WORLD.version, "val", work)
-    det = read_submission(root / "detections" / "strong_val.json")
-    samples = pq.read_table(work / "gt" / "samples.parquet").to_pandas()
-    pos = {t: i for i, t in enumerate(samples["sample_token"])}
-    rows = np.array([pos[t] for t in det.sample_tokens])
-    tid = track_detections(det.sample, det.translation[:, :2], det.velocity, det.detection_class, det.score,
-                           samples["scene_token"].astype("category").cat.codes.to_numpy()[rows],
-                           samples["timestamp"].to_numpy()[rows] / 1e6)
-    pred = dataclasses.replace(det, track_id=tid)
+    pred = tracked_detections(root / "detections" / "strong_val.json", work)
     sub = nuscenes_tracking.write(pred, Context(base / "x.json", Workspace(work)))
     pq.write_table(predictions_table(pred), base / "tracked.parquet")
     return root, work, sub

@@ -12,12 +12,12 @@ its metric table to stdout.  Runs inside the oracle virtual environment only.
 
 from __future__ import annotations
 
-import argparse
 import os
 
 # The devkit imports matplotlib.pyplot at import time; never ask for a display.
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from eval_args import eval_arguments  # noqa: E402
 from nuscenes import NuScenes  # noqa: E402
 from nuscenes.eval.common.config import config_factory  # noqa: E402
 from nuscenes.eval.detection.evaluate import DetectionEval  # noqa: E402
@@ -25,13 +25,7 @@ from nuscenes.eval.detection.evaluate import DetectionEval  # noqa: E402
 
 def main() -> None:
     """Parse the command line and run the evaluation."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dataroot")
-    parser.add_argument("version")
-    parser.add_argument("eval_set")
-    parser.add_argument("result_json")
-    parser.add_argument("out_dir")
-    args = parser.parse_args()
+    args = eval_arguments(__doc__)
 
     nusc = NuScenes(version=args.version, dataroot=args.dataroot, verbose=False)
     evaluator = DetectionEval(

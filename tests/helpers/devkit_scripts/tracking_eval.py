@@ -12,26 +12,20 @@ Runs inside the tracking oracle environment (the devkit with motmetrics 1.4.0) o
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 # The devkit imports matplotlib.pyplot at import time; never ask for a display.
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from eval_args import eval_arguments  # noqa: E402
 from nuscenes.eval.common.config import config_factory  # noqa: E402
 from nuscenes.eval.tracking.evaluate import TrackingEval  # noqa: E402
 
 
 def main() -> None:
     """Parse the command line and run the evaluation."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dataroot")
-    parser.add_argument("version")
-    parser.add_argument("eval_set")
-    parser.add_argument("result_json")
-    parser.add_argument("out_dir")
-    args = parser.parse_args()
+    args = eval_arguments(__doc__)
 
     start = time.perf_counter()
     evaluator = TrackingEval(config=config_factory("tracking_nips_2019"), result_path=args.result_json,
