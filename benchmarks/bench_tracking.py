@@ -9,7 +9,7 @@ DATAROOT is a synth world (``fsbench synth --out W --scenes 150``: 150 val scene
 Builds the val ground truth in a temporary WORK (or copies the gt/ of ``--gt WORK``), tracks the
 preset's detections with fsbench's tracker (``centerpoint``), writes the tracks of the boxes
 scoring >= ``--min-score`` as a nuScenes tracking submission, then times in subprocesses (wall
-time and the process's own peak RSS): ``fsbench score --pred`` (reading the submission and
+time, CPU time and the process's own peak RSS): ``fsbench score --pred`` (reading the submission and
 scoring it), ``fsbench score --runs`` (the imported run), each ``--repeat`` times, and, unless
 --no-devkit, the devkit's ``TrackingEval`` once with the tracking oracle's interpreter
 (tests/helpers/devkit_oracle.py). Prints the ratios and the largest difference between the two
@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import pyarrow.parquet as pq  # noqa: E402
 
-from measure import timed  # noqa: E402
+from measure import timed_cpu  # noqa: E402
 
 
 def tracking_submission(dataroot: Path, work: Path, preset: str, min_score: float, out: Path) -> int:
@@ -54,12 +54,14 @@ def tracking_submission(dataroot: Path, work: Path, preset: str, min_score: floa
     return sum(map(len, sub["results"].values()))
 
 
-def best_of(cmd: list[str], repeat: int, label: str) -> float:
-    runs = [timed(cmd) for _ in range(repeat)]
-    wall = min(r[0] for r in runs)
-    print(f"{label}: {wall:.2f} s wall (min of {repeat}; median {statistics.median(r[0] for r in runs):.2f}; all: "
-          f"{', '.join(f'{r[0]:.2f}' for r in runs)}), {max(r[1] for r in runs):.2f} GiB peak RSS", flush=True)
-    return wall
+def best_of(cmd: list[str], repeat: int, label: str) -> tuple[float, float]:
+    """(wall, CPU seconds) of the fastest of ``repeat`` runs of ``cmd``, all of them printed."""
+    runs = [timed_cpu(cmd) for _ in range(repeat)]
+    best = min(runs, key=lambda r: r[0])
+    print(f"{label}: {best[0]:.2f} s wall, {best[2]:.2f} s CPU (fastest of {repeat}; median wall "
+          f"{statistics.median(r[0] for r in runs):.2f}; all: {', '.join(f'{r[0]:.2f} / {r[2]:.2f}' for r in runs)}), "
+          f"{max(r[1] for r in runs):.2f} GiB peak RSS", flush=True)
+    return best[0], best[2]
 
 
 def largest_difference(devkit: Path, ours: Path) -> tuple[float, int, int]:
@@ -124,10 +126,11 @@ def main() -> None:
 
         out = base / "devkit"
         script = ROOT / "tests" / "helpers" / "devkit_scripts" / "tracking_eval.py"
-        wall, peak, _ = timed([str(oracle_python(TRACKING)), str(script), str(args.dataroot), "v1.0-trainval", "val",
-                               str(sub), str(out)])
-        print(f"devkit TrackingEval: {wall:.1f} s wall, {peak:.2f} GiB peak RSS")
-        print(f"ratio: {wall / pred:.1f}x (score --pred), {wall / runs:.1f}x (score --runs)")
+        wall, peak, cpu, _ = timed_cpu([str(oracle_python(TRACKING)), str(script), str(args.dataroot),
+                                        "v1.0-trainval", "val", str(sub), str(out)])
+        print(f"devkit TrackingEval: {wall:.1f} s wall, {cpu:.1f} s CPU, {peak:.2f} GiB peak RSS")
+        print(f"ratio: wall {wall / pred[0]:.1f}x (score --pred), {wall / runs[0]:.1f}x (score --runs); CPU "
+              f"{cpu / pred[1]:.1f}x, {cpu / runs[1]:.1f}x")
         worst, count, nan_mismatch = largest_difference(out, work / "scores" / "nuscenes-tracking" / "bench")
         print(f"parity: {count} values, largest difference {worst:.3g}, NaN mismatches {nan_mismatch}")
 
