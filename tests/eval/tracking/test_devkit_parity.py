@@ -13,6 +13,7 @@ import json
 import math
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -90,7 +91,7 @@ def assert_identical(devkit: tuple[dict, dict], ours: tuple[dict, dict]) -> floa
     return worst
 
 
-def test_tracker_submission_with_tied_scores(world: Path, tmp_path: Path) -> None:
+def test_tracker_submission_with_tied_scores(world: Path, tmp_path: Path, record_property: Any) -> None:
     work = tmp_path / "work"
     build_gt(world, WORLD.version, "val", work)
     sub = tracked(world, work, "strong", 0.05)
@@ -98,7 +99,7 @@ def test_tracker_submission_with_tied_scores(world: Path, tmp_path: Path) -> Non
         for b in boxes:
             b["tracking_score"] = round(b["tracking_score"], 2)
     devkit, ours = score_both(world, work, sub, tmp_path)
-    assert_identical(devkit, ours)
+    record_property("largest_difference", assert_identical(devkit, ours))
     assert devkit[0]["ids"] > 0 and devkit[0]["frag"] > 0 and devkit[0]["fp"] > 0
     # the devkit's own deserialisers read fsbench's files, and its plots draw them
     proc = run_oracle("tracking_read.py", work / "scores" / "nuscenes-tracking" / "t", tmp_path / "plots",
@@ -108,7 +109,7 @@ def test_tracker_submission_with_tied_scores(world: Path, tmp_path: Path) -> Non
     assert {p.name for p in (tmp_path / "plots").iterdir()} >= {"summary.pdf", "mota.pdf", "lgd.pdf"}
 
 
-def test_switches_fragments_false_positives_missed_objects(world: Path, tmp_path: Path) -> None:
+def test_switches_fragments_false_positives_missed_objects(world: Path, tmp_path: Path, record_property: Any) -> None:
     work = tmp_path / "work"
     build_gt(world, WORLD.version, "val", work)
     sub = tracked(world, work, "weak", 0.1)
@@ -156,10 +157,10 @@ def test_switches_fragments_false_positives_missed_objects(world: Path, tmp_path
                           "tracking_score": round(float(rng.uniform(0, 1)), 1)})
         results[token] = boxes
     devkit, ours = score_both(world, work, {"meta": sub["meta"], "results": results}, tmp_path)
-    assert_identical(devkit, ours)
+    record_property("largest_difference", assert_identical(devkit, ours))
 
 
-def test_classes_without_ground_truth_matches_or_minimum_recall(world: Path, tmp_path: Path) -> None:
+def test_classes_without_ground_truth_matches_or_minimum_recall(world: Path, tmp_path: Path, record_property: Any) -> None:
     root = tmp_path / "world"
     shutil.copytree(world, root)
     table = root / WORLD.version
@@ -184,7 +185,7 @@ def test_classes_without_ground_truth_matches_or_minimum_recall(world: Path, tmp
                 if kept > 8:
                     boxes.remove(b)  # too few pedestrians to reach a recall of 0.1
     devkit, ours = score_both(root, work, sub, tmp_path)
-    assert_identical(devkit, ours)
+    record_property("largest_difference", assert_identical(devkit, ours))
     lm = ours[0]["label_metrics"]
     assert math.isnan(lm["amota"]["trailer"]) and lm["amota"]["bus"] == 0.0 and lm["amotp"]["pedestrian"] == 2.0
     assert math.isnan(ours[1]["pedestrian"]["confidence"][-1]) and math.isnan(lm["fp"]["bus"])
