@@ -30,7 +30,8 @@ import pyarrow.compute as pc
 
 from fsbench import plots
 from fsbench.errors import ConfigError, DataError
-from fsbench.eval.detection.evaluate import EvalGroundTruth, gt_keep, load_ground_truth
+from fsbench.eval.detection.evaluate import gt_keep
+from fsbench.eval.ground_truth import EvalGroundTruth, load_ground_truth
 from fsbench.eval.profiles import Agents, Profile
 from fsbench.geometry import box_corners_2d, quaternion_to_yaw, rotate_2d
 from fsbench.io.atomic import atomic_write_bytes
@@ -38,8 +39,8 @@ from fsbench.io.parquet import read_table
 from fsbench.map.graph import LaneGraph
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.predict.runner import lane_maps
-from fsbench.runs import Predictions, Workspace, read_run
-from fsbench.runs.workspace import make_dirs, read_json_object, workspace
+from fsbench.runs import Predictions, Workspace, current_scores, read_run
+from fsbench.runs.workspace import make_dirs, workspace
 from fsbench.timing import stopwatch
 from fsbench.typing import BoolArray, FloatArray, IntArray
 
@@ -208,6 +209,8 @@ def _worst_tokens(ws: Workspace, run: str, profile: str, n: int) -> list[str]:
     if not path.is_file():
         raise DataError(f"{path} does not exist: --worst ranks the samples by the run's per-sample scores; {hint} "
                         "first")
+    folder, _ = current_scores(ws, run, profile)
+    path = folder / "samples.parquet"
     try:
         from fsbench.eval.samples import worst_samples
     except ImportError:
@@ -242,7 +245,8 @@ def read_marks(ws: Workspace, run: str, profile: Profile, pred: Predictions, pre
         log.warning("run %s was not scored under profile %s (no %s): drawing without matched / missed / false-positive "
                     "marks; %s adds them", run, profile.name, path, rescore)
         return None
-    meta = read_json_object(folder / "meta.json", f"rescore: {rescore}")
+    folder, meta = current_scores(ws, run, profile.name)  # of the run and WORK/gt as they are (else: rescore)
+    path = folder / "matches.parquet"
     ths, tp_th = meta.get("matches_thresholds_m"), profile.detection.dist_th_tp_m
     if not isinstance(ths, list) or tp_th not in ths:
         raise DataError(f"{folder / 'meta.json'}: matches_thresholds_m {ths!r} lacks the TP threshold {tp_th:g} m of "
@@ -291,7 +295,7 @@ class RenderJob:
         self.rows, self.kind = _select(ws, samples, selection, run, profile.name)
         with stopwatch(log, "render: reading the ground truth and the run"):
             self.gt = gt = load_ground_truth(ws)
-            from fsbench.eval.forecast.evaluate import load_forecast_ground_truth
+            from fsbench.eval.forecast.selection import load_forecast_ground_truth
 
             fgt = load_forecast_ground_truth(ws, gt)
             self.pred, run_meta = read_run(ws, run)
@@ -309,7 +313,7 @@ class RenderJob:
         if options.all_boxes or cfg is None:
             shown = np.ones(len(pred), dtype=bool)
         else:
-            from fsbench.eval.forecast.evaluate import passes_gate
+            from fsbench.eval.filters import passes_gate
 
             shown = passes_gate(pred.score, cfg)
         wanted = np.zeros(len(samples) + 1, dtype=bool)
@@ -324,7 +328,7 @@ class RenderJob:
             log.warning("run %s has no forecasts (trajs, trajs_prob): drawing its boxes only", run)
         else:
             from fsbench.eval.forecast.frames import to_global
-            from fsbench.eval.score import forecast_frame
+            from fsbench.eval.forecast.frames import forecast_frame
 
             frame = forecast_frame(run_meta, str(folder / "meta.json"))
             self.trajs = to_global(pred.trajs[p_rows], frame, self.pred_gt_sample[p_rows], pred.translation[p_rows],

@@ -42,7 +42,7 @@ from fsbench.ablate.catalogue import (
 from fsbench.compare import Resampled, better_direction, comparison_table, resample
 from fsbench.errors import ConfigError, DataError
 from fsbench.eval import bootstrap as bs
-from fsbench.eval.forecast.evaluate import ALL
+from fsbench.eval.forecast.selection import ALL
 from fsbench.io.atomic import atomic_write_bytes
 from fsbench.io.parquet import write_table
 from fsbench.models.foresight.train import TrainConfig
@@ -56,8 +56,8 @@ PREFIX: Final[str] = "abl-"
 """Model and run names of ablate's outputs: ``abl-<model id>``."""
 PROFILE: Final[str] = "foresight"
 DEFAULT_TRAIN: Final[dict[str, Any]] = {"epochs": 5, "warmup_steps": 100}
-"""ForeSight rows' train config unless ``train_config`` says otherwise: 5 epochs of the 16-frame batches fit
-table 3 on a 100-train-scene world in well under 4 h on 2 CPU cores (docs/benchmarks.md)."""
+"""ForeSight rows' train config unless ``train_config`` says otherwise: 5 epochs of the 16-frame batches, so that
+table 3 on a 100-train-scene world trains on a CPU in hours (times in docs/benchmarks.md)."""
 DEFAULT_PREDICT: Final[dict[str, Any]] = {"nms_radius_m": 2.0}
 """ForeSight rows' predict config (the anchors are WORK_TRAIN's); TF rows predict with the anchors alone."""
 TIMING_FILE: Final[str] = "ablate.json"
@@ -412,9 +412,12 @@ def score_rows(names: list[str], wv: Workspace, progress: bool) -> float:
     started = time.perf_counter()
     options = ScoreOptions(profile=load_profile(PROFILE))
     gt = load_ground_truth(wv)
-    for name in tqdm(names, desc="ablate: score", unit="run", disable=not progress):
-        pred, meta = read_run(wv, name)
-        write_scores(wv, compute_scores(wv, name, pred, meta, options, gt=gt), options, gt)
+    from fsbench.runs import publication
+
+    with publication(wv) as pub:  # every row's scores published together
+        for name in tqdm(names, desc="ablate: score", unit="run", disable=not progress):
+            pred, meta = read_run(wv, name)
+            write_scores(pub, compute_scores(wv, name, pred, meta, options, gt=gt), options, gt)
     return time.perf_counter() - started
 
 

@@ -1,6 +1,7 @@
 """The filters and bins that the detection and the forecast evaluations share, defined once.
 
-Rules refer to ``shared/docs/protocols.md`` section 1: class ranges (rule 4), bike racks (rule 6).
+Rules are numbered as in docs/protocols.md ("nuScenes detection: the devkit's rules"): class ranges
+(rule 4), bike racks (rule 6).
 Shapes: N boxes.
 """
 
@@ -17,7 +18,7 @@ from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.typing import BoolArray, FloatArray, IntArray, StrArray
 
 if TYPE_CHECKING:
-    from fsbench.eval.detection.evaluate import EvalGroundTruth
+    from fsbench.eval.ground_truth import EvalGroundTruth
     from fsbench.eval.profiles import ForecastConfig
 
 CYCLE_CLASSES: Final[tuple[int, ...]] = (DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle"))

@@ -25,8 +25,9 @@ from fsbench.typing import BoolArray, FloatArray, IntArray
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fsbench.eval.detection.evaluate import DetectionResult, EvalGroundTruth
+    from fsbench.eval.detection.evaluate import DetectionResult
     from fsbench.eval.forecast.evaluate import ForecastResult
+    from fsbench.eval.ground_truth import EvalGroundTruth
     from fsbench.eval.profiles import EpaConfig, Profile
 
 INFO_COLUMNS: Final[tuple[str, ...]] = ("sample_token", "scene_token", "scene_name", "timestamp")
@@ -97,7 +98,7 @@ def epa_contributions(counts: dict[str, IntArray], e: EpaConfig) -> FloatArray:
     (:func:`fsbench.eval.forecast.algo.epa_contributions`): they sum to that EPA before its clip
     at zero."""
     from fsbench.eval.forecast import algo
-    from fsbench.eval.forecast.evaluate import EPA_COUNTS
+    from fsbench.eval.forecast.epa import EPA_COUNTS
 
     return algo.epa_contributions(*(counts[k] for k in EPA_COUNTS), fp_weight=e.fp_weight, epsilon=e.epsilon,
                                   fp_zero_without_tp=e.fp_zero_without_tp)

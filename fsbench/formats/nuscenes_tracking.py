@@ -18,7 +18,7 @@ from typing import Any, Final
 import numpy as np
 
 from fsbench.errors import DataError
-from fsbench.formats import base
+import fsbench.formats.base as base
 from fsbench.runs.predictions import NO_NUM_PTS, Predictions
 from fsbench.runs.tracking_submission import TRACKING_NAMES, tracking_predictions
 

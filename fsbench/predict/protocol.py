@@ -16,6 +16,7 @@ or torch tensors (any device); the runner converts and checks them.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -24,9 +25,18 @@ from fsbench.geometry import quaternion_to_matrix, quaternion_to_yaw
 from fsbench.map.graph import LaneGraph
 from fsbench.map.query import nodes_within
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
+from fsbench.runs.predictions import MAX_MODES, MAX_STEPS  # noqa: F401 - what a forecast holds, for models
 
 STEP_S: float = 0.5
 """Seconds between forecast steps (the nuScenes key-frame rate, 2 Hz): step k is at k * 0.5 s."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelContext:
+    """What ``fsbench predict`` hands the builder of a built-in model besides its configuration."""
+
+    work: Path
+    steps: int  # the ground truth's future steps (default of ``steps``)
 
 
 @dataclasses.dataclass(frozen=True)

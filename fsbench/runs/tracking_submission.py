@@ -14,7 +14,9 @@ The columns: ``detection_class`` the tracking class, ``score`` the tracking scor
 (P,) int64: the tracking ids numbered in order of first appearance (an id names a track only
 within its scene, which the evaluation keeps apart). Boxes keep their order (samples in file order, then list order).
 
-Accepted is JSON as Python's ``json`` reads it, no key given twice in one object, the nuScenes
+Accepted is JSON as the strict reader every JSON input shares reads it (:mod:`fsbench.io.strictjson`:
+no key given twice in one object, no infinity, no number beyond float64 or 64-bit integers, no
+lone surrogate, NaN only in ``velocity``), the nuScenes
 box rules of :func:`fsbench.runs.predictions.check_values`, scores finite and >= 0, at most
 ``max_boxes_per_sample`` boxes per sample; every error names the file and the JSON path of the
 bad field.
@@ -31,9 +33,10 @@ import msgspec
 import numpy as np
 
 from fsbench.errors import DataError
+from fsbench.io import strictjson
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
-from fsbench.runs.submission import _token_path, convert_boxes, flat_boxes, parse_json, submission_parts
+from fsbench.runs.submission import _token_path, convert_boxes, flat_boxes, submission_parts
 
 TRACKING_NAMES: Final[tuple[str, ...]] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
 """The classes of the nuScenes tracking benchmark (``tracking_nips_2019``)."""
@@ -64,12 +67,17 @@ def read_tracking_submission(path: Path, max_boxes_per_sample: int = 500,
         buf = path.read_bytes()
     except OSError as exc:
         raise DataError(f"{path}: cannot read the tracking submission: {exc.strerror or exc}") from None
-    return tracking_predictions(path, parse_json(path, buf), max_boxes_per_sample, tracking_names)
+    doc = strictjson.loads(buf, path)
+    pred = tracking_predictions(path, doc.value, max_boxes_per_sample, tracking_names)
+    doc.check_nans(int(np.isnan(pred.velocity).sum()))
+    return pred
 
 
 def tracking_predictions(path: Path, data: Any, max_boxes_per_sample: int = 500,
                          tracking_names: tuple[str, ...] = TRACKING_NAMES) -> Predictions:
-    """The Predictions of a decoded tracking submission ``data`` (read from ``path``), every value checked."""
+    """The Predictions of a tracking submission ``data`` decoded by :func:`fsbench.io.strictjson.loads`
+    (read from ``path``), every value checked; the caller checks that the file's NaNs are
+    velocities (:meth:`~fsbench.io.strictjson.Document.check_nans`)."""
     meta, results = submission_parts(path, data, "tracking submission")
     return _columns(path, meta, convert_boxes(path, results, _TrackBox), max_boxes_per_sample, tracking_names)
 

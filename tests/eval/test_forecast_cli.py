@@ -14,9 +14,8 @@ from click.testing import CliRunner
 
 from cli.main import main
 from fsbench.eval.forecast.frames import ForecastFrame, from_global
-from fsbench.gt.build import build_gt, sensor_frames
+from fsbench.gt.build import sensor_frames
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(scenes=3, seed=5, samples_per_scene=16)
 
@@ -47,11 +46,10 @@ def with_trajs(sub: dict, frame: ForecastFrame, work: Path, speed: float = 1.0) 
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory):
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world):
     base = tmp_path_factory.mktemp("fcli")
-    root, work = base / "world", base / "work"
-    write_world(WORLD, root, progress=False, workers=1)
-    build_gt(root, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    root, work = w.data, w.work("val", base / "work")
     return root, work, json.loads((root / "detections" / "strong_val.json").read_text())
 
 
@@ -60,6 +58,7 @@ def _score(args: list[str]) -> tuple[int, str]:
     return res.exit_code, res.output
 
 
+@pytest.mark.slow
 def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
     _, work, sub = world
     values = {}
@@ -84,6 +83,7 @@ def test_lidar_frame_scores_like_global(world, tmp_path: Path) -> None:
                                    rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
+@pytest.mark.slow
 def test_compare_prints_the_ablation_table(world, tmp_path: Path) -> None:
     _, work, sub = world
     for name, speed in (("baseline", 1.0), ("stationary", 0.0)):
@@ -172,6 +172,7 @@ def test_forecasts_in_the_wrong_frame_warn_and_strict_refuses(world, tmp_path: P
     assert not any("first step lies" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["foresight", "uniad", "vip3d"])
 def test_epa_curve_equals_scoring_with_the_gate_overridden(world, tmp_path: Path, profile: str) -> None:
     """epa_curve.parquet at five gates equals `fsbench score --profile file.json` with that gate:
@@ -303,6 +304,7 @@ def _modes(sub: dict, n: int) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("profile", "title", "metrics"), [
     ("av2", "Argoverse 2 (av2) all: mAP_F", ["av2_map_f", "av2_ade", "av2_fde", "av2_map_f_linear"]),
     ("mfeval", "MFEval (mfeval) all: mAPf", ["mfeval_map_f", "mfeval_min_ade", "mfeval_mr", "mfeval_total_gt"]),

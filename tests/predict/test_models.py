@@ -13,13 +13,8 @@ from fsbench.errors import ConfigError, DataError
 from fsbench.gt.build import fixed_list
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.predict import Boxes, Frame, parse_config
-from fsbench.predict.models import (
-    AnchorForecaster,
-    ConstantVelocity,
-    ModelContext,
-    Stationary,
-    load_model,
-)
+from fsbench.predict.models import AnchorForecaster, ConstantVelocity, Stationary, load_model
+from fsbench.predict.protocol import ModelContext
 
 CAR, PED, BARRIER = (DETECTION_CLASSES.index(c) for c in ("car", "pedestrian", "barrier"))
 H = math.sqrt(0.5)
@@ -111,7 +106,7 @@ def test_anchor_file_errors_and_unknown_models(tmp_path: Path) -> None:
         load_model("kalman", {}, ctx)
     with pytest.raises(ConfigError, match=r"model cv: unknown configuration keys \['speed'\]; known: steps, step_s"):
         load_model("cv", {"speed": 1}, ctx)
-    with pytest.raises(ConfigError, match="steps must be an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"steps must be an integer in \[1, 40\]"):
         load_model("stationary", {"steps": 0}, ctx)
 
 

@@ -40,7 +40,8 @@ import numpy as np
 import pyarrow as pa
 
 from fsbench.errors import DataError
-from fsbench.eval.detection.evaluate import EvalGroundTruth, pred_ego_dist, sample_index
+from fsbench.eval.detection.evaluate import pred_ego_dist, sample_index
+from fsbench.eval.ground_truth import EvalGroundTruth
 from fsbench.eval.filters import in_class_range, outside_bike_racks
 from fsbench.eval.tracking import algo
 from fsbench.eval.tracking.config import (

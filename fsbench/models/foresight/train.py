@@ -1,4 +1,4 @@
-"""Training ForeSight on one split (shared/docs/model.md section E): streaming clips (StreamPETR seq_mode),
+"""Training ForeSight on one split (docs/foresight.md part E): streaming clips (StreamPETR seq_mode),
 AdamW with linear warm-up then cosine decay, gradient clipping, a per-step loss table and safetensors
 checkpoints (weights, optimiser state as tensors + JSON; never pickle) written atomically after each epoch.
 
@@ -10,7 +10,7 @@ sha256 of gt/boxes.parquet, the anchors file and the detections), ``optimizer.sa
 ``cpu.rank{r}``), ``scaler.json`` (the CUDA fp16 GradScaler state, ``{}`` without AMP) and ``losses.parquet``
 (the table up to that epoch: what ``resume`` continues); written by ``fsbench.models.training.write_checkpoint``.
 
-Scale-out (model.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
+Scale-out (docs/foresight.md H): launched by ``torchrun`` (``WORLD_SIZE`` > 1) ``train`` joins the process group
 (gloo on CPU, nccl on CUDA), wraps the model in ``DistributedDataParallel`` and deals the slots of the
 same seeded global schedule (``TrainConfig.batch`` B = W x b slots) so that rank r walks slots
 [r b, (r + 1) b); W = 1 is the single-process loop unchanged. Only rank 0 writes files or a progress bar.
@@ -45,6 +45,7 @@ from fsbench.models.training import (
     LOSS_PLOT,
     LOSSES,
     SMOOTH_STEPS,
+    check_format,
     check_inputs,
     load_weights,
     loss_plot,
@@ -62,15 +63,19 @@ from fsbench.models.training import (
 from fsbench.runs.workspace import workspace
 
 
+FORMAT = "fsbench-foresight-checkpoint/1"
+"""``meta.json`` ``format`` of a ForeSight checkpoint (TF's is ``fsbench-tf-checkpoint/1``)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The schedule of model.md E (defaults: the paper's; the batch is 16 there).
+    """The schedule of docs/foresight.md E (defaults: the paper's; the batch is 16 there).
 
     lr(i) = cos(i) (1 - (1 - i / warmup_steps)(1 - warmup_ratio)) for i < warmup_steps, else cos(i), with
     cos(i) = lr_min + (lr - lr_min)(1 + cos(pi i / total)) / 2 and lr_min = min_lr_ratio lr (mmcv
     CosineAnnealing + linear warm-up). ``max_boxes``: the P detections kept per sample. ``batch``: the
     global batch (all processes together; W processes take B / W slots each). ``amp``: CUDA mixed
-    precision (fp16 autocast + GradScaler, model.md E); ignored on CPU. ``threads``: torch's intra-op
+    precision (fp16 autocast + GradScaler, docs/foresight.md E); ignored on CPU. ``threads``: torch's intra-op
     threads while training (restored after); with ``device`` it may change on resume.
     """
 
@@ -87,7 +92,7 @@ class TrainConfig:
     max_boxes: int = 200
     device: str = "cpu"
     amp: bool = True
-    threads: int = 1    # torch intra-op threads per process (CPU): 1 trains fastest here (docs/benchmarks.md)
+    threads: int = 1    # torch intra-op threads per process (CPU): small matrices, 1 is fastest (docs/benchmarks.md)
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch", "seq_split", "max_boxes", "threads"):
@@ -204,6 +209,7 @@ def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, d
     sha256}} when given); weights read only as safetensors (never unpickled) and fitted to the config."""
     checkpoint = Path(checkpoint)
     meta = read_checkpoint_json(checkpoint / "meta.json")
+    check_format(checkpoint, meta, FORMAT, "ForeSight", "fsbench train")
     config = ForeSightConfig.from_json(read_checkpoint_json(checkpoint / "config.json"), str(checkpoint / "config.json"))
     if config.forecast_enabled and not Path(anchors_file).is_file():
         raise DataError(f"anchors file {anchors_file} does not exist; pass the anchors the model was trained with "
@@ -248,7 +254,7 @@ def _derived_seed(seed: int, rank: int) -> int:
 def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig,
           train_config: TrainConfig, out_dir: Path, progress: bool = True, *, resume: bool = False,
           stop_after_epoch: int | None = None) -> TrainResult:
-    """Train ForeSight on WORK's split (model.md E); see the module docstring for what is written.
+    """Train ForeSight on WORK's split (docs/foresight.md E); see the module docstring for what is written.
 
     Seeded: ``torch.manual_seed(seed)`` before building the model, the clip schedule of epoch e from
     ``(seed, e)``. One step = one frame per batch slot; the memory persists across steps (its pushes are
@@ -283,6 +289,9 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
     streams = SceneStreams(work, detections, max_boxes=tc.max_boxes, map_config=model_config.map)
     if len(streams) == 0:
         raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
+    if tc.batch > len(streams):
+        raise ConfigError(f"train config: batch {tc.batch} is larger than the split ({len(streams)} samples in "
+                          f"{workspace(work).gt_samples}): no step could fill its slots; use a batch <= {len(streams)}")
     schedules = [streams.schedule(tc.batch, tc.seq_split, tc.seed, e) for e in range(tc.epochs)]
     total = sum(len(s.sample) for s in schedules)
     lrs = lr_schedule(np.arange(total), total, tc)
@@ -374,7 +383,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                 step += 1
             seen += int((sched.sample >= 0).sum())  # every rank's frames of the epoch
             meta = {"epoch": epoch + 1, "step": step, "epochs": tc.epochs, "train": tc.to_json(), "inputs": inputs,
-                    "format": "fsbench-foresight-checkpoint/1"}
+                    "format": FORMAT}
             if world > 1:
                 meta["world_size"] = world
             rng = rng_tensors(world, device)

@@ -160,7 +160,7 @@ def test_a_run_without_tracks_a_detection_submission_and_compare(world, tmp_path
     code, out = run("score", "--work", str(work), "--runs", "det", "--profile", PROFILE)
     assert code == 1 and "the run has no track ids" in out and not (work / "scores" / PROFILE / "det").exists()
     code, out = run("score", "--work", str(work), "--compare", "det", "--profile", PROFILE)
-    assert code == 2 and "scores given ground-truth agents or tracks" in out
+    assert code == 2 and "profile nuscenes-tracking scores tracks, which the comparison" in out
     code, out = run("export", "--format", PROFILE, "--work", str(work), "--run", "det", "--out", str(tmp_path / "x.json"))
     assert code == 1 and "has no track ids" in out and not (tmp_path / "x.json").exists()
     # missing samples, allowed
@@ -192,6 +192,7 @@ def test_the_tools_track_ids_survive_their_layouts(world, tmp_path: Path, fmt: s
     """A run with tracks (and forecasts) exported in a tool's layout and imported back scores the
     same tracks: the tools' tracking_id / track_ids / instance_ids are read as track ids."""
     from fsbench.runs import StagedRun, imported_meta
+    from fsbench.runs.publish import publication
     from fsbench.runs.tables import read_predictions_parquet
 
     _, work, _ = world
@@ -199,8 +200,8 @@ def test_the_tools_track_ids_survive_their_layouts(world, tmp_path: Path, fmt: s
     xy = pred.translation[:, None, None, :2]
     pred = dataclasses.replace(pred, trajs=np.concatenate([xy, xy + 1.0], axis=2), trajs_prob=np.ones((len(pred), 1)))
     meta = imported_meta("fc", work.parent / "tracked.parquet", "0" * 64, pred) | {"forecast_frame": "global"}
-    with StagedRun(Workspace(work), f"fc-{fmt}", pred, meta) as staged:
-        staged.publish()
+    with publication(Workspace(work)) as pub:
+        StagedRun(pub, f"fc-{fmt}", pred, meta)
     out = tmp_path / ("file.pkl" if "pkl" in fmt or fmt == "sparsedrive" else "file.json")
     assert run("export", "--format", fmt, "--work", str(work), "--run", f"fc-{fmt}", "--out", str(out))[0] == 0
     extra = ["--allow-pickle"] if out.suffix == ".pkl" else []

@@ -14,7 +14,6 @@ import torch
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.gt.build import build_gt
 from fsbench.io.parquet import read_table
 from fsbench.models.foresight.config import (
     DenoisingConfig,
@@ -37,7 +36,6 @@ from fsbench.models.foresight.train import (
 )
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=1, val_scenes=2, samples_per_scene=6, seed=5, detector_presets=("strong",))
 T_F, M_KM, P = 12, 2, 8
@@ -62,11 +60,10 @@ TRAIN = TrainConfig(epochs=2, batch=2, seq_split=2, lr=2e-3, warmup_steps=2, see
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("foresight_train")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "val", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("val", root / "work")
     run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     return work, data / "detections" / "strong_val.json", work / "anchors" / "anchors.parquet"
 
@@ -249,3 +246,11 @@ def test_cli_train_and_resume(world, tmp_path) -> None:
     bad = runner.invoke(main, [*args[:-1], "--config", '{"batchsize": 2}', "--no-progress"])
     assert bad.exit_code == 1 and "batchsize" in bad.output
     shutil.rmtree(work / "models")
+
+
+def test_a_batch_larger_than_the_split_is_an_error(world, tmp_path) -> None:
+    work, det, anchors = world
+    with pytest.raises(ConfigError, match=r"train config: batch 10000 is larger than the split \(\d+ samples in "):
+        train(work, det, anchors, tiny_config(), TrainConfig(epochs=1, batch=10_000, max_boxes=P), tmp_path / "m",
+              progress=False)
+    assert not (tmp_path / "m").exists()

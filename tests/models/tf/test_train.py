@@ -21,7 +21,6 @@ from cli.main import main
 from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.errors import ConfigError, DataError
-from fsbench.gt.build import build_gt
 from fsbench.models.foresight.config import ForecastDecoderConfig
 from fsbench.models.foresight.train import load_anchors
 from fsbench.models.tf.config import TFConfig, TFTrainConfig
@@ -34,7 +33,6 @@ from fsbench.runs import read_predictions
 from fsbench.runs.predictions import Predictions
 from fsbench.runs.tables import predictions_from_table, predictions_table
 from fsbench.synth.config import SynthConfig
-from fsbench.synth.writer import write_world
 
 WORLD = SynthConfig(train_scenes=2, val_scenes=1, samples_per_scene=8, seed=4, detector_presets=("strong",))
 M_KM = 2
@@ -49,11 +47,10 @@ def tiny(epochs: int = 2, seed: int = 3, lr: float = 5e-3, batch: int = 4) -> TF
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def world(tmp_path_factory: pytest.TempPathFactory, synth_world) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("tf_train")
-    data, work = root / "data", root / "work"
-    write_world(WORLD, data, progress=False, workers=1)
-    build_gt(data, WORLD.version, "train", work)
+    w = synth_world(WORLD)
+    data, work = w.data, w.work("train", root / "work")
     run_anchors(work, AnchorConfig(modes=M_KM, seed=0, full_future_only=False), progress=False)
     anchors = work / "anchors" / "anchors.parquet"
     result = train(work, anchors, tiny(), work / "models" / "tiny", progress=False)
@@ -293,3 +290,38 @@ def test_track_id_column_round_trip_and_nulls(tmp_path: Path) -> None:
     bad = table.set_column(table.column_names.index("track_id"), "track_id", pa.array(["a", "b", "c"]))
     with pytest.raises(DataError, match="column track_id must hold integers"):
         predictions_from_table(bad, tmp_path / "t.parquet", None, {})
+
+
+@pytest.mark.parametrize(("weights", "meta", "message"), [
+    ("nan", None, "holds NaN or infinite values"),
+    (None, {"format": "somebody-elses/2"}, "format 'somebody-elses/2': not an fsbench checkpoint, not of TF"),
+])
+def test_predict_refuses_a_diverged_or_foreign_checkpoint(world: dict[str, Path], tmp_path: Path, weights: Any,
+                                                          meta: Any, message: str) -> None:
+    from safetensors.torch import load_file, save_file
+
+    from tests.helpers.outputs import outputs_sha256
+
+    work = tmp_path / "work"
+    shutil.copytree(world["work"], work, symlinks=True)
+    ckpt = work / "models" / "tiny" / "checkpoint"
+    if weights == "nan":
+        state = load_file(str(ckpt / "model.safetensors"))
+        save_file({k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in state.items()},
+                  str(ckpt / "model.safetensors"))
+    if meta is not None:
+        (ckpt / "meta.json").write_text(json.dumps(json.loads((ckpt / "meta.json").read_text()) | meta))
+    before = outputs_sha256(work)
+    res = CliRunner().invoke(main, ["predict", "--work", str(work), "--detections", str(world["dets"]), "--model", "tf",
+                                    "--checkpoint", str(work / "models" / "tiny"), "--name", "t", "--no-progress"])
+    assert res.exit_code == 1 and len(res.output.strip().splitlines()) == 1, res.output
+    assert message in res.output and "a bug?" not in res.output
+    assert outputs_sha256(work) == before
+
+
+def test_a_batch_larger_than_the_split_is_clipped_with_a_warning(world: dict[str, Path], tmp_path: Path,
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level("WARNING"):
+        res = train(world["work"], world["anchors"], tiny(epochs=1, batch=10_000), tmp_path / "m", progress=False)
+    assert "train.batch 10000 is larger than the split's" in caplog.text
+    assert res.steps == 1  # one epoch, one step of every sample with agents
