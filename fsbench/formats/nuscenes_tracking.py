@@ -35,6 +35,7 @@ def looks_like(data: Any) -> bool:
 
 def read(data: Any, ctx: base.Context) -> Predictions:
     pred = tracking_predictions(ctx.path, data)
+    ctx.check_nans(pred.velocity)
     ctx.frames.positions(pred.sample_tokens, ctx.path)
     return pred
 

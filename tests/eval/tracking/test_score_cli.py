@@ -137,6 +137,9 @@ def _box(sub: dict) -> tuple[str, dict]:
      "the id of box 0 of the same sample: a track has at most one box per sample"),
     (lambda s, t, b: s["results"].pop(t), "samples of the split have no entry in the submission"),
     (lambda s, t, b: b.update(size=[1.0, 0.0, 1.0]), "size must be > 0 in every dimension"),
+    (lambda s, t, b: b.update(tracking_score=float("inf")), ".tracking_score: Infinity is not a number"),
+    (lambda s, t, b: s["meta"].update(note=float("nan")), "$.meta.note is NaN; NaN stands only for an unknown value"),
+    (lambda s, t, b: b.update(tracking_id="\ud800"), ".tracking_id: '\\ud800' holds a lone surrogate"),
 ])
 def test_bad_submissions_leave_nothing(world, tmp_path: Path, change, message) -> None:
     _, work, sub = world
@@ -148,6 +151,24 @@ def test_bad_submissions_leave_nothing(world, tmp_path: Path, change, message) -
     assert code == 1 and message in out, out
     assert len(out.strip().splitlines()) == 1
     assert not (work / "scores" / PROFILE / "bad").exists() and not (work / "runs" / "bad").exists()
+
+
+def test_import_decodes_strictly(world, tmp_path: Path) -> None:
+    """``import --format nuscenes-tracking`` reads through the strict JSON reader too: a key given
+    twice, a NaN outside a velocity; one line, no run."""
+    _, work, sub = world
+    token, _ = _box(sub)
+    text = json.dumps(sub)
+    at = text.index('"tracking_score"', text.index(json.dumps(token)))
+    twice = tmp_path / "twice.json"
+    twice.write_text(text[:at] + '"tracking_score": 0.5, ' + text[at:])
+    nan = copy.deepcopy(sub)
+    nan["meta"]["note"] = float("nan")
+    for path, message in ((twice, f'$.results["{token}"][0]: the key \'tracking_score\' is given twice'),
+                          (write(tmp_path / "nan.json", nan), "$.meta.note is NaN")):
+        code, out = run("import", str(path), "--format", PROFILE, "--work", str(work), "--name", "strict")
+        assert code == 1 and message in out and len(out.strip().splitlines()) == 1, out
+        assert not (work / "runs" / "strict").exists()
 
 
 def test_a_run_without_tracks_a_detection_submission_and_compare(world, tmp_path: Path) -> None:
