@@ -86,6 +86,14 @@ def test_a_submission_scored_and_its_outputs_agree(world, tmp_path: Path) -> Non
     np.testing.assert_array_equal(car, np.array(details["car"]["motar"]))
     meta = json.loads((folder / "meta.json").read_text())
     assert meta["tracking_scored"] and not meta["detection_scored"] and meta["resolved_profile"]["tracking"]
+    # published with its run (one generation), recording the sha256 of the run's and WORK/gt's files
+    from fsbench.nuscenes.jsonio import sha256_of
+    from fsbench.runs.publish import current_scores
+
+    run_dir, gt_dir = (work / "runs" / "sub").resolve(), (work / "gt").resolve()
+    assert meta["inputs"]["run_sha256"] == {n: sha256_of(run_dir / n) for n in ("predictions.parquet", "meta.json")}
+    assert meta["inputs"]["gt_sha256"] == {n: sha256_of(gt_dir / n) for n in ("samples.parquet", "boxes.parquet")}
+    assert folder.is_symlink() and current_scores(Workspace(work), "sub", PROFILE)[0] == folder.resolve()
 
 
 def test_the_same_tracks_as_a_run_a_table_and_a_round_trip(world, tmp_path: Path) -> None:
