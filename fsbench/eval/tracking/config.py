@@ -7,7 +7,9 @@ import dataclasses
 from types import MappingProxyType
 from typing import Any, Final, Mapping
 
+from fsbench import bounds
 from fsbench.errors import ConfigError
+from fsbench.eval.detection.config import MAX_BOXES_PER_SAMPLE, MAX_DISTANCE_M, MAX_THRESHOLD_M
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.presets import section, shipped_json
 
@@ -29,6 +31,10 @@ _DEFAULT_RANGES: Final[Mapping[str, float]] = MappingProxyType(
 _DEFAULT_WORST: Final[Mapping[str, float]] = MappingProxyType(
     {"amota": 0.0, "amotp": 2.0, "recall": 0.0, "motar": 0.0, "mota": 0.0, "motp": 2.0, "mt": 0.0, "ml": -1.0,
      "faf": 500, "gt": -1, "tp": 0.0, "fp": -1.0, "fn": -1.0, "ids": -1.0, "frag": -1.0, "tid": 20, "lgd": 20})
+MAX_THRESHOLDS: Final[int] = 1000
+"""At most this many recall thresholds (the devkit's 40): each is a lane of the CLEAR-MOT sweep."""
+MAX_WORST: Final[float] = 1e6
+"""The largest ``metric_worst`` value (the devkit's largest is FAF's 500)."""
 _NAMES: Final[tuple[str, ...]] = ("bicycle", "bus", "car", "motorcycle", "pedestrian", "trailer", "truck")
 _PRETTY: Final[Mapping[str, str]] = MappingProxyType({n: n.capitalize() for n in _NAMES})
 _COLORS: Final[Mapping[str, str]] = MappingProxyType(
@@ -69,23 +75,23 @@ class TrackingConfig:
         if set(self.class_range_m) != set(self.tracking_names):
             raise ConfigError(f"class_range_m must give a range for exactly the tracking_names "
                               f"({', '.join(self.tracking_names)}); got {', '.join(self.class_range_m)}")
-        if any(not r > 0 for r in self.class_range_m.values()):
-            raise ConfigError(f"every class range must be > 0 m, got {dict(self.class_range_m)}")
+        for c, r in self.class_range_m.items():
+            bounds.number(r, f"class_range_m[{c!r}]", 0.0, MAX_DISTANCE_M, lo_open=True, hint="metres; devkit 40-50")
         if self.dist_fcn != "center_distance":
             raise ConfigError(f"dist_fcn must be 'center_distance' (the devkit's tracking evaluation hard-codes "
                               f"it), got {self.dist_fcn!r}")
-        if not self.dist_th_tp_m > 0:
-            raise ConfigError(f"dist_th_tp_m must be a positive distance in metres (2 in the devkit), "
-                              f"got {self.dist_th_tp_m}")
-        if not 0 <= self.min_recall <= 1:
-            raise ConfigError(f"min_recall must be in [0, 1] (0.1 in the devkit), got {self.min_recall}")
-        if self.max_boxes_per_sample < 1:
-            raise ConfigError(f"max_boxes_per_sample must be >= 1, got {self.max_boxes_per_sample}")
-        if self.num_thresholds < 1:
-            raise ConfigError(f"num_thresholds must be >= 1 (40 in the devkit), got {self.num_thresholds}")
+        bounds.number(self.dist_th_tp_m, "dist_th_tp_m", 0.0, MAX_THRESHOLD_M, lo_open=True, hint="metres; devkit 2")
+        bounds.number(self.min_recall, "min_recall", 0.0, 1.0, hint="devkit 0.1")
+        bounds.integer(self.max_boxes_per_sample, "max_boxes_per_sample", 1, MAX_BOXES_PER_SAMPLE, "devkit 500")
+        bounds.integer(self.num_thresholds, "num_thresholds", 1, MAX_THRESHOLDS, "devkit 40")
         missing = [m for m in TRACKING_METRICS if m not in self.metric_worst]
         if missing:
             raise ConfigError(f"metric_worst must give a value for every metric; missing: {', '.join(missing)}")
+        unknown = [m for m in self.metric_worst if m not in TRACKING_METRICS]
+        if unknown:
+            raise ConfigError(f"metric_worst: unknown metrics {', '.join(unknown)}; known: {', '.join(TRACKING_METRICS)}")
+        for m, v in self.metric_worst.items():
+            bounds.number(v, f"metric_worst[{m!r}]", -1.0, MAX_WORST, hint="-1: derived, as in the devkit")
 
     @property
     def class_names(self) -> tuple[str, ...]:

@@ -103,3 +103,27 @@ def test_config_preset_and_checks() -> None:
         TrackingConfig(metric_worst={k: v for k, v in cfg.metric_worst.items() if k != "amota"})
     with pytest.raises(ConfigError, match="tracking config: unknown key tracking.colour"):
         TrackingConfig.from_json({"colour": 1})
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"class_range_m": {**TrackingConfig().class_range_m, "car": 0}},
+     r"class_range_m\['car'\] must be a number in \(0, 1000\]"),
+    ({"class_range_m": {**TrackingConfig().class_range_m, "bus": float("nan")}}, r"class_range_m\['bus'\]"),
+    ({"dist_th_tp_m": 1e9}, r"dist_th_tp_m must be a number in \(0, 100\] \(metres; devkit 2\), got 1000000000.0"),
+    ({"dist_th_tp_m": True}, r"dist_th_tp_m must be a number"),
+    ({"min_recall": 1.5}, r"min_recall must be a number in \[0, 1\]"),
+    ({"max_boxes_per_sample": 10**9}, r"max_boxes_per_sample must be an integer in \[1, 10000\]"),
+    ({"num_thresholds": 0}, r"num_thresholds must be an integer in \[1, 1000\] \(devkit 40\), got 0"),
+    ({"num_thresholds": 40.0}, r"num_thresholds must be an integer"),
+    ({"metric_worst": {**TrackingConfig().metric_worst, "faf": 1e300}}, r"metric_worst\['faf'\] must be a number in "
+                                                                         r"\[-1, 1e\+06\]"),
+    ({"metric_worst": {**TrackingConfig().metric_worst, "tid": -2}}, r"metric_worst\['tid'\]"),
+    ({"metric_worst": {**TrackingConfig().metric_worst, "speed": 1}}, r"metric_worst: unknown metrics speed"),
+])
+def test_config_bounds(kwargs: dict[str, object], message: str) -> None:
+    """Every number of the tracking config is range-checked (fsbench.bounds), before anything is
+    allocated from it (num_thresholds lanes, max_boxes_per_sample)."""
+    with pytest.raises(ConfigError, match=message):
+        TrackingConfig(**kwargs)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=message):
+        TrackingConfig.from_json({**TrackingConfig().to_json(), **kwargs})
