@@ -33,7 +33,7 @@ from measure import timed  # noqa: E402
 
 from fsbench.eval.forecast.selection import load_forecast_ground_truth  # noqa: E402
 from fsbench.eval.ground_truth import load_ground_truth  # noqa: E402
-from fsbench.runs import Predictions, StagedRun, Workspace  # noqa: E402
+from fsbench.runs import Predictions, StagedRun, Workspace, publication  # noqa: E402
 
 
 def make_run(work: Path, per_sample: int, seed: int = 0) -> int:
@@ -72,7 +72,8 @@ def make_run(work: Path, per_sample: int, seed: int = 0) -> int:
     meta = {"name": "bench", "kind": "benchmark", "source": {"path": "benchmarks/bench_forecast.py"},
             "forecast_frame": "global", "forecast": {"modes": 6, "steps": steps},
             "sample_tokens": pred.sample_tokens, "submission_meta": {}}
-    StagedRun(Workspace(work), "bench", pred, meta).publish()
+    with publication(Workspace(work)) as pub:
+        StagedRun(pub, "bench", pred, meta)
     return n
 
 

@@ -166,7 +166,7 @@ def check(dataroot: Path, version: str, split: str | None) -> None:
 
 
 DEFAULT_WORK = Path("fsbench-work")
-_FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscenes-prediction")
+_FORMAT_NAMES = ("uniad", "uniad-pkl", "sparsedrive", "vip3d", "mfeval", "nuscenes-prediction", "nuscenes-tracking")
 """fsbench.formats.FORMAT_NAMES, spelled here so that --help does not import the readers."""
 
 
@@ -248,7 +248,7 @@ Example:
 @click.argument("more_runs", nargs=-1, metavar="[NAME]...")
 @click.option("--profile", default="foresight", show_default=True,
               help="Scoring profile: foresight, uniad, sparsedrive, vip3d, av2, mfeval, nuscenes-detection, "
-                   "nuscenes-prediction, or a profile .json.")
+                   "nuscenes-prediction, nuscenes-tracking (tracks), or a profile .json.")
 @click.option("--compare", "baseline", metavar="BASELINE",
               help="Compare the scored runs with run BASELINE: WORK/scores/PROFILE/comparison.parquet, "
                    "sample_deltas.parquet, report.md, horizons.png, epa_curve.png.")
@@ -275,7 +275,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
     Everything is read and scored before anything is written: a failed command leaves every
     earlier run and score as it was."""
     from fsbench.eval.profiles import load_profile
-    from fsbench.eval.score import compare_refused, gt_agents
+    from fsbench.eval.score import comparable, compare_refused
 
     if pred_file is not None and not name:
         raise click.UsageError("--pred needs --name NAME (the run to import it as)")
@@ -284,7 +284,7 @@ def score(work: Path, pred_file: Path | None, name: str | None, pred_format: str
     if (pred_format or allow_pickle) and pred_file is None:
         raise click.UsageError("--format and --allow-pickle go with --pred FILE")
     resolved = load_profile(profile)
-    if baseline and gt_agents(resolved):
+    if baseline and not comparable(resolved):
         raise click.UsageError(compare_refused(resolved))
     result = fsbench.score(work, runs + more_runs, resolved, baseline, resamples, seed=seed,
                            missing_samples_empty=missing_samples_empty, breakdowns=breakdowns, strict=strict,
@@ -308,6 +308,8 @@ def _echo_scores(scores: Any, profile: Any, detail: bool) -> None:
     from fsbench.eval.detection.config import TP_METRIC_NAMES, TP_METRICS
 
     result = scores.detection
+    if scores.tracking is not None:  # a tracking profile: the run's tracks only
+        return click.echo("\n".join(scores.tracking.summary_lines(scores.name)))
     if result is None:  # given ground-truth agents: the devkit's prediction metrics
         from fsbench.eval.score import prediction_metrics
 

@@ -11,6 +11,9 @@ meta.json into a stage that it publishes in one rename. Runs are read and writte
 A profile of given ground-truth agents (``forecast.agents: gt_agents``, ``nuscenes-prediction``)
 has no detection part: nothing is matched or scored as a detection, and its folder holds the
 forecast tables, prediction_metrics.json (the devkit's ``compute_metrics`` layout) and meta.json.
+A profile with a tracking part (``nuscenes-tracking``) scores the run's tracks only
+(:mod:`fsbench.eval.tracking.scoring`); its folder is staged and published the same way, its
+meta.json recording the same sha256 of the run and WORK/gt.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ from fsbench.timing import stopwatch
 
 if TYPE_CHECKING:  # the forecast modules (scipy) are imported when a run has forecasts
     from fsbench.eval.forecast.evaluate import ForecastResult
+    from fsbench.eval.tracking.evaluate import TrackingResult
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +92,7 @@ class RunScores:
     submission_meta: dict[str, Any]
     meta: dict[str, Any]  # the scores' meta.json
     samples: pa.Table | None = None  # samples.parquet (fsbench.eval.samples.sample_table)
+    tracking: TrackingResult | None = None  # a tracking profile's (fsbench.eval.tracking.scoring)
 
 
 def run_table(rows: list[dict[str, Any]], run: str, profile: str) -> pa.Table:
@@ -193,9 +198,15 @@ class ScoreCommandResult:
     folder: Path  # WORK/scores/PROFILE
 
 
+def comparable(profile: Profile) -> bool:
+    """Whether ``--compare`` covers the profile: not one of given ground-truth agents or of tracks."""
+    return not gt_agents(profile) and profile.tracking is None
+
+
 def compare_refused(profile: Profile) -> str:
-    """Why ``--compare`` refuses a profile of given ground-truth agents."""
-    return (f"--compare: profile {profile.name} scores given ground-truth agents, which the comparison's bootstrap "
+    """Why ``--compare`` refuses a profile of given ground-truth agents or of tracks."""
+    what = "tracks" if profile.tracking is not None else "given ground-truth agents"
+    return (f"--compare: profile {profile.name} scores {what}, which the comparison's bootstrap "
             "(detections, EPA) does not cover yet")
 
 
@@ -215,7 +226,7 @@ def score_command(work: Path | Workspace, options: ScoreOptions, *, pred_file: P
     ws = workspace(work)
     if (pred_file is None) != (name is None):
         raise ConfigError("--pred FILE and --name NAME go together (the run to import it as)")
-    if baseline and gt_agents(options.profile):
+    if baseline and not comparable(options.profile):
         raise ConfigError(compare_refused(options.profile))
     ws.require_gt()  # before anything is written (or WORK/runs created)
     with ws.lock("fsbench score"), contextlib.ExitStack() as stack:
@@ -271,7 +282,8 @@ def _read_input(ws: Workspace, name: str, path: Path, fmt: str | None, allow_pic
         from fsbench.formats import read_formatted
 
         return read_formatted(ws, name, path, fmt, allow_pickle)
-    pred, sha256 = read_predictions(path, options.detection.max_boxes_per_sample)
+    pred, sha256 = read_predictions(path, options.detection.max_boxes_per_sample,
+                                    tracking=options.profile.tracking is not None)
     if pred.trajs is None and options.profile.forecast is not None:
         from fsbench.formats import forecast_fields_format
 
@@ -306,6 +318,12 @@ def compute_scores(work: Path | Workspace, name: str, pred: Predictions, run_met
     profile = options.profile
     if gt is None:
         gt = load_ground_truth(ws)
+    if profile.tracking is not None:  # the run's tracks, nothing else
+        from fsbench.eval.tracking.scoring import compute_tracking_scores
+
+        tracking, meta = compute_tracking_scores(ws, name, pred, run_meta, profile, gt,
+                                                 missing_samples_empty=options.missing_samples_empty)
+        return RunScores(name, None, None, pred.meta, meta, tracking=tracking)
     with Task("gt-sha256", file_digests, ws.gt.resolve(), GT_FILES) as gt_sha256:  # while scoring (no GIL)
         source = str(run_meta.get("source", {}).get("path", name))
         result: DetectionResult | None = None
@@ -361,6 +379,12 @@ def _write_scores(pub: Publication, scores: RunScores, options: ScoreOptions, gt
         raise DataError(f"{run} does not exist: scores are written beside their run")
     scores.meta["inputs"]["run_sha256"] = file_digests(run.resolve(), RUN_FILES)
     meta = orjson.dumps(scores.meta, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY)
+    if scores.tracking is not None:  # a tracking profile: the run's tracks only
+        from fsbench.eval.tracking.scoring import write_tracking_files
+
+        write_tracking_files(tmp, scores.tracking, scores.submission_meta, name, profile.name)
+        atomic_write_bytes(tmp / "meta.json", meta)
+        return
     if result is None:  # given ground-truth agents: the forecast part alone
         if fc is not None and profile.forecast is not None:
             _write_forecast(tmp, fc, name, profile, options.breakdowns)

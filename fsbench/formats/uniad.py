@@ -3,7 +3,9 @@
 ``{"meta": ..., "results": {token: [{translation, size, rotation, velocity, detection_name,
 detection_score, attribute_name?, tracking_id, predict_traj (M, T, 2), predict_traj_score (M,)}]}}``:
 boxes global, ``predict_traj`` absolute positions in the sample's LIDAR_TOP frame, scores
-log-softmax. Read: trajs = L2G(predict_traj), probability = exp(predict_traj_score).
+log-softmax. Read: trajs = L2G(predict_traj), probability = exp(predict_traj_score), track_id =
+the ``tracking_id`` (UniAD's tracker; its ``tracking_name`` / ``tracking_score`` equal the
+detection name and score, which are read).
 """
 
 from __future__ import annotations
@@ -30,14 +32,15 @@ class ResultsFile(msgspec.Struct):
 
 def box_model(name: str, score: str, trajs: str, probs: str) -> type:
     """The typed box of a ``results_nusc.json`` whose class, score, forecast and mode-score
-    fields are named ``name``, ``score``, ``trajs`` (M x T x 2) and ``probs`` (M); other fields
-    (``tracking_id``, ...) are ignored."""
+    fields are named ``name``, ``score``, ``trajs`` (M x T x 2) and ``probs`` (M), with an optional
+    ``tracking_id`` (a string or an integer); other fields are ignored."""
     return msgspec.defstruct(f"Box_{trajs}", [
         ("translation", tuple[float, float, float]), ("size", tuple[float, float, float]),
         ("rotation", tuple[float, float, float, float]), (name, str), (score, float),
         (trajs, list[list[tuple[float, float]]]), (probs, list[float]),
         ("velocity", tuple[float, float] | _Unset, msgspec.UNSET), ("attribute_name", str, ""),
-        ("sample_token", str | _Unset, msgspec.UNSET)], gc=False)
+        ("sample_token", str | _Unset, msgspec.UNSET), ("tracking_id", str | int | _Unset, msgspec.UNSET)],
+        gc=False)
 
 
 _BOX = box_model("detection_name", "detection_score", "predict_traj", "predict_traj_score")
@@ -57,7 +60,8 @@ def read_results(data: Any, ctx: base.Context, model: type) -> tuple[dict[str, A
 def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = "detection_score"
                    ) -> dict[str, Any]:
     """The nuScenes box fields of every box (global): translation, size, rotation, velocity
-    (NaN allowed), class, score, attribute ('' when absent)."""
+    (NaN allowed), class, score, attribute ('' when absent), and the track ids of ``tracking_id``
+    when the boxes have it (UniAD's and ViP3D's trackers)."""
     tokens = bl.values("sample_token", "")
     bad = [i for i, t in enumerate(tokens) if t and t != bl.tokens[bl.sample[i]]]
     if bad:
@@ -67,7 +71,21 @@ def nuscenes_boxes(bl: base.BoxList, name: str = "detection_name", score: str = 
             "rotation": bl.array("rotation", (4,)), "velocity": bl.array("velocity", (2,), (np.nan, np.nan)),
             "detection_class": base.class_indices(bl.values(name), lambda r: bl.where(r, name)),
             "score": bl.array(score, ()),
-            "attribute": base.attribute_indices(bl.values("attribute_name"), lambda r: bl.where(r, "attribute_name"))}
+            "attribute": base.attribute_indices(bl.values("attribute_name"), lambda r: bl.where(r, "attribute_name")),
+            "track_id": _track_ids(bl)}
+
+
+def _track_ids(bl: base.BoxList) -> np.ndarray | None:
+    """The run's track ids from the boxes' ``tracking_id`` (None when the first box has none);
+    DataError naming a box without one when the first has one."""
+    present = bl.present("tracking_id")
+    if not len(present) or not present[0]:
+        return None
+    if not present.all():
+        row = int(np.argmin(present))
+        raise DataError(f"{bl.where(row, 'tracking_id')} is missing: the first box has a tracking_id, so every box "
+                        "needs one")
+    return base.track_ids(bl.values("tracking_id"), lambda r: bl.where(r, "tracking_id"))
 
 
 def file_nans(bl: base.BoxList, velocity: np.ndarray) -> np.ndarray:
@@ -84,8 +102,8 @@ def box_records(pred: Predictions, rows: np.ndarray, name: str = "detection_name
                   pred.velocity[rows].tolist())
     sc = pred.score[rows].tolist()
     return [{"sample_token": tok, "translation": t[i], "size": s[i], "rotation": q[i], "velocity": v[i],
-             name: names[i], score: sc[i], "attribute_name": attrs[i], "tracking_id": str(int(r))}
-            for i, r in enumerate(rows.tolist())]
+             name: names[i], score: sc[i], "attribute_name": attrs[i], "tracking_id": str(r)}
+            for i, r in enumerate(base.written_track_ids(pred, rows).tolist())]
 
 
 def read(data: Any, ctx: base.Context) -> Predictions:

@@ -60,7 +60,7 @@ import signal
 import sys
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, TypeVar
 
 import msgspec
 import numpy as np
@@ -70,6 +70,8 @@ from fsbench.io import strictjson
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
 from fsbench.runs.predictions import NO_ATTRIBUTE, NO_NUM_PTS, Predictions, check_values
 from fsbench.timing import stopwatch
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -295,21 +297,8 @@ def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[
     Python's json refusing a key given twice, infinity, numbers beyond float64 / 64-bit integers
     and lone surrogates) and msgspec.convert; DataError names what is wrong and where."""
     doc = strictjson.loads(buf, path)
-    data = doc.value
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: a submission is a JSON object with 'meta' and 'results', found a "
-                        f"{type(data).__name__}")
-    for key in ("meta", "results"):
-        if key not in data:
-            raise DataError(f"{path}: no '{key}' field (a nuScenes submission has 'meta' and 'results')")
-    meta, results = data["meta"], data["results"]
-    if not isinstance(meta, dict):
-        raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
-    if not isinstance(results, dict):
-        raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
-                        f"{type(results).__name__}")
-    out = {token: strictjson.convert(boxes, list[_LooseBox], path, _token_path(token))
-           for token, boxes in results.items()}
+    meta, results = submission_parts(path, doc.value)
+    out = convert_boxes(path, results, _LooseBox)
     velocity_nans = sum(math.isnan(v) for boxes in out.values() for b in boxes for v in b.velocity)
     if doc.nans != velocity_nans:
         _columns(path, meta, out, sys.maxsize)  # a NaN in a box's field: that field's own message
@@ -317,13 +306,40 @@ def _read_exact(path: Path, buf: bytes) -> tuple[dict[str, Any], dict[str, list[
     return meta, out
 
 
+def submission_parts(path: Path, data: Any, kind: str = "submission") -> tuple[dict[str, Any], dict[str, Any]]:
+    """(meta, results) of a decoded submission of ``kind`` (for the messages); DataError unless
+    it is an object with an object ``meta`` and a ``results`` mapping."""
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: a {kind} is a JSON object with 'meta' and 'results', found a "
+                        f"{type(data).__name__}")
+    for key in ("meta", "results"):
+        if key not in data:
+            raise DataError(f"{path}: no '{key}' field (a nuScenes {kind} has 'meta' and 'results')")
+    meta, results = data["meta"], data["results"]
+    if not isinstance(meta, dict):
+        raise DataError(f"{path}: $.meta must be an object, found a {type(meta).__name__}")
+    if not isinstance(results, dict):
+        raise DataError(f"{path}: $.results must map sample tokens to lists of boxes, found a "
+                        f"{type(results).__name__}")
+    return meta, results
+
+
+def convert_boxes(path: Path, results: dict[str, Any], box: type[T]) -> dict[str, list[T]]:
+    """Every sample's box list as ``box`` structs (:func:`fsbench.io.strictjson.convert`);
+    DataError naming the box and field."""
+    return {token: strictjson.convert(boxes, list[box], path, _token_path(token)) for token, boxes in results.items()}
+
+
 def _token_path(token: str) -> str:
     return f"$.results[{json.dumps(token)}]"
 
 
 # ---------------------------------------------------------------------------- columns
-def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], max_boxes: int) -> Predictions:
-    """The Predictions of decoded boxes, every value checked."""
+def flat_boxes(path: Path, results: dict[str, list[T]], max_boxes: int
+               ) -> tuple[list[str], list[T], np.ndarray, np.ndarray]:
+    """(tokens (S,), boxes (P,) in file order, sample (P,) index into tokens, starts (S + 1,)
+    each sample's first box) of decoded results (structs with a ``sample_token``); DataError
+    naming a sample with more than ``max_boxes`` boxes, or a box listed under another sample."""
     tokens = list(results)
     counts = np.fromiter(map(len, results.values()), np.int64, len(tokens))
     if len(counts) and counts.max() > max_boxes:
@@ -331,9 +347,22 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
         raise DataError(f"{path}: {_token_path(tokens[s])} has {counts[s]} boxes; at most {max_boxes} per sample "
                         "are allowed (the nuScenes rule): keep the highest-scoring ones")
     boxes = list(itertools.chain.from_iterable(results.values()))
-    n = len(boxes)
     sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
-    starts = np.concatenate([[0], np.cumsum(counts)])
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
+    listed = list(map(attrgetter("sample_token"), boxes))
+    if listed != expected:
+        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
+        s = int(sample[row])
+        raise DataError(f"{path}: {_token_path(tokens[s])}[{row - starts[s]}].sample_token is {listed[row]!r}, not "
+                        "the sample it is listed under")
+    return tokens, boxes, sample, starts
+
+
+def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], max_boxes: int) -> Predictions:
+    """The Predictions of decoded boxes, every value checked."""
+    tokens, boxes, sample, starts = flat_boxes(path, results, max_boxes)
+    n = len(boxes)
 
     def json_path(row: int, field: str | None = None) -> str:
         s = int(sample[row])
@@ -341,12 +370,6 @@ def _columns(path: Path, meta: dict[str, Any], results: dict[str, list[Any]], ma
 
     def where(row: int, field: str | None = None) -> str:
         return f"{path}: {json_path(row, field)}"
-
-    expected = list(itertools.chain.from_iterable(itertools.repeat(t, c) for t, c in zip(tokens, counts.tolist())))
-    listed = list(map(attrgetter("sample_token"), boxes))
-    if listed != expected:
-        row = next(i for i, (a, b) in enumerate(zip(listed, expected)) if a != b)
-        raise DataError(f"{where(row, 'sample_token')} is {listed[row]!r}, not the sample it is listed under")
 
     def vectors(field: str, width: int) -> np.ndarray:
         values = itertools.chain.from_iterable(map(attrgetter(field), boxes))
