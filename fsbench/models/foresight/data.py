@@ -35,6 +35,7 @@ from fsbench.geometry import quaternion_to_matrix
 from fsbench.io.parquet import read_table
 from fsbench.map.build import MapStore
 from fsbench.models.foresight.config import BOX_CODE_SIZE, MapConfig
+from fsbench.models.foresight.image_encoder import CameraFrame
 from fsbench.models.foresight.map_encoder import (
     MapInput,
     lane_node_arrays,
@@ -178,7 +179,8 @@ class StreamBatch:
     (-1 padding), gt_valid (B, G), gt_future (B, G, T_f, 2) displacement from the GT centre (ego
     frame; 0 where invalid), gt_future_valid (B, G, T_f), G the largest count of the step; None
     without targets; lanes the lane nodes of each sample (``map_encoder.MapInput``) when the streams read
-    the map (``map_config``), else None.
+    the map (``map_config``), else None; cameras the (augmented) camera images of each sample
+    (``camera_data.CameraStreams``), else None.
     """
 
     perception: PerceptionFrame
@@ -193,6 +195,7 @@ class StreamBatch:
     gt_future: Tensor | None = None
     gt_future_valid: Tensor | None = None
     lanes: MapInput | None = None
+    cameras: CameraFrame | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,7 +287,7 @@ class SceneStreams:
         self.ego_pose = pose_matrices(cols("ego_translation", "xyz"), cols("ego_rotation", "wxyz"))
         self.stamp_s = t.column("timestamp").to_numpy().astype(np.float64) * 1e-6
         self.new_scene = np.r_[True, np.diff(self.scene) != 0] if s else np.zeros(0, bool)
-        self._read_detections(Path(detections), ws)
+        self._read_frames(Path(detections), ws)
         self.future_steps = 0
         self.has_targets = targets
         if targets:
@@ -297,7 +300,9 @@ class SceneStreams:
     def scenes(self) -> int:
         return int(self.scene.max(initial=-1)) + 1
 
-    def _read_detections(self, path: Path, ws: Workspace) -> None:
+    def _read_frames(self, path: Path, ws: Workspace) -> None:
+        """The per-sample inputs: here the upstream detections ``path`` (``camera_data.CameraStreams``: the
+        camera images of the dataroot ``path``)."""
         pred, _ = read_predictions(path, max_boxes_per_sample=max(500, self.max_boxes))
         row = split_positions(pred, list(self.sample_tokens), path, ws.gt_meta.get("split", "?"), ws.gt)[pred.sample]
         self.det_boxes, self.det_scores, self.det_valid = perception_arrays(

@@ -33,14 +33,17 @@ from fsbench.models.foresight.config import (
     MapConfig,
     MemoryConfig,
 )
+from fsbench.models.foresight.augment import ImageAugConfig
 from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
+from fsbench.models.foresight.image_encoder import CameraFrame, ImageEncoderConfig, ImageSceneEncoder
 from fsbench.models.foresight.map_encoder import MapEncoder, MapInput, MapTokens
 from fsbench.models.foresight.memory import MemoryEntry, StreamingMemory, TemporalTokens
 from fsbench.models.foresight.scene_encoder import (
     PerceptionFrame,
     PerceptionTokenEncoder,
+    SceneTokens,
 )
 
 PROPAGATION = ("none", "direct_static", "direct_velocity", "forecast")
@@ -55,6 +58,10 @@ then shifts the extrapolation, i.e. stationary / constant stored velocity)."""
 
 DIRECT = ("direct_static", "direct_velocity")
 """The direct-propagation (DP) values of ``propagation``."""
+
+SCENE_ENCODERS = ("boxes", "images")
+"""``boxes``: perception tokens of an upstream detector (``PerceptionTokenEncoder``); ``images``: the six camera
+images through ``ImageSceneEncoder`` (PETR position-aware features), with ``query_init: learned``."""
 
 SECTIONS = {"memory": MemoryConfig, "detection": DetectionDecoderConfig, "forecast": ForecastDecoderConfig,
             "loss": LossConfig, "dn": DenoisingConfig, "map": MapConfig}
@@ -83,9 +90,26 @@ class ForeSightConfig:
     propagation: str = "forecast"
     forecast_enabled: bool = True
     name: str = "custom"
+    scene_encoder: str = "boxes"
+    image: ImageEncoderConfig | None = None
+    augment: ImageAugConfig | None = None
 
     def __post_init__(self) -> None:
         m, d, f = self.memory, self.detection, self.forecast
+        if self.scene_encoder not in SCENE_ENCODERS:
+            raise ConfigError(f"scene_encoder must be one of {', '.join(SCENE_ENCODERS)}, got {self.scene_encoder!r}")
+        if self.scene_encoder == "boxes" and (self.image is not None or self.augment is not None):
+            raise ConfigError("image / augment sections need scene_encoder images (or drop them for the box path)")
+        if self.scene_encoder == "images":
+            if self.image is None:
+                object.__setattr__(self, "image", ImageEncoderConfig(width=d.width))
+            if self.augment is None:
+                object.__setattr__(self, "augment", ImageAugConfig())
+            if d.query_init != "learned":
+                raise ConfigError("scene_encoder images needs detection.query_init learned (image tokens are no "
+                                  "boxes to start queries from)")
+            if self.image is not None and self.image.width != d.width:
+                raise ConfigError(f"image.width ({self.image.width}) must equal detection.width ({d.width})")
         if self.propagation not in PROPAGATION:
             raise ConfigError(f"propagation must be one of {', '.join(PROPAGATION)}, got {self.propagation!r}")
         if not isinstance(self.forecast_enabled, bool):
@@ -127,20 +151,31 @@ class ForeSightConfig:
 
     def to_json(self) -> dict[str, Any]:
         forecast = {"enabled": self.forecast_enabled} | self.forecast.to_json()
-        return {"name": self.name, "propagation": self.propagation, "memory": self.memory.to_json(),
-                "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json(),
-                "dn": self.dn.to_json(), "map": self.map.to_json()}
+        out = {"name": self.name, "propagation": self.propagation, "memory": self.memory.to_json(),
+               "detection": self.detection.to_json(), "forecast": forecast, "loss": self.loss.to_json(),
+               "dn": self.dn.to_json(), "map": self.map.to_json()}
+        if self.scene_encoder == "images" and self.image is not None and self.augment is not None:
+            # the box path's JSON stays as it was: the image keys appear only for an image model
+            out |= {"scene_encoder": self.scene_encoder, "image": self.image.to_json(),
+                    "augment": dataclasses.asdict(self.augment)}
+        return out
 
     @classmethod
     def from_json(cls, raw: Any, source: str = "config") -> ForeSightConfig:
         """From a dict as ``to_json`` writes it; missing keys take the defaults, unknown keys are refused."""
         if not isinstance(raw, dict):
             raise ConfigError(f"{source}: expected a JSON object, got {type(raw).__name__}")
-        known = {"name", "propagation", *SECTIONS}
+        known = {"name", "propagation", "scene_encoder", "image", "augment", *SECTIONS}
         unknown = sorted(set(raw) - known)
         if unknown:
             raise ConfigError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-        values: dict[str, Any] = {k: raw[k] for k in ("name", "propagation") if k in raw}
+        values: dict[str, Any] = {k: raw[k] for k in ("name", "propagation", "scene_encoder") if k in raw}
+        if "image" in raw:
+            if not isinstance(raw["image"], dict):
+                raise ConfigError(f"{source}: image must be a JSON object, got {type(raw['image']).__name__}")
+            values["image"] = ImageEncoderConfig.from_json(raw["image"])
+        if "augment" in raw:
+            values["augment"] = presets.section("augment", ImageAugConfig, raw["augment"], source)
         for name, section in SECTIONS.items():
             part = dict(raw.get(name, {})) if isinstance(raw.get(name, {}), dict) else raw[name]
             if name == "forecast" and isinstance(part, dict) and "enabled" in part:
@@ -239,6 +274,17 @@ def forecast_denoising(decoder: ForecastDecoder, feat: Tensor, boxes: Tensor, va
     return wp, centre
 
 
+def box_denoising_tokens(dn: DenoisingQueries, width: int, dtype: torch.dtype) -> SceneTokens:
+    """The denoising queries of an image model as ``SceneTokens``: zero content (B, n, D), positions (B, n, 3)
+    the noised GT centres (0 where padding), valid (B, n). As StreamPETR builds its denoising queries from noised
+    GT boxes: the decoder's query position encoder embeds their reference points (``query_init: learned``); the
+    image encoder never sees them."""
+    keep = dn.valid[..., None]
+    centre = torch.where(keep, dn.boxes[..., :3], torch.zeros((), dtype=dn.boxes.dtype, device=dn.boxes.device))
+    tokens = torch.zeros(dn.valid.shape + (width,), dtype=dtype, device=dn.valid.device)
+    return SceneTokens(tokens=tokens, positions=centre.to(dtype), valid=dn.valid)
+
+
 # ----------------------------------------------------------------------------------------------
 # The model
 
@@ -306,7 +352,11 @@ class ForeSight(nn.Module):
         super().__init__()
         self.config = c = config
         d = c.detection
-        self.encoder = PerceptionTokenEncoder(d.width, d.classes, d.pc_range, d.pe_freqs)
+        self.encoder: nn.Module
+        if c.scene_encoder == "images" and c.image is not None:
+            self.encoder = ImageSceneEncoder(c.image)
+        else:
+            self.encoder = PerceptionTokenEncoder(d.width, d.classes, d.pc_range, d.pe_freqs)
         self.detection = DetectionDecoder(d)
         self.forecast = ForecastDecoder(c.forecast, use_map=c.map.enabled) if c.forecast_enabled else None
         self.map_encoder = (MapEncoder(c.map, c.forecast.width, c.forecast.heads, c.forecast.xy_range)
@@ -337,18 +387,24 @@ class ForeSight(nn.Module):
         return direct_entry(det.boxes[:, -1], det.logits[:, -1], det.features, m.temporal_queries, m.future_steps,
                             m.step_dt_s, self.config.propagation == "direct_velocity")
 
-    def forward(self, frame: PerceptionFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
+    def forward(self, frame: PerceptionFrame | CameraFrame, ego_pose: Tensor | tuple[Tensor, Tensor], stamp_s: Tensor,
                 new_scene: Tensor, dn: DenoisingQueries | None = None, lanes: MapInput | None = None
                 ) -> ForeSightOutput:
-        """frame (B, P, ...) perception tokens (current ego frame); ego_pose ego -> global (B, 4, 4) or
+        """frame (B, P, ...) perception tokens (current ego frame), or the camera images (``CameraFrame``) with
+        ``scene_encoder: images``; ego_pose ego -> global (B, 4, 4) or
         (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool; dn the
         training-time denoising queries (``denoising.make_denoising``) or None: encoded by the scene
-        encoder as perception tokens and decoded beside the matching queries (``detection.dn_boxes``);
+        encoder as perception tokens (with images: ``box_denoising_tokens``, their noised centres alone) and decoded beside the matching queries (``detection.dn_boxes``);
         they reach neither the forecast decoder nor memory; lanes the frame's lane nodes (``MapInput``, current
         ego frame) for the map cross-attention (``map.enabled``; None: no map this frame)."""
         c = self.config
         scene = self.encoder(frame)
-        dn_tokens = None if dn is None else self.encoder(PerceptionFrame(dn.boxes, dn.scores, dn.valid))
+        if dn is None:
+            dn_tokens = None
+        elif c.scene_encoder == "images":
+            dn_tokens = box_denoising_tokens(dn, c.detection.width, scene.tokens.dtype)
+        else:
+            dn_tokens = self.encoder(PerceptionFrame(dn.boxes, dn.scores, dn.valid))
         b, dev = scene.tokens.shape[0], scene.tokens.device
         temporal = selected = memory = None
         reset = torch.ones(b, dtype=torch.bool, device=dev)

@@ -35,9 +35,11 @@ from tqdm import tqdm
 from fsbench.errors import ConfigError, DataError
 from fsbench.io.parquet import read_table
 from fsbench.models.foresight.anchors import load_anchors
+from fsbench.models.foresight.camera_data import CameraStreams
 from fsbench.models.foresight.data import SceneStreams, StreamBatch
 from fsbench.models.foresight.denoising import DenoisingQueries, make_denoising
 from fsbench.models.foresight.loss import FrameTargets, frame_loss
+from fsbench.models.foresight.image_encoder import CameraFrame
 from fsbench.models.foresight.model import ForeSight, ForeSightConfig, ForeSightOutput
 from fsbench.models.foresight.scene_encoder import PerceptionFrame
 from fsbench.models.training import (
@@ -153,13 +155,15 @@ class TrainResult:
 
 # ---------------------------------------------------------------------------- pure functions
 def batch_inputs(batch: StreamBatch, device: torch.device | str = "cpu"
-                 ) -> tuple[PerceptionFrame, Tensor, Tensor, Tensor, FrameTargets | None]:
+                 ) -> tuple[PerceptionFrame | CameraFrame, Tensor, Tensor, Tensor, FrameTargets | None]:
     """(frame, ego_pose, stamp_s, new_scene, targets) of one ``StreamBatch`` for ``ForeSight.forward`` and
-    ``frame_loss``, on ``device``. targets: labels = gt_class (padding -> 0, masked), code = gt_boxes,
+    ``frame_loss``, on ``device``. frame: the batch's cameras when it has them, else its perception tokens. targets: labels = gt_class (padding -> 0, masked), code = gt_boxes,
     future = gt centre_xy + gt_future (absolute future centres, current ego frame), future_valid,
     mask = gt_valid (B, G); None for a batch without targets."""
     p = batch.perception
-    frame = PerceptionFrame(p.boxes.to(device), p.scores.to(device), p.valid.to(device))
+    frame: PerceptionFrame | CameraFrame = PerceptionFrame(p.boxes.to(device), p.scores.to(device), p.valid.to(device))
+    if batch.cameras is not None:
+        frame = CameraFrame(batch.cameras.images.to(device), batch.cameras.ego2img.to(device))
     pose, stamp, new = batch.ego_pose.to(device), batch.stamp_s.to(device), batch.new_scene.to(device)
     if batch.gt_boxes is None or batch.gt_class is None or batch.gt_valid is None or batch.gt_future is None \
             or batch.gt_future_valid is None:
@@ -189,17 +193,20 @@ def active_rows(output: ForeSightOutput, targets: FrameTargets, active: Tensor, 
 
 
 # ---------------------------------------------------------------------------- files
-def _inputs(work: Path, detections: Path, anchors_file: Path) -> dict[str, dict[str, str]]:
+def _inputs(work: Path, detections: Path | None, anchors_file: Path) -> dict[str, dict[str, str]]:
+    """{name: {path, sha256}} of the files a training reads (an image model reads no detections)."""
     ws = workspace(work)
     ws.require_gt()
     gt = ws.gt_boxes
-    hints = ((Path(anchors_file), f"run `fsbench anchors --work {ws.root}` first or pass the anchors file"),
-             (Path(detections), "pass the detections of the gt split"))
+    hints = [(Path(anchors_file), f"run `fsbench anchors --work {ws.root}` first or pass the anchors file")]
+    files = [("gt_boxes", gt), ("anchors", Path(anchors_file))]
+    if detections is not None:
+        hints.append((Path(detections), "pass the detections of the gt split"))
+        files.append(("detections", Path(detections)))
     for path, hint in hints:
         if not path.is_file():
             raise DataError(f"{path} does not exist: {hint}")
-    return {name: {"path": str(p), "sha256": sha256(p)} for name, p in
-            (("gt_boxes", gt), ("anchors", Path(anchors_file)), ("detections", Path(detections)))}
+    return {name: {"path": str(p), "sha256": sha256(p)} for name, p in files}
 
 
 def load_checkpoint(checkpoint: Path, anchors_file: Path, *, inputs: dict[str, dict[str, str]] | None = None,
@@ -251,9 +258,9 @@ def _derived_seed(seed: int, rank: int) -> int:
     return int(np.random.SeedSequence((seed, rank)).generate_state(1)[0])
 
 
-def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig,
+def train(work: Path, detections: Path | None, anchors_file: Path, model_config: ForeSightConfig,
           train_config: TrainConfig, out_dir: Path, progress: bool = True, *, resume: bool = False,
-          stop_after_epoch: int | None = None) -> TrainResult:
+          stop_after_epoch: int | None = None, dataroot: Path | None = None) -> TrainResult:
     """Train ForeSight on WORK's split (docs/foresight.md E); see the module docstring for what is written.
 
     Seeded: ``torch.manual_seed(seed)`` before building the model, the clip schedule of epoch e from
@@ -261,6 +268,8 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
     detached), resets at clip starts and at each epoch start; idle slots take no loss. ``resume``: continue
     from ``out_dir/checkpoint`` (same model and train config, device aside; same input files by sha256).
     ``stop_after_epoch``: stop after that epoch as an interruption would (the schedule stays the full run's).
+    ``scene_encoder: images``: the camera images of ``dataroot`` (``CameraStreams``) in place of ``detections``
+    (None), the image augmentation of step i of epoch e drawn from ``default_rng((seed, e, i))``.
 
     Under W > 1 processes (torchrun): rank r takes slots [r b, (r + 1) b) of the global schedule (b = B / W),
     then reseeds torch with SeedSequence((seed, r)) (dropout); DistributedDataParallel averages the gradients
@@ -268,25 +277,36 @@ def train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSi
     term over the ranks with an active slot; rank 0 alone writes. CUDA with ``amp``: fp16 autocast + GradScaler.
     """
     tc = train_config
+    images = model_config.scene_encoder == "images"
+    if images and dataroot is None:
+        raise ConfigError("scene_encoder images trains from camera images: pass the dataroot (--dataroot)")
+    if not images and detections is None:
+        raise ConfigError("scene_encoder boxes trains from an upstream detector's boxes: pass the detections")
     world = world_size()
     device = _device(tc.device, int(os.environ.get("LOCAL_RANK", "0")), world)  # before nccl joins
     rank, owned = _join(tc.device, world, tc.batch)
     threads = torch.get_num_threads()
     torch.set_num_threads(tc.threads)
     try:
-        return _train(work, detections, anchors_file, model_config, tc, Path(out_dir), progress, resume,
-                      stop_after_epoch, rank, world, device)
+        return _train(work, detections if not images else None, anchors_file, model_config, tc, Path(out_dir),
+                      progress, resume, stop_after_epoch, rank, world, device, dataroot if images else None)
     finally:
         torch.set_num_threads(threads)
         if owned:
             dist.destroy_process_group()
 
 
-def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeSightConfig, tc: TrainConfig,
+def _train(work: Path, detections: Path | None, anchors_file: Path, model_config: ForeSightConfig, tc: TrainConfig,
            out_dir: Path, progress: bool, resume: bool, stop_after_epoch: int | None, rank: int, world: int,
-           device: torch.device) -> TrainResult:
+           device: torch.device, dataroot: Path | None = None) -> TrainResult:
     inputs = _inputs(work, detections, anchors_file)
-    streams = SceneStreams(work, detections, max_boxes=tc.max_boxes, map_config=model_config.map)
+    streams: SceneStreams
+    if dataroot is not None and model_config.augment is not None:
+        streams = CameraStreams(work, Path(dataroot), model_config.augment, map_config=model_config.map)
+    elif detections is not None:
+        streams = SceneStreams(work, detections, max_boxes=tc.max_boxes, map_config=model_config.map)
+    else:
+        raise ConfigError("training needs the detections (boxes) or a dataroot (images)")
     if len(streams) == 0:
         raise DataError(f"{workspace(work).gt_samples}: the split has no samples to train on")
     if tc.batch > len(streams):
@@ -343,7 +363,10 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
             model.reset_memory()
             sched = schedules[epoch]
             for rows_b, new_b in zip(sched.sample[:, slots], sched.new_scene[:, slots]):
-                batch = streams.frames(rows_b, new_b)
+                if isinstance(streams, CameraStreams):
+                    batch = streams.frames(rows_b, new_b, rng=np.random.default_rng((tc.seed, epoch, step)))
+                else:
+                    batch = streams.frames(rows_b, new_b)
                 frame, pose, stamp, new, gt = batch_inputs(batch, device)
                 if gt is None:
                     raise DataError(f"{workspace(work).gt_boxes}: no ground truth read for training")
@@ -356,7 +379,7 @@ def _train(work: Path, detections: Path, anchors_file: Path, model_config: ForeS
                 dn = make_denoising(gt.labels, gt.code, gt.mask & pick[:, None], model.config.detection.classes,
                                     model.config.dn, future=gt.future, future_valid=gt.future_valid)
                 with torch.autocast("cuda", dtype=torch.float16) if amp else nullcontext():
-                    lanes = None if batch.lanes is None else batch.lanes.to(device, frame.boxes.dtype)
+                    lanes = None if batch.lanes is None else batch.lanes.to(device, streams.dtype)
                     out = net(frame, pose, stamp, new, dn, lanes)
                     out, gt, dn = active_rows(out, gt, pick, dn)
                     loss, terms = frame_loss(out, gt, model.config.loss, dn, model.config.dn)
