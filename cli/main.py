@@ -463,6 +463,7 @@ Example:
   fsbench train --work fsbench-work --detections dets.json --name small --resume
   torchrun --nproc_per_node 2 -m cli.main train --work fsbench-work --detections dets.json --name small
   fsbench train --model tf --work fsbench-work --preset tf-small --name tf --epochs 10
+  fsbench train --work fsbench-work --dataroot data/synth --preset foresight-cam-small --name cam
 """)
 @click.option("--model", "model_kind", type=click.Choice(["foresight", "tf"]), default="foresight", show_default=True,
               help="foresight (detections -> boxes + forecasts) or tf (the tracking baseline, trained on "
@@ -470,11 +471,14 @@ Example:
 @click.option("--work", type=click.Path(path_type=Path, file_okay=False), default=DEFAULT_WORK,
               show_default=True, help="Working directory with gt/ and anchors/; writes WORK/models/NAME/.")
 @click.option("--detections", type=click.Path(path_type=Path, dir_okay=False),
-              help="foresight (required): detector results of the gt split, a submission JSON or a .parquet "
-                   "predictions table. Not used by tf.")
+              help="foresight on boxes (required): detector results of the gt split, a submission JSON or a .parquet "
+                   "predictions table. Not used by tf or an image preset.")
+@click.option("--dataroot", type=click.Path(path_type=Path, file_okay=False),
+              help="foresight on images (required with an image preset such as foresight-cam-small): the nuScenes "
+                   "dataroot whose camera images the split's samples read.")
 @click.option("--preset", default=None,
               help="Model config: a preset name or a .json path [default: foresight-small; tf-small for --model tf]; "
-                   "foresight presets: foresight-small, foresight-paper; tf: tf-small.")
+                   "foresight presets: foresight-small, foresight-paper, foresight-cam-small (images); tf: tf-small.")
 @click.option("--anchors", "anchors_file", type=click.Path(path_type=Path, dir_okay=False),
               help="k-means anchors file (default WORK/anchors/anchors.parquet from `fsbench anchors`).")
 @click.option("--name", required=True, help="Model name (WORK/models/NAME).")
@@ -490,9 +494,9 @@ Example:
 @click.option("--resume", is_flag=True, help="Continue WORK/models/NAME/checkpoint (same configs and inputs).")
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @reports_errors
-def train(model_kind: str, work: Path, detections: Path | None, preset: str | None, anchors_file: Path | None,
-          name: str, config: str | None, epochs: int | None, seed: int | None, device: str | None, resume: bool,
-          progress: bool) -> None:
+def train(model_kind: str, work: Path, detections: Path | None, dataroot: Path | None, preset: str | None,
+          anchors_file: Path | None, name: str, config: str | None, epochs: int | None, seed: int | None,
+          device: str | None, resume: bool, progress: bool) -> None:
     """Train ForeSight (default) or the tracking baseline TF (--model tf) on WORK's split (safetensors
     checkpoints per epoch)."""
     from fsbench.predict import parse_config
@@ -502,20 +506,28 @@ def train(model_kind: str, work: Path, detections: Path | None, preset: str | No
     raw = parse_config(config) | {k: v for k, v in (("epochs", epochs), ("seed", seed), ("device", device))
                                   if v is not None}
     if model_kind == "tf":
+        if dataroot is not None:
+            raise click.UsageError("--dataroot does not apply to --model tf (it trains on ground-truth histories)")
         _train_tf(ws, detections, preset, anchors_file, name, raw, resume, progress)
         return
     from fsbench.models.foresight.model import load_preset
     from fsbench.models.foresight.train import TrainConfig
     from fsbench.models.foresight.train import train as run_train
 
-    if detections is None:
-        raise click.UsageError("--detections is required for --model foresight (the detector results of the gt "
-                               "split, its perception input)")
+    model_config = load_preset(preset or "foresight-small")
+    images = model_config.scene_encoder == "images"
+    if images and (dataroot is None or detections is not None):
+        raise click.UsageError(f"preset {model_config.name} reads camera images: pass --dataroot (the nuScenes "
+                               "dataroot of the split), not --detections")
+    if not images and (detections is None or dataroot is not None):
+        raise click.UsageError("--detections is required for --model foresight on boxes (the detector results of "
+                               "the gt split, its perception input); --dataroot needs an image preset such as "
+                               "foresight-cam-small")
     tc = TrainConfig.from_json(raw, "--config")
     rank = int(os.environ.get("RANK", "0"))  # under torchrun: rank 0 holds WORK's lock and reports
     with locked("fsbench train", work) if rank == 0 else contextlib.nullcontext():
-        result = run_train(work, detections, anchors_file or ws.anchors_file, load_preset(preset or "foresight-small"),
-                           tc, ws.model(name), progress=progress, resume=resume)
+        result = run_train(work, detections, anchors_file or ws.anchors_file, model_config, tc, ws.model(name),
+                           progress=progress, resume=resume, dataroot=dataroot)
     if rank != 0:
         return
     last = result.losses.column("total")[-1].as_py() if result.losses.num_rows else float("nan")

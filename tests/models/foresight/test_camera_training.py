@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from fsbench.anchors.build import run_anchors
 from fsbench.anchors.config import AnchorConfig
 from fsbench.cameras.config import CameraConfig
 from fsbench.errors import ConfigError
+from fsbench.models.foresight.anchors import load_anchors
 from fsbench.models.foresight.augment import ImageAugConfig
 from fsbench.models.foresight.camera_data import CameraStreams, cache_size
 from fsbench.models.foresight.config import (
@@ -28,7 +30,6 @@ from fsbench.models.foresight.denoising import make_denoising
 from fsbench.models.foresight.image_encoder import CameraFrame, ImageEncoderConfig, ImageSceneEncoder
 from fsbench.models.foresight.loss import frame_loss
 from fsbench.models.foresight.model import ForeSight, ForeSightConfig, load_preset
-from fsbench.models.foresight.anchors import load_anchors
 from fsbench.models.foresight.train import TrainConfig, active_rows, batch_inputs, load_checkpoint, train
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.synth.config import SynthConfig
@@ -206,3 +207,27 @@ def test_train_and_resume_an_image_model(world, tmp_path: Path) -> None:
         assert torch.equal(a, b), name
     with pytest.raises(ConfigError, match="dataroot"):
         train(work, None, anchors, config, tc, tmp_path / "none", progress=False)
+
+
+def test_cli_trains_from_a_dataroot(world, tmp_path: Path) -> None:
+    """``fsbench train --dataroot D --preset P.json`` trains an image model; an image preset refuses
+    --detections and a box preset refuses --dataroot, each with a one-line usage error."""
+    from click.testing import CliRunner
+
+    from cli.main import main
+
+    work, data, anchors = world
+    preset = tmp_path / "cam.json"
+    preset.write_text(json.dumps(cam_config().to_json()))
+    cli_work = tmp_path / "w"
+    shutil.copytree(work / "gt", cli_work / "gt")
+    shutil.copytree(work / "anchors", cli_work / "anchors")
+    args = ["train", "--work", str(cli_work), "--preset", str(preset), "--name", "cam", "--no-progress",
+            "--config", json.dumps({"epochs": 1, "batch": 2, "warmup_steps": 1})]
+    r = CliRunner().invoke(main, [*args, "--dataroot", str(data)])
+    assert r.exit_code == 0, r.output
+    assert "1 epochs, 2 steps" in r.output and (cli_work / "models" / "cam" / "checkpoint" / "model.safetensors").is_file()
+    r = CliRunner().invoke(main, [*args[:-2], "--dataroot", str(data), "--detections", str(preset)])
+    assert r.exit_code != 0 and "pass --dataroot" in r.output
+    r = CliRunner().invoke(main, ["train", "--work", str(cli_work), "--name", "b", "--dataroot", str(data)])
+    assert r.exit_code != 0 and "--dataroot needs an image preset" in r.output
