@@ -25,6 +25,7 @@ from fsbench.models.foresight.anchors import (
     forecast_anchors,
     source_forecasts,
 )
+from fsbench.models.foresight.augment import ImageAugConfig
 from fsbench.models.foresight.config import (
     DenoisingConfig,
     DetectionDecoderConfig,
@@ -33,7 +34,6 @@ from fsbench.models.foresight.config import (
     MapConfig,
     MemoryConfig,
 )
-from fsbench.models.foresight.augment import ImageAugConfig
 from fsbench.models.foresight.denoising import DenoisingQueries
 from fsbench.models.foresight.detection_decoder import DetectionDecoder, DetectionOutput
 from fsbench.models.foresight.forecast_decoder import ForecastDecoder, ForecastOutput
@@ -337,7 +337,8 @@ class ForeSightOutput:
 
 
 class ForeSight(nn.Module):
-    """ForeSight on perception tokens (docs/foresight.md A-D), streaming: the memory lives in the module.
+    """ForeSight on perception tokens or camera images (``scene_encoder``; docs/foresight.md A-D, "Training from
+    images"), streaming: the memory lives in the module.
 
     ``anchors`` is the per-class k-means table (C, M_km, T_f, 2) (``anchors.class_anchor_table``), kept
     as a non-persistent buffer (checkpoints store it apart, docs/foresight.md H); None only with forecast disabled.
@@ -394,7 +395,8 @@ class ForeSight(nn.Module):
         ``scene_encoder: images``; ego_pose ego -> global (B, 4, 4) or
         (translation (B, 3), quaternion (B, 4)); stamp_s (B,) seconds; new_scene (B,) bool; dn the
         training-time denoising queries (``denoising.make_denoising``) or None: encoded by the scene
-        encoder as perception tokens (with images: ``box_denoising_tokens``, their noised centres alone) and decoded beside the matching queries (``detection.dn_boxes``);
+        encoder as perception tokens (with images: ``box_denoising_tokens``, their noised centres alone) and
+        decoded beside the matching queries (``detection.dn_boxes``);
         they reach neither the forecast decoder nor memory; lanes the frame's lane nodes (``MapInput``, current
         ego frame) for the map cross-attention (``map.enabled``; None: no map this frame)."""
         c = self.config

@@ -29,7 +29,7 @@ from fsbench.models.foresight.config import (
 from fsbench.models.foresight.denoising import make_denoising
 from fsbench.models.foresight.image_encoder import CameraFrame, ImageEncoderConfig, ImageSceneEncoder
 from fsbench.models.foresight.loss import frame_loss
-from fsbench.models.foresight.model import ForeSight, ForeSightConfig, load_preset
+from fsbench.models.foresight.model import ForeSight, ForeSightConfig, box_denoising_tokens, load_preset
 from fsbench.models.foresight.train import TrainConfig, active_rows, batch_inputs, load_checkpoint, train
 from fsbench.nuscenes.categories import DETECTION_CLASSES
 from fsbench.synth.config import SynthConfig
@@ -136,6 +136,21 @@ def test_augmentation_keeps_projections_consistent(world) -> None:
     pad = np.eye(4)
     pad[:3, :3] = hand
     assert np.allclose(m1, pad @ streams.ego2img[1], atol=1e-9)
+
+
+def test_denoising_tokens_are_the_noised_centres() -> None:
+    """With images the denoising queries skip the scene encoder: zero content at each noised centre, padding 0."""
+    labels = torch.tensor([[1, 2, 0]])
+    code = torch.zeros(1, 3, 10)
+    code[0, :, :3] = torch.tensor([[1.0, 2.0, 0.5], [-3.0, 4.0, 0.0], [9.0, 9.0, 9.0]])
+    torch.manual_seed(0)
+    dn = make_denoising(labels, code, torch.tensor([[True, True, False]]), len(DETECTION_CLASSES),
+                        DenoisingConfig(det_groups=2, max_queries=24))
+    tokens = box_denoising_tokens(dn, 16, torch.float32)
+    assert tuple(tokens.tokens.shape) == tuple(dn.valid.shape) + (16,) and not bool(tokens.tokens.any())
+    assert torch.equal(tokens.valid, dn.valid) and int(dn.valid.sum()) == 4     # 2 groups x 2 real boxes
+    assert torch.equal(tokens.positions[dn.valid], dn.boxes[dn.valid][:, :3])
+    assert not bool(tokens.positions[~dn.valid].any())
 
 
 def _step_parts(model: ForeSight, batch, seed: int = 0):
