@@ -183,7 +183,7 @@ def test_one_step_finite_and_reaches_the_backbone(world) -> None:
     assert max(float(g.abs().max()) for g in grads) > 0
 
 
-def test_overfits_one_batch(world) -> None:
+def test_overfits_one_batch(world, record_property) -> None:
     """Twelve AdamW steps on one fixed batch (no augmentation, no dropout) lower the loss below 0.9 x."""
     work, data, anchors = world
     config = cam_config()
@@ -199,7 +199,7 @@ def test_overfits_one_batch(world) -> None:
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
-    print("overfit losses", losses)
+    record_property("loss_ratio", losses[-1] / losses[0])
     assert losses[-1] < 0.9 * losses[0], losses
 
 
