@@ -56,7 +56,8 @@ import fsbench.bounds as bounds
 from fsbench.anchors.table import anchor_groups, load_anchor_table
 from fsbench.errors import ConfigError, DataError
 from fsbench.nuscenes.categories import DETECTION_CLASSES
-from fsbench.predict.protocol import MAX_MODES, MAX_STEPS, STEP_S, Forecaster, Frame, ModelContext, Output
+from fsbench.predict.protocol import STEP_S, Forecaster, Frame, ModelContext, Output
+from fsbench.runs.predictions import MAX_MODES, MAX_STEPS
 from fsbench.runs.workspace import Workspace
 
 log = logging.getLogger(__name__)

@@ -25,7 +25,6 @@ from fsbench.geometry import quaternion_to_matrix, quaternion_to_yaw
 from fsbench.map.graph import LaneGraph
 from fsbench.map.query import nodes_within
 from fsbench.nuscenes.categories import ATTRIBUTES, DETECTION_CLASSES
-from fsbench.runs.predictions import MAX_MODES, MAX_STEPS  # noqa: F401 - what a forecast holds, for models
 
 STEP_S: float = 0.5
 """Seconds between forecast steps (the nuScenes key-frame rate, 2 Hz): step k is at k * 0.5 s."""
